@@ -1,0 +1,332 @@
+//! The synthetic dataset writer: scene + trajectory + ground-truth renders, written in the
+//! Replica/NICE-SLAM layout with TUM ground truth and float EXR depth beside it:
+//!
+//! ```text
+//! <seq>/results/frame000000.png   8-bit sRGB colour
+//! <seq>/results/depth000000.png   16-bit depth, metres = value / 6553.5
+//! <seq>/depth_exr/depth000000.exr float32 depth in metres (channel Y)
+//! <seq>/traj.txt                  16 floats per line, row-major c2w
+//! <seq>/groundtruth.txt           TUM: timestamp tx ty tz qx qy qz qw
+//! <seq>/cam_params.json           w, h, fx, fy, cx, cy, depth_scale, fps, scale, rule
+//! <seq>/scene.json                the analytic scene (geometry, materials, lights)
+//! ```
+//!
+//! Everything is written into a hidden sibling directory that is renamed into place at the end,
+//! so an interrupted or failed run leaves no partial dataset under the requested name.
+
+use crate::camera::{Intrinsics, REPLICA_DEPTH_SCALE, SCALE_RULE, quaternion, row_major, translation};
+use crate::files::{FileError, encode_depth_png, encode_exr, encode_rgb_png, write_atomic};
+use crate::presets::PresetError;
+use crate::render::{RenderOptions, View, render};
+use crate::scene::Scene;
+use crate::trajectory::{TrajectoryError, TrajectoryOptions, generate};
+use glam::DMat4;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What to synthesise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthConfig {
+    /// Preset name (see [`crate::PRESETS`]).
+    pub preset: String,
+    /// Number of frames.
+    pub frames: usize,
+    /// Resolution scale relative to Replica's 1200×680.
+    pub scale: f64,
+    /// Seed of the scene layout, the trajectory and the sample jitter.
+    pub seed: u64,
+    /// Supersampling: spp × spp samples per pixel.
+    pub spp: u32,
+    /// Frames per second (timestamps of groundtruth.txt).
+    pub fps: f64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            preset: "room0".into(),
+            frames: 200,
+            scale: 0.25,
+            seed: 1,
+            spp: 4,
+            fps: 30.0,
+        }
+    }
+}
+
+/// Why synthesis failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// A parameter is out of range.
+    #[error("invalid {what}: {message}")]
+    Invalid {
+        /// The parameter.
+        what: &'static str,
+        /// Why.
+        message: String,
+    },
+    /// The preset does not exist or could not be built.
+    #[error(transparent)]
+    Preset(#[from] PresetError),
+    /// No trajectory fits the room.
+    #[error(transparent)]
+    Trajectory(#[from] TrajectoryError),
+    /// The output directory holds files and `force` was not given.
+    #[error("output directory {0} exists and is not empty (use --force to replace it)")]
+    NotEmpty(PathBuf),
+    /// Writing failed.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The progress callback asked to stop.
+    #[error("cancelled after {0} frames; nothing was written")]
+    Cancelled(usize),
+}
+
+/// `cam_params.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CamParams {
+    /// Width, pixels.
+    pub w: u32,
+    /// Height, pixels.
+    pub h: u32,
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels (pixel-centre convention).
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Depth PNG scale: metres = value / depth_scale.
+    pub depth_scale: f64,
+    /// Frames per second.
+    pub fps: f64,
+    /// Resolution scale relative to Replica, when synthetic.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
+    /// How the intrinsics follow from the scale.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics_rule: Option<String>,
+    /// Supersampling of the ground truth (samples per axis), when synthetic.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spp: Option<u32>,
+}
+
+impl CamParams {
+    /// The intrinsics.
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics {
+            width: self.w,
+            height: self.h,
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+        }
+    }
+}
+
+/// What a finished synthesis produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthSummary {
+    /// Where.
+    pub out: PathBuf,
+    /// Frames written.
+    pub frames: usize,
+    /// Intrinsics of the frames.
+    pub intrinsics: Intrinsics,
+    /// Length of the camera path, metres.
+    pub path_length: f64,
+    /// Total rotation of the camera, radians.
+    pub rotation: f64,
+}
+
+/// File name of colour frame `i` inside `results/`.
+pub fn frame_name(i: usize) -> String {
+    format!("frame{i:06}.png")
+}
+
+/// File name of depth frame `i` inside `results/` (PNG) or `depth_exr/` (with `ext` = "exr").
+pub fn depth_name(i: usize, ext: &str) -> String {
+    format!("depth{i:06}.{ext}")
+}
+
+/// One `traj.txt` line: 16 row-major floats.
+pub fn traj_line(pose: &DMat4) -> String {
+    let v = row_major(pose);
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:.18e}")).collect();
+    parts.join(" ")
+}
+
+/// One TUM line: `timestamp tx ty tz qx qy qz qw`.
+pub fn tum_line(timestamp: f64, pose: &DMat4) -> String {
+    let t = translation(pose);
+    let q = quaternion(pose);
+    format!(
+        "{timestamp:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
+        t.x, t.y, t.z, q.x, q.y, q.z, q.w
+    )
+}
+
+/// Checks a configuration without doing any work.
+pub fn validate(cfg: &SynthConfig) -> Result<(), SynthError> {
+    let invalid = |what, message: String| Err(SynthError::Invalid { what, message });
+    if cfg.frames == 0 {
+        return invalid("frame count", "must be at least 1".into());
+    }
+    if !(cfg.scale.is_finite() && cfg.scale > 0.0) {
+        return invalid("scale", format!("{} must be positive", cfg.scale));
+    }
+    if cfg.scale > 8.0 {
+        return invalid("scale", format!("{} is above the supported 8", cfg.scale));
+    }
+    if cfg.spp == 0 || cfg.spp > 64 {
+        return invalid("samples per axis", format!("{} must be in 1..=64", cfg.spp));
+    }
+    if !(cfg.fps.is_finite() && cfg.fps > 0.0) {
+        return invalid("fps", format!("{} must be positive", cfg.fps));
+    }
+    Ok(())
+}
+
+fn dir_is_nonempty(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some())
+}
+
+/// Writes the rendered view `i` into `root`.
+fn write_frame(root: &Path, i: usize, view: &View) -> Result<(), FileError> {
+    let (w, h) = (view.width, view.height);
+    write_atomic(&root.join("results").join(frame_name(i)), &encode_rgb_png(w, h, &view.rgb))?;
+    write_atomic(
+        &root.join("results").join(depth_name(i, "png")),
+        &encode_depth_png(w, h, &view.depth, REPLICA_DEPTH_SCALE),
+    )?;
+    let exr_path = root.join("depth_exr").join(depth_name(i, "exr"));
+    let exr = encode_exr(w, h, &[("Y", &view.depth)]).map_err(|m| FileError::format(&exr_path, None, m))?;
+    write_atomic(&exr_path, &exr)
+}
+
+/// Synthesises a sequence into `out`. `progress(done, total)` is called after each frame; it
+/// returns false to cancel (then nothing is left behind).
+pub fn synthesize(
+    cfg: &SynthConfig,
+    out: &Path,
+    force: bool,
+    progress: &mut dyn FnMut(usize, usize) -> bool,
+) -> Result<SynthSummary, SynthError> {
+    validate(cfg)?;
+    if out.exists() && !out.is_dir() {
+        return Err(SynthError::File(FileError::format(out, None, "exists and is not a directory")));
+    }
+    if dir_is_nonempty(out) && !force {
+        return Err(SynthError::NotEmpty(out.to_owned()));
+    }
+    let scene = Scene::preset(&cfg.preset, cfg.seed)?;
+    let k = Intrinsics::replica_scaled(cfg.scale);
+    let topts = TrajectoryOptions {
+        fps: cfg.fps,
+        ..Default::default()
+    };
+    let poses = generate(&scene, cfg.frames, cfg.seed, &topts)?;
+
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dataset".into());
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent).map_err(|e| FileError::io(&parent, e))?;
+    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| FileError::io(&tmp, e))?;
+    }
+    let result = write_all(cfg, &scene, &k, &poses, &tmp, progress);
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    // Move the finished dataset into place (replacing an old one only now, under --force).
+    if out.exists() {
+        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+        std::fs::rename(out, &old).map_err(|e| FileError::io(out, e))?;
+        std::fs::rename(&tmp, out).map_err(|e| FileError::io(out, e))?;
+        std::fs::remove_dir_all(&old).map_err(|e| FileError::io(&old, e))?;
+    } else {
+        std::fs::rename(&tmp, out).map_err(|e| FileError::io(out, e))?;
+    }
+
+    let path_length = poses
+        .windows(2)
+        .map(|w| (translation(&w[1]) - translation(&w[0])).length())
+        .sum();
+    let rotation = poses
+        .windows(2)
+        .map(|w| crate::camera::rotation_angle_between(&w[0], &w[1]))
+        .sum();
+    Ok(SynthSummary {
+        out: out.to_owned(),
+        frames: poses.len(),
+        intrinsics: k,
+        path_length,
+        rotation,
+    })
+}
+
+fn write_all(
+    cfg: &SynthConfig,
+    scene: &Scene,
+    k: &Intrinsics,
+    poses: &[DMat4],
+    root: &Path,
+    progress: &mut dyn FnMut(usize, usize) -> bool,
+) -> Result<(), SynthError> {
+    for sub in ["results", "depth_exr"] {
+        let d = root.join(sub);
+        std::fs::create_dir_all(&d).map_err(|e| FileError::io(&d, e))?;
+    }
+    let cam = CamParams {
+        w: k.width,
+        h: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        depth_scale: REPLICA_DEPTH_SCALE,
+        fps: cfg.fps,
+        scale: Some(cfg.scale),
+        intrinsics_rule: Some(SCALE_RULE.into()),
+        spp: Some(cfg.spp),
+    };
+    write_json(&root.join("cam_params.json"), &cam)?;
+    write_json(&root.join("scene.json"), scene)?;
+    let traj: String = poses.iter().map(|p| traj_line(p) + "\n").collect();
+    write_atomic(&root.join("traj.txt"), traj.as_bytes())?;
+    let mut gt = String::from("# ground truth trajectory (mipslam synth)\n# timestamp tx ty tz qx qy qz qw\n");
+    for (i, p) in poses.iter().enumerate() {
+        gt += &tum_line(i as f64 / cfg.fps, p);
+        gt.push('\n');
+    }
+    write_atomic(&root.join("groundtruth.txt"), gt.as_bytes())?;
+
+    let ropts = RenderOptions {
+        spp: cfg.spp,
+        seed: cfg.seed,
+        jitter: true,
+    };
+    for (i, pose) in poses.iter().enumerate() {
+        let view = render(scene, k, pose, &ropts);
+        write_frame(root, i, &view)?;
+        if !progress(i + 1, poses.len()) {
+            return Err(SynthError::Cancelled(i + 1));
+        }
+    }
+    Ok(())
+}
+
+/// Serialises `value` as pretty JSON and writes it atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FileError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| FileError::format(path, None, e.to_string()))?;
+    write_atomic(path, (text + "\n").as_bytes())
+}

@@ -1,0 +1,66 @@
+//! `mipslam demo`: the main job on an embedded default. Until the SLAM pipeline lands it
+//! synthesises a short room0 sequence, reads it back through the dataset reader, checks the
+//! stored depth against the analytic scene, and runs the GPU check.
+
+use anyhow::{Context, bail};
+use clap::Args;
+use datasets_synth::{Sequence, SynthConfig};
+use std::path::PathBuf;
+
+/// Arguments of `mipslam demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Where to write the demo sequence.
+    #[arg(long, default_value = "demo-out/room0")]
+    out: PathBuf,
+    /// Frames to synthesise.
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+}
+
+/// Runs `mipslam demo`.
+pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    let cfg = SynthConfig {
+        frames: args.frames,
+        ..SynthConfig::default()
+    };
+    super::synth::synthesize_with_progress(&cfg, &args.out, true)?;
+    let seq = Sequence::open(&args.out).with_context(|| format!("reading back {}", args.out.display()))?;
+    let scene = seq.scene()?.context("the demo sequence has no scene.json")?;
+    // Depth at the centre pixel of every 10th frame against a fresh ray cast.
+    let k = seq.intrinsics;
+    let mut worst: f64 = 0.0;
+    for f in seq.frames.iter().step_by(10) {
+        let frame = seq.frame(f.index)?;
+        let c2w = f.c2w.context("frame without pose")?;
+        let (u, v) = (k.width / 2, k.height / 2);
+        let dir = glam::DMat3::from_mat4(c2w) * k.ray(f64::from(u), f64::from(v));
+        let hit = scene
+            .intersect(c2w.w_axis.truncate(), dir, 1e-9)
+            .context("centre ray escaped the room")?;
+        let stored = f64::from(frame.depth[(v * k.width + u) as usize]);
+        worst = worst.max((stored - hit.t).abs());
+    }
+    if worst > 1.0 / seq.depth_scale {
+        bail!("stored depth differs from the scene by {worst:.5} m");
+    }
+    println!(
+        "demo: read back {} frames ({:?} layout, {}x{}); centre depth matches the scene within {:.2} mm",
+        seq.len(),
+        seq.layout,
+        k.width,
+        k.height,
+        worst * 1e3
+    );
+    match splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu) {
+        Ok(ctx) => {
+            let (ms, ok) = super::gpu::check(&ctx, 1 << 20)?;
+            if !ok {
+                bail!("GPU prefix sum disagrees with the CPU");
+            }
+            println!("demo: GPU {} ok (prefix sum of 2^20 in {ms:.1} ms)", ctx.describe());
+        }
+        Err(e) => bail!("GPU check: {e}"),
+    }
+    Ok(())
+}

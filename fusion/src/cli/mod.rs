@@ -1,0 +1,31 @@
+//! One module per subcommand.
+
+pub mod demo;
+pub mod gpu;
+pub mod synth;
+
+/// Parses 16 whitespace- or comma-separated numbers (row-major 4×4 c2w).
+pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {
+    let values: Result<Vec<f64>, _> = text
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(str::parse::<f64>)
+        .collect();
+    let values = values.map_err(|e| anyhow::anyhow!("--c2w: {e}"))?;
+    let arr: [f64; 16] = values
+        .try_into()
+        .map_err(|v: Vec<f64>| anyhow::anyhow!("--c2w needs 16 numbers (row-major 4x4), got {}", v.len()))?;
+    Ok(datasets_synth::camera::from_row_major(&arr))
+}
+
+/// A progress bar for `total` steps of `what`, on standard error.
+pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} ({per_sec}, eta {eta})",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar.set_message(what.to_owned());
+    bar
+}

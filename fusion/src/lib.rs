@@ -1,0 +1,6 @@
+//! Fusion of the visual (Gaussian) and radio (virtual-anchor) maps, evaluation (ATE/RPE, PSNR,
+//! SSIM), glTF export, and the `mipslam` command-line program (`src/main.rs`, with one module per
+//! subcommand under `cli/`).
+//!
+//! The only crate that knows about all the others: it turns files into the plain arrays the
+//! algorithm crates take, and their results back into files.

@@ -1,0 +1,42 @@
+//! `mipslam`: the command-line program. One subcommand per job; `--help` on each explains every
+//! flag and its default.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+/// Anti-aliased 3D Gaussian-splatting SLAM fused with radio multipath SLAM.
+#[derive(Debug, Parser)]
+#[command(name = "mipslam", version, about, long_about = None)]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Synthesise a Replica-like RGB-D sequence with exact ground truth (or list the presets,
+    /// or render one ground-truth view).
+    Synth(cli::synth::SynthArgs),
+    /// Run the main job on an embedded default: synthesise a short room0 sequence, read it
+    /// back, check it against the analytic scene and run the GPU check.
+    Demo(cli::demo::DemoArgs),
+    /// Show the GPU adapter mipslam would use and run a compute kernel on it.
+    Gpu(cli::gpu::GpuArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    let result = match args.command {
+        Command::Synth(a) => cli::synth::run(a),
+        Command::Demo(a) => cli::demo::run(a),
+        Command::Gpu(a) => cli::gpu::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

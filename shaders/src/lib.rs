@@ -1,0 +1,44 @@
+//! Every WGSL kernel of mipslam, in one folder (`shaders/wgsl/`), loaded from one place.
+//!
+//! This crate owns shader *source* only: no wgpu, no pipelines. `splat` builds pipelines from the
+//! strings here. Each kernel is a `Shader` with a stable name; [`ALL`] lists every one, and the
+//! validation test checks that the list and the folder agree, so a new `.wgsl` file cannot be
+//! forgotten by the naga validator.
+
+/// One WGSL source file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shader {
+    /// File name inside `shaders/wgsl/`, e.g. `prefix_sum.wgsl`.
+    pub file: &'static str,
+    /// The WGSL source text.
+    pub source: &'static str,
+}
+
+macro_rules! shader {
+    ($name:ident, $file:literal, $doc:literal) => {
+        #[doc = $doc]
+        pub const $name: Shader = Shader {
+            file: $file,
+            source: include_str!(concat!("../wgsl/", $file)),
+        };
+    };
+}
+
+shader!(
+    PREFIX_SUM,
+    "prefix_sum.wgsl",
+    "Work-efficient exclusive prefix sum of `u32` (block scan, block-sum scan, add back)."
+);
+
+/// Every shader of the project, in file-name order.
+pub const ALL: &[Shader] = &[PREFIX_SUM];
+
+/// Workgroup size of the prefix-sum kernels (must match `prefix_sum.wgsl`).
+pub const PREFIX_SUM_WORKGROUP: u32 = 256;
+/// Elements scanned by one prefix-sum workgroup (each invocation scans two).
+pub const PREFIX_SUM_BLOCK: u32 = 2 * PREFIX_SUM_WORKGROUP;
+
+/// Looks a shader up by its file name.
+pub fn by_file(file: &str) -> Option<Shader> {
+    ALL.iter().copied().find(|s| s.file == file)
+}

@@ -1,0 +1,338 @@
+//! The GPU context: one wgpu device on a chosen adapter (the CPU adapter, lavapipe, by default in
+//! tests), pipelines built from the `shaders` crate, and blocking helpers that always wait with a
+//! timeout, so a hung driver is an error and not a hang.
+//!
+//! Adapter choice: `WGPU_ADAPTER_NAME` (substring, case-insensitive) wins; otherwise the
+//! [`AdapterPreference`]. `WGPU_BACKEND` restricts the backends as in wgpu itself.
+
+mod prefix_sum;
+
+pub use prefix_sum::PrefixSum;
+
+use std::sync::OnceLock;
+use std::time::Duration;
+
+/// The package that provides the software Vulkan driver (lavapipe) on Debian and Ubuntu.
+pub const LAVAPIPE_PACKAGE: &str = "mesa-vulkan-drivers";
+
+/// Default time to wait for one submission before giving up.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// Errors of the GPU layer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter matched the request.
+    #[error(
+        "no suitable GPU adapter ({wanted}); adapters found: [{found}]. For the software Vulkan \
+         driver (lavapipe) install it with `apt-get install {LAVAPIPE_PACKAGE}`"
+    )]
+    NoAdapter {
+        /// What was asked for.
+        wanted: String,
+        /// The adapters that exist, by name and type.
+        found: String,
+    },
+    /// The adapter refused to create a device.
+    #[error("could not create a wgpu device on {adapter}: {source}")]
+    RequestDevice {
+        /// Adapter name.
+        adapter: String,
+        /// The wgpu error.
+        #[source]
+        source: wgpu::RequestDeviceError,
+    },
+    /// Waiting for the device failed or timed out.
+    #[error("waiting for the GPU failed after {timeout:?}: {source}")]
+    Poll {
+        /// The timeout that was in force.
+        timeout: Duration,
+        /// The wgpu error.
+        #[source]
+        source: wgpu::PollError,
+    },
+    /// Mapping a buffer for reading failed.
+    #[error("mapping a GPU buffer for reading failed: {0}")]
+    Map(String),
+    /// A problem is too large for the device's limits.
+    #[error("{what} needs {needed} bytes in one binding, but the device allows {limit}")]
+    TooLarge {
+        /// What was being allocated.
+        what: String,
+        /// Bytes requested.
+        needed: u64,
+        /// The device limit.
+        limit: u64,
+    },
+}
+
+/// Which kind of adapter to prefer when `WGPU_ADAPTER_NAME` is not set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdapterPreference {
+    /// Only a CPU adapter (lavapipe/llvmpipe): deterministic and present on every test machine.
+    Cpu,
+    /// A discrete GPU, then an integrated one, then anything, the CPU adapter last.
+    Fastest,
+}
+
+/// A wgpu device and queue with the facts about them that the kernels need.
+#[derive(Debug)]
+pub struct GpuContext {
+    /// The device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    /// Name, backend, driver of the adapter.
+    pub info: wgpu::AdapterInfo,
+    /// The limits the device was created with (the adapter's own).
+    pub limits: wgpu::Limits,
+    /// How long one wait may take.
+    pub timeout: Duration,
+}
+
+fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?})", info.name, info.device_type, info.backend)
+}
+
+impl GpuContext {
+    /// Creates a device on the adapter chosen by `WGPU_ADAPTER_NAME` or `pref`.
+    pub fn new(pref: AdapterPreference) -> Result<Self, GpuError> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = wgpu::Backends::VULKAN;
+        let instance = wgpu::Instance::new(desc.with_env());
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let found = adapters
+            .iter()
+            .map(|a| describe(&a.get_info()))
+            .collect::<Vec<_>>()
+            .join(", ");
+
+        let by_name = std::env::var("WGPU_ADAPTER_NAME").ok();
+        let chosen = if let Some(name) = &by_name {
+            let name = name.to_lowercase();
+            adapters
+                .into_iter()
+                .find(|a| a.get_info().name.to_lowercase().contains(&name))
+        } else {
+            let rank = |t: wgpu::DeviceType| -> Option<u8> {
+                use wgpu::DeviceType::*;
+                match (pref, t) {
+                    (AdapterPreference::Cpu, Cpu) => Some(0),
+                    (AdapterPreference::Cpu, _) => None,
+                    (AdapterPreference::Fastest, DiscreteGpu) => Some(0),
+                    (AdapterPreference::Fastest, IntegratedGpu) => Some(1),
+                    (AdapterPreference::Fastest, VirtualGpu | Other) => Some(2),
+                    (AdapterPreference::Fastest, Cpu) => Some(3),
+                }
+            };
+            adapters
+                .into_iter()
+                .filter_map(|a| rank(a.get_info().device_type).map(|r| (r, a)))
+                .min_by_key(|(r, _)| *r)
+                .map(|(_, a)| a)
+        };
+        let wanted = match (&by_name, pref) {
+            (Some(n), _) => format!("WGPU_ADAPTER_NAME={n}"),
+            (None, AdapterPreference::Cpu) => "a CPU adapter".to_owned(),
+            (None, AdapterPreference::Fastest) => "any adapter".to_owned(),
+        };
+        let adapter = chosen.ok_or(GpuError::NoAdapter { wanted, found })?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("mipslam"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|source| GpuError::RequestDevice {
+            adapter: describe(&info),
+            source,
+        })?;
+        Ok(Self {
+            device,
+            queue,
+            info,
+            limits,
+            timeout: DEFAULT_TIMEOUT,
+        })
+    }
+
+    /// One CPU-adapter context shared by the whole process (tests share it: creating a lavapipe
+    /// device costs tens of milliseconds and each holds its own thread pool).
+    pub fn shared_cpu() -> Result<&'static GpuContext, GpuError> {
+        static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+        match CTX.get_or_init(|| GpuContext::new(AdapterPreference::Cpu).map_err(|e| e.to_string()))
+        {
+            Ok(ctx) => Ok(ctx),
+            Err(msg) => Err(GpuError::NoAdapter {
+                wanted: "a CPU adapter (shared context)".to_owned(),
+                found: msg.clone(),
+            }),
+        }
+    }
+
+    /// A short human-readable description of the adapter.
+    pub fn describe(&self) -> String {
+        describe(&self.info)
+    }
+
+    /// Blocks until all submitted work is done, or fails after `self.timeout`.
+    pub fn wait(&self) -> Result<(), GpuError> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: Some(self.timeout),
+            })
+            .map(|_| ())
+            .map_err(|source| GpuError::Poll {
+                timeout: self.timeout,
+                source,
+            })
+    }
+
+    /// Fails when one binding of `bytes` would exceed the device's storage-binding limit.
+    pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
+        let limit = u64::from(self.limits.max_storage_buffer_binding_size)
+            .min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(GpuError::TooLarge {
+                what: what.to_owned(),
+                needed: bytes,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    /// Compiles a WGSL shader.
+    pub fn shader_module(&self, shader: shaders::Shader) -> wgpu::ShaderModule {
+        self.device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(shader.file),
+                source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+            })
+    }
+
+    /// A bind-group layout of buffers at bindings 0, 1, ... visible to compute shaders.
+    pub fn bind_group_layout(
+        &self,
+        label: &str,
+        buffers: &[wgpu::BufferBindingType],
+    ) -> wgpu::BindGroupLayout {
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, &ty)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        self.device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &entries,
+            })
+    }
+
+    /// A compute pipeline for `entry` of `module` with explicit bind-group layouts.
+    pub fn compute_pipeline_with(
+        &self,
+        module: &wgpu::ShaderModule,
+        entry: &str,
+        layouts: &[&wgpu::BindGroupLayout],
+    ) -> wgpu::ComputePipeline {
+        let layouts: Vec<Option<&wgpu::BindGroupLayout>> = layouts.iter().map(|l| Some(*l)).collect();
+        let layout = self
+            .device
+            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(entry),
+                bind_group_layouts: &layouts,
+                immediate_size: 0,
+            });
+        self.device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&layout),
+                module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+    }
+
+    /// Copies `size` bytes of `src` (which needs `COPY_SRC`) back to the host.
+    pub fn read_buffer(&self, src: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        encoder.copy_buffer_to_buffer(src, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        match rx.recv_timeout(self.timeout) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(GpuError::Map(e.to_string())),
+            Err(e) => return Err(GpuError::Map(format!("no map callback: {e}"))),
+        }
+        let bytes = staging
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| GpuError::Map(e.to_string()))?
+            .to_vec();
+        staging.unmap();
+        Ok(bytes)
+    }
+
+    /// Creates a storage buffer initialised with `data`, checking the binding limit first.
+    pub fn storage_buffer<T: bytemuck::Pod>(
+        &self,
+        label: &str,
+        data: &[T],
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let size = (bytes.len() as u64).max(4).next_multiple_of(4);
+        self.check_binding(label, size)?;
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        if !bytes.is_empty() {
+            self.queue.write_buffer(&buffer, 0, bytes);
+        }
+        Ok(buffer)
+    }
+}
+
+/// Splits a count of workgroups into a 2D grid that respects the per-dimension limit; kernels
+/// recover the linear index as `wg.y * groups_x + wg.x` and ignore indices past the count.
+pub fn dispatch_grid(groups: u32, max_per_dim: u32) -> (u32, u32) {
+    if groups <= max_per_dim {
+        (groups.max(1), 1)
+    } else {
+        (max_per_dim, groups.div_ceil(max_per_dim))
+    }
+}
+
+/// Reinterprets little-endian bytes read back from the GPU as `u32`s.
+pub fn as_u32(bytes: &[u8]) -> &[u32] {
+    bytemuck::cast_slice(bytes)
+}

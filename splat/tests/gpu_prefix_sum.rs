@@ -1,0 +1,56 @@
+//! Runs the WGSL prefix sum on the CPU adapter (lavapipe) and checks it against a Rust scan, at
+//! sizes around the block boundaries and large enough to need three levels. Without an adapter
+//! the test fails and the message names the package to install.
+
+use splat::gpu::{GpuContext, PrefixSum};
+
+fn lcg(seed: &mut u64) -> u32 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*seed >> 40) as u32
+}
+
+fn context() -> &'static GpuContext {
+    match GpuContext::shared_cpu() {
+        Ok(ctx) => ctx,
+        Err(e) => panic!("GPU test needs the lavapipe adapter: {e}"),
+    }
+}
+
+#[test]
+fn exclusive_scan_matches_cpu() {
+    let ctx = context();
+    let scan = PrefixSum::new(ctx);
+    let mut seed = 7;
+    for &n in &[1usize, 2, 255, 511, 512, 513, 1024, 100_003, 300_000] {
+        let data: Vec<u32> = (0..n).map(|_| lcg(&mut seed) % 1000).collect();
+        let buffer = ctx.storage_buffer("data", &data).unwrap();
+        let total = scan.scan_in_place(ctx, &buffer, n as u32).unwrap();
+        let got: Vec<u32> =
+            bytemuck::cast_slice(&ctx.read_buffer(&buffer, 4 * n as u64).unwrap()).to_vec();
+        let got_total: u32 = bytemuck::cast_slice(&ctx.read_buffer(&total, 4).unwrap())[0];
+        let mut acc = 0u32;
+        for (i, (&x, &g)) in data.iter().zip(&got).enumerate() {
+            assert_eq!(g, acc, "n = {n}, element {i}");
+            acc = acc.wrapping_add(x);
+        }
+        assert_eq!(got_total, acc, "total for n = {n}");
+    }
+}
+
+#[test]
+fn adapter_is_the_cpu_one() {
+    let ctx = context();
+    assert_eq!(ctx.info.device_type, wgpu::DeviceType::Cpu, "{}", ctx.describe());
+    // lavapipe's binding limit is what the rasterizer sizes its buffers for.
+    assert!(ctx.limits.max_storage_buffer_binding_size >= 128 << 20);
+}
+
+#[test]
+fn oversize_binding_is_a_clear_error() {
+    let ctx = context();
+    let limit = u64::from(ctx.limits.max_storage_buffer_binding_size);
+    let err = ctx.check_binding("test buffer", limit + 4).unwrap_err();
+    assert!(err.to_string().contains("test buffer"), "{err}");
+}
