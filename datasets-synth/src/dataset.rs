@@ -14,7 +14,9 @@
 //! Everything is written into a hidden sibling directory that is renamed into place at the end,
 //! so an interrupted or failed run leaves no partial dataset under the requested name.
 
-use crate::camera::{Intrinsics, REPLICA_DEPTH_SCALE, SCALE_RULE, quaternion, row_major, translation};
+use crate::camera::{
+    Intrinsics, REPLICA_DEPTH_SCALE, SCALE_RULE, quaternion, row_major, translation,
+};
 use crate::files::{FileError, encode_depth_png, encode_exr, encode_rgb_png, write_atomic};
 use crate::presets::PresetError;
 use crate::render::{RenderOptions, View, render};
@@ -196,13 +198,17 @@ fn dir_is_nonempty(dir: &Path) -> bool {
 /// Writes the rendered view `i` into `root`.
 fn write_frame(root: &Path, i: usize, view: &View) -> Result<(), FileError> {
     let (w, h) = (view.width, view.height);
-    write_atomic(&root.join("results").join(frame_name(i)), &encode_rgb_png(w, h, &view.rgb))?;
+    write_atomic(
+        &root.join("results").join(frame_name(i)),
+        &encode_rgb_png(w, h, &view.rgb),
+    )?;
     write_atomic(
         &root.join("results").join(depth_name(i, "png")),
         &encode_depth_png(w, h, &view.depth, REPLICA_DEPTH_SCALE),
     )?;
     let exr_path = root.join("depth_exr").join(depth_name(i, "exr"));
-    let exr = encode_exr(w, h, &[("Y", &view.depth)]).map_err(|m| FileError::format(&exr_path, None, m))?;
+    let exr = encode_exr(w, h, &[("Y", &view.depth)])
+        .map_err(|m| FileError::format(&exr_path, None, m))?;
     write_atomic(&exr_path, &exr)
 }
 
@@ -216,7 +222,11 @@ pub fn synthesize(
 ) -> Result<SynthSummary, SynthError> {
     validate(cfg)?;
     if out.exists() && !out.is_dir() {
-        return Err(SynthError::File(FileError::format(out, None, "exists and is not a directory")));
+        return Err(SynthError::File(FileError::format(
+            out,
+            None,
+            "exists and is not a directory",
+        )));
     }
     if dir_is_nonempty(out) && !force {
         return Err(SynthError::NotEmpty(out.to_owned()));
@@ -303,7 +313,9 @@ fn write_all(
     write_json(&root.join("scene.json"), scene)?;
     let traj: String = poses.iter().map(|p| traj_line(p) + "\n").collect();
     write_atomic(&root.join("traj.txt"), traj.as_bytes())?;
-    let mut gt = String::from("# ground truth trajectory (mipslam synth)\n# timestamp tx ty tz qx qy qz qw\n");
+    let mut gt = String::from(
+        "# ground truth trajectory (mipslam synth)\n# timestamp tx ty tz qx qy qz qw\n",
+    );
     for (i, p) in poses.iter().enumerate() {
         gt += &tum_line(i as f64 / cfg.fps, p);
         gt.push('\n');
@@ -327,6 +339,7 @@ fn write_all(
 
 /// Serialises `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), FileError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| FileError::format(path, None, e.to_string()))?;
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| FileError::format(path, None, e.to_string()))?;
     write_atomic(path, (text + "\n").as_bytes())
 }

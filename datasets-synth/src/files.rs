@@ -115,7 +115,13 @@ pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), FileError> {
     let (w, h) = img.dimensions();
     let px = img
         .pixels()
-        .map(|p| [srgb_to_linear(p[0]), srgb_to_linear(p[1]), srgb_to_linear(p[2])])
+        .map(|p| {
+            [
+                srgb_to_linear(p[0]),
+                srgb_to_linear(p[1]),
+                srgb_to_linear(p[2]),
+            ]
+        })
         .collect();
     Ok((w, h, px))
 }
@@ -129,7 +135,10 @@ pub fn read_depth_png(path: &Path, scale: f64) -> Result<(u32, u32, Vec<f32>), F
             return Err(FileError::format(
                 path,
                 None,
-                format!("expected a 16-bit single-channel depth PNG, found {:?}", other.color()),
+                format!(
+                    "expected a 16-bit single-channel depth PNG, found {:?}",
+                    other.color()
+                ),
             ));
         }
     };
@@ -189,7 +198,11 @@ pub fn read_exr_channel(path: &Path, channel: &str) -> Result<(u32, u32, Vec<f32
                 .iter()
                 .map(|c| c.name.to_string())
                 .collect();
-            FileError::format(path, None, format!("no channel `{channel}` (has {names:?})"))
+            FileError::format(
+                path,
+                None,
+                format!("no channel `{channel}` (has {names:?})"),
+            )
         })?;
     let values: Vec<f32> = ch.sample_data.values_as_f32().collect();
     Ok((size.0 as u32, size.1 as u32, values))
@@ -197,7 +210,11 @@ pub fn read_exr_channel(path: &Path, channel: &str) -> Result<(u32, u32, Vec<f32
 
 /// Parses a text table of whitespace-separated numbers, skipping blank lines and `#` comments,
 /// requiring `columns` numbers per line; returns (line number, values) per row.
-pub fn parse_table(path: &Path, text: &str, columns: usize) -> Result<Vec<(usize, Vec<f64>)>, FileError> {
+pub fn parse_table(
+    path: &Path,
+    text: &str,
+    columns: usize,
+) -> Result<Vec<(usize, Vec<f64>)>, FileError> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -205,7 +222,8 @@ pub fn parse_table(path: &Path, text: &str, columns: usize) -> Result<Vec<(usize
             continue;
         }
         let values: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
-        let values = values.map_err(|e| FileError::format(path, Some(i + 1), format!("not a number: {e}")))?;
+        let values = values
+            .map_err(|e| FileError::format(path, Some(i + 1), format!("not a number: {e}")))?;
         if values.len() != columns {
             return Err(FileError::format(
                 path,

@@ -64,7 +64,11 @@ pub fn render(scene: &Scene, k: &Intrinsics, c2w: &DMat4, opts: &RenderOptions) 
                     for sx in 0..n {
                         let (jx, jy) = if opts.jitter {
                             // One 64-bit hash per sample, split into two 32-bit jitters.
-                            let h = hash(&[opts.seed, (u64::from(y) << 32) | u64::from(x), u64::from(sy * n + sx)]);
+                            let h = hash(&[
+                                opts.seed,
+                                (u64::from(y) << 32) | u64::from(x),
+                                u64::from(sy * n + sx),
+                            ]);
                             let unit = |b: u64| (b & 0xFFFF_FFFF) as f64 * (1.0 / 4_294_967_296.0);
                             (unit(h), unit(h >> 32))
                         } else {
@@ -82,7 +86,11 @@ pub fn render(scene: &Scene, k: &Intrinsics, c2w: &DMat4, opts: &RenderOptions) 
                 rgb.push([c.x as f32, c.y as f32, c.z as f32]);
                 // The camera-frame ray has z = 1, so the ray parameter is the z-depth.
                 let d = r * k.ray(f64::from(x), f64::from(y));
-                depth.push(tracer.intersect(origin, d, 1e-9).map_or(0.0, |h| h.t as f32));
+                depth.push(
+                    tracer
+                        .intersect(origin, d, 1e-9)
+                        .map_or(0.0, |h| h.t as f32),
+                );
             }
             (rgb, depth)
         })

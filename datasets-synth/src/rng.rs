@@ -53,9 +53,9 @@ pub fn mix(mut z: u64) -> u64 {
 
 /// Hash of several integers into 64 bits.
 pub fn hash(parts: &[u64]) -> u64 {
-    parts
-        .iter()
-        .fold(0x243F_6A88_85A3_08D3, |h, &p| mix(h ^ p.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
+    parts.iter().fold(0x243F_6A88_85A3_08D3, |h, &p| {
+        mix(h ^ p.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+    })
 }
 
 /// Hash mapped to [0, 1).

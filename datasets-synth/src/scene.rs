@@ -169,7 +169,13 @@ fn face_uv(p: DVec3, axis: usize) -> DVec2 {
 
 impl Shape {
     /// First intersection with t in (t_min, t_max) of the ray o + t d.
-    pub fn intersect(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
+    pub fn intersect(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_min: f64,
+        t_max: f64,
+    ) -> Option<(f64, DVec3, DVec2)> {
         match *self {
             Shape::Box { center, half, yaw } => {
                 let c = DVec3::from(center);
@@ -347,7 +353,7 @@ impl Scene {
     /// Checks the scene for consistency (positive sizes, objects inside the room and apart).
     pub fn validate(&self) -> Result<(), String> {
         let e = self.extent();
-        if !(e.min_element() > 0.0) {
+        if e.min_element().is_nan() || e.min_element() <= 0.0 {
             return Err(format!("room size {:?} must be positive", self.size));
         }
         for (i, a) in self.objects.iter().enumerate() {
@@ -355,7 +361,8 @@ impl Scene {
             if lo.min_element() < -1e-9 || (hi - e).max_element() > 1e-9 {
                 return Err(format!("object {} leaves the room", a.name));
             }
-            for b in &self.objects[i + 1..] {
+            // Parts of one item (a table's top and legs) may touch; different items may not.
+            for b in self.objects[i + 1..].iter().filter(|b| b.item != a.item) {
                 if footprints_overlap(&a.shape, &b.shape, 0.0) {
                     return Err(format!("objects {} and {} overlap", a.name, b.name));
                 }

@@ -112,7 +112,9 @@ fn check_rotation(path: &Path, line: usize, pose: &DMat4) -> Result<(), Sequence
     let r = DMat3::from_mat4(*pose);
     let e = (r.transpose() * r - DMat3::IDENTITY).to_cols_array();
     if e.iter().any(|x| x.abs() > 1e-3) || (r.determinant() - 1.0).abs() > 1e-3 {
-        return Err(FileError::format(path, Some(line), "rotation part is not a rotation matrix").into());
+        return Err(
+            FileError::format(path, Some(line), "rotation part is not a rotation matrix").into(),
+        );
     }
     Ok(())
 }
@@ -122,7 +124,9 @@ pub fn read_traj(path: &Path) -> Result<Vec<DMat4>, SequenceError> {
     let text = read_text(path)?;
     let mut poses = Vec::new();
     for (line, v) in parse_table(path, &text, 16)? {
-        let arr: [f64; 16] = v.try_into().map_err(|_| FileError::format(path, Some(line), "expected 16 numbers"))?;
+        let arr: [f64; 16] = v
+            .try_into()
+            .map_err(|_| FileError::format(path, Some(line), "expected 16 numbers"))?;
         let pose = from_row_major(&arr);
         check_rotation(path, line, &pose)?;
         poses.push(pose);
@@ -137,9 +141,17 @@ pub fn read_tum_trajectory(path: &Path) -> Result<Vec<(f64, DMat4)>, SequenceErr
     for (line, v) in parse_table(path, &text, 8)? {
         let q = DQuat::from_xyzw(v[4], v[5], v[6], v[7]);
         if (q.length() - 1.0).abs() > 1e-2 {
-            return Err(FileError::format(path, Some(line), format!("quaternion norm {:.4} is not 1", q.length())).into());
+            return Err(FileError::format(
+                path,
+                Some(line),
+                format!("quaternion norm {:.4} is not 1", q.length()),
+            )
+            .into());
         }
-        out.push((v[0], from_translation_quaternion(DVec3::new(v[1], v[2], v[3]), q)));
+        out.push((
+            v[0],
+            from_translation_quaternion(DVec3::new(v[1], v[2], v[3]), q),
+        ));
     }
     Ok(out)
 }
@@ -155,7 +167,9 @@ fn read_tum_list(path: &Path) -> Result<Vec<(f64, String)>, SequenceError> {
         }
         let mut parts = line.split_whitespace();
         let (Some(t), Some(file), None) = (parts.next(), parts.next(), parts.next()) else {
-            return Err(FileError::format(path, Some(i + 1), "expected `timestamp filename`").into());
+            return Err(
+                FileError::format(path, Some(i + 1), "expected `timestamp filename`").into(),
+            );
         };
         let t: f64 = t
             .parse()
@@ -204,7 +218,10 @@ pub fn pose_at(gt: &[(f64, DMat4)], t: f64, max_difference: f64) -> Option<DMat4
             let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
             let (_, q0, x0) = p0.to_scale_rotation_translation();
             let (_, q1, x1) = p1.to_scale_rotation_translation();
-            Some(DMat4::from_rotation_translation(q0.slerp(q1, s), x0.lerp(x1, s)))
+            Some(DMat4::from_rotation_translation(
+                q0.slerp(q1, s),
+                x0.lerp(x1, s),
+            ))
         }
         (b, a) => {
             let near = [b, a]
@@ -220,13 +237,16 @@ pub fn pose_at(gt: &[(f64, DMat4)], t: f64, max_difference: f64) -> Option<DMat4
 /// Parses cam_params.json in either the flat mipslam form or NICE-SLAM's `{"camera": {...}}`.
 fn read_cam_params(path: &Path) -> Result<(Intrinsics, f64, Option<f64>), SequenceError> {
     let text = read_text(path)?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| FileError::format(path, Some(e.line()), e.to_string()))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| FileError::format(path, Some(e.line()), e.to_string()))?;
     if let Some(cam) = value.get("camera") {
         let num = |k: &str| -> Result<f64, SequenceError> {
             cam.get(k)
                 .and_then(serde_json::Value::as_f64)
-                .ok_or_else(|| FileError::format(path, None, format!("camera.{k} missing or not a number")).into())
+                .ok_or_else(|| {
+                    FileError::format(path, None, format!("camera.{k} missing or not a number"))
+                        .into()
+                })
         };
         let k = Intrinsics {
             width: num("w")? as u32,
@@ -236,8 +256,15 @@ fn read_cam_params(path: &Path) -> Result<(Intrinsics, f64, Option<f64>), Sequen
             cx: num("cx")?,
             cy: num("cy")?,
         };
-        let scale = cam.get("scale").and_then(serde_json::Value::as_f64).unwrap_or(REPLICA_DEPTH_SCALE);
-        return Ok((k, scale, value.get("fps").and_then(serde_json::Value::as_f64)));
+        let scale = cam
+            .get("scale")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(REPLICA_DEPTH_SCALE);
+        return Ok((
+            k,
+            scale,
+            value.get("fps").and_then(serde_json::Value::as_f64),
+        ));
     }
     let cam: CamParams =
         serde_json::from_value(value).map_err(|e| FileError::format(path, None, e.to_string()))?;
@@ -284,16 +311,28 @@ impl Sequence {
         if poses.len() != n_images {
             return Err(SequenceError::Layout {
                 path: traj_path,
-                message: format!("has {} poses but results/ holds {} colour frames", poses.len(), n_images),
+                message: format!(
+                    "has {} poses but results/ holds {} colour frames",
+                    poses.len(),
+                    n_images
+                ),
             });
         }
         let own = root.join("cam_params.json");
         let parent = root.parent().map(|p| p.join("cam_params.json"));
         let (layout, (intrinsics, depth_scale, fps), source) = if own.is_file() {
-            let layout = if root.join("depth_exr").is_dir() { Layout::Synthetic } else { Layout::Replica };
+            let layout = if root.join("depth_exr").is_dir() {
+                Layout::Synthetic
+            } else {
+                Layout::Replica
+            };
             (layout, read_cam_params(&own)?, own.display().to_string())
         } else if let Some(p) = parent.filter(|p| p.is_file()) {
-            (Layout::Replica, read_cam_params(&p)?, p.display().to_string())
+            (
+                Layout::Replica,
+                read_cam_params(&p)?,
+                p.display().to_string(),
+            )
         } else {
             let k = Intrinsics {
                 width: REPLICA_WIDTH,
@@ -303,7 +342,11 @@ impl Sequence {
                 cx: 599.5,
                 cy: 339.5,
             };
-            (Layout::Replica, (k, REPLICA_DEPTH_SCALE, None), "Replica default (no cam_params.json)".into())
+            (
+                Layout::Replica,
+                (k, REPLICA_DEPTH_SCALE, None),
+                "Replica default (no cam_params.json)".into(),
+            )
         };
         let fps_or = fps.unwrap_or(30.0);
         let mut frames = Vec::with_capacity(poses.len());
@@ -358,7 +401,11 @@ impl Sequence {
         }
         let depth_list = read_tum_list(&depth_path)?;
         let gt_path = root.join("groundtruth.txt");
-        let gt = if gt_path.is_file() { read_tum_trajectory(&gt_path)? } else { Vec::new() };
+        let gt = if gt_path.is_file() {
+            read_tum_trajectory(&gt_path)?
+        } else {
+            Vec::new()
+        };
         let mut gt_sorted = gt;
         gt_sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
         let ta: Vec<f64> = rgb_list.iter().map(|x| x.0).collect();
@@ -374,11 +421,20 @@ impl Sequence {
         for (index, (i, j)) in pairs.into_iter().enumerate() {
             let rgb = root.join(&rgb_list[i].1);
             if !rgb.is_file() {
-                return Err(missing(format!("frame {index} colour (rgb.txt, t = {:.6})", rgb_list[i].0), rgb));
+                return Err(missing(
+                    format!("frame {index} colour (rgb.txt, t = {:.6})", rgb_list[i].0),
+                    rgb,
+                ));
             }
             let depth = root.join(&depth_list[j].1);
             if !depth.is_file() {
-                return Err(missing(format!("frame {index} depth (depth.txt, t = {:.6})", depth_list[j].0), depth));
+                return Err(missing(
+                    format!(
+                        "frame {index} depth (depth.txt, t = {:.6})",
+                        depth_list[j].0
+                    ),
+                    depth,
+                ));
             }
             let timestamp = rgb_list[i].0;
             frames.push(FrameInfo {
@@ -428,17 +484,26 @@ impl Sequence {
     pub fn frame(&self, i: usize) -> Result<RgbdFrame, SequenceError> {
         let info = self.frames.get(i).ok_or_else(|| SequenceError::Layout {
             path: self.root.clone(),
-            message: format!("frame {i} out of range (sequence has {})", self.frames.len()),
+            message: format!(
+                "frame {i} out of range (sequence has {})",
+                self.frames.len()
+            ),
         })?;
         let (w, h, rgb) = read_rgb(&info.rgb)?;
         let (dw, dh, depth) = read_depth_png(&info.depth, self.depth_scale)?;
         let k = &self.intrinsics;
-        for (what, path, (x, y)) in [("colour", &info.rgb, (w, h)), ("depth", &info.depth, (dw, dh))] {
+        for (what, path, (x, y)) in [
+            ("colour", &info.rgb, (w, h)),
+            ("depth", &info.depth, (dw, dh)),
+        ] {
             if (x, y) != (k.width, k.height) {
                 return Err(FileError::format(
                     path,
                     None,
-                    format!("frame {i} {what} is {x}x{y}, the camera is {}x{}", k.width, k.height),
+                    format!(
+                        "frame {i} {what} is {x}x{y}, the camera is {}x{}",
+                        k.width, k.height
+                    ),
                 )
                 .into());
             }
@@ -458,7 +523,12 @@ impl Sequence {
         };
         let (w, h, d) = read_exr_channel(path, "Y")?;
         if (w, h) != (self.intrinsics.width, self.intrinsics.height) {
-            return Err(FileError::format(path, None, format!("is {w}x{h}, expected the camera size")).into());
+            return Err(FileError::format(
+                path,
+                None,
+                format!("is {w}x{h}, expected the camera size"),
+            )
+            .into());
         }
         Ok(Some(d))
     }
@@ -470,7 +540,8 @@ impl Sequence {
             return Ok(None);
         }
         let text = read_text(&path)?;
-        let scene = serde_json::from_str(&text).map_err(|e| FileError::format(&path, Some(e.line()), e.to_string()))?;
+        let scene = serde_json::from_str(&text)
+            .map_err(|e| FileError::format(&path, Some(e.line()), e.to_string()))?;
         Ok(Some(scene))
     }
 }

@@ -129,7 +129,10 @@ impl Jitter {
         Self { terms }
     }
     fn at(&self, t: f64) -> f64 {
-        self.terms.iter().map(|&(a, w, p)| a * (w * t + p).sin()).sum()
+        self.terms
+            .iter()
+            .map(|&(a, w, p)| a * (w * t + p).sin())
+            .sum()
     }
 }
 
@@ -209,7 +212,9 @@ fn attempt_path(
         let last = *way.last().unwrap_or(&DVec3::ZERO);
         let mut next = None;
         for _ in 0..200 {
-            let Some(p) = free_point(scene, rng, opts) else { break };
+            let Some(p) = free_point(scene, rng, opts) else {
+                break;
+            };
             let d = (p - last).length();
             if !(0.8..=2.0).contains(&d) || !segment_clear(scene, last, p, opts.clearance + 0.1) {
                 continue;
@@ -253,8 +258,7 @@ fn attempt_path(
     let total_len = cum.last().copied().unwrap_or(0.0);
     for f in 0..frames {
         let t = f as f64 * dt;
-        let p = at_arc_length(&curve, &cum, s)
-            + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
+        let p = at_arc_length(&curve, &cum, s) + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
         // The target moves with the same curve index as the position.
         let idx = cum.partition_point(|&c| c <= s).min(target_curve.len() - 1);
         let target = target_curve[idx];
@@ -275,11 +279,17 @@ pub fn check(scene: &Scene, poses: &[DMat4], opts: &TrajectoryOptions) -> Result
     for (f, pose) in poses.iter().enumerate() {
         let p = translation(pose);
         if !(opts.height.0..=opts.height.1).contains(&p.z) {
-            return Err(format!("frame {f}: camera height {:.3} m out of range", p.z));
+            return Err(format!(
+                "frame {f}: camera height {:.3} m out of range",
+                p.z
+            ));
         }
         let c = scene.clearance(p);
         if c < opts.clearance {
-            return Err(format!("frame {f}: clearance {c:.3} m below {}", opts.clearance));
+            return Err(format!(
+                "frame {f}: clearance {c:.3} m below {}",
+                opts.clearance
+            ));
         }
         let axis = pose.z_axis.truncate();
         match scene.intersect(p, axis, 1e-9) {

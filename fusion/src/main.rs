@@ -17,7 +17,7 @@ struct Args {
 enum Command {
     /// Synthesise a Replica-like RGB-D sequence with exact ground truth (or list the presets,
     /// or render one ground-truth view).
-    Synth(cli::synth::SynthArgs),
+    Synth(Box<cli::synth::SynthArgs>),
     /// Run the main job on an embedded default: synthesise a short room0 sequence, read it
     /// back, check it against the analytic scene and run the GPU check.
     Demo(cli::demo::DemoArgs),
@@ -28,7 +28,7 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     let result = match args.command {
-        Command::Synth(a) => cli::synth::run(a),
+        Command::Synth(a) => cli::synth::run(*a),
         Command::Demo(a) => cli::demo::run(a),
         Command::Gpu(a) => cli::gpu::run(a),
     };

@@ -1,6 +1,7 @@
 //! Parses and validates every WGSL kernel with naga (all validation flags, all capabilities the
 //! lavapipe device reports), so a broken shader fails `cargo test` rather than a user's run; and
 //! checks that `shaders::ALL` lists every `.wgsl` file in the folder.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 use std::collections::BTreeSet;

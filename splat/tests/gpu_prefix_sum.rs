@@ -1,6 +1,7 @@
 //! Runs the WGSL prefix sum on the CPU adapter (lavapipe) and checks it against a Rust scan, at
 //! sizes around the block boundaries and large enough to need three levels. Without an adapter
 //! the test fails and the message names the package to install.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use splat::gpu::{GpuContext, PrefixSum};
 
@@ -42,7 +43,12 @@ fn exclusive_scan_matches_cpu() {
 #[test]
 fn adapter_is_the_cpu_one() {
     let ctx = context();
-    assert_eq!(ctx.info.device_type, wgpu::DeviceType::Cpu, "{}", ctx.describe());
+    assert_eq!(
+        ctx.info.device_type,
+        wgpu::DeviceType::Cpu,
+        "{}",
+        ctx.describe()
+    );
     // lavapipe's binding limit is what the rasterizer sizes its buffers for.
     assert!(ctx.limits.max_storage_buffer_binding_size >= 128 << 20);
 }
@@ -50,7 +56,19 @@ fn adapter_is_the_cpu_one() {
 #[test]
 fn oversize_binding_is_a_clear_error() {
     let ctx = context();
-    let limit = u64::from(ctx.limits.max_storage_buffer_binding_size);
+    let limit = ctx.limits.max_storage_buffer_binding_size;
     let err = ctx.check_binding("test buffer", limit + 4).unwrap_err();
     assert!(err.to_string().contains("test buffer"), "{err}");
+}
+
+#[test]
+fn missing_adapter_names_the_package_to_install() {
+    let err = GpuContext::with_adapter_name(
+        splat::gpu::AdapterPreference::Cpu,
+        Some("no-such-adapter-anywhere".into()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("mesa-vulkan-drivers"), "{err}");
+    assert!(err.contains("no-such-adapter-anywhere"), "{err}");
 }

@@ -25,8 +25,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         ..SynthConfig::default()
     };
     super::synth::synthesize_with_progress(&cfg, &args.out, true)?;
-    let seq = Sequence::open(&args.out).with_context(|| format!("reading back {}", args.out.display()))?;
-    let scene = seq.scene()?.context("the demo sequence has no scene.json")?;
+    let seq = Sequence::open(&args.out)
+        .with_context(|| format!("reading back {}", args.out.display()))?;
+    let scene = seq
+        .scene()?
+        .context("the demo sequence has no scene.json")?;
     // Depth at the centre pixel of every 10th frame against a fresh ray cast.
     let k = seq.intrinsics;
     let mut worst: f64 = 0.0;
@@ -58,7 +61,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             if !ok {
                 bail!("GPU prefix sum disagrees with the CPU");
             }
-            println!("demo: GPU {} ok (prefix sum of 2^20 in {ms:.1} ms)", ctx.describe());
+            println!(
+                "demo: GPU {} ok (prefix sum of 2^20 in {ms:.1} ms)",
+                ctx.describe()
+            );
         }
         Err(e) => bail!("GPU check: {e}"),
     }

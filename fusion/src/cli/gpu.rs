@@ -17,7 +17,11 @@ pub struct GpuArgs {
 
 /// Runs `mipslam gpu`.
 pub fn run(args: GpuArgs) -> anyhow::Result<()> {
-    let pref = if args.fastest { AdapterPreference::Fastest } else { AdapterPreference::Cpu };
+    let pref = if args.fastest {
+        AdapterPreference::Fastest
+    } else {
+        AdapterPreference::Cpu
+    };
     let ctx = GpuContext::new(pref).context("creating the GPU context")?;
     let (ms, ok) = check(&ctx, args.n)?;
     if !ok {
@@ -37,7 +41,9 @@ pub fn run(args: GpuArgs) -> anyhow::Result<()> {
 
 /// Runs an exclusive prefix sum of `n` pseudo-random values; returns (milliseconds, agrees).
 pub fn check(ctx: &GpuContext, n: u32) -> anyhow::Result<(f64, bool)> {
-    let data: Vec<u32> = (0..n).map(|i| (i.wrapping_mul(2_654_435_761) >> 22) & 1023).collect();
+    let data: Vec<u32> = (0..n)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 22) & 1023)
+        .collect();
     let scan = PrefixSum::new(ctx);
     let buffer = ctx.storage_buffer("data", &data)?;
     ctx.wait()?;

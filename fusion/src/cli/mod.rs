@@ -12,9 +12,9 @@ pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {
         .map(str::parse::<f64>)
         .collect();
     let values = values.map_err(|e| anyhow::anyhow!("--c2w: {e}"))?;
-    let arr: [f64; 16] = values
-        .try_into()
-        .map_err(|v: Vec<f64>| anyhow::anyhow!("--c2w needs 16 numbers (row-major 4x4), got {}", v.len()))?;
+    let arr: [f64; 16] = values.try_into().map_err(|v: Vec<f64>| {
+        anyhow::anyhow!("--c2w needs 16 numbers (row-major 4x4), got {}", v.len())
+    })?;
     Ok(datasets_synth::camera::from_row_major(&arr))
 }
 

@@ -22,7 +22,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 200)]
     frames: usize,
     /// Resolution scale relative to Replica's 1200x680 (0.25 gives 300x170).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, allow_negative_numbers = true)]
     scale: f64,
     /// Seed of the scene layout, trajectory and sample jitter.
     #[arg(long, default_value_t = 1)]
@@ -59,7 +59,7 @@ struct RenderArgs {
     #[arg(long, allow_hyphen_values = true)]
     c2w: String,
     /// Replica scale for the intrinsics; overridden by --width/--height/--fx/--fy/--cx/--cy.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, allow_negative_numbers = true)]
     scale: f64,
     /// Image width in pixels.
     #[arg(long)]
@@ -109,9 +109,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         spp: args.spp,
         fps: args.fps,
     };
-    let summary = synthesize_with_progress(&cfg, &out, args.force)?;
-    let _ = summary;
-    Ok(())
+    synthesize_with_progress(&cfg, &out, args.force).map(|_| ())
 }
 
 /// Synthesises with a progress bar and prints the one-line summary.
@@ -170,12 +168,22 @@ fn render(r: RenderArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let view = render_preset_view(&r.preset, r.seed, &k, &c2w, r.spp)?;
     std::fs::create_dir_all(&r.out).with_context(|| format!("creating {}", r.out.display()))?;
-    files::write_atomic(&r.out.join("rgb.png"), &files::encode_rgb_png(k.width, k.height, &view.rgb))?;
-    let depth = files::encode_exr(k.width, k.height, &[("Y", &view.depth)]).map_err(anyhow::Error::msg)?;
+    files::write_atomic(
+        &r.out.join("rgb.png"),
+        &files::encode_rgb_png(k.width, k.height, &view.rgb),
+    )?;
+    let depth =
+        files::encode_exr(k.width, k.height, &[("Y", &view.depth)]).map_err(anyhow::Error::msg)?;
     files::write_atomic(&r.out.join("depth.exr"), &depth)?;
-    let chans: Vec<Vec<f32>> = (0..3).map(|c| view.rgb.iter().map(|p| p[c]).collect()).collect();
-    let rgb = files::encode_exr(k.width, k.height, &[("R", &chans[0]), ("G", &chans[1]), ("B", &chans[2])])
-        .map_err(anyhow::Error::msg)?;
+    let chans: Vec<Vec<f32>> = (0..3)
+        .map(|c| view.rgb.iter().map(|p| p[c]).collect())
+        .collect();
+    let rgb = files::encode_exr(
+        k.width,
+        k.height,
+        &[("R", &chans[0]), ("G", &chans[1]), ("B", &chans[2])],
+    )
+    .map_err(anyhow::Error::msg)?;
     files::write_atomic(&r.out.join("rgb.exr"), &rgb)?;
     println!(
         "synth render: {} seed {} at {}x{} (fx {:.1}), spp {}x{} -> {} ({:.2} s)",

@@ -96,6 +96,15 @@ fn describe(info: &wgpu::AdapterInfo) -> String {
 impl GpuContext {
     /// Creates a device on the adapter chosen by `WGPU_ADAPTER_NAME` or `pref`.
     pub fn new(pref: AdapterPreference) -> Result<Self, GpuError> {
+        Self::with_adapter_name(pref, std::env::var("WGPU_ADAPTER_NAME").ok())
+    }
+
+    /// Creates a device on the adapter whose name contains `name` (case-insensitive) when given,
+    /// else on the best adapter for `pref`.
+    pub fn with_adapter_name(
+        pref: AdapterPreference,
+        name: Option<String>,
+    ) -> Result<Self, GpuError> {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = wgpu::Backends::VULKAN;
         let instance = wgpu::Instance::new(desc.with_env());
@@ -106,7 +115,7 @@ impl GpuContext {
             .collect::<Vec<_>>()
             .join(", ");
 
-        let by_name = std::env::var("WGPU_ADAPTER_NAME").ok();
+        let by_name = name;
         let chosen = if let Some(name) = &by_name {
             let name = name.to_lowercase();
             adapters
@@ -192,7 +201,9 @@ impl GpuContext {
 
     /// Fails when one binding of `bytes` would exceed the device's storage-binding limit.
     pub fn check_binding(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
-        let limit = u64::from(self.limits.max_storage_buffer_binding_size)
+        let limit = self
+            .limits
+            .max_storage_buffer_binding_size
             .min(self.limits.max_buffer_size);
         if bytes > limit {
             return Err(GpuError::TooLarge {
@@ -247,7 +258,8 @@ impl GpuContext {
         entry: &str,
         layouts: &[&wgpu::BindGroupLayout],
     ) -> wgpu::ComputePipeline {
-        let layouts: Vec<Option<&wgpu::BindGroupLayout>> = layouts.iter().map(|l| Some(*l)).collect();
+        let layouts: Vec<Option<&wgpu::BindGroupLayout>> =
+            layouts.iter().map(|l| Some(*l)).collect();
         let layout = self
             .device
             .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {

@@ -34,7 +34,11 @@ impl PrefixSum {
         // Both kernels share one explicit layout, so one bind group per level serves both.
         let layout = ctx.bind_group_layout(
             "prefix-sum",
-            &[Storage { read_only: false }, Storage { read_only: false }, Uniform],
+            &[
+                Storage { read_only: false },
+                Storage { read_only: false },
+                Uniform,
+            ],
         );
         let module = ctx.shader_module(shaders::PREFIX_SUM);
         Self {

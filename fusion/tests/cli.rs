@@ -1,0 +1,131 @@
+//! The `mipslam` program as a user runs it: `synth --list`, a small `synth`, `synth render`,
+//! and the clear, non-zero exits on bad input (unknown preset, non-positive scale or frames,
+//! non-empty output without --force, malformed --c2w).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn mipslam(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mipslam"))
+        .args(args)
+        .output()
+        .expect("run mipslam")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn list_names_every_preset() {
+    let o = mipslam(&["synth", "--list"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for p in ["room0", "room1", "office0"] {
+        assert!(text(&o).contains(p), "{}", text(&o));
+    }
+}
+
+#[test]
+fn synth_writes_a_dataset_and_refuses_to_overwrite() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("seq");
+    let out_s = out.to_str().unwrap();
+    let args = [
+        "synth", "--preset", "office0", "--frames", "3", "--scale", "0.05", "--spp", "1", "--out",
+        out_s,
+    ];
+    let o = mipslam(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("3 frames 60x34"), "{}", text(&o));
+    for f in [
+        "traj.txt",
+        "groundtruth.txt",
+        "cam_params.json",
+        "scene.json",
+        "results/frame000002.png",
+        "depth_exr/depth000002.exr",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let o = mipslam(&args);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("not empty") && text(&o).contains("--force"),
+        "{}",
+        text(&o)
+    );
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    assert!(mipslam(&forced).status.success());
+}
+
+#[test]
+fn bad_input_fails_with_a_clear_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("x");
+    let out_s = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["synth", "--preset", "attic", "--out", out_s],
+            "unknown preset `attic`",
+        ),
+        (&["synth", "--scale", "-0.5", "--out", out_s], "scale"),
+        (&["synth", "--scale", "0", "--out", out_s], "scale"),
+        (&["synth", "--frames", "0", "--out", out_s], "frame count"),
+    ];
+    for (args, needle) in cases {
+        let o = mipslam(args);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(text(&o).contains(needle), "{args:?}: {}", text(&o));
+        assert!(!Path::new(&out).exists(), "{args:?} left {out_s}");
+    }
+}
+
+#[test]
+fn render_writes_png_and_exr_at_any_intrinsics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("view");
+    let c2w = "0 0 1 1.0  -1 0 0 2.5  0 -1 0 1.4  0 0 0 1";
+    let o = mipslam(&[
+        "synth",
+        "render",
+        "--preset",
+        "room1",
+        "--c2w",
+        c2w,
+        "--width",
+        "40",
+        "--height",
+        "30",
+        "--fx",
+        "30",
+        "--fy",
+        "30",
+        "--spp",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (w, h, depth) =
+        datasets_synth::files::read_exr_channel(&out.join("depth.exr"), "Y").unwrap();
+    assert_eq!((w, h), (40, 30));
+    assert!(depth.iter().all(|d| *d > 0.0 && *d < 8.0));
+    assert!(out.join("rgb.png").is_file() && out.join("rgb.exr").is_file());
+
+    let o = mipslam(&[
+        "synth",
+        "render",
+        "--c2w",
+        "1 2 3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("16 numbers"), "{}", text(&o));
+}
