@@ -23,6 +23,10 @@ enum Command {
     Demo(cli::demo::DemoArgs),
     /// Show the GPU adapter mipslam would use and run a compute kernel on it.
     Gpu(cli::gpu::GpuArgs),
+    /// Optimise a g2o SE(3) pose graph (Levenberg–Marquardt, optional SA-PGO check).
+    Pgo(cli::pgo::PgoArgs),
+    /// Benchmarks that print figures with the problem size and a same-run baseline.
+    Bench(cli::bench::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -31,6 +35,8 @@ fn main() -> std::process::ExitCode {
         Command::Synth(a) => cli::synth::run(*a),
         Command::Demo(a) => cli::demo::run(a),
         Command::Gpu(a) => cli::gpu::run(a),
+        Command::Pgo(a) => cli::pgo::run(a),
+        Command::Bench(a) => cli::bench::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

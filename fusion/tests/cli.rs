@@ -129,3 +129,74 @@ fn render_writes_png_and_exr_at_any_intrinsics() {
     assert!(!o.status.success());
     assert!(text(&o).contains("16 numbers"), "{}", text(&o));
 }
+
+#[test]
+fn pgo_optimises_a_g2o_file_and_reports_bad_lines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let input = tmp.path().join("in.g2o");
+    let out = tmp.path().join("out.g2o");
+    // A square loop whose initial estimate is off; the edges are consistent.
+    let info = "100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 400";
+    let q = "0 0 0.7071067811865476 0.7071067811865476"; // 90 degrees about z
+    let mut text = String::new();
+    for (i, (x, y)) in [(0.0, 0.0), (1.2, 0.1), (0.9, 1.3), (-0.2, 0.8)]
+        .iter()
+        .enumerate()
+    {
+        text += &format!("VERTEX_SE3:QUAT {i} {x} {y} 0 0 0 0 1\n");
+    }
+    for i in 0..4 {
+        text += &format!("EDGE_SE3:QUAT {i} {} 1 0 0 {q} {info}\n", (i + 1) % 4);
+    }
+    std::fs::write(&input, &text).unwrap();
+    let o = mipslam(&[
+        "pgo",
+        input.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text_of(&o));
+    assert!(text_of(&o).contains("chi2"), "{}", text_of(&o));
+    let result = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(
+        result
+            .lines()
+            .filter(|l| l.starts_with("VERTEX_SE3:QUAT"))
+            .count(),
+        4
+    );
+
+    let o = mipslam(&[
+        "pgo",
+        input.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--spectral",
+        "--tau",
+        "0.01",
+    ]);
+    assert!(o.status.success(), "{}", text_of(&o));
+    assert!(text_of(&o).contains("lambda2"), "{}", text_of(&o));
+
+    std::fs::write(
+        &input,
+        text.replace("VERTEX_SE3:QUAT 2 0.9", "VERTEX_SE3:QUAT 2 zz"),
+    )
+    .unwrap();
+    let o = mipslam(&[
+        "pgo",
+        input.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text_of(&o).contains("line 3") && text_of(&o).contains("in.g2o"),
+        "{}",
+        text_of(&o)
+    );
+}
+
+fn text_of(o: &Output) -> String {
+    text(o)
+}

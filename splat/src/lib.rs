@@ -6,3 +6,6 @@
 //! path. File formats of datasets live in `datasets-synth`; the command-line program in `fusion`.
 
 pub mod gpu;
+pub mod lie;
+pub mod pgo;
+pub mod spectral;

@@ -1,7 +1,9 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod demo;
 pub mod gpu;
+pub mod pgo;
 pub mod synth;
 
 /// Parses 16 whitespace- or comma-separated numbers (row-major 4×4 c2w).

@@ -1,0 +1,109 @@
+//! SE(3) and SO(3) helpers on nalgebra's f64 isometries, with tangent vectors ordered
+//! [translation ρ, rotation φ] as in g2o.
+//!
+//! Perturbations are on the right: T ⊞ δ = T · (exp(φ^), ρ), i.e. the translation step is taken
+//! in the body frame and the rotation step about the body axes.
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// A rigid transform in 3D (f64).
+pub type Pose = Isometry3<f64>;
+
+/// The skew-symmetric matrix [v]× with [v]× w = v × w.
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Applies the right perturbation δ = [ρ, φ] to a pose.
+pub fn retract(t: &Pose, delta: &Vector6<f64>) -> Pose {
+    let rho = delta.fixed_rows::<3>(0).into_owned();
+    let phi = delta.fixed_rows::<3>(3).into_owned();
+    let step = Pose::from_parts(
+        Translation3::from(rho),
+        UnitQuaternion::from_scaled_axis(phi),
+    );
+    t * step
+}
+
+/// The adjoint of T = (R, t) acting on [ρ, φ]: T · exp(δ) · T⁻¹ = exp(Ad_T δ),
+/// Ad_T = [[R, [t]× R], [0, R]].
+pub fn adjoint(t: &Pose) -> Matrix6<f64> {
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let mut ad = Matrix6::zeros();
+    ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    ad.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(skew(&t.translation.vector) * r));
+    ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    ad
+}
+
+/// g2o's error vector of a pose: [t, q_xyz] with the quaternion sign chosen so that w ≥ 0.
+pub fn to_vector_mqt(t: &Pose) -> Vector6<f64> {
+    let q = t.rotation.quaternion();
+    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+    let v = t.translation.vector;
+    Vector6::new(v.x, v.y, v.z, s * q.i, s * q.j, s * q.k)
+}
+
+/// The derivative of [`to_vector_mqt`] of E · (exp(φ^), ρ) with respect to [ρ, φ] at zero:
+/// [[R_E, 0], [0, ½ (w I + [q_xyz]×)]] (sign-adjusted quaternion).
+pub fn d_vector_mqt(e: &Pose) -> Matrix6<f64> {
+    let q = e.rotation.quaternion();
+    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+    let (w, v) = (s * q.w, Vector3::new(s * q.i, s * q.j, s * q.k));
+    let mut d = Matrix6::zeros();
+    d.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&e.rotation.to_rotation_matrix().into_inner());
+    d.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&((Matrix3::identity() * w + skew(&v)) * 0.5));
+    d
+}
+
+/// Rotation angle of a pose, radians.
+pub fn angle(t: &Pose) -> f64 {
+    t.rotation.angle()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(a: [f64; 6]) -> Pose {
+        Pose::from_parts(
+            Translation3::new(a[0], a[1], a[2]),
+            UnitQuaternion::from_scaled_axis(Vector3::new(a[3], a[4], a[5])),
+        )
+    }
+
+    #[test]
+    fn mqt_derivative_matches_finite_differences() {
+        let e = pose([0.3, -0.2, 0.5, 0.4, -0.7, 0.2]);
+        let d = d_vector_mqt(&e);
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut dp = Vector6::zeros();
+            dp[k] = h;
+            let num = (to_vector_mqt(&retract(&e, &dp)) - to_vector_mqt(&retract(&e, &(-dp))))
+                / (2.0 * h);
+            for r in 0..6 {
+                assert!(
+                    (num[r] - d[(r, k)]).abs() < 1e-7,
+                    "({r},{k}): {} vs {}",
+                    num[r],
+                    d[(r, k)]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn adjoint_moves_perturbations_across() {
+        let t = pose([1.0, 2.0, -0.5, 0.3, 0.2, -0.4]);
+        let delta = Vector6::new(0.01, -0.02, 0.015, 0.005, 0.01, -0.008);
+        // T · step(δ) vs step(Ad δ) · T, to first order.
+        let lhs = retract(&t, &delta);
+        let rhs = retract(&Pose::identity(), &(adjoint(&t) * delta)) * t;
+        let diff = lhs.inverse() * rhs;
+        assert!(diff.translation.vector.norm() < 1e-3 && diff.rotation.angle() < 1e-3);
+    }
+}

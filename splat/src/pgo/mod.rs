@@ -1,0 +1,671 @@
+//! SE(3) pose-graph optimisation: vertices are poses (camera-to-world), factors are relative
+//! poses with 6×6 information (g2o's error convention: [t, q_xyz] of Z⁻¹ Tᵢ⁻¹ Tⱼ), unary pose
+//! priors, and unary *position* priors with full 3×3 covariance (the radio factors of `fusion`
+//! arrive through [`PoseGraph::add_position_prior`]). Robust kernels (Huber, Cauchy) act on the
+//! squared Mahalanobis error by iteratively reweighted least squares.
+//!
+//! Solver: Levenberg–Marquardt on the manifold (right perturbations, [`crate::lie`]) with
+//! Marquardt's diagonal damping and Nielsen's damping update; the normal equations are solved by
+//! faer's sparse Cholesky whose symbolic analysis (AMD ordering, elimination tree) is done once
+//! per graph structure and reused for every iteration. The gauge is fixed by the vertices marked
+//! fixed, or by unary priors, or else by holding the first vertex.
+
+pub mod g2o;
+
+use crate::lie::{Pose, adjoint, d_vector_mqt, to_vector_mqt};
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Mat, Side};
+use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use std::collections::HashMap;
+use std::time::Instant;
+
+/// A robust kernel ρ(s) on the squared Mahalanobis error s = rᵀ Ω r.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Robust {
+    /// Plain least squares, ρ(s) = s.
+    None,
+    /// Huber with threshold δ (on the error's Mahalanobis norm).
+    Huber(f64),
+    /// Cauchy with scale c.
+    Cauchy(f64),
+}
+
+impl Robust {
+    /// ρ(s) and its derivative ρ'(s) (the IRLS weight).
+    pub fn eval(self, s: f64) -> (f64, f64) {
+        match self {
+            Robust::None => (s, 1.0),
+            Robust::Huber(d) => {
+                if s <= d * d {
+                    (s, 1.0)
+                } else {
+                    let r = s.sqrt();
+                    (2.0 * d * r - d * d, d / r)
+                }
+            }
+            Robust::Cauchy(c) => {
+                let c2 = c * c;
+                (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
+            }
+        }
+    }
+}
+
+/// A vertex: one pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Vertex {
+    /// External id (g2o id, keyframe index).
+    pub id: usize,
+    /// Current estimate, camera-to-world (or body-to-world).
+    pub pose: Pose,
+    /// Held constant by the optimiser.
+    pub fixed: bool,
+}
+
+/// A relative-pose factor: measurement Z ≈ Tᵢ⁻¹ Tⱼ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RelativeFactor {
+    /// Index of the first vertex (in `PoseGraph::vertices`).
+    pub from: usize,
+    /// Index of the second vertex.
+    pub to: usize,
+    /// Measured relative pose.
+    pub measurement: Pose,
+    /// Information (inverse covariance) in [translation, rotation] order.
+    pub information: Matrix6<f64>,
+    /// Robust kernel.
+    pub robust: Robust,
+}
+
+/// A unary pose prior: Tᵢ ≈ P.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PosePrior {
+    /// Vertex index.
+    pub vertex: usize,
+    /// Prior pose.
+    pub pose: Pose,
+    /// Information in [translation, rotation] order.
+    pub information: Matrix6<f64>,
+    /// Robust kernel.
+    pub robust: Robust,
+}
+
+/// A unary position prior: tᵢ ≈ p with a full covariance (e.g. a radio position fix).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PositionPrior {
+    /// Vertex index.
+    pub vertex: usize,
+    /// Prior position, world frame.
+    pub position: Vector3<f64>,
+    /// Information (inverse covariance).
+    pub information: Matrix3<f64>,
+    /// Robust kernel.
+    pub robust: Robust,
+}
+
+/// Errors of graph construction and optimisation.
+#[derive(Debug, thiserror::Error)]
+pub enum PgoError {
+    /// A factor refers to a vertex that does not exist.
+    #[error("factor refers to vertex index {0}, but the graph has {1} vertices")]
+    NoVertex(usize, usize),
+    /// Two vertices share an id.
+    #[error("duplicate vertex id {0}")]
+    DuplicateId(usize),
+    /// A covariance or information matrix is not symmetric positive definite.
+    #[error("{0} is not symmetric positive definite")]
+    NotPositiveDefinite(String),
+    /// A value is NaN or infinite.
+    #[error("non-finite value in {0}")]
+    NonFinite(String),
+    /// The sparse Cholesky analysis failed.
+    #[error("sparse Cholesky: {0}")]
+    Cholesky(String),
+}
+
+/// A pose graph.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PoseGraph {
+    /// Vertices.
+    pub vertices: Vec<Vertex>,
+    /// Relative-pose factors.
+    pub edges: Vec<RelativeFactor>,
+    /// Unary pose priors.
+    pub pose_priors: Vec<PosePrior>,
+    /// Unary position priors.
+    pub position_priors: Vec<PositionPrior>,
+    index: HashMap<usize, usize>,
+}
+
+fn is_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    m.iter().all(|x| x.is_finite())
+        && (m - m.transpose()).abs().max() <= 1e-9 * m.abs().max().max(1.0)
+        && m.cholesky().is_some()
+}
+
+impl PoseGraph {
+    /// An empty graph.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a vertex with external `id`; returns its index.
+    pub fn add_vertex(&mut self, id: usize, pose: Pose) -> Result<usize, PgoError> {
+        if self.index.contains_key(&id) {
+            return Err(PgoError::DuplicateId(id));
+        }
+        if !pose.translation.vector.iter().all(|x| x.is_finite())
+            || !pose.rotation.coords.iter().all(|x| x.is_finite())
+        {
+            return Err(PgoError::NonFinite(format!("vertex {id}")));
+        }
+        let i = self.vertices.len();
+        self.vertices.push(Vertex {
+            id,
+            pose,
+            fixed: false,
+        });
+        self.index.insert(id, i);
+        Ok(i)
+    }
+
+    /// Index of the vertex with external `id`.
+    pub fn index_of(&self, id: usize) -> Option<usize> {
+        self.index.get(&id).copied()
+    }
+
+    fn check_vertex(&self, v: usize) -> Result<(), PgoError> {
+        if v < self.vertices.len() {
+            Ok(())
+        } else {
+            Err(PgoError::NoVertex(v, self.vertices.len()))
+        }
+    }
+
+    /// Adds a relative-pose factor between vertex indices `from` and `to`.
+    pub fn add_edge(
+        &mut self,
+        from: usize,
+        to: usize,
+        measurement: Pose,
+        information: Matrix6<f64>,
+        robust: Robust,
+    ) -> Result<usize, PgoError> {
+        self.check_vertex(from)?;
+        self.check_vertex(to)?;
+        if !is_spd(&information) {
+            return Err(PgoError::NotPositiveDefinite(format!(
+                "information of edge {from}-{to}"
+            )));
+        }
+        self.edges.push(RelativeFactor {
+            from,
+            to,
+            measurement,
+            information,
+            robust,
+        });
+        Ok(self.edges.len() - 1)
+    }
+
+    /// Adds a unary pose prior on vertex index `vertex`.
+    pub fn add_pose_prior(
+        &mut self,
+        vertex: usize,
+        pose: Pose,
+        information: Matrix6<f64>,
+        robust: Robust,
+    ) -> Result<(), PgoError> {
+        self.check_vertex(vertex)?;
+        if !is_spd(&information) {
+            return Err(PgoError::NotPositiveDefinite(format!(
+                "pose prior on vertex {vertex}"
+            )));
+        }
+        self.pose_priors.push(PosePrior {
+            vertex,
+            pose,
+            information,
+            robust,
+        });
+        Ok(())
+    }
+
+    /// Adds a unary position prior with covariance `covariance` (metres²) on vertex `vertex`.
+    pub fn add_position_prior(
+        &mut self,
+        vertex: usize,
+        position: Vector3<f64>,
+        covariance: Matrix3<f64>,
+        robust: Robust,
+    ) -> Result<(), PgoError> {
+        self.check_vertex(vertex)?;
+        if !position.iter().all(|x| x.is_finite()) {
+            return Err(PgoError::NonFinite(format!(
+                "position prior on vertex {vertex}"
+            )));
+        }
+        let information = covariance
+            .cholesky()
+            .filter(|_| is_spd(&covariance))
+            .map(|c| c.inverse())
+            .ok_or_else(|| {
+                PgoError::NotPositiveDefinite(format!(
+                    "covariance of the position prior on vertex {vertex}"
+                ))
+            })?;
+        self.position_priors.push(PositionPrior {
+            vertex,
+            position,
+            information,
+            robust,
+        });
+        Ok(())
+    }
+
+    /// The residual of edge `e` at the current estimate.
+    pub fn edge_error(&self, e: &RelativeFactor) -> Vector6<f64> {
+        let ti = &self.vertices[e.from].pose;
+        let tj = &self.vertices[e.to].pose;
+        to_vector_mqt(&(e.measurement.inverse() * ti.inverse() * tj))
+    }
+
+    /// χ² = Σ rᵀ Ω r over all factors (no robust kernel), as g2o reports it.
+    pub fn chi2(&self) -> f64 {
+        self.cost_terms().map(|(s, _)| s).sum()
+    }
+
+    /// Robust cost Σ ρ(rᵀ Ω r).
+    pub fn robust_cost(&self) -> f64 {
+        self.cost_terms().map(|(s, k)| k.eval(s).0).sum()
+    }
+
+    fn cost_terms(&self) -> impl Iterator<Item = (f64, Robust)> + '_ {
+        let edges = self.edges.iter().map(|e| {
+            let r = self.edge_error(e);
+            ((r.transpose() * e.information * r)[0], e.robust)
+        });
+        let poses = self.pose_priors.iter().map(|p| {
+            let r = to_vector_mqt(&(p.pose.inverse() * self.vertices[p.vertex].pose));
+            ((r.transpose() * p.information * r)[0], p.robust)
+        });
+        let positions = self.position_priors.iter().map(|p| {
+            let r = self.vertices[p.vertex].pose.translation.vector - p.position;
+            ((r.transpose() * p.information * r)[0], p.robust)
+        });
+        edges.chain(poses).chain(positions)
+    }
+}
+
+/// Parameters of Levenberg–Marquardt.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LmParams {
+    /// Iteration limit (accepted or rejected steps).
+    pub max_iterations: usize,
+    /// Stop when an accepted step lowers the cost by less than this fraction.
+    pub relative_decrease: f64,
+    /// Stop when the step is smaller than this (max-norm of the tangent update).
+    pub step_tolerance: f64,
+    /// Initial damping, relative to each diagonal entry of the normal matrix (Marquardt).
+    pub initial_damping: f64,
+    /// Reuse the symbolic Cholesky analysis across iterations (false only as a benchmark
+    /// baseline).
+    pub reuse_symbolic: bool,
+}
+
+impl Default for LmParams {
+    fn default() -> Self {
+        Self {
+            max_iterations: 100,
+            relative_decrease: 1e-10,
+            step_tolerance: 1e-10,
+            initial_damping: 1e-5,
+            reuse_symbolic: true,
+        }
+    }
+}
+
+/// What one optimisation did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LmReport {
+    /// Iterations (accepted and rejected steps).
+    pub iterations: usize,
+    /// Accepted steps.
+    pub accepted: usize,
+    /// Robust cost before and after.
+    pub initial_cost: f64,
+    /// Robust cost after.
+    pub final_cost: f64,
+    /// χ² before.
+    pub initial_chi2: f64,
+    /// χ² after.
+    pub final_chi2: f64,
+    /// Cost after each accepted step (first entry: the initial cost).
+    pub cost_history: Vec<f64>,
+    /// Why it stopped.
+    pub stop: String,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Number of scalar unknowns.
+    pub unknowns: usize,
+    /// Non-zeros of the upper triangle of the normal matrix.
+    pub nonzeros: usize,
+    /// Whether the first vertex was held to fix the gauge.
+    pub gauge_fixed_first: bool,
+}
+
+/// The sparsity structure of the normal equations, analysed once.
+struct System {
+    /// Variable block of each vertex (None when fixed).
+    var: Vec<Option<usize>>,
+    n: usize,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    /// Offset of each off-diagonal block (r < c) within its column: slot[(r, c)] = k.
+    slot: HashMap<(usize, usize), usize>,
+    /// Number of off-diagonal blocks in each block column.
+    offdiag: Vec<usize>,
+    symbolic: SymbolicLlt<usize>,
+}
+
+impl System {
+    fn new(graph: &PoseGraph, gauge_first: bool) -> Result<Self, PgoError> {
+        let mut var = Vec::with_capacity(graph.vertices.len());
+        let mut nb = 0;
+        for (i, v) in graph.vertices.iter().enumerate() {
+            if v.fixed || (gauge_first && i == 0) {
+                var.push(None);
+            } else {
+                var.push(Some(nb));
+                nb += 1;
+            }
+        }
+        let mut rows: Vec<Vec<usize>> = vec![Vec::new(); nb];
+        for e in &graph.edges {
+            if let (Some(a), Some(b)) = (var[e.from], var[e.to])
+                && a != b
+            {
+                rows[a.max(b)].push(a.min(b));
+            }
+        }
+        let mut slot = HashMap::new();
+        let mut offdiag = Vec::with_capacity(nb);
+        for (c, rs) in rows.iter_mut().enumerate() {
+            rs.sort_unstable();
+            rs.dedup();
+            for (k, &r) in rs.iter().enumerate() {
+                slot.insert((r, c), k);
+            }
+            offdiag.push(rs.len());
+        }
+        let n = 6 * nb;
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for (c, rs) in rows.iter().enumerate() {
+            for jj in 0..6 {
+                for &r in rs {
+                    row_idx.extend(6 * r..6 * r + 6);
+                }
+                row_idx.extend(6 * c..=6 * c + jj);
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx);
+        let symbolic = SymbolicLlt::try_new(sym, Side::Upper)
+            .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
+        Ok(Self {
+            var,
+            n,
+            col_ptr,
+            row_idx,
+            slot,
+            offdiag,
+            symbolic,
+        })
+    }
+
+    /// Adds block B (6×6) at block position (r, c) of the full symmetric matrix.
+    fn add_block(&self, values: &mut [f64], r: usize, c: usize, b: &Matrix6<f64>) {
+        if r == c {
+            for jj in 0..6 {
+                let start = self.col_ptr[6 * c + jj] + 6 * self.offdiag[c];
+                for ii in 0..=jj {
+                    values[start + ii] += b[(ii, jj)];
+                }
+            }
+        } else if r < c {
+            let k = self.slot[&(r, c)];
+            for jj in 0..6 {
+                let start = self.col_ptr[6 * c + jj] + 6 * k;
+                for ii in 0..6 {
+                    values[start + ii] += b[(ii, jj)];
+                }
+            }
+        } else {
+            self.add_block(values, c, r, &b.transpose());
+        }
+    }
+
+    /// Index of the diagonal entry of scalar column j in `values`.
+    fn diag_index(&self, j: usize) -> usize {
+        self.col_ptr[j + 1] - 1
+    }
+}
+
+/// Linearisation: normal matrix values (upper, CSC order) and gradient.
+fn linearize(graph: &PoseGraph, sys: &System, values: &mut [f64], g: &mut [f64]) {
+    values.iter_mut().for_each(|v| *v = 0.0);
+    g.iter_mut().for_each(|v| *v = 0.0);
+    let mut add_grad = |blk: usize, v: &Vector6<f64>| {
+        for k in 0..6 {
+            g[6 * blk + k] += v[k];
+        }
+    };
+    let mut blocks: Vec<(usize, usize, Matrix6<f64>)> = Vec::new();
+    for e in &graph.edges {
+        let (vi, vj) = (sys.var[e.from], sys.var[e.to]);
+        if vi.is_none() && vj.is_none() {
+            continue;
+        }
+        let ti = &graph.vertices[e.from].pose;
+        let tj = &graph.vertices[e.to].pose;
+        let err = e.measurement.inverse() * ti.inverse() * tj;
+        let r = to_vector_mqt(&err);
+        let s = (r.transpose() * e.information * r)[0];
+        let (_, w) = e.robust.eval(s);
+        let d = d_vector_mqt(&err);
+        let jj = d;
+        let ji = -d * adjoint(&(tj.inverse() * ti));
+        let om = e.information * w;
+        if let Some(a) = vi {
+            blocks.push((a, a, ji.transpose() * om * ji));
+            add_grad(a, &(ji.transpose() * om * r));
+        }
+        if let Some(b) = vj {
+            blocks.push((b, b, jj.transpose() * om * jj));
+            add_grad(b, &(jj.transpose() * om * r));
+        }
+        if let (Some(a), Some(b)) = (vi, vj)
+            && a != b
+        {
+            blocks.push((a, b, ji.transpose() * om * jj));
+        }
+    }
+    for p in &graph.pose_priors {
+        if let Some(a) = sys.var[p.vertex] {
+            let err = p.pose.inverse() * graph.vertices[p.vertex].pose;
+            let r = to_vector_mqt(&err);
+            let s = (r.transpose() * p.information * r)[0];
+            let w = p.robust.eval(s).1;
+            let j = d_vector_mqt(&err);
+            let om = p.information * w;
+            blocks.push((a, a, j.transpose() * om * j));
+            add_grad(a, &(j.transpose() * om * r));
+        }
+    }
+    for p in &graph.position_priors {
+        if let Some(a) = sys.var[p.vertex] {
+            let t = &graph.vertices[p.vertex].pose;
+            let r = t.translation.vector - p.position;
+            let s = (r.transpose() * p.information * r)[0];
+            let w = p.robust.eval(s).1;
+            // d t / d[ρ, φ] = [R, 0].
+            let mut j = SMatrix::<f64, 3, 6>::zeros();
+            j.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&t.rotation.to_rotation_matrix().into_inner());
+            let om = p.information * w;
+            blocks.push((a, a, j.transpose() * om * j));
+            add_grad(a, &(j.transpose() * om * r));
+        }
+    }
+    for (r, c, b) in &blocks {
+        sys.add_block(values, *r, *c, b);
+    }
+}
+
+/// Optimises the graph in place with Levenberg–Marquardt.
+pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, PgoError> {
+    let start = Instant::now();
+    let gauge_first = !graph.vertices.iter().any(|v| v.fixed)
+        && graph.pose_priors.is_empty()
+        && graph.position_priors.len() < 3;
+    let sys = System::new(graph, gauge_first)?;
+    let mut values = vec![0.0; sys.row_idx.len()];
+    let mut g = vec![0.0; sys.n];
+    let initial_cost = graph.robust_cost();
+    let initial_chi2 = graph.chi2();
+    let mut report = LmReport {
+        iterations: 0,
+        accepted: 0,
+        initial_cost,
+        final_cost: initial_cost,
+        initial_chi2,
+        final_chi2: initial_chi2,
+        cost_history: vec![initial_cost],
+        stop: String::from("iteration limit"),
+        seconds: 0.0,
+        unknowns: sys.n,
+        nonzeros: sys.row_idx.len(),
+        gauge_fixed_first: gauge_first,
+    };
+    if sys.n == 0 {
+        report.stop = "nothing to optimise".into();
+        return Ok(report);
+    }
+    let mut cost = initial_cost;
+    let mut lambda = -1.0;
+    let mut nu = 2.0;
+    let mut relinearize = true;
+    let mut diag = vec![0.0; sys.n];
+    while report.iterations < params.max_iterations {
+        report.iterations += 1;
+        if relinearize {
+            linearize(graph, &sys, &mut values, &mut g);
+            for (j, d) in diag.iter_mut().enumerate() {
+                *d = values[sys.diag_index(j)];
+            }
+            relinearize = false;
+            if g.iter().all(|x| x.abs() < 1e-14) {
+                report.stop = "zero gradient".into();
+                break;
+            }
+        }
+        if lambda < 0.0 {
+            // Marquardt scaling makes the damping relative to each diagonal entry already.
+            lambda = params.initial_damping;
+        }
+        // Marquardt damping: H + λ diag(H) (floored so fixed-scale directions stay SPD).
+        let mut damped = values.clone();
+        for (j, d) in diag.iter().enumerate() {
+            damped[sys.diag_index(j)] += lambda * d.max(1e-9);
+        }
+        let sym =
+            SymbolicSparseColMatRef::new_checked(sys.n, sys.n, &sys.col_ptr, None, &sys.row_idx);
+        let mat = SparseColMatRef::new(sym, &damped);
+        let symbolic = if params.reuse_symbolic {
+            sys.symbolic.clone()
+        } else {
+            SymbolicLlt::try_new(sym, Side::Upper)
+                .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?
+        };
+        let llt = match Llt::try_new_with_symbolic(symbolic, mat, Side::Upper) {
+            Ok(l) => l,
+            Err(_) => {
+                lambda *= nu;
+                nu *= 2.0;
+                continue;
+            }
+        };
+        let mut delta = Mat::from_fn(sys.n, 1, |i, _| -g[i]);
+        llt.solve_in_place(delta.as_mut());
+        let dx: Vec<f64> = (0..sys.n).map(|i| delta[(i, 0)]).collect();
+        if !dx.iter().all(|x| x.is_finite()) {
+            lambda *= nu;
+            nu *= 2.0;
+            continue;
+        }
+        let step = dx.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        // Predicted decrease of the quadratic model: ½ δᵀ(λ D δ − g).
+        let predicted: f64 = 0.5
+            * dx.iter()
+                .enumerate()
+                .map(|(j, d)| d * (lambda * diag[j].max(1e-9) * d - g[j]))
+                .sum::<f64>();
+        let backup: Vec<Pose> = graph.vertices.iter().map(|v| v.pose).collect();
+        for (i, v) in graph.vertices.iter_mut().enumerate() {
+            if let Some(b) = sys.var[i] {
+                let d = Vector6::from_column_slice(&dx[6 * b..6 * b + 6]);
+                v.pose = crate::lie::retract(&v.pose, &d);
+            }
+        }
+        let new_cost = graph.robust_cost();
+        // The model's cost is ½ Σ ρ; compare like with like.
+        let actual = 0.5 * (cost - new_cost);
+        let rho = if predicted > 0.0 {
+            actual / predicted
+        } else {
+            -1.0
+        };
+        if new_cost.is_finite() && new_cost <= cost && rho > 0.0 {
+            let rel = (cost - new_cost) / cost.max(1e-300);
+            cost = new_cost;
+            report.accepted += 1;
+            report.cost_history.push(cost);
+            lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+            nu = 2.0;
+            relinearize = true;
+            if rel < params.relative_decrease {
+                report.stop = format!(
+                    "relative decrease {rel:.2e} below {:.0e}",
+                    params.relative_decrease
+                );
+                break;
+            }
+            if step < params.step_tolerance {
+                report.stop = format!("step {step:.2e} below {:.0e}", params.step_tolerance);
+                break;
+            }
+        } else {
+            for (v, p) in graph.vertices.iter_mut().zip(backup) {
+                v.pose = p;
+            }
+            lambda *= nu;
+            nu *= 2.0;
+            if step < params.step_tolerance {
+                report.stop = format!("step {step:.2e} below {:.0e}", params.step_tolerance);
+                break;
+            }
+            if lambda > 1e30 {
+                report.stop = "damping diverged (no decrease possible)".into();
+                break;
+            }
+        }
+    }
+    report.final_cost = cost;
+    report.final_chi2 = graph.chi2();
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok(report)
+}

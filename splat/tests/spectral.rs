@@ -1,0 +1,313 @@
+//! Graph spectra and SA-PGO: Fiedler values of path and cycle graphs against their closed forms,
+//! two cliques joined by one edge (small λ₂, the Fiedler vector separates them), dense and
+//! shift-invert Lanczos agreeing to 1e-8 on random graphs; spectral signatures; and the
+//! connectivity check on a trajectory with a weakly connected segment, where SA-PGO adds edges
+//! across the cut and beats plain PGO on the same graph.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
+
+use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector6};
+use splat::lie::{Pose, retract};
+use splat::pgo::{self, LmParams, PoseGraph, Robust};
+use splat::spectral::{
+    self, LanczosParams, SaPgoParams, SpectralParams, WeightedGraph, fiedler_dense, fiedler_lanczos,
+};
+use std::f64::consts::PI;
+
+fn path(n: usize) -> WeightedGraph {
+    WeightedGraph {
+        n,
+        edges: (0..n - 1).map(|i| (i, i + 1, 1.0)).collect(),
+    }
+}
+
+fn cycle(n: usize) -> WeightedGraph {
+    WeightedGraph {
+        n,
+        edges: (0..n).map(|i| (i, (i + 1) % n, 1.0)).collect(),
+    }
+}
+
+#[test]
+fn path_and_cycle_match_closed_forms() {
+    for n in [5, 17, 60] {
+        let g = path(n);
+        let evs = g
+            .normalized_laplacian()
+            .self_adjoint_eigenvalues(faer::Side::Lower)
+            .unwrap();
+        for (k, ev) in evs.iter().enumerate() {
+            let want = 1.0 - (PI * k as f64 / (n - 1) as f64).cos();
+            assert!((ev - want).abs() < 1e-10, "path {n}, k {k}: {ev} vs {want}");
+        }
+        let want = 1.0 - (PI / (n - 1) as f64).cos();
+        assert!((fiedler_dense(&g).unwrap().value - want).abs() < 1e-12);
+        assert!(
+            (fiedler_lanczos(&g, &LanczosParams::default())
+                .unwrap()
+                .value
+                - want)
+                .abs()
+                < 1e-10
+        );
+
+        let c = cycle(n);
+        let mut evs = c
+            .normalized_laplacian()
+            .self_adjoint_eigenvalues(faer::Side::Lower)
+            .unwrap();
+        let mut want: Vec<f64> = (0..n)
+            .map(|k| 1.0 - (2.0 * PI * k as f64 / n as f64).cos())
+            .collect();
+        want.sort_by(f64::total_cmp);
+        evs.sort_by(f64::total_cmp);
+        for (a, b) in evs.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-10, "cycle {n}: {a} vs {b}");
+        }
+        let l2 = 1.0 - (2.0 * PI / n as f64).cos();
+        assert!(
+            (fiedler_lanczos(&c, &LanczosParams::default())
+                .unwrap()
+                .value
+                - l2)
+                .abs()
+                < 1e-10
+        );
+    }
+}
+
+#[test]
+fn two_cliques_joined_by_one_edge_are_split_by_the_fiedler_vector() {
+    let k = 10;
+    let mut edges = Vec::new();
+    for off in [0, k] {
+        for i in 0..k {
+            for j in i + 1..k {
+                edges.push((off + i, off + j, 1.0));
+            }
+        }
+    }
+    edges.push((k - 1, k, 1.0));
+    let g = WeightedGraph { n: 2 * k, edges };
+    let f = fiedler_dense(&g).unwrap();
+    assert!(f.value < 0.05, "lambda2 {}", f.value);
+    let side: Vec<bool> = f.vector.iter().map(|v| *v > 0.0).collect();
+    assert!(side[..k].iter().all(|s| *s == side[0]) && side[k..].iter().all(|s| *s != side[0]));
+    let fl = fiedler_lanczos(&g, &LanczosParams::default()).unwrap();
+    assert!((fl.value - f.value).abs() < 1e-10);
+    // Disconnected: λ₂ = 0.
+    let mut g2 = g.clone();
+    g2.edges.pop();
+    assert!(fiedler_dense(&g2).unwrap().value.abs() < 1e-12);
+    assert!(
+        fiedler_lanczos(&g2, &LanczosParams::default())
+            .unwrap()
+            .value
+            .abs()
+            < 1e-9
+    );
+}
+
+#[test]
+fn dense_and_lanczos_agree_on_random_graphs() {
+    let mut s = 99u64;
+    let mut rnd = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _trial in 0..5 {
+        let n = 200;
+        // A ring (connected) plus random chords, random weights.
+        let mut edges: Vec<(usize, usize, f64)> =
+            (0..n).map(|i| (i, (i + 1) % n, 0.5 + rnd())).collect();
+        for _ in 0..150 {
+            let (i, j) = ((rnd() * n as f64) as usize, (rnd() * n as f64) as usize);
+            if i != j {
+                edges.push((i, j, 0.1 + rnd()));
+            }
+        }
+        let g = WeightedGraph { n, edges };
+        let d = fiedler_dense(&g).unwrap();
+        let l = fiedler_lanczos(&g, &LanczosParams::default()).unwrap();
+        assert!(
+            (d.value - l.value).abs() < 1e-8,
+            "{} vs {}",
+            d.value,
+            l.value
+        );
+        let c: f64 = d.vector.iter().zip(&l.vector).map(|(a, b)| a * b).sum();
+        assert!(c.abs() > 1.0 - 1e-6, "vectors differ: |cos| = {}", c.abs());
+    }
+    assert!(
+        fiedler_dense(&WeightedGraph {
+            n: 1,
+            edges: vec![]
+        })
+        .is_err()
+    );
+    assert!(
+        fiedler_dense(&WeightedGraph {
+            n: 3,
+            edges: vec![(0, 5, 1.0)]
+        })
+        .is_err()
+    );
+}
+
+fn circle_pose(c: (f64, f64), r: f64, a: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::new(c.0 + r * a.cos(), c.1 + r * a.sin(), 1.4),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, a + PI / 2.0),
+    )
+}
+
+#[test]
+fn signatures_follow_the_motion_frequency() {
+    // Oscillating sideways at 1/10 vs 1/4 cycles per keyframe: centroids near those frequencies.
+    let wobble = |f: f64| -> Vec<Pose> {
+        (0..40)
+            .map(|i| Pose::translation(0.1 * i as f64, 0.3 * (2.0 * PI * f * i as f64).sin(), 0.0))
+            .collect()
+    };
+    let p = SpectralParams::default();
+    let slow = spectral::signatures(&wobble(0.1), &p);
+    let fast = spectral::signatures(&wobble(0.25), &p);
+    assert!(slow[..p.warmup - 1].iter().all(|s| s.is_none()));
+    let (s, f) = (slow[39].unwrap(), fast[39].unwrap());
+    assert!(
+        (s[1] - 0.1).abs() < 0.03 && (f[1] - 0.25).abs() < 0.03,
+        "{s:?} {f:?}"
+    );
+    assert!(spectral::coherence(Some(&s), Some(&s), &p) > 0.999);
+    assert!(spectral::coherence(Some(&s), Some(&f), &p) < 0.1);
+}
+
+/// Two rooms walked in rings of 50 keyframes, linked by one (biased) odometry edge.
+fn two_rooms() -> (PoseGraph, Vec<Pose>) {
+    let mut gt = Vec::new();
+    for i in 0..50 {
+        gt.push(circle_pose((0.0, 0.0), 2.0, 2.0 * PI * i as f64 / 50.0));
+    }
+    for i in 0..50 {
+        gt.push(circle_pose(
+            (4.5, 0.0),
+            2.0,
+            PI + 2.0 * PI * i as f64 / 50.0,
+        ));
+    }
+    let mut info = Matrix6::zeros();
+    for k in 0..3 {
+        info[(k, k)] = 1e4;
+        info[(k + 3, k + 3)] = 4e4;
+    }
+    let mut g = PoseGraph::new();
+    let bias = Pose::from_parts(
+        Translation3::new(0.0, 0.6, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 0.15),
+    );
+    let rel = |i: usize, j: usize| gt[i].inverse() * gt[j];
+    // Initial estimate: odometry composed through the biased link.
+    let mut est = gt[0];
+    for i in 0..100 {
+        g.add_vertex(i, est).unwrap();
+        if i + 1 < 100 {
+            let z = if i == 49 {
+                rel(49, 50) * bias
+            } else {
+                rel(i, i + 1)
+            };
+            est *= z;
+        }
+    }
+    for room in [0, 50] {
+        for i in 0..50 {
+            for k in 1..=3 {
+                let (a, b) = (room + i, room + (i + k) % 50);
+                g.add_edge(a, b, rel(a, b), info, Robust::None).unwrap();
+            }
+        }
+    }
+    g.add_edge(49, 50, rel(49, 50) * bias, info, Robust::None)
+        .unwrap();
+    (g, gt)
+}
+
+fn rmse(g: &PoseGraph, gt: &[Pose]) -> f64 {
+    (g.vertices
+        .iter()
+        .zip(gt)
+        .map(|(v, t)| (v.pose.translation.vector - t.translation.vector).norm_squared())
+        .sum::<f64>()
+        / gt.len() as f64)
+        .sqrt()
+}
+
+#[test]
+fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
+    let (graph, gt) = two_rooms();
+    let mut plain = graph.clone();
+    pgo::optimize(&mut plain, &LmParams::default()).unwrap();
+    let plain_err = rmse(&plain, &gt);
+
+    let params = SaPgoParams {
+        tau: 5e-3,
+        ..Default::default()
+    };
+    let mut sa = graph.clone();
+    let mut info = Matrix6::zeros();
+    for k in 0..3 {
+        info[(k, k)] = 1e4;
+        info[(k + 3, k + 3)] = 4e4;
+    }
+    // The front end's check: accept a candidate when the two keyframes truly overlap (within
+    // 2.5 m), measuring their relative pose with a little noise, as a depth alignment would.
+    let mut calls = 0;
+    let mut verify = |i: usize, j: usize, _: &PoseGraph| {
+        calls += 1;
+        let rel = gt[i].inverse() * gt[j];
+        (rel.translation.vector.norm() < 2.5).then(|| {
+            (
+                retract(
+                    &rel,
+                    &Vector6::new(0.005, -0.004, 0.003, 0.001, -0.002, 0.001),
+                ),
+                info,
+            )
+        })
+    };
+    let (lm, report) =
+        spectral::sa_pgo(&mut sa, &params, &LmParams::default(), &mut verify).unwrap();
+    let sa_err = rmse(&sa, &gt);
+    println!(
+        "two rooms: lambda2 {:.3e} -> {:.3e} (tau {:.0e}), {} edges added, {} refused, {calls} verifier calls; rmse plain {plain_err:.3} m, SA-PGO {sa_err:.3} m",
+        report.lambda_before,
+        report.lambda_after,
+        params.tau,
+        report.added.len(),
+        report.rejected.len()
+    );
+    for line in &report.log {
+        println!("  {line}");
+    }
+    assert!(report.lambda_before < params.tau);
+    assert!(!report.added.is_empty());
+    assert!(report.lambda_after >= params.tau && report.passed);
+    assert!(lm.is_some());
+    assert_eq!(report.weights.len(), sa.edges.len());
+    assert!(
+        sa_err < 0.5 * plain_err,
+        "SA-PGO {sa_err} vs plain {plain_err}"
+    );
+
+    // With a verifier that refuses everything the check fails and nothing is optimised.
+    let mut none = graph.clone();
+    let (lm, report) =
+        spectral::sa_pgo(&mut none, &params, &LmParams::default(), &mut |_, _, _| {
+            None
+        })
+        .unwrap();
+    assert!(lm.is_none() && !report.passed && report.added.is_empty());
+    assert_eq!(none, graph);
+}
