@@ -5,7 +5,9 @@
 //! An algorithm crate: it takes plain arrays, glam types and its own structs, never a dataset
 //! path. File formats of datasets live in `datasets-synth`; the command-line program in `fusion`.
 
+pub mod gaussians;
 pub mod gpu;
 pub mod lie;
 pub mod pgo;
+pub mod raster;
 pub mod spectral;
