@@ -23,6 +23,8 @@ enum Command {
     Demo(cli::demo::DemoArgs),
     /// Show the GPU adapter mipslam would use and run a compute kernel on it.
     Gpu(cli::gpu::GpuArgs),
+    /// Render a 3DGS map (PLY) at one camera: rgb.png and float EXR of RGB, depth and alpha.
+    Render(cli::render::RenderArgs),
     /// Optimise a g2o SE(3) pose graph (Levenberg–Marquardt, optional SA-PGO check).
     Pgo(cli::pgo::PgoArgs),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
@@ -36,6 +38,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(a) => cli::demo::run(a),
         Command::Gpu(a) => cli::gpu::run(a),
         Command::Pgo(a) => cli::pgo::run(a),
+        Command::Render(a) => cli::render::run(a),
         Command::Bench(a) => cli::bench::run(a),
     };
     match result {

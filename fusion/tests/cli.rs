@@ -200,3 +200,73 @@ fn pgo_optimises_a_g2o_file_and_reports_bad_lines() {
 fn text_of(o: &Output) -> String {
     text(o)
 }
+
+#[test]
+fn render_draws_a_ply_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("map.ply");
+    let mut g = splat::gaussians::Gaussians::default();
+    // Three Gaussians 2 m in front of a camera at the origin looking along +z.
+    for (i, x) in [-0.3f32, 0.0, 0.3].iter().enumerate() {
+        g.push(
+            [*x, 0.0, 2.0],
+            [-3.0; 3],
+            [1.0, 0.0, 0.0, 0.0],
+            2.0,
+            [0.9 * (i == 0) as u8 as f32, 0.5, 0.2],
+        );
+    }
+    std::fs::write(&map, splat::ply::write(&g)).unwrap();
+    let out = tmp.path().join("view");
+    let c2w = "1 0 0 0  0 1 0 0  0 0 1 0  0 0 0 1";
+    let o = mipslam(&[
+        "render",
+        map.to_str().unwrap(),
+        "--width",
+        "40",
+        "--height",
+        "30",
+        "--fx",
+        "40",
+        "--fy",
+        "40",
+        "--c2w",
+        c2w,
+        "--aa",
+        "eaa",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (w, h, alpha) =
+        datasets_synth::files::read_exr_channel(&out.join("alpha.exr"), "Y").unwrap();
+    assert_eq!((w, h), (40, 30));
+    // The centre pixel sees the middle Gaussian; a corner sees nothing.
+    assert!(alpha[15 * 40 + 20] > 0.5, "{}", alpha[15 * 40 + 20]);
+    assert_eq!(alpha[0], 0.0);
+    let (_, _, depth) =
+        datasets_synth::files::read_exr_channel(&out.join("depth.exr"), "Y").unwrap();
+    let d = depth[15 * 40 + 20] / alpha[15 * 40 + 20];
+    assert!((d - 2.0).abs() < 1e-3, "{d}");
+    let o = mipslam(&[
+        "render",
+        "nope.ply",
+        "--width",
+        "4",
+        "--height",
+        "4",
+        "--fx",
+        "4",
+        "--fy",
+        "4",
+        "--c2w",
+        c2w,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("nope.ply"),
+        "{}",
+        text(&o)
+    );
+}

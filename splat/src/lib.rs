@@ -9,5 +9,6 @@ pub mod gaussians;
 pub mod gpu;
 pub mod lie;
 pub mod pgo;
+pub mod ply;
 pub mod raster;
 pub mod spectral;

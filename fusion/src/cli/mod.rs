@@ -4,6 +4,7 @@ pub mod bench;
 pub mod demo;
 pub mod gpu;
 pub mod pgo;
+pub mod render;
 pub mod synth;
 
 /// Parses 16 whitespace- or comma-separated numbers (row-major 4×4 c2w).
