@@ -4,3 +4,5 @@
 //!
 //! The only crate that knows about all the others: it turns files into the plain arrays the
 //! algorithm crates take, and their results back into files.
+
+pub mod eval;

@@ -25,6 +25,11 @@ enum Command {
     Gpu(cli::gpu::GpuArgs),
     /// Render a 3DGS map (PLY) at one camera: rgb.png and float EXR of RGB, depth and alpha.
     Render(cli::render::RenderArgs),
+    /// Evaluate a run against a dataset: ATE/RPE, PSNR/SSIM/depth at several scales, plots, or
+    /// score two images (`eval images A B`).
+    Eval(Box<cli::eval::EvalArgs>),
+    /// Compare the metrics.json of several runs in one table (markdown, optional CSV).
+    Compare(cli::eval::CompareArgs),
     /// Optimise a g2o SE(3) pose graph (Levenberg–Marquardt, optional SA-PGO check).
     Pgo(cli::pgo::PgoArgs),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
@@ -38,6 +43,8 @@ fn main() -> std::process::ExitCode {
         Command::Demo(a) => cli::demo::run(a),
         Command::Gpu(a) => cli::gpu::run(a),
         Command::Pgo(a) => cli::pgo::run(a),
+        Command::Eval(a) => cli::eval::run(*a),
+        Command::Compare(a) => cli::eval::compare(a),
         Command::Render(a) => cli::render::run(a),
         Command::Bench(a) => cli::bench::run(a),
     };

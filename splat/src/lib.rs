@@ -7,6 +7,7 @@
 
 pub mod gaussians;
 pub mod gpu;
+pub mod init;
 pub mod lie;
 pub mod pgo;
 pub mod ply;

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod eval;
 pub mod gpu;
 pub mod pgo;
 pub mod render;

@@ -1,0 +1,261 @@
+//! `mipslam eval`, `mipslam eval images`, `mipslam compare`.
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use datasets_synth::{Sequence, files};
+use fusion::eval::{self, EvalOptions, image as metrics};
+use std::path::{Path, PathBuf};
+
+/// Arguments of `mipslam eval`.
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    images: Option<EvalCommand>,
+    /// The dataset (synthetic, Replica or TUM layout) with the ground truth.
+    seq: Option<PathBuf>,
+    /// The run: a directory with traj_est_tum.txt or traj_est.txt (and map.ply), or a trajectory
+    /// file (TUM: 8 numbers per line; Replica: 16).
+    run: Option<PathBuf>,
+    /// Alignment of the estimate before ATE: se3, sim3 or none.
+    #[arg(long, default_value = "se3")]
+    align: String,
+    /// Render every N-th associated frame.
+    #[arg(long, default_value_t = 5)]
+    every: usize,
+    /// Resolution scales of the rendering evaluation, relative to the dataset's.
+    #[arg(long, default_value = "2,1,0.5,0.25", value_delimiter = ',')]
+    scales: Vec<f64>,
+    /// Trajectory metrics only (no map.ply needed).
+    #[arg(long)]
+    trajectory_only: bool,
+    /// Output directory (default: RUN when it is a directory, else the trajectory file's folder).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Anti-aliasing mode of the map renders: eaa, mip or point.
+    #[arg(long, default_value = "eaa")]
+    aa: String,
+    /// Timestamp association tolerance, seconds.
+    #[arg(long, default_value_t = 0.02)]
+    max_diff: f64,
+    /// RPE frame delta.
+    #[arg(long, default_value_t = 1)]
+    rpe_delta: usize,
+    /// Supersampling (per axis) of the re-rendered ground truth.
+    #[arg(long, default_value_t = 4)]
+    spp: u32,
+}
+
+#[derive(Debug, Subcommand)]
+enum EvalCommand {
+    /// PSNR and SSIM of two images (PNG: sRGB, or EXR: linear R, G, B or Y).
+    Images(ImagesArgs),
+}
+
+#[derive(Debug, Args)]
+struct ImagesArgs {
+    /// The image to score.
+    a: PathBuf,
+    /// The reference.
+    b: PathBuf,
+    /// Mask image: pixels that are non-zero are kept for the masked PSNR.
+    #[arg(long)]
+    mask: Option<PathBuf>,
+}
+
+/// Arguments of `mipslam compare`.
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// Run directories holding metrics.json.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Also write the table as CSV here.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+}
+
+fn read_image(path: &Path) -> anyhow::Result<(u32, u32, Vec<[f32; 3]>)> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    if ext == "exr" {
+        if let Ok((w, h, r)) = files::read_exr_channel(path, "R") {
+            let (_, _, g) = files::read_exr_channel(path, "G")?;
+            let (_, _, b) = files::read_exr_channel(path, "B")?;
+            return Ok((w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect()));
+        }
+        let (w, h, y) = files::read_exr_channel(path, "Y")?;
+        return Ok((w, h, y.iter().map(|v| [*v; 3]).collect()));
+    }
+    Ok(files::read_rgb(path)?)
+}
+
+fn images(a: ImagesArgs) -> anyhow::Result<()> {
+    let (wa, ha, ia) = read_image(&a.a)?;
+    let (wb, hb, ib) = read_image(&a.b)?;
+    if (wa, ha) != (wb, hb) {
+        bail!(
+            "{} is {wa}x{ha} but {} is {wb}x{hb}",
+            a.a.display(),
+            a.b.display()
+        );
+    }
+    let mask = match &a.mask {
+        Some(m) => {
+            let (wm, hm, im) = read_image(m)?;
+            if (wm, hm) != (wa, ha) {
+                bail!(
+                    "mask {} is {wm}x{hm}, the images are {wa}x{ha}",
+                    m.display()
+                );
+            }
+            Some(
+                im.iter()
+                    .map(|p| p.iter().any(|v| *v > 0.0))
+                    .collect::<Vec<bool>>(),
+            )
+        }
+        None => None,
+    };
+    let psnr = metrics::psnr(&ia, &ib, None);
+    let ssim = metrics::ssim(&ia, &ib, wa as usize, ha as usize).map_err(anyhow::Error::msg)?;
+    let mut out = serde_json::json!({"a": a.a, "b": a.b, "width": wa, "height": ha, "psnr": psnr, "ssim": ssim});
+    if let Some(m) = &mask {
+        out["psnr_masked"] = serde_json::json!(metrics::psnr(&ia, &ib, Some(m)));
+    }
+    println!("{out}");
+    Ok(())
+}
+
+/// Runs `mipslam eval`.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    if let Some(EvalCommand::Images(a)) = args.images {
+        return images(a);
+    }
+    let (Some(seq_path), Some(run)) = (args.seq, args.run) else {
+        bail!("usage: mipslam eval SEQ RUN [options] (or mipslam eval images A B)");
+    };
+    if args.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        bail!("--scales must be positive");
+    }
+    let opts = EvalOptions {
+        align: args.align.parse().map_err(anyhow::Error::msg)?,
+        every: args.every.max(1),
+        scales: args.scales,
+        trajectory_only: args.trajectory_only,
+        max_diff: args.max_diff,
+        rpe_delta: args.rpe_delta,
+        aa: args.aa.parse().map_err(anyhow::Error::msg)?,
+        spp: args.spp.clamp(1, 64),
+    };
+    let seq =
+        Sequence::open(&seq_path).with_context(|| format!("opening {}", seq_path.display()))?;
+    let out_dir = match args.out {
+        Some(o) => o,
+        None if run.is_dir() => run.clone(),
+        None => run
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(".")),
+    };
+    let (m, outputs) = eval::evaluate(&seq, &run, &opts)?;
+    eval::write_outputs(&out_dir, &outputs)?;
+    println!(
+        "eval: {} pairs ({:?} alignment, scale {:.4})",
+        m.pairs,
+        opts.align,
+        m.alignment["scale"].as_f64().unwrap_or(1.0)
+    );
+    println!(
+        "  ATE  rmse {:.4} cm  mean {:.4}  median {:.4}  max {:.4}",
+        100.0 * m.ate.rmse,
+        100.0 * m.ate.mean,
+        100.0 * m.ate.median,
+        100.0 * m.ate.max
+    );
+    println!(
+        "  RPE  {:.4} cm, {:.4} deg (rmse, delta {})",
+        100.0 * m.rpe_translation_m.rmse,
+        m.rpe_rotation_deg.rmse,
+        opts.rpe_delta
+    );
+    if !m.rendering.is_empty() {
+        println!("  scale  size       PSNR   PSNR(mask)  SSIM    depth L1 (cm)");
+        for s in &m.rendering {
+            println!(
+                "  {:<5}  {:>4}x{:<4}  {:>6.2}  {:>6.2}      {:.4}  {:.3}",
+                s.scale, s.width, s.height, s.psnr, s.psnr_masked, s.ssim, s.depth_l1_cm
+            );
+        }
+    }
+    println!(
+        "eval: wrote {} (metrics.json, metrics.csv, plots/) in {:.1} s",
+        out_dir.display(),
+        m.seconds
+    );
+    Ok(())
+}
+
+/// Runs `mipslam compare`.
+pub fn compare(args: CompareArgs) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    let mut scales: Vec<f64> = Vec::new();
+    for r in &args.runs {
+        let path = r.join("metrics.json");
+        let text = files::read_text(&path)?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        for s in v["rendering"].as_array().into_iter().flatten() {
+            if let Some(x) = s["scale"].as_f64()
+                && !scales.contains(&x)
+            {
+                scales.push(x);
+            }
+        }
+        rows.push((r.display().to_string(), v));
+    }
+    let mut head = vec![
+        "run".to_string(),
+        "ATE rmse (cm)".into(),
+        "RPE (cm)".into(),
+        "RPE (deg)".into(),
+    ];
+    for s in &scales {
+        head.push(format!("PSNR x{s}"));
+        head.push(format!("SSIM x{s}"));
+    }
+    let mut table = vec![head];
+    for (name, v) in &rows {
+        let f = |x: &serde_json::Value, k: f64| {
+            x.as_f64()
+                .map(|y| format!("{:.4}", y * k))
+                .unwrap_or_else(|| "-".into())
+        };
+        let mut row = vec![
+            name.clone(),
+            f(&v["ate"]["rmse"], 100.0),
+            f(&v["rpe_translation_m"]["rmse"], 100.0),
+            f(&v["rpe_rotation_deg"]["rmse"], 1.0),
+        ];
+        for s in &scales {
+            let m = v["rendering"]
+                .as_array()
+                .and_then(|a| a.iter().find(|x| x["scale"].as_f64() == Some(*s)));
+            row.push(m.map(|x| f(&x["psnr"], 1.0)).unwrap_or_else(|| "-".into()));
+            row.push(m.map(|x| f(&x["ssim"], 1.0)).unwrap_or_else(|| "-".into()));
+        }
+        table.push(row);
+    }
+    for (i, row) in table.iter().enumerate() {
+        println!("| {} |", row.join(" | "));
+        if i == 0 {
+            println!("|{}", "---|".repeat(row.len()));
+        }
+    }
+    if let Some(csv) = &args.csv {
+        let text: String = table.iter().map(|r| r.join(",") + "\n").collect();
+        files::write_atomic(csv, text.as_bytes())?;
+    }
+    Ok(())
+}

@@ -1,0 +1,512 @@
+//! Evaluation: trajectory metrics (ATE/RPE after a stated alignment), image metrics (PSNR, SSIM,
+//! depth L1) of map renders at the aligned estimated poses against ground truth re-rendered at
+//! several resolutions, plots, and the `metrics.json` that states the protocol with the numbers.
+
+pub mod image;
+pub mod plot;
+pub mod trajectory;
+
+use anyhow::{Context, bail};
+use datasets_synth::sequence::{Sequence, read_traj, read_tum_trajectory};
+use datasets_synth::{Intrinsics, RenderOptions, files};
+use serde::Serialize;
+use splat::raster::{AntiAliasing, Camera, RasterParams};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use trajectory::{Alignment, Pose, Stats, Trajectory};
+
+/// glam c2w → nalgebra isometry.
+pub fn to_pose(m: &glam::DMat4) -> Pose {
+    let (_, q, t) = m.to_scale_rotation_translation();
+    Pose::from_parts(
+        nalgebra::Translation3::new(t.x, t.y, t.z),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
+    )
+}
+
+/// An estimated trajectory and whether it carries real timestamps.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// The poses and stamps.
+    pub trajectory: Trajectory,
+    /// True for TUM files (associate by time), false for Replica ones (by index).
+    pub timestamped: bool,
+    /// The file read.
+    pub path: PathBuf,
+}
+
+/// Reads an estimate: a run directory (`traj_est_tum.txt`, else `traj_est.txt`) or a file (8
+/// columns: TUM; 16: Replica).
+pub fn read_estimate(run: &Path) -> anyhow::Result<Estimate> {
+    let path = if run.is_dir() {
+        let tum = run.join("traj_est_tum.txt");
+        let rep = run.join("traj_est.txt");
+        if tum.is_file() {
+            tum
+        } else if rep.is_file() {
+            rep
+        } else {
+            bail!("{}: no traj_est_tum.txt or traj_est.txt", run.display());
+        }
+    } else {
+        run.to_owned()
+    };
+    let text = files::read_text(&path)?;
+    let cols = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| l.split_whitespace().count())
+        .with_context(|| format!("{}: no poses", path.display()))?;
+    let (trajectory, timestamped) = match cols {
+        8 => {
+            let t = read_tum_trajectory(&path)?;
+            (
+                Trajectory {
+                    stamps: t.iter().map(|x| x.0).collect(),
+                    poses: t.iter().map(|x| to_pose(&x.1)).collect(),
+                },
+                true,
+            )
+        }
+        16 => {
+            let p = read_traj(&path)?;
+            (
+                Trajectory {
+                    stamps: (0..p.len()).map(|i| i as f64).collect(),
+                    poses: p.iter().map(to_pose).collect(),
+                },
+                false,
+            )
+        }
+        n => bail!(
+            "{}: {n} numbers per line is neither TUM (8) nor Replica (16)",
+            path.display()
+        ),
+    };
+    Ok(Estimate {
+        trajectory,
+        timestamped,
+        path,
+    })
+}
+
+/// What to evaluate and how.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Alignment of the estimate to the ground truth.
+    pub align: Alignment,
+    /// Render every N-th associated frame.
+    pub every: usize,
+    /// Resolution scales relative to the sequence's.
+    pub scales: Vec<f64>,
+    /// Trajectory metrics only (no map needed).
+    pub trajectory_only: bool,
+    /// Timestamp association tolerance, seconds.
+    pub max_diff: f64,
+    /// RPE frame delta.
+    pub rpe_delta: usize,
+    /// Anti-aliasing mode of the map renders.
+    pub aa: AntiAliasing,
+    /// Supersampling of the re-rendered ground truth (samples per axis).
+    pub spp: u32,
+}
+
+/// Per-frame rendering metrics at one scale.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameMetrics {
+    /// Ground-truth frame index.
+    pub frame: usize,
+    /// PSNR over all pixels, dB.
+    pub psnr: f64,
+    /// PSNR over pixels with valid ground-truth depth, dB.
+    pub psnr_masked: f64,
+    /// SSIM.
+    pub ssim: f64,
+    /// Depth L1 over valid pixels, cm.
+    pub depth_l1_cm: f64,
+}
+
+/// Rendering metrics at one scale.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScaleMetrics {
+    /// Scale relative to the sequence resolution.
+    pub scale: f64,
+    /// Render width.
+    pub width: u32,
+    /// Render height.
+    pub height: u32,
+    /// Mean PSNR, dB.
+    pub psnr: f64,
+    /// Mean masked PSNR, dB.
+    pub psnr_masked: f64,
+    /// Mean SSIM.
+    pub ssim: f64,
+    /// Mean depth L1, cm.
+    pub depth_l1_cm: f64,
+    /// Per frame.
+    pub frames: Vec<FrameMetrics>,
+}
+
+/// Everything `metrics.json` holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Metrics {
+    /// How the numbers were computed.
+    pub protocol: serde_json::Value,
+    /// Associated pose pairs.
+    pub pairs: usize,
+    /// ATE of positions after alignment, metres.
+    pub ate: Stats,
+    /// ATE over keyframes (RUN/keyframes.txt), when given.
+    pub ate_keyframes: Option<Stats>,
+    /// RPE translation, metres.
+    pub rpe_translation_m: Stats,
+    /// RPE rotation, degrees.
+    pub rpe_rotation_deg: Stats,
+    /// The alignment found: rotation (row-major), translation, scale.
+    pub alignment: serde_json::Value,
+    /// Rendering metrics per scale (empty with --trajectory-only).
+    pub rendering: Vec<ScaleMetrics>,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// Intrinsics at resolution scale s (pixel-centre convention kept).
+pub fn scaled_intrinsics(k: &Intrinsics, s: f64) -> Intrinsics {
+    let width = (f64::from(k.width) * s).round().max(1.0) as u32;
+    let height = (f64::from(k.height) * s).round().max(1.0) as u32;
+    Intrinsics {
+        width,
+        height,
+        fx: k.fx * s,
+        fy: k.fy * s,
+        cx: (k.cx + 0.5) * s - 0.5,
+        cy: (k.cy + 0.5) * s - 0.5,
+    }
+}
+
+/// The output files of an evaluation, built in memory before anything is written.
+#[derive(Debug)]
+pub struct Outputs {
+    /// metrics.json text.
+    pub json: String,
+    /// metrics.csv text.
+    pub csv: String,
+    /// (file name under plots/, PNG bytes).
+    pub plots: Vec<(String, Vec<u8>)>,
+}
+
+/// Evaluates RUN against SEQ.
+pub fn evaluate(
+    seq: &Sequence,
+    run: &Path,
+    opts: &EvalOptions,
+) -> anyhow::Result<(Metrics, Outputs)> {
+    let start = Instant::now();
+    let est = read_estimate(run)?;
+    let mut gt_poses = Vec::with_capacity(seq.len());
+    for f in &seq.frames {
+        gt_poses.push(to_pose(&f.c2w.with_context(|| {
+            format!(
+                "{}: frame {} has no ground-truth pose",
+                seq.root.display(),
+                f.index
+            )
+        })?));
+    }
+    let gt_stamps: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
+    let (pairs, association) = if est.timestamped {
+        (
+            trajectory::associate_by_time(&est.trajectory.stamps, &gt_stamps, opts.max_diff)?,
+            format!(
+                "timestamps, greedy closest-first within {} s",
+                opts.max_diff
+            ),
+        )
+    } else {
+        if est.trajectory.poses.len() != gt_poses.len() {
+            return Err(trajectory::TrajectoryError::LengthMismatch(
+                est.trajectory.poses.len(),
+                gt_poses.len(),
+            ))
+            .with_context(|| format!("{} vs {}", est.path.display(), seq.root.display()));
+        }
+        (
+            (0..gt_poses.len()).map(|i| (i, i)).collect(),
+            "frame index".to_owned(),
+        )
+    };
+    let (errors, sim) = trajectory::ate(&est.trajectory.poses, &gt_poses, &pairs, opts.align)?;
+    let ate = Stats::of(&errors);
+    let keyframes_path = run.join("keyframes.txt");
+    let ate_keyframes = if run.is_dir() && keyframes_path.is_file() {
+        let text = files::read_text(&keyframes_path)?;
+        let mut kf = std::collections::BTreeSet::new();
+        for (i, l) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
+        {
+            kf.insert(l.trim().parse::<usize>().with_context(|| {
+                format!(
+                    "{} line {}: not a frame index",
+                    keyframes_path.display(),
+                    i + 1
+                )
+            })?);
+        }
+        let sel: Vec<f64> = pairs
+            .iter()
+            .zip(&errors)
+            .filter(|((_, g), _)| kf.contains(g))
+            .map(|(_, e)| *e)
+            .collect();
+        Some(Stats::of(&sel))
+    } else {
+        None
+    };
+    // RPE on the estimate in ground-truth scale.
+    let scaled: Vec<Pose> = est
+        .trajectory
+        .poses
+        .iter()
+        .map(|p| Pose::from_parts((p.translation.vector * sim.scale).into(), p.rotation))
+        .collect();
+    let (rt, rr) = trajectory::rpe(&scaled, &gt_poses, &pairs, opts.rpe_delta);
+
+    let mut rendering = Vec::new();
+    let mut plots = Vec::new();
+    let rendered_frames: Vec<(usize, usize)> =
+        pairs.iter().copied().step_by(opts.every.max(1)).collect();
+    if !opts.trajectory_only {
+        let map_path = if run.is_dir() {
+            run.join("map.ply")
+        } else {
+            run.with_file_name("map.ply")
+        };
+        if !map_path.is_file() {
+            bail!(
+                "{} not found (use --trajectory-only to evaluate the trajectory alone)",
+                map_path.display()
+            );
+        }
+        let bytes =
+            std::fs::read(&map_path).with_context(|| format!("reading {}", map_path.display()))?;
+        let map =
+            splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))?;
+        let scene = seq.scene()?;
+        if scene.is_none() && opts.scales.iter().any(|s| (*s - 1.0).abs() > 1e-12) {
+            bail!(
+                "{}: no scene.json, so ground truth exists only at scale 1 (use --scales 1)",
+                seq.root.display()
+            );
+        }
+        let spp = opts.spp;
+        for &s in &opts.scales {
+            let k = scaled_intrinsics(&seq.intrinsics, s);
+            let mut frames = Vec::new();
+            let mut grid_rows = Vec::new();
+            for &(ei, gi) in &rendered_frames {
+                let (gt_rgb, gt_depth) = match &scene {
+                    Some(sc) => {
+                        let v = datasets_synth::render(
+                            sc,
+                            &k,
+                            &seq.frames[gi].c2w.unwrap_or_default(),
+                            &RenderOptions {
+                                spp,
+                                seed: sc.seed,
+                                jitter: true,
+                            },
+                        );
+                        (v.rgb, v.depth)
+                    }
+                    None => {
+                        let f = seq.frame(gi)?;
+                        (f.rgb, f.depth)
+                    }
+                };
+                let cam = Camera {
+                    width: k.width,
+                    height: k.height,
+                    fx: k.fx,
+                    fy: k.fy,
+                    cx: k.cx,
+                    cy: k.cy,
+                    world_to_camera: est.trajectory.poses[ei].inverse(),
+                };
+                let out = splat::raster::cpu::render(
+                    &map,
+                    &cam,
+                    &RasterParams {
+                        aa: opts.aa,
+                        ..Default::default()
+                    },
+                )?;
+                let depth: Vec<f32> = out
+                    .depth
+                    .iter()
+                    .zip(&out.alpha)
+                    .map(|(d, a)| {
+                        if *a > 1e-6 {
+                            d / a * sim.scale as f32
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let mask: Vec<bool> = gt_depth.iter().map(|d| *d > 0.0).collect();
+                let ssim = image::ssim(&out.rgb, &gt_rgb, k.width as usize, k.height as usize)
+                    .unwrap_or(f64::NAN);
+                frames.push(FrameMetrics {
+                    frame: gi,
+                    psnr: image::psnr(&out.rgb, &gt_rgb, None),
+                    psnr_masked: image::psnr(&out.rgb, &gt_rgb, Some(&mask)),
+                    ssim,
+                    depth_l1_cm: image::depth_l1_cm(&depth, &gt_depth).0,
+                });
+                if grid_rows.len() < 3 {
+                    grid_rows.push((gt_rgb, out.rgb));
+                }
+            }
+            let mean = |f: &dyn Fn(&FrameMetrics) -> f64| {
+                let v: Vec<f64> = frames.iter().map(f).filter(|x| x.is_finite()).collect();
+                if v.is_empty() {
+                    f64::NAN
+                } else {
+                    v.iter().sum::<f64>() / v.len() as f64
+                }
+            };
+            plots.push((
+                format!("renders_scale{s}.png"),
+                plot::png(&plot::comparison_grid(&grid_rows, k.width, k.height)),
+            ));
+            rendering.push(ScaleMetrics {
+                scale: s,
+                width: k.width,
+                height: k.height,
+                psnr: mean(&|f| f.psnr),
+                psnr_masked: mean(&|f| f.psnr_masked),
+                ssim: mean(&|f| f.ssim),
+                depth_l1_cm: mean(&|f| f.depth_l1_cm),
+                frames,
+            });
+        }
+    }
+
+    // Plots: top view and ATE over time.
+    let top_gt: Vec<(f64, f64)> = pairs
+        .iter()
+        .map(|&(_, g)| (gt_poses[g].translation.x, gt_poses[g].translation.y))
+        .collect();
+    let top_est: Vec<(f64, f64)> = pairs
+        .iter()
+        .map(|&(e, _)| {
+            let p = sim.apply(&est.trajectory.poses[e].translation.vector);
+            (p.x, p.y)
+        })
+        .collect();
+    plots.push((
+        "trajectory_top.png".into(),
+        plot::png(&plot::lines(
+            &[(top_gt, plot::COLORS[0]), (top_est, plot::COLORS[1])],
+            640,
+            640,
+            true,
+        )),
+    ));
+    let ate_t: Vec<(f64, f64)> = pairs
+        .iter()
+        .zip(&errors)
+        .map(|(&(_, g), e)| (gt_stamps[g], *e))
+        .collect();
+    plots.push((
+        "ate.png".into(),
+        plot::png(&plot::lines(&[(ate_t, plot::COLORS[1])], 800, 300, false)),
+    ));
+
+    let protocol = serde_json::json!({
+        "software": format!("mipslam {}", env!("CARGO_PKG_VERSION")),
+        "sequence": seq.root.display().to_string(),
+        "estimate": est.path.display().to_string(),
+        "association": association,
+        "alignment": opts.align,
+        "ate": "position error ||s R p_est + t - p_gt|| after Umeyama alignment of the estimate to the ground truth (reflection-safe); all associated frames",
+        "rpe": format!("E = (Q_i^-1 Q_i+d)^-1 (P_i^-1 P_i+d), d = {} associated frames, estimate scaled by the alignment scale", opts.rpe_delta),
+        "frames_rendered": rendered_frames.iter().map(|p| p.1).collect::<Vec<_>>(),
+        "every": opts.every,
+        "scales": opts.scales,
+        "aa": format!("{:?}", opts.aa).to_lowercase(),
+        "renderer": "splat CPU reference rasterizer (f64), black background",
+        "ground_truth_images": "datasets-synth ray casting re-rendered at each scale at the ground-truth pose (scene.json), stratified jittered supersampling",
+        "ground_truth_spp": spp_text(opts.spp),
+        "psnr": "10 log10(1/MSE) on linear RGB in [0,1]; psnr_masked keeps pixels with valid ground-truth depth",
+        "ssim": "Wang et al. 2004, 11x11 Gaussian window sigma 1.5, K1 0.01, K2 0.03, L 1, valid window positions, mean over positions and RGB channels (linear RGB)",
+        "depth": "L1 of expected depth (alpha-normalised, times the alignment scale) vs ground-truth z-depth over pixels with ground-truth depth > 0, cm",
+        "intrinsics_at_scale": "w = round(W s), h = round(H s), f = F s, c = (C + 0.5) s - 0.5",
+    });
+    let r = sim.rotation.matrix();
+    let alignment = serde_json::json!({
+        "rotation_row_major": [r[(0,0)], r[(0,1)], r[(0,2)], r[(1,0)], r[(1,1)], r[(1,2)], r[(2,0)], r[(2,1)], r[(2,2)]],
+        "translation": [sim.translation.x, sim.translation.y, sim.translation.z],
+        "scale": sim.scale,
+    });
+    let metrics = Metrics {
+        protocol,
+        pairs: pairs.len(),
+        ate,
+        ate_keyframes,
+        rpe_translation_m: Stats::of(&rt),
+        rpe_rotation_deg: Stats::of(&rr),
+        alignment,
+        rendering,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_string_pretty(&metrics)? + "\n";
+    let csv = per_frame_csv(&metrics, &pairs, &errors, &gt_stamps);
+    Ok((metrics, Outputs { json, csv, plots }))
+}
+
+fn spp_text(spp: u32) -> String {
+    format!("{spp}x{spp}")
+}
+
+fn per_frame_csv(m: &Metrics, pairs: &[(usize, usize)], errors: &[f64], stamps: &[f64]) -> String {
+    let mut head = String::from("frame,timestamp,ate_m");
+    for s in &m.rendering {
+        head += &format!(
+            ",psnr_s{0},psnr_masked_s{0},ssim_s{0},depth_l1_cm_s{0}",
+            s.scale
+        );
+    }
+    let mut out = head + "\n";
+    for (&(_, g), e) in pairs.iter().zip(errors) {
+        out += &format!("{g},{:.6},{e:.6}", stamps[g]);
+        for s in &m.rendering {
+            match s.frames.iter().find(|f| f.frame == g) {
+                Some(f) => {
+                    out += &format!(
+                        ",{:.4},{:.4},{:.5},{:.4}",
+                        f.psnr, f.psnr_masked, f.ssim, f.depth_l1_cm
+                    )
+                }
+                None => out += ",,,,",
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Writes the outputs into `dir` (each file atomically; plots under `plots/`).
+pub fn write_outputs(dir: &Path, out: &Outputs) -> anyhow::Result<()> {
+    let plots = dir.join("plots");
+    std::fs::create_dir_all(&plots).with_context(|| format!("creating {}", plots.display()))?;
+    for (name, bytes) in &out.plots {
+        files::write_atomic(&plots.join(name), bytes)?;
+    }
+    files::write_atomic(&dir.join("metrics.csv"), out.csv.as_bytes())?;
+    // metrics.json last: its presence means the evaluation completed.
+    files::write_atomic(&dir.join("metrics.json"), out.json.as_bytes())?;
+    Ok(())
+}
