@@ -30,8 +30,14 @@ shader!(
     "Work-efficient exclusive prefix sum of `u32` (block scan, block-sum scan, add back)."
 );
 
+shader!(
+    RASTER_FORWARD,
+    "raster_forward.wgsl",
+    "Forward Gaussian rasterizer: project, emit tile entries, bitonic sort, tile ranges, composite."
+);
+
 /// Every shader of the project, in file-name order.
-pub const ALL: &[Shader] = &[PREFIX_SUM];
+pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_FORWARD];
 
 /// Workgroup size of the prefix-sum kernels (must match `prefix_sum.wgsl`).
 pub const PREFIX_SUM_WORKGROUP: u32 = 256;

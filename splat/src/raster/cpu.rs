@@ -288,7 +288,12 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
             !finite || g.rotations[i].iter().map(|v| v * v).sum::<f64>() < 1e-24
         })
         .count();
-    projected.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
+    // Sorted by f32 depth (the key the GPU sorts by), then index: both paths agree on ties.
+    projected.sort_by(|a, b| {
+        (a.depth as f32)
+            .total_cmp(&(b.depth as f32))
+            .then(a.index.cmp(&b.index))
+    });
     let mut lists: Vec<Vec<usize>> = vec![Vec::new(); w * h];
     for (k, p) in projected.iter().enumerate() {
         let [x0, y0, x1, y1] = p.rect;

@@ -8,6 +8,7 @@
 
 pub mod cpu;
 pub mod footprint;
+pub mod gpu;
 
 use crate::lie::Pose;
 

@@ -1,0 +1,444 @@
+//! The WGSL rasterizer driven through wgpu: the forward pass (`raster_forward.wgsl`).
+//!
+//! project → prefix sum of per-Gaussian tile counts (one read-back: the entry count sizes the
+//! sort) → emit (tile, f32 depth bits, emit position, Gaussian) entries → bitonic sort over the
+//! entries padded to a power of two (keys are unique, so the order is deterministic) → tile
+//! ranges → composite, one workgroup per 8×8 tile. Results match [`super::cpu`] (f64) to f32
+//! precision; the backward pass is still to come on the GPU.
+
+use super::{AntiAliasing, Camera, RasterError, RasterParams, RenderOutput};
+use crate::gaussians::Gaussians;
+use crate::gpu::{GpuContext, GpuError, PrefixSum, dispatch_grid};
+
+/// Tile side in pixels (must match `TILE` in the shader).
+pub const TILE: u32 = 8;
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CameraUniform {
+    r0: [f32; 4],
+    r1: [f32; 4],
+    r2: [f32; 4],
+    t: [f32; 4],
+    intr: [f32; 4],
+    size: [u32; 4],
+    counts: [u32; 4],
+    thresholds: [f32; 4],
+    lims: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GaussianGpu {
+    mean: [f32; 3],
+    opacity_logit: f32,
+    log_scale: [f32; 3],
+    _pad0: f32,
+    rot: [f32; 4],
+    dc: [f32; 3],
+    _pad1: f32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct SortStep {
+    k: u32,
+    j: u32,
+    groups_x: u32,
+    _pad: u32,
+}
+
+/// Size of one `Projected` record in the shader.
+const PROJECTED_BYTES: u64 = 64;
+
+/// Errors of the GPU rasterizer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuRasterError {
+    /// Bad input.
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+    /// The device failed or cannot hold the scene.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+}
+
+/// Wall time of each forward stage (with a wait after each, so the stages do not overlap).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ForwardTimings {
+    /// Uploads and projection.
+    pub project_ms: f64,
+    /// Prefix sum and the read-back of the entry count.
+    pub scan_ms: f64,
+    /// Emit and bitonic sort.
+    pub sort_ms: f64,
+    /// Tile ranges and compositing.
+    pub raster_ms: f64,
+    /// Reading the images back.
+    pub readback_ms: f64,
+    /// Tile entries (Gaussian–tile pairs).
+    pub entries: u32,
+    /// Sort dispatches.
+    pub sort_dispatches: usize,
+}
+
+/// Compiled forward pipelines.
+#[derive(Debug)]
+pub struct GpuRasterizer {
+    layout0: wgpu::BindGroupLayout,
+    layout1: wgpu::BindGroupLayout,
+    project: wgpu::ComputePipeline,
+    emit: wgpu::ComputePipeline,
+    sort_step: wgpu::ComputePipeline,
+    tile_ranges: wgpu::ComputePipeline,
+    rasterize: wgpu::ComputePipeline,
+    scan: PrefixSum,
+}
+
+fn mode_index(aa: AntiAliasing) -> u32 {
+    match aa {
+        AntiAliasing::Point => 0,
+        AntiAliasing::Mip => 1,
+        AntiAliasing::Eaa => 2,
+    }
+}
+
+impl GpuRasterizer {
+    /// Builds the pipelines.
+    pub fn new(ctx: &GpuContext) -> Self {
+        use wgpu::BufferBindingType::{Storage, Uniform};
+        let rw = Storage { read_only: false };
+        let layout0 = ctx.bind_group_layout(
+            "raster-forward",
+            &[Uniform, Storage { read_only: true }, rw, rw, rw, rw, rw, rw],
+        );
+        let layout1 = ctx
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("sort-step"),
+                entries: &[wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: Uniform,
+                        has_dynamic_offset: true,
+                        min_binding_size: wgpu::BufferSize::new(
+                            std::mem::size_of::<SortStep>() as u64
+                        ),
+                    },
+                    count: None,
+                }],
+            });
+        let module = ctx.shader_module(shaders::RASTER_FORWARD);
+        let layouts = [&layout0, &layout1];
+        Self {
+            project: ctx.compute_pipeline_with(&module, "project", &layouts),
+            emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
+            sort_step: ctx.compute_pipeline_with(&module, "sort_step", &layouts),
+            tile_ranges: ctx.compute_pipeline_with(&module, "tile_ranges", &layouts),
+            rasterize: ctx.compute_pipeline_with(&module, "rasterize", &layouts),
+            scan: PrefixSum::new(ctx),
+            layout0,
+            layout1,
+        }
+    }
+
+    /// Renders on the GPU.
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+    ) -> Result<RenderOutput, GpuRasterError> {
+        self.render_timed(ctx, g, cam, params, false).map(|r| r.0)
+    }
+
+    /// Renders and, when `timed`, waits after each stage to measure it.
+    pub fn render_timed(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+        timed: bool,
+    ) -> Result<(RenderOutput, ForwardTimings), GpuRasterError> {
+        let mut tm = ForwardTimings::default();
+        let mut clock = std::time::Instant::now();
+        let mut lap = |slot: &mut f64, ctx: &GpuContext| -> Result<(), GpuError> {
+            if timed {
+                ctx.wait()?;
+                *slot = clock.elapsed().as_secs_f64() * 1e3;
+                clock = std::time::Instant::now();
+            }
+            Ok(())
+        };
+        g.validate().map_err(RasterError::Inconsistent)?;
+        cam.validate()?;
+        let n = g.len() as u32;
+        let (w, h) = (cam.width, cam.height);
+        let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let pixels = u64::from(w) * u64::from(h);
+        let rot = cam
+            .world_to_camera
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
+        let t = cam.world_to_camera.translation.vector;
+        let row = |i: usize| {
+            [
+                rot[(i, 0)] as f32,
+                rot[(i, 1)] as f32,
+                rot[(i, 2)] as f32,
+                0.0,
+            ]
+        };
+        let mut uni = CameraUniform {
+            r0: row(0),
+            r1: row(1),
+            r2: row(2),
+            t: [t.x as f32, t.y as f32, t.z as f32, 0.0],
+            intr: [cam.fx as f32, cam.fy as f32, cam.cx as f32, cam.cy as f32],
+            size: [w, h, tiles_x, tiles_y],
+            counts: [mode_index(params.aa), n, 0, 0],
+            thresholds: [
+                params.alpha_min as f32,
+                params.alpha_max as f32,
+                params.t_min as f32,
+                params.near as f32,
+            ],
+            lims: [
+                (1.3 * 0.5 * f64::from(w) / cam.fx) as f32,
+                (1.3 * 0.5 * f64::from(h) / cam.fy) as f32,
+                0.0,
+                0.0,
+            ],
+        };
+        let sl = g.sh_len();
+        let mut gpu_g: Vec<GaussianGpu> = (0..g.len())
+            .map(|i| GaussianGpu {
+                mean: g.means[i],
+                opacity_logit: g.opacity_logits[i],
+                log_scale: g.log_scales[i],
+                _pad0: 0.0,
+                rot: g.rotations[i],
+                dc: [g.sh[i * sl], g.sh[i * sl + 1], g.sh[i * sl + 2]],
+                _pad1: 0.0,
+            })
+            .collect();
+        if gpu_g.is_empty() {
+            // Bindings must hold at least one element; `n = 0` keeps it unused.
+            gpu_g.push(bytemuck::Zeroable::zeroed());
+        }
+        let dev = &ctx.device;
+        let cam_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("camera"),
+            size: std::mem::size_of::<CameraUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        ctx.queue
+            .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
+        let gauss_buf = ctx.storage_buffer("gaussians", &gpu_g)?;
+        ctx.check_binding("projected Gaussians", u64::from(n.max(1)) * PROJECTED_BYTES)?;
+        let proj_buf = ctx.storage_buffer::<u8>(
+            "projected",
+            &vec![0u8; (u64::from(n.max(1)) * PROJECTED_BYTES) as usize],
+        )?;
+        let counts_buf = ctx.storage_buffer::<u32>("tile counts", &vec![0; n.max(1) as usize])?;
+        let ranges_buf =
+            ctx.storage_buffer::<u32>("tile ranges", &vec![0; 2 * (tiles_x * tiles_y) as usize])?;
+        ctx.check_binding("output image", pixels * 16)?;
+        let rgba_buf = ctx.storage_buffer::<f32>("rgba", &vec![0.0; 4 * pixels as usize])?;
+        let aux_buf = ctx.storage_buffer::<f32>("aux", &vec![0.0; 4 * pixels as usize])?;
+        let align = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(256);
+
+        let bind0 = |entries: &wgpu::Buffer| {
+            let bufs = [
+                &cam_buf,
+                &gauss_buf,
+                &proj_buf,
+                &counts_buf,
+                entries,
+                &ranges_buf,
+                &rgba_buf,
+                &aux_buf,
+            ];
+            let e: Vec<wgpu::BindGroupEntry> = bufs
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("raster"),
+                layout: &self.layout0,
+                entries: &e,
+            })
+        };
+        let steps_for = |steps: &[SortStep]| -> wgpu::Buffer {
+            let mut bytes = vec![0u8; (steps.len().max(1) as u64 * align) as usize];
+            for (i, s) in steps.iter().enumerate() {
+                let o = i * align as usize;
+                bytes[o..o + 16].copy_from_slice(bytemuck::bytes_of(s));
+            }
+            let b = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("sort steps"),
+                size: bytes.len() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            ctx.queue.write_buffer(&b, 0, &bytes);
+            b
+        };
+        let bind1 = |buf: &wgpu::Buffer| {
+            dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("sort step"),
+                layout: &self.layout1,
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: buf,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(16),
+                    }),
+                }],
+            })
+        };
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
+
+        // 1. Project and count tiles.
+        let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
+        let steps0 = steps_for(&[]);
+        let (b0, b1) = (bind0(&placeholder), bind1(&steps0));
+        let groups_n = dispatch_grid(n.div_ceil(64).max(1), max_dim);
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("project"),
+        });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("project"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.project);
+            pass.set_bind_group(0, &b0, &[]);
+            pass.set_bind_group(1, &b1, &[0]);
+            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
+        }
+        ctx.queue.submit([enc.finish()]);
+        lap(&mut tm.project_ms, ctx)?;
+        let total = self.scan.scan_in_place(ctx, &counts_buf, n.max(1))?;
+        let k = u32::from_le_bytes(
+            ctx.read_buffer(&total, 4)?[..4]
+                .try_into()
+                .unwrap_or([0; 4]),
+        );
+        lap(&mut tm.scan_ms, ctx)?;
+        tm.entries = k;
+
+        // 2. Emit, sort, ranges, composite.
+        let padded = k.max(1).next_power_of_two();
+        ctx.check_binding("tile entries", u64::from(padded) * 16)?;
+        let entries_buf =
+            ctx.storage_buffer::<u32>("entries", &vec![u32::MAX; 4 * padded as usize])?;
+        uni.counts[2] = padded;
+        uni.counts[3] = k;
+        ctx.queue
+            .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
+        let sort_groups = dispatch_grid(padded.div_ceil(256), max_dim);
+        let mut steps = Vec::new();
+        let mut kk = 2u32;
+        while kk <= padded {
+            let mut j = kk / 2;
+            while j > 0 {
+                steps.push(SortStep {
+                    k: kk,
+                    j,
+                    groups_x: sort_groups.0,
+                    _pad: 0,
+                });
+                j /= 2;
+            }
+            kk *= 2;
+        }
+        let steps_buf = steps_for(&steps);
+        tm.sort_dispatches = steps.len();
+        let (b0, b1) = (bind0(&entries_buf), bind1(&steps_buf));
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("sort"),
+        });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("sort"),
+                timestamp_writes: None,
+            });
+            pass.set_bind_group(0, &b0, &[]);
+            pass.set_bind_group(1, &b1, &[0]);
+            pass.set_pipeline(&self.emit);
+            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
+            if k > 1 {
+                pass.set_pipeline(&self.sort_step);
+                for i in 0..steps.len() {
+                    pass.set_bind_group(1, &b1, &[(i as u64 * align) as u32]);
+                    pass.dispatch_workgroups(sort_groups.0, sort_groups.1, 1);
+                }
+            }
+        }
+        ctx.queue.submit([enc.finish()]);
+        lap(&mut tm.sort_ms, ctx)?;
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("raster"),
+        });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("raster"),
+                timestamp_writes: None,
+            });
+            pass.set_bind_group(0, &b0, &[]);
+            pass.set_bind_group(1, &b1, &[0]);
+            if k > 0 {
+                let rg = dispatch_grid(k.div_ceil(256), max_dim);
+                pass.set_pipeline(&self.tile_ranges);
+                pass.dispatch_workgroups(rg.0, rg.1, 1);
+            }
+            pass.set_pipeline(&self.rasterize);
+            pass.dispatch_workgroups(tiles_x, tiles_y, 1);
+        }
+        ctx.queue.submit([enc.finish()]);
+        lap(&mut tm.raster_ms, ctx)?;
+        let rgba = ctx.read_buffer(&rgba_buf, pixels * 16)?;
+        let aux = ctx.read_buffer(&aux_buf, pixels * 16)?;
+        lap(&mut tm.readback_ms, ctx)?;
+        let rgba: &[f32] = bytemuck::cast_slice(&rgba);
+        let aux: &[f32] = bytemuck::cast_slice(&aux);
+        let p = pixels as usize;
+        let invalid = (0..g.len())
+            .filter(|&i| {
+                let finite = g.means[i]
+                    .iter()
+                    .chain(&g.log_scales[i])
+                    .chain(&g.rotations[i])
+                    .all(|v| v.is_finite())
+                    && g.opacity_logits[i].is_finite();
+                !finite
+                    || g.rotations[i]
+                        .iter()
+                        .map(|v| f64::from(*v).powi(2))
+                        .sum::<f64>()
+                        < 1e-24
+            })
+            .count();
+        let out = RenderOutput {
+            width: w,
+            height: h,
+            rgb: (0..p)
+                .map(|i| [rgba[4 * i], rgba[4 * i + 1], rgba[4 * i + 2]])
+                .collect(),
+            depth: (0..p).map(|i| aux[4 * i]).collect(),
+            alpha: (0..p).map(|i| rgba[4 * i + 3]).collect(),
+            invalid,
+        };
+        Ok((out, tm))
+    }
+}

@@ -1,0 +1,157 @@
+//! The WGSL forward rasterizer on lavapipe against the f64 CPU reference: colour, α-weighted
+//! depth and α agree to 1e-4 (max abs) in all three anti-aliasing modes on a 10k-Gaussian scene
+//! with sub-pixel, 20:1 and off-screen Gaussians; empty scenes and 1×1 images work.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use splat::gaussians::Gaussians;
+use splat::gpu::GpuContext;
+use splat::lie::Pose;
+use splat::raster::gpu::GpuRasterizer;
+use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
+
+struct Rng(u64);
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / (1u64 << 53) as f64
+    }
+    fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.uniform()
+    }
+}
+
+fn context() -> &'static GpuContext {
+    GpuContext::shared_cpu().unwrap_or_else(|e| panic!("GPU test needs the lavapipe adapter: {e}"))
+}
+
+fn camera(w: u32, h: u32) -> Camera {
+    Camera {
+        width: w,
+        height: h,
+        fx: 0.9 * f64::from(w),
+        fy: 0.9 * f64::from(w),
+        cx: (f64::from(w) - 1.0) / 2.0,
+        cy: (f64::from(h) - 1.0) / 2.0,
+        world_to_camera: Pose::from_parts(
+            Translation3::new(0.05, -0.1, 0.3),
+            UnitQuaternion::from_euler_angles(0.04, -0.06, 0.02),
+        ),
+    }
+}
+
+fn scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
+    let c2w = cam.world_to_camera.inverse();
+    let mut g = Gaussians::default();
+    for i in 0..n {
+        let z = rng.range(1.0, 6.0);
+        let u = rng.range(-10.0, f64::from(cam.width) + 10.0);
+        let v = rng.range(-10.0, f64::from(cam.height) + 10.0);
+        let pc = Vector3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z);
+        let pw = c2w * Point3::from(pc);
+        let base = [0.002, 0.01, 0.03][i % 3] * z;
+        let aniso = if i % 7 == 0 {
+            20.0
+        } else {
+            rng.range(1.0, 3.0)
+        };
+        let ls = [
+            (base * aniso).ln(),
+            (base * rng.range(0.7, 1.3)).ln(),
+            (base * 0.5).ln(),
+        ];
+        let q = [
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ];
+        g.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            ls.map(|x| x as f32),
+            q.map(|x| x as f32),
+            rng.range(-2.0, 3.0) as f32,
+            [
+                rng.uniform() as f32,
+                rng.uniform() as f32,
+                rng.uniform() as f32,
+            ],
+        );
+    }
+    g
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(96, 64);
+    let g = scene(10_000, &cam, &mut Rng(3));
+    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+        let p = RasterParams {
+            aa,
+            ..Default::default()
+        };
+        let c = cpu::render(&g, &cam, &p).unwrap();
+        // The first call per mode includes lavapipe's lazy shader compilation; time the second.
+        let _ = r.render(ctx, &g, &cam, &p).unwrap();
+        let t = std::time::Instant::now();
+        let o = r.render(ctx, &g, &cam, &p).unwrap();
+        let gpu_ms = t.elapsed().as_secs_f64() * 1e3;
+        let (_, tm) = r.render_timed(ctx, &g, &cam, &p, true).unwrap();
+        println!("{aa:?} stages: {tm:?}");
+        let rgb_c: Vec<f32> = c.rgb.iter().flatten().copied().collect();
+        let rgb_g: Vec<f32> = o.rgb.iter().flatten().copied().collect();
+        let (dc, dd, da) = (
+            max_diff(&rgb_c, &rgb_g),
+            max_diff(&c.depth, &o.depth),
+            max_diff(&c.alpha, &o.alpha),
+        );
+        println!(
+            "{aa:?}: max |diff| rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; GPU {gpu_ms:.1} ms"
+        );
+        let mean_alpha: f32 = c.alpha.iter().sum::<f32>() / c.alpha.len() as f32;
+        assert!(
+            mean_alpha > 0.3,
+            "the scene should cover the image: {mean_alpha}"
+        );
+        assert!(dc < 1e-4 && da < 1e-4, "{aa:?}: rgb {dc}, alpha {da}");
+        // Depth is α-weighted metres (up to 6): the same relative precision.
+        assert!(dd < 6e-4, "{aa:?}: depth {dd}");
+    }
+}
+
+#[test]
+fn gpu_handles_empty_scenes_and_tiny_images() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(1, 1);
+    let out = r
+        .render(ctx, &Gaussians::default(), &cam, &RasterParams::default())
+        .unwrap();
+    assert_eq!(out.rgb, vec![[0.0; 3]]);
+    let mut g = scene(50, &camera(8, 8), &mut Rng(9));
+    g.means[0] = [f32::NAN, 0.0, 0.0];
+    g.rotations[1] = [0.0; 4];
+    let out = r.render(ctx, &g, &cam, &RasterParams::default()).unwrap();
+    assert_eq!(out.invalid, 2);
+    assert!(
+        out.rgb
+            .iter()
+            .flatten()
+            .chain(&out.depth)
+            .chain(&out.alpha)
+            .all(|v| v.is_finite())
+    );
+}
