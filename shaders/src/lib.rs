@@ -3,7 +3,8 @@
 //! This crate owns shader *source* only: no wgpu, no pipelines. `splat` builds pipelines from the
 //! strings here. Each kernel is a `Shader` with a stable name; [`ALL`] lists every one, and the
 //! validation test checks that the list and the folder agree, so a new `.wgsl` file cannot be
-//! forgotten by the naga validator.
+//! forgotten by the naga validator. Files ending in `.wgsli` are fragments prepended to the
+//! kernels that need them (`raster_common.wgsli` to the rasterizer kernels).
 
 /// One WGSL source file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,7 +31,22 @@ shader!(
     "Work-efficient exclusive prefix sum of `u32` (block scan, block-sum scan, add back)."
 );
 
-shader!(
+/// A rasterizer kernel file with `raster_common.wgsli` (records, projection, footprints)
+/// prepended.
+macro_rules! raster_shader {
+    ($name:ident, $file:literal, $doc:literal) => {
+        #[doc = $doc]
+        pub const $name: Shader = Shader {
+            file: $file,
+            source: concat!(
+                include_str!("../wgsl/raster_common.wgsli"),
+                include_str!(concat!("../wgsl/", $file))
+            ),
+        };
+    };
+}
+
+raster_shader!(
     RASTER_FORWARD,
     "raster_forward.wgsl",
     "Forward Gaussian rasterizer: project, emit tile entries, bitonic sort, tile ranges, composite."
