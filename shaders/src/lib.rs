@@ -52,8 +52,14 @@ raster_shader!(
     "Forward Gaussian rasterizer: project, emit tile entries, bitonic sort, tile ranges, composite."
 );
 
+raster_shader!(
+    RASTER_BACKWARD,
+    "raster_backward.wgsl",
+    "Backward Gaussian rasterizer: per-tile partials, per-Gaussian reduction, projection chain rule."
+);
+
 /// Every shader of the project, in file-name order.
-pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_FORWARD];
+pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_BACKWARD, RASTER_FORWARD];
 
 /// Workgroup size of the prefix-sum kernels (must match `prefix_sum.wgsl`).
 pub const PREFIX_SUM_WORKGROUP: u32 = 256;

@@ -155,3 +155,63 @@ fn gpu_handles_empty_scenes_and_tiny_images() {
             .all(|v| v.is_finite())
     );
 }
+
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
+    num / den.max(1e-30)
+}
+
+#[test]
+fn gpu_backward_matches_the_cpu_reference_in_every_mode() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(96, 64);
+    let g = scene(10_000, &cam, &mut Rng(5));
+    let np = (cam.width * cam.height) as usize;
+    let mut rng = Rng(77);
+    let d_rgb: Vec<[f32; 3]> = (0..np)
+        .map(|_| {
+            [
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+            ]
+        })
+        .collect();
+    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
+    let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+        let p = RasterParams {
+            aa,
+            ..Default::default()
+        };
+        let c = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
+        let (_, _, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+        let t = std::time::Instant::now();
+        let o = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let flat3 = |v: &[[f64; 3]]| v.iter().flatten().copied().collect::<Vec<f64>>();
+        let flat4 = |v: &[[f64; 4]]| v.iter().flatten().copied().collect::<Vec<f64>>();
+        let groups = [
+            ("means", rel(&flat3(&o.means), &flat3(&c.means))),
+            (
+                "log-scales",
+                rel(&flat3(&o.log_scales), &flat3(&c.log_scales)),
+            ),
+            ("rotations", rel(&flat4(&o.rotations), &flat4(&c.rotations))),
+            ("opacity", rel(&o.opacity_logits, &c.opacity_logits)),
+            ("colour", rel(&o.sh, &c.sh)),
+            ("pose", rel(&o.pose, &c.pose)),
+        ];
+        println!("{aa:?} backward (GPU {ms:.1} ms): {groups:?}");
+        for (name, e) in groups {
+            assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
+        }
+    }
+}

@@ -91,7 +91,29 @@ pub struct GpuRasterizer {
     sort_step: wgpu::ComputePipeline,
     tile_ranges: wgpu::ComputePipeline,
     rasterize: wgpu::ComputePipeline,
+    layout_bwd: wgpu::BindGroupLayout,
+    backward_tiles: wgpu::ComputePipeline,
+    reduce_entries: wgpu::ComputePipeline,
+    project_backward: wgpu::ComputePipeline,
     scan: PrefixSum,
+}
+
+/// What the backward pass needs from a forward pass.
+#[derive(Debug)]
+pub struct ForwardState {
+    cam_buf: wgpu::Buffer,
+    gauss_buf: wgpu::Buffer,
+    proj_buf: wgpu::Buffer,
+    counts_buf: wgpu::Buffer,
+    entries_buf: wgpu::Buffer,
+    ranges_buf: wgpu::Buffer,
+    aux_buf: wgpu::Buffer,
+    n: u32,
+    entries: u32,
+    tiles: (u32, u32),
+    pixels: u64,
+    sh_len: usize,
+    sh_total: usize,
 }
 
 fn mode_index(aa: AntiAliasing) -> u32 {
@@ -130,7 +152,18 @@ impl GpuRasterizer {
             });
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
         let layouts = [&layout0, &layout1];
+        let ro = Storage { read_only: true };
+        let layout_bwd = ctx.bind_group_layout(
+            "raster-backward",
+            &[Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw],
+        );
+        let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
+        let bl = [&layout_bwd];
         Self {
+            backward_tiles: ctx.compute_pipeline_with(&bwd, "backward_tiles", &bl),
+            reduce_entries: ctx.compute_pipeline_with(&bwd, "reduce_entries", &bl),
+            project_backward: ctx.compute_pipeline_with(&bwd, "project_backward", &bl),
+            layout_bwd,
             project: ctx.compute_pipeline_with(&module, "project", &layouts),
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
             sort_step: ctx.compute_pipeline_with(&module, "sort_step", &layouts),
@@ -150,7 +183,7 @@ impl GpuRasterizer {
         cam: &Camera,
         params: &RasterParams,
     ) -> Result<RenderOutput, GpuRasterError> {
-        self.render_timed(ctx, g, cam, params, false).map(|r| r.0)
+        self.forward(ctx, g, cam, params, false).map(|r| r.0)
     }
 
     /// Renders and, when `timed`, waits after each stage to measure it.
@@ -162,6 +195,18 @@ impl GpuRasterizer {
         params: &RasterParams,
         timed: bool,
     ) -> Result<(RenderOutput, ForwardTimings), GpuRasterError> {
+        self.forward(ctx, g, cam, params, timed).map(|r| (r.0, r.1))
+    }
+
+    /// The forward pass, keeping what the backward pass needs.
+    pub fn forward(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+        timed: bool,
+    ) -> Result<(RenderOutput, ForwardTimings, ForwardState), GpuRasterError> {
         let mut tm = ForwardTimings::default();
         let mut clock = std::time::Instant::now();
         let mut lap = |slot: &mut f64, ctx: &GpuContext| -> Result<(), GpuError> {
@@ -439,6 +484,128 @@ impl GpuRasterizer {
             alpha: (0..p).map(|i| rgba[4 * i + 3]).collect(),
             invalid,
         };
-        Ok((out, tm))
+        let state = ForwardState {
+            cam_buf,
+            gauss_buf,
+            proj_buf,
+            counts_buf,
+            entries_buf,
+            ranges_buf,
+            aux_buf,
+            n,
+            entries: k,
+            tiles: (tiles_x, tiles_y),
+            pixels,
+            sh_len: sl,
+            sh_total: g.sh.len(),
+        };
+        Ok((out, tm, state))
+    }
+
+    /// Gradients of L given ∂L/∂rgb, ∂L/∂depth and ∂L/∂alpha per pixel, for the scene and camera
+    /// of `state`'s forward pass.
+    pub fn backward(
+        &self,
+        ctx: &GpuContext,
+        state: &ForwardState,
+        d_rgb: &[[f32; 3]],
+        d_depth: &[f32],
+        d_alpha: &[f32],
+    ) -> Result<super::Gradients, GpuRasterError> {
+        let p = state.pixels as usize;
+        for len in [d_rgb.len(), d_depth.len(), d_alpha.len()] {
+            if len != p {
+                return Err(RasterError::GradientSize(len, p).into());
+            }
+        }
+        let up: Vec<[f32; 4]> = (0..p)
+            .map(|i| [d_rgb[i][0], d_rgb[i][1], d_rgb[i][2], d_depth[i]])
+            .collect();
+        let up_buf = ctx.storage_buffer("upstream", &up)?;
+        let upa_buf = ctx.storage_buffer("upstream alpha", d_alpha)?;
+        let nv = 10u64;
+        ctx.check_binding("entry partials", u64::from(state.entries.max(1)) * nv * 4)?;
+        let partials = ctx.storage_buffer::<f32>(
+            "partials",
+            &vec![0.0; (u64::from(state.entries.max(1)) * nv) as usize],
+        )?;
+        let n1 = state.n.max(1) as usize;
+        let grads2d = ctx.storage_buffer::<f32>("grads2d", &vec![0.0; n1 * 10])?;
+        let grads_out = ctx.storage_buffer::<f32>("grads", &vec![0.0; n1 * 20])?;
+        let bufs = [
+            &state.cam_buf,
+            &state.gauss_buf,
+            &state.proj_buf,
+            &state.counts_buf,
+            &state.entries_buf,
+            &state.ranges_buf,
+            &state.aux_buf,
+            &up_buf,
+            &upa_buf,
+            &partials,
+            &grads2d,
+            &grads_out,
+        ];
+        let entries: Vec<wgpu::BindGroupEntry> = bufs
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("raster-backward"),
+            layout: &self.layout_bwd,
+            entries: &entries,
+        });
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
+        let groups_n = dispatch_grid(state.n.div_ceil(64).max(1), max_dim);
+        let mut enc = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("backward"),
+            });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("backward"),
+                timestamp_writes: None,
+            });
+            pass.set_bind_group(0, &bind, &[]);
+            pass.set_pipeline(&self.backward_tiles);
+            pass.dispatch_workgroups(state.tiles.0, state.tiles.1, 1);
+            pass.set_pipeline(&self.reduce_entries);
+            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
+            pass.set_pipeline(&self.project_backward);
+            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
+        }
+        ctx.queue.submit([enc.finish()]);
+        let bytes = ctx.read_buffer(&grads_out, (n1 * 20 * 4) as u64)?;
+        let v: &[f32] = bytemuck::cast_slice(&bytes);
+        let n = state.n as usize;
+        let mut grads = super::Gradients {
+            means: vec![[0.0; 3]; n],
+            log_scales: vec![[0.0; 3]; n],
+            rotations: vec![[0.0; 4]; n],
+            opacity_logits: vec![0.0; n],
+            sh: vec![0.0; state.sh_total],
+            pose: [0.0; 6],
+        };
+        for i in 0..n {
+            let o = &v[i * 20..i * 20 + 20];
+            let f = |k: usize| f64::from(o[k]);
+            grads.means[i] = [f(0), f(1), f(2)];
+            grads.log_scales[i] = [f(3), f(4), f(5)];
+            grads.rotations[i] = [f(6), f(7), f(8), f(9)];
+            grads.opacity_logits[i] = f(10);
+            for c in 0..3 {
+                grads.sh[i * state.sh_len + c] = f(11 + c);
+            }
+            // The pose gradient: per-Gaussian shares summed in f64, in index order.
+            for k in 0..6 {
+                grads.pose[k] += f(14 + k);
+            }
+        }
+        Ok(grads)
     }
 }

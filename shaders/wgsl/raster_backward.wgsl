@@ -1,0 +1,419 @@
+// Backward rasterizer: per-tile back-to-front pass (one invocation per pixel) that writes each
+// (entry, parameter) partial sum over the tile's 64 pixels, summed in a fixed order through
+// workgroup memory (deterministic, no float atomics); a per-Gaussian reduction over its entries
+// in emit order; and the projection's chain rule to every Gaussian parameter plus the Gaussian's
+// share of the camera-pose gradient (summed on the host in f64). Mirrors splat::raster::cpu.
+
+@group(0) @binding(0) var<uniform> cam: Camera;
+@group(0) @binding(1) var<storage, read> gaussians: array<Gaussian>;
+@group(0) @binding(2) var<storage, read> projected: array<Projected>;
+@group(0) @binding(3) var<storage, read> offsets: array<u32>;
+@group(0) @binding(4) var<storage, read> entries: array<vec4<u32>>;
+@group(0) @binding(5) var<storage, read> ranges: array<vec2<u32>>;
+@group(0) @binding(6) var<storage, read> aux: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> upstream: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read> upstream_alpha: array<f32>;
+@group(0) @binding(9) var<storage, read_write> partials: array<f32>;
+@group(0) @binding(10) var<storage, read_write> grads2d: array<f32>;
+@group(0) @binding(11) var<storage, read_write> grads_out: array<f32>;
+
+// Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth).
+const NV: u32 = 10u;
+const CHUNK: u32 = 8u;
+const NOUT: u32 = 20u;
+
+struct Fp {
+    value: f32,
+    dd: vec2<f32>,
+    dcov: vec3<f32>,
+}
+
+fn dilated_grad(d: vec2<f32>, cov: vec3<f32>, det: f32, eps: f32, with_amp: bool) -> Fp {
+    var f: Fp;
+    f.value = 0.0;
+    f.dd = vec2<f32>(0.0);
+    f.dcov = vec3<f32>(0.0);
+    let a = cov.x; let b = cov.y; let c = cov.z;
+    let ae = a + eps;
+    let ce = c + eps;
+    let det_e = det + eps * (a + c) + eps * eps;
+    if (det_e <= 0.0) { return f; }
+    let q = (ce * d.x * d.x - 2.0 * b * d.x * d.y + ae * d.y * d.y) / det_e;
+    let e = exp(-0.5 * q);
+    let dq = vec3<f32>((d.y * d.y - q * ce) / det_e, (-2.0 * d.x * d.y + 2.0 * b * q) / det_e, (d.x * d.x - q * ae) / det_e);
+    let dq_dd = vec2<f32>(2.0 * (ce * d.x - b * d.y) / det_e, 2.0 * (ae * d.y - b * d.x) / det_e);
+    var amp = 1.0;
+    var damp = vec3<f32>(0.0);
+    if (with_amp) {
+        if (det <= 0.0) { return f; }
+        amp = sqrt(det / det_e);
+        let h = 0.5 * amp;
+        damp = vec3<f32>(h * (c / det - ce / det_e), h * (-2.0 * b / det + 2.0 * b / det_e), h * (a / det - ae / det_e));
+    }
+    f.value = amp * e;
+    f.dd = -0.5 * f.value * dq_dd;
+    f.dcov = e * damp - 0.5 * f.value * dq;
+    return f;
+}
+
+fn pdf_f(x: f32) -> f32 {
+    return 0.3989422804014327 * exp(-0.5 * x * x);
+}
+
+// Chord of the line c + t v through [-½, ½]² with the derivative data of each end:
+// ends.x/ends.y = t_lo/t_hi, ax = axis of each end (2 = unbounded), dc/dv = ∂t/∂c_ax, ∂t/∂v_ax.
+struct Chord {
+    ok: bool,
+    ends: vec2<f32>,
+    ax: vec2<u32>,
+    dc: vec2<f32>,
+    dv: vec2<f32>,
+}
+
+fn chord(c: vec2<f32>, v: vec2<f32>) -> Chord {
+    var ch: Chord;
+    ch.ok = false;
+    ch.ends = vec2<f32>(-1e30, 1e30);
+    ch.ax = vec2<u32>(2u, 2u);
+    ch.dc = vec2<f32>(0.0);
+    ch.dv = vec2<f32>(0.0);
+    for (var ax = 0u; ax < 2u; ax++) {
+        if (abs(v[ax]) < 1e-12) {
+            if (abs(c[ax]) > 0.5) { return ch; }
+            continue;
+        }
+        let inv = 1.0 / v[ax];
+        let t1 = (-0.5 - c[ax]) * inv;
+        let t2 = (0.5 - c[ax]) * inv;
+        let lo = min(t1, t2);
+        let hi = max(t1, t2);
+        if (lo > ch.ends.x) { ch.ends.x = lo; ch.ax.x = ax; ch.dc.x = -inv; ch.dv.x = -lo * inv; }
+        if (hi < ch.ends.y) { ch.ends.y = hi; ch.ax.y = ax; ch.dc.y = -inv; ch.dv.y = -hi * inv; }
+    }
+    ch.ok = ch.ends.x < ch.ends.y;
+    return ch;
+}
+
+fn sgn0(z: f32) -> f32 {
+    if (abs(z) < 1e-12) { return 0.0; }
+    return sign(z);
+}
+
+fn eaa_grad(d: vec2<f32>, cov: vec3<f32>, det: f32) -> Fp {
+    var f: Fp;
+    f.value = 0.0;
+    f.dd = vec2<f32>(0.0);
+    f.dcov = vec3<f32>(0.0);
+    let a = cov.x; let b = cov.y; let c = cov.z;
+    if (det <= 0.0) { return f; }
+    let x = a - c;
+    let r = sqrt(0.25 * x * x + b * b);
+    let l1 = 0.5 * (a + c) + r;
+    let l2raw = det / l1;
+    if (l2raw >= EAA_WIDE2) { return dilated_grad(d, cov, det, BOX_VARIANCE, true); }
+    let floored = l2raw < EAA_MIN_H2;
+    let l2 = max(l2raw, EAA_MIN_H2);
+    let s1 = sqrt(l1);
+    let h = sqrt(l2);
+    let theta = 0.5 * atan2(2.0 * b, x);
+    let ct = cos(theta);
+    let st = sin(theta);
+    let v = vec2<f32>(s1 * ct, s1 * st);
+    let n = vec2<f32>(-st, ct);
+    let amp = 2.0 * PI * sqrt(det);
+    let dn = dot(d, n);
+    let half_a = 0.5 * (abs(n.x) + abs(n.y));
+    let ends = vec2<f32>(dn - half_a, dn + half_a);
+    let u0 = phi_f(ends.x / h);
+    let u1 = phi_f(ends.y / h);
+    let du = u1 - u0;
+    if (du <= 0.0) { return f; }
+    var sum = 0.0;
+    var g_d = vec2<f32>(0.0);
+    var g_n = vec2<f32>(0.0);
+    var g_v = vec2<f32>(0.0);
+    var g_h = 0.0;
+    var g_u = vec2<f32>(0.0);
+    for (var k = 0u; k < 5u; k++) {
+        let xk = GL_X[k];
+        let gk = GL_W[k];
+        let uk = u0 + du * 0.5 * (1.0 + xk);
+        let zk = inverse_phi_f(uk);
+        let wk = h * zk;
+        let cc = -d + wk * n;
+        let ch = chord(cc, v);
+        if (!ch.ok) { continue; }
+        var dc_dcc = vec2<f32>(0.0);
+        var dc_dv = vec2<f32>(0.0);
+        for (var e = 0u; e < 2u; e++) {
+            let ax = ch.ax[e];
+            if (ax == 2u) { continue; }
+            let sg = select(-1.0, 1.0, e == 1u);
+            let p = sg * pdf_f(ch.ends[e]);
+            dc_dcc[ax] += p * ch.dc[e];
+            dc_dv[ax] += p * ch.dv[e];
+        }
+        let cval = phi_f(ch.ends.y) - phi_f(ch.ends.x);
+        let wgt = 0.5 * du * gk;
+        sum += wgt * cval;
+        let dcdw = dot(dc_dcc, n);
+        let dw_du = h / max(pdf_f(zk), 1e-30);
+        g_u.x += wgt * dcdw * dw_du * 0.5 * (1.0 - xk) - 0.5 * gk * cval;
+        g_u.y += wgt * dcdw * dw_du * 0.5 * (1.0 + xk) + 0.5 * gk * cval;
+        g_h += wgt * dcdw * zk;
+        g_d -= wgt * dc_dcc;
+        g_n += wgt * dc_dcc * wk;
+        g_v += wgt * dc_dv;
+    }
+    for (var e = 0u; e < 2u; e++) {
+        let pm = select(-1.0, 1.0, e == 1u);
+        let dens = pdf_f(ends[e] / h);
+        let g_end = g_u[e] * dens / h;
+        g_h -= g_u[e] * dens * ends[e] / (h * h);
+        g_d += g_end * n;
+        g_n += g_end * (d + pm * 0.5 * vec2<f32>(sgn0(n.x), sgn0(n.y)));
+    }
+    f.value = amp * sum;
+    let sq = sqrt(det);
+    let d_amp = vec3<f32>(PI * c / sq, -2.0 * PI * b / sq, PI * a / sq);
+    var dcov = d_amp * sum;
+    let gv = amp * g_v;
+    let gn = amp * g_n;
+    let gh = amp * g_h;
+    let g_theta = gv.x * (-s1 * st) + gv.y * (s1 * ct) + gn.x * (-ct) + gn.y * (-st);
+    let g_l1 = (gv.x * ct + gv.y * st) * 0.5 / s1;
+    var g_l2 = 0.0;
+    if (!floored) { g_l2 = gh * 0.5 / h; }
+    var dr = vec3<f32>(0.0);
+    if (r > 0.0) { dr = vec3<f32>(x / (4.0 * r), b / r, -x / (4.0 * r)); }
+    let den = x * x + 4.0 * b * b;
+    var dth = vec3<f32>(0.0);
+    if (den > 0.0) { dth = vec3<f32>(-b / den, x / den, b / den); }
+    dcov.x += g_theta * dth.x + g_l1 * (0.5 + dr.x) + g_l2 * (0.5 - dr.x);
+    dcov.y += g_theta * dth.y + g_l1 * dr.y - g_l2 * dr.y;
+    dcov.z += g_theta * dth.z + g_l1 * (0.5 + dr.z) + g_l2 * (0.5 - dr.z);
+    f.dd = amp * g_d;
+    f.dcov = dcov;
+    return f;
+}
+
+fn footprint_grad(mode: u32, d: vec2<f32>, cov: vec3<f32>, det: f32) -> Fp {
+    if (mode == 0u) { return dilated_grad(d, cov, det, POINT_DILATION, false); }
+    if (mode == 1u) { return dilated_grad(d, cov, det, MIP_FILTER, true); }
+    return eaa_grad(d, cov, det);
+}
+
+var<workgroup> shared_partials: array<f32, 5120>; // CHUNK × NV × 64
+var<workgroup> wg_range: vec2<u32>;
+
+@compute @workgroup_size(8, 8)
+fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
+                  @builtin(local_invocation_index) li: u32) {
+    let tile = wg.y * cam.size.z + wg.x;
+    if (li == 0u) { wg_range = ranges[tile]; }
+    let range = workgroupUniformLoad(&wg_range);
+    let px = wg.x * TILE + lid.x;
+    let py = wg.y * TILE + lid.y;
+    let inside = px < cam.size.x && py < cam.size.y;
+    let o = min(py * cam.size.x + px, cam.size.x * cam.size.y - 1u);
+    let a = aux[o];
+    var t_after = a.y;
+    let last = bitcast<u32>(a.z);
+    let up = upstream[o];
+    let gc = up.xyz;
+    let gd = up.w;
+    let ga = upstream_alpha[o];
+    var sc = vec3<f32>(0.0);
+    var sd = 0.0;
+    var sa = 0.0;
+    let pix = vec2<f32>(f32(px), f32(py));
+    let mode = cam.counts.x;
+    let n_entries = range.y - range.x;
+    let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
+    for (var chunk = 0u; chunk < n_chunks; chunk++) {
+        // Entries of this chunk, back to front: hi - 1 - j for j < CHUNK.
+        let hi = range.y - chunk * CHUNK;
+        for (var j = 0u; j < CHUNK; j++) {
+            var vals = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            if (j < hi - range.x) {
+                let k = hi - 1u - j;
+                if (inside && k < last) {
+                    let p = projected[entries[k].w];
+                    let fp = footprint_grad(mode, pix - p.mean2, p.cov, p.det);
+                    let raw = p.opacity * fp.value;
+                    if (raw >= cam.thresholds.x && raw > 0.0) {
+                        let clamped = raw > cam.thresholds.y;
+                        let alpha = min(raw, cam.thresholds.y);
+                        let inv = 1.0 / max(1.0 - alpha, 1e-12);
+                        let t = t_after * inv;
+                        var g_alpha = dot(gc, p.color * t - sc * inv);
+                        g_alpha += gd * (p.depth * t - sd * inv) + ga * (t - sa * inv);
+                        let col = gc * (alpha * t);
+                        vals[5] = col.x;
+                        vals[6] = col.y;
+                        vals[7] = col.z;
+                        vals[9] = gd * alpha * t;
+                        sc += p.color * (alpha * t);
+                        sd += p.depth * alpha * t;
+                        sa += alpha * t;
+                        t_after = t;
+                        if (!clamped) {
+                            vals[8] = g_alpha * fp.value;
+                            let gf = g_alpha * p.opacity;
+                            vals[0] = -gf * fp.dd.x;
+                            vals[1] = -gf * fp.dd.y;
+                            vals[2] = gf * fp.dcov.x;
+                            vals[3] = gf * fp.dcov.y;
+                            vals[4] = gf * fp.dcov.z;
+                        }
+                    }
+                }
+            }
+            for (var v = 0u; v < NV; v++) {
+                shared_partials[(j * NV + v) * 64u + li] = vals[v];
+            }
+        }
+        workgroupBarrier();
+        // Fixed-order sums over the 64 pixels: invocation li handles (entry, value) slots.
+        for (var slot = li; slot < CHUNK * NV; slot += 64u) {
+            let j = slot / NV;
+            let v = slot % NV;
+            if (j < hi - range.x) {
+                var acc = 0.0;
+                for (var q = 0u; q < 64u; q++) {
+                    acc += shared_partials[slot * 64u + q];
+                }
+                let k = hi - 1u - j;
+                partials[entries[k].z * NV + v] = acc;
+            }
+        }
+        workgroupBarrier();
+    }
+}
+
+// Per Gaussian: the sum of its entries' partials in emit order.
+@compute @workgroup_size(64)
+fn reduce_entries(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= cam.counts.y) { return; }
+    let p = projected[i];
+    var acc = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    if (p.valid == 1u) {
+        let count = (p.rect.y - p.rect.x) * (p.rect.w - p.rect.z);
+        let start = offsets[i];
+        for (var e = start; e < start + count; e++) {
+            for (var v = 0u; v < NV; v++) {
+                acc[v] += partials[e * NV + v];
+            }
+        }
+    }
+    for (var v = 0u; v < NV; v++) {
+        grads2d[i * NV + v] = acc[v];
+    }
+}
+
+fn rotation_grad(q: vec4<f32>, g_r: mat3x3<f32>) -> vec4<f32> {
+    // ∂R/∂(w, x, y, z) contracted with ∂L/∂R (columns).
+    let w = q.x; let x = q.y; let y = q.z; let z = q.w;
+    let gw = 2.0 * (g_r[0].y * z - g_r[0].z * y - g_r[1].x * z + g_r[1].z * x + g_r[2].x * y - g_r[2].y * x);
+    let gx = 2.0 * (g_r[0].y * y + g_r[0].z * z + g_r[1].x * y - 2.0 * g_r[1].y * x + g_r[1].z * w
+        + g_r[2].x * z - g_r[2].y * w - 2.0 * g_r[2].z * x);
+    let gy = 2.0 * (-2.0 * g_r[0].x * y + g_r[0].y * x - g_r[0].z * w + g_r[1].x * x + g_r[1].z * z
+        + g_r[2].x * w + g_r[2].y * z - 2.0 * g_r[2].z * y);
+    let gz = 2.0 * (-2.0 * g_r[0].x * z + g_r[0].y * w + g_r[0].z * x - g_r[1].x * w - 2.0 * g_r[1].y * z
+        + g_r[1].z * y + g_r[2].x * x + g_r[2].y * y);
+    return vec4<f32>(gw, gx, gy, gz);
+}
+
+// Per Gaussian: the projection's chain rule. Output (NOUT floats): ∂L/∂mean (3), log-scale (3),
+// quaternion (4), opacity logit (1), SH dc (3), and this Gaussian's share of ∂L/∂ξ (6).
+@compute @workgroup_size(64)
+fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= cam.counts.y) { return; }
+    for (var v = 0u; v < NOUT; v++) { grads_out[i * NOUT + v] = 0.0; }
+    let g = gaussians[i];
+    let pr = project_gaussian(g, cam);
+    if (!pr.ok || projected[i].valid == 0u) { return; }
+    let b = i * NV;
+    let gm = vec2<f32>(grads2d[b], grads2d[b + 1u]);
+    let ga = grads2d[b + 2u];
+    let gb = grads2d[b + 3u];
+    let gcv = grads2d[b + 4u];
+    let gcol = vec3<f32>(grads2d[b + 5u], grads2d[b + 6u], grads2d[b + 7u]);
+    let gop = grads2d[b + 8u];
+    let gdep = grads2d[b + 9u];
+    let o = i * NOUT;
+    // Colour (clamped at 0) and opacity logit.
+    let raw_col = vec3<f32>(0.5) + SH_C0 * g.dc;
+    let gdc = select(vec3<f32>(0.0), gcol * SH_C0, raw_col >= vec3<f32>(0.0));
+    grads_out[o + 11u] = gdc.x;
+    grads_out[o + 12u] = gdc.y;
+    grads_out[o + 13u] = gdc.z;
+    let op = 1.0 / (1.0 + exp(-g.opacity_logit));
+    grads_out[o + 10u] = gop * op * (1.0 - op);
+    // Σ₂ = T Σ₃ Tᵀ.
+    let sigma3 = pr.m * transpose(pr.m);
+    let s0 = sigma3 * pr.t0;
+    let s1 = sigma3 * pr.t1;
+    let gT0 = 2.0 * (ga * s0 + 0.5 * gb * s1);
+    let gT1 = 2.0 * (0.5 * gb * s0 + gcv * s1);
+    let g_sigma3 = ga * outer(pr.t0, pr.t0) + 0.5 * gb * (outer(pr.t0, pr.t1) + outer(pr.t1, pr.t0)) + gcv * outer(pr.t1, pr.t1);
+    // ∂L/∂J rows: W gT_r; ∂L/∂W from the covariance: Jᵀ g_T = j0 gT0ᵀ + j1 gT1ᵀ.
+    let gJ0 = pr.w * gT0;
+    let gJ1 = pr.w * gT1;
+    let g_w = outer(pr.j0, gT0) + outer(pr.j1, gT1);
+    let x = pr.pc.x; let y = pr.pc.y; let z = pr.pc.z;
+    let fx = cam.intr.x; let fy = cam.intr.y;
+    var gp = vec3<f32>(0.0);
+    gp.z += gJ0.x * (-fx / (z * z)) + gJ1.y * (-fy / (z * z));
+    if (pr.clamp_x) {
+        let tx = clamp(x / z, -cam.lims.x, cam.lims.x);
+        gp.z += gJ0.z * (fx * tx / (z * z));
+    } else {
+        gp.x += gJ0.z * (-fx / (z * z));
+        gp.z += gJ0.z * (2.0 * fx * x / (z * z * z));
+    }
+    if (pr.clamp_y) {
+        let ty = clamp(y / z, -cam.lims.y, cam.lims.y);
+        gp.z += gJ1.z * (fy * ty / (z * z));
+    } else {
+        gp.y += gJ1.z * (-fy / (z * z));
+        gp.z += gJ1.z * (2.0 * fy * y / (z * z * z));
+    }
+    gp.x += gm.x * fx / z;
+    gp.y += gm.y * fy / z;
+    gp.z += -gm.x * fx * x / (z * z) - gm.y * fy * y / (z * z);
+    gp.z += gdep;
+    let g_mean = transpose(pr.w) * gp;
+    grads_out[o] = g_mean.x;
+    grads_out[o + 1u] = g_mean.y;
+    grads_out[o + 2u] = g_mean.z;
+    // Pose share: ρ += gp, φ += p_c × gp + vee(∂L/∂W Wᵀ).
+    let gw = g_w * transpose(pr.w);
+    let phi = cross(pr.pc, gp) + vec3<f32>(gw[1].z - gw[2].y, gw[2].x - gw[0].z, gw[0].y - gw[1].x);
+    grads_out[o + 14u] = gp.x;
+    grads_out[o + 15u] = gp.y;
+    grads_out[o + 16u] = gp.z;
+    grads_out[o + 17u] = phi.x;
+    grads_out[o + 18u] = phi.y;
+    grads_out[o + 19u] = phi.z;
+    // Σ₃ = M Mᵀ, M = R S.
+    let g_m = 2.0 * g_sigma3 * pr.m;
+    let gls = vec3<f32>(dot(g_m[0], pr.rg[0]) * pr.s.x, dot(g_m[1], pr.rg[1]) * pr.s.y, dot(g_m[2], pr.rg[2]) * pr.s.z);
+    grads_out[o + 3u] = gls.x;
+    grads_out[o + 4u] = gls.y;
+    grads_out[o + 5u] = gls.z;
+    let g_r = mat3x3<f32>(g_m[0] * pr.s.x, g_m[1] * pr.s.y, g_m[2] * pr.s.z);
+    let gq = rotation_grad(pr.q, g_r);
+    let gq_raw = (gq - pr.q * dot(gq, pr.q)) / pr.qn;
+    grads_out[o + 6u] = gq_raw.x;
+    grads_out[o + 7u] = gq_raw.y;
+    grads_out[o + 8u] = gq_raw.z;
+    grads_out[o + 9u] = gq_raw.w;
+}
+
+fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
+    // a bᵀ as columns: column j = a b_j.
+    return mat3x3<f32>(a * b.x, a * b.y, a * b.z);
+}
