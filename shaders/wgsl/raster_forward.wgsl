@@ -96,6 +96,72 @@ fn sort_step(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
+// Bitonic stages inside blocks of 512 entries in workgroup memory (one pair per invocation per
+// stage): `sort_block` runs every stage with k ≤ 512; `sort_merge_local` finishes a merge of
+// size k > 512 from j = 256 down to 1 after the global steps for j ≥ 512.
+const BLOCK: u32 = 512u;
+var<workgroup> block_keys: array<vec4<u32>, 512>;
+
+fn load_block(base: u32, t: u32) {
+    for (var h = 0u; h < 2u; h++) {
+        let i = base + t + h * 256u;
+        if (i < cam.counts.z) {
+            block_keys[t + h * 256u] = entries[i];
+        } else {
+            block_keys[t + h * 256u] = vec4<u32>(0xffffffffu);
+        }
+    }
+}
+
+fn store_block(base: u32, t: u32) {
+    for (var h = 0u; h < 2u; h++) {
+        let i = base + t + h * 256u;
+        if (i < cam.counts.z) {
+            entries[i] = block_keys[t + h * 256u];
+        }
+    }
+}
+
+fn local_step(base: u32, t: u32, k: u32, j: u32) {
+    let i = 2u * j * (t / j) + (t % j);
+    let l = i + j;
+    let a = block_keys[i];
+    let b = block_keys[l];
+    let ascending = ((base + i) & k) == 0u;
+    if (entry_less(b, a) == ascending) {
+        block_keys[i] = b;
+        block_keys[l] = a;
+    }
+}
+
+@compute @workgroup_size(256)
+fn sort_block(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let base = (wg.x + wg.y * step.groups_x) * BLOCK;
+    let t = lid.x;
+    load_block(base, t);
+    workgroupBarrier();
+    for (var k = 2u; k <= BLOCK; k = k << 1u) {
+        for (var j = k >> 1u; j > 0u; j = j >> 1u) {
+            local_step(base, t, k, j);
+            workgroupBarrier();
+        }
+    }
+    store_block(base, t);
+}
+
+@compute @workgroup_size(256)
+fn sort_merge_local(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let base = (wg.x + wg.y * step.groups_x) * BLOCK;
+    let t = lid.x;
+    load_block(base, t);
+    workgroupBarrier();
+    for (var j = BLOCK >> 1u; j > 0u; j = j >> 1u) {
+        local_step(base, t, step.k, j);
+        workgroupBarrier();
+    }
+    store_block(base, t);
+}
+
 @compute @workgroup_size(256)
 fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 256u;

@@ -89,6 +89,8 @@ pub struct GpuRasterizer {
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
     sort_step: wgpu::ComputePipeline,
+    sort_block: wgpu::ComputePipeline,
+    sort_merge_local: wgpu::ComputePipeline,
     tile_ranges: wgpu::ComputePipeline,
     rasterize: wgpu::ComputePipeline,
     layout_bwd: wgpu::BindGroupLayout,
@@ -167,6 +169,8 @@ impl GpuRasterizer {
             project: ctx.compute_pipeline_with(&module, "project", &layouts),
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
             sort_step: ctx.compute_pipeline_with(&module, "sort_step", &layouts),
+            sort_block: ctx.compute_pipeline_with(&module, "sort_block", &layouts),
+            sort_merge_local: ctx.compute_pipeline_with(&module, "sort_merge_local", &layouts),
             tile_ranges: ctx.compute_pipeline_with(&module, "tile_ranges", &layouts),
             rasterize: ctx.compute_pipeline_with(&module, "rasterize", &layouts),
             scan: PrefixSum::new(ctx),
@@ -391,22 +395,28 @@ impl GpuRasterizer {
         uni.counts[3] = k;
         ctx.queue
             .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
+        // Bitonic plan: every stage with k ≤ 512 inside 512-entry blocks; then per merge size k
+        // the global steps j ≥ 512 and one local pass for j ≤ 256.
         let sort_groups = dispatch_grid(padded.div_ceil(256), max_dim);
-        let mut steps = Vec::new();
-        let mut kk = 2u32;
+        let block_groups = dispatch_grid(padded.div_ceil(512), max_dim);
+        #[derive(Clone, Copy)]
+        enum Op {
+            Block,
+            Global,
+            Local,
+        }
+        let mut ops: Vec<(Op, SortStep)> = vec![(Op::Block, SortStep { k: 512, j: 0, groups_x: block_groups.0, _pad: 0 })];
+        let mut kk = 1024u32;
         while kk <= padded {
             let mut j = kk / 2;
-            while j > 0 {
-                steps.push(SortStep {
-                    k: kk,
-                    j,
-                    groups_x: sort_groups.0,
-                    _pad: 0,
-                });
+            while j >= 512 {
+                ops.push((Op::Global, SortStep { k: kk, j, groups_x: sort_groups.0, _pad: 0 }));
                 j /= 2;
             }
+            ops.push((Op::Local, SortStep { k: kk, j: 256, groups_x: block_groups.0, _pad: 0 }));
             kk *= 2;
         }
+        let steps: Vec<SortStep> = ops.iter().map(|o| o.1).collect();
         let steps_buf = steps_for(&steps);
         tm.sort_dispatches = steps.len();
         let (b0, b1) = (bind0(&entries_buf), bind1(&steps_buf));
@@ -423,10 +433,22 @@ impl GpuRasterizer {
             pass.set_pipeline(&self.emit);
             pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
             if k > 1 {
-                pass.set_pipeline(&self.sort_step);
-                for i in 0..steps.len() {
+                for (i, (op, _)) in ops.iter().enumerate() {
                     pass.set_bind_group(1, &b1, &[(i as u64 * align) as u32]);
-                    pass.dispatch_workgroups(sort_groups.0, sort_groups.1, 1);
+                    match op {
+                        Op::Block => {
+                            pass.set_pipeline(&self.sort_block);
+                            pass.dispatch_workgroups(block_groups.0, block_groups.1, 1);
+                        }
+                        Op::Global => {
+                            pass.set_pipeline(&self.sort_step);
+                            pass.dispatch_workgroups(sort_groups.0, sort_groups.1, 1);
+                        }
+                        Op::Local => {
+                            pass.set_pipeline(&self.sort_merge_local);
+                            pass.dispatch_workgroups(block_groups.0, block_groups.1, 1);
+                        }
+                    }
                 }
             }
         }
