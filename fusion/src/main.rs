@@ -30,6 +30,9 @@ enum Command {
     Eval(Box<cli::eval::EvalArgs>),
     /// Compare the metrics.json of several runs in one table (markdown, optional CSV).
     Compare(cli::eval::CompareArgs),
+    /// Fit randomly initialised Gaussians to views of a synthetic scene (the gradient check end
+    /// to end), then recover a perturbed camera by pose-only optimisation.
+    Fit(Box<cli::fit::FitArgs>),
     /// Optimise a g2o SE(3) pose graph (Levenberg–Marquardt, optional SA-PGO check).
     Pgo(cli::pgo::PgoArgs),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
@@ -43,6 +46,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(a) => cli::demo::run(a),
         Command::Gpu(a) => cli::gpu::run(a),
         Command::Pgo(a) => cli::pgo::run(a),
+        Command::Fit(a) => cli::fit::run(*a),
         Command::Eval(a) => cli::eval::run(*a),
         Command::Compare(a) => cli::eval::compare(a),
         Command::Render(a) => cli::render::run(a),

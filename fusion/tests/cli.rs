@@ -270,3 +270,44 @@ fn render_draws_a_ply_map() {
         text(&o)
     );
 }
+
+#[test]
+fn fit_improves_psnr_and_recovers_a_perturbed_pose() {
+    // The suite's small version of the fitting example: 2 views at 120x68, 3000 random Gaussians.
+    let o = mipslam(&[
+        "fit",
+        "--views",
+        "2",
+        "--gaussians",
+        "3000",
+        "--iterations",
+        "120",
+        "--scale",
+        "0.1",
+        "--pose-iterations",
+        "100",
+        "--every",
+        "40",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let json: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    let (before, after) = (
+        json["psnr_before"].as_f64().unwrap(),
+        json["psnr_after"].as_f64().unwrap(),
+    );
+    println!("{out}");
+    assert!(after > before + 6.0, "PSNR {before:.2} -> {after:.2}");
+    let (t0, t1) = (
+        json["pose"]["start_m"].as_f64().unwrap(),
+        json["pose"]["final_m"].as_f64().unwrap(),
+    );
+    let (r0, r1) = (
+        json["pose"]["start_deg"].as_f64().unwrap(),
+        json["pose"]["final_deg"].as_f64().unwrap(),
+    );
+    assert!(
+        t1 < 0.5 * t0 && r1 < 0.5 * r0,
+        "pose {t0} m / {r0} deg -> {t1} m / {r1} deg"
+    );
+}

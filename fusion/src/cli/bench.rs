@@ -19,6 +19,31 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Levenberg–Marquardt on g2o benchmark graphs, and the Fiedler value of a 10k-vertex graph.
     Pgo(PgoBench),
+    /// Rasterizer forward and backward, WGSL (lavapipe or GPU) beside the CPU reference.
+    Raster(RasterBench),
+}
+
+#[derive(Debug, Args)]
+struct RasterBench {
+    /// Gaussian counts.
+    #[arg(long, value_delimiter = ',', default_value = "10000,50000,200000")]
+    gaussians: Vec<usize>,
+    /// Image sizes WxH.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "300x170,600x340,1200x680"
+    )]
+    sizes: Vec<String>,
+    /// Anti-aliasing modes.
+    #[arg(long, value_delimiter = ',', default_value = "point,mip,eaa")]
+    modes: Vec<String>,
+    /// Run the CPU reference only up to this many Gaussian-pixel products (it is slow).
+    #[arg(long, default_value_t = 3e9)]
+    cpu_budget: f64,
+    /// Repetitions of each GPU measurement (the median is printed).
+    #[arg(long, default_value_t = 3)]
+    repeat: usize,
 }
 
 #[derive(Debug, Args)]
@@ -35,6 +60,7 @@ struct PgoBench {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.what {
         BenchWhat::Pgo(b) => bench_pgo(&b),
+        BenchWhat::Raster(b) => bench_raster(&b),
     }
 }
 
@@ -127,4 +153,158 @@ pub fn synthetic_graph(n: usize) -> WeightedGraph {
         i += 500;
     }
     WeightedGraph { n, edges }
+}
+
+/// Gaussians on the surfaces of room0 seen from one camera: positions from the ground-truth
+/// depth of a 300×170 view (random pixels, sub-pixel jitter), colours from its image, σ about
+/// 1.5 px at 300×170, random orientation, anisotropy and opacity. Deterministic.
+fn room_gaussians(n: usize) -> anyhow::Result<(splat::gaussians::Gaussians, glam::DMat4)> {
+    let scene = datasets_synth::Scene::preset("room0", 1)?;
+    let poses = datasets_synth::trajectory::generate(&scene, 1, 1, &Default::default())?;
+    let c2w = poses[0];
+    let k = datasets_synth::Intrinsics::replica_scaled(0.25);
+    let view = datasets_synth::render(
+        &scene,
+        &k,
+        &c2w,
+        &datasets_synth::RenderOptions {
+            spp: 1,
+            seed: 1,
+            jitter: false,
+        },
+    );
+    let pose = fusion::eval::to_pose(&c2w);
+    let mut s = 12345u64;
+    let mut rnd = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 11) as f64) / (1u64 << 53) as f64
+    };
+    let mut g = splat::gaussians::Gaussians::default();
+    for _ in 0..n {
+        let (u, v) = (rnd() * f64::from(k.width), rnd() * f64::from(k.height));
+        let i = (v as usize).min(k.height as usize - 1) * k.width as usize
+            + (u as usize).min(k.width as usize - 1);
+        let z = f64::from(view.depth[i]);
+        let pc = nalgebra::Point3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z);
+        let pw = pose * pc;
+        let sigma = 1.5 * z / k.fx;
+        let an = 1.0 + 3.0 * rnd();
+        let ls = [
+            (sigma * an).ln() as f32,
+            (sigma).ln() as f32,
+            (sigma / an).ln() as f32,
+        ];
+        let q = [
+            rnd() as f32 - 0.5,
+            rnd() as f32 - 0.5,
+            rnd() as f32 - 0.5,
+            rnd() as f32 - 0.5,
+        ];
+        g.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            ls,
+            q,
+            (4.0 * rnd() - 1.0) as f32,
+            view.rgb[i],
+        );
+    }
+    Ok((g, c2w))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
+    use splat::raster::{AntiAliasing, Camera, RasterParams, cpu, gpu::GpuRasterizer};
+    let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)?;
+    let r = GpuRasterizer::new(&ctx);
+    println!(
+        "bench raster on {} (GPU path) and the f64 CPU reference (rayon off, one thread)",
+        ctx.describe()
+    );
+    println!(
+        "{:>8} {:>10} {:>6} {:>9} {:>10} {:>11} {:>10} {:>11} {:>8}",
+        "N", "size", "mode", "entries", "gpu fwd", "gpu bwd", "cpu fwd", "cpu bwd", "cpu/gpu"
+    );
+    let mut point_cost = std::collections::BTreeMap::new();
+    for &n in &b.gaussians {
+        let (g, c2w) = room_gaussians(n)?;
+        let w2c = fusion::eval::to_pose(&c2w).inverse();
+        for size in &b.sizes {
+            let (w, h) = size
+                .split_once('x')
+                .and_then(|(a, c)| Some((a.parse::<u32>().ok()?, c.parse::<u32>().ok()?)))
+                .with_context(|| format!("--sizes: `{size}` is not WxH"))?;
+            let s = f64::from(w) / 300.0;
+            let cam = Camera {
+                width: w,
+                height: h,
+                fx: 150.0 * s,
+                fy: 150.0 * s,
+                cx: (f64::from(w) - 1.0) / 2.0,
+                cy: (f64::from(h) - 1.0) / 2.0,
+                world_to_camera: w2c,
+            };
+            let np = (w * h) as usize;
+            let d_rgb = vec![[1e-3f32; 3]; np];
+            let zeros = vec![0.0f32; np];
+            for m in &b.modes {
+                let aa: AntiAliasing = m.parse().map_err(anyhow::Error::msg)?;
+                let p = RasterParams {
+                    aa,
+                    ..Default::default()
+                };
+                let _ = r.render(&ctx, &g, &cam, &p)?;
+                let (mut fwd, mut bwd, mut entries) = (Vec::new(), Vec::new(), 0);
+                for _ in 0..b.repeat.max(1) {
+                    let t = Instant::now();
+                    let (_, tm, state) = r.forward(&ctx, &g, &cam, &p, false)?;
+                    fwd.push(t.elapsed().as_secs_f64() * 1e3);
+                    entries = tm.entries;
+                    let t = Instant::now();
+                    r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
+                    bwd.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+                let (gf, gb) = (median(fwd), median(bwd));
+                let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
+                    let t = Instant::now();
+                    cpu::render(&g, &cam, &p)?;
+                    let cf = t.elapsed().as_secs_f64() * 1e3;
+                    let t = Instant::now();
+                    cpu::backward(&g, &cam, &p, &d_rgb, &zeros, &zeros)?;
+                    (Some(cf), Some(t.elapsed().as_secs_f64() * 1e3))
+                } else {
+                    (None, None)
+                };
+                let fmt = |v: Option<f64>| {
+                    v.map(|x| format!("{x:.1} ms"))
+                        .unwrap_or_else(|| "skipped".into())
+                };
+                let ratio = match (cf, cb) {
+                    (Some(a), Some(c)) => format!("{:.2}x", (a + c) / (gf + gb)),
+                    _ => "-".into(),
+                };
+                println!(
+                    "{n:>8} {size:>10} {m:>6} {entries:>9} {gf:>7.1} ms {gb:>8.1} ms {:>10} {:>11} {ratio:>8}",
+                    fmt(cf),
+                    fmt(cb)
+                );
+                if aa == AntiAliasing::Point {
+                    point_cost.insert((n, size.clone()), gf + gb);
+                } else if aa == AntiAliasing::Eaa
+                    && let Some(pc) = point_cost.get(&(n, size.clone()))
+                {
+                    println!(
+                        "{n:>8} {size:>10}  Eaa/Point cost (fwd+bwd): {:.2}",
+                        (gf + gb) / pc
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
 }

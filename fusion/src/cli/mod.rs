@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod fit;
 pub mod gpu;
 pub mod pgo;
 pub mod render;

@@ -405,15 +405,39 @@ impl GpuRasterizer {
             Global,
             Local,
         }
-        let mut ops: Vec<(Op, SortStep)> = vec![(Op::Block, SortStep { k: 512, j: 0, groups_x: block_groups.0, _pad: 0 })];
+        let mut ops: Vec<(Op, SortStep)> = vec![(
+            Op::Block,
+            SortStep {
+                k: 512,
+                j: 0,
+                groups_x: block_groups.0,
+                _pad: 0,
+            },
+        )];
         let mut kk = 1024u32;
         while kk <= padded {
             let mut j = kk / 2;
             while j >= 512 {
-                ops.push((Op::Global, SortStep { k: kk, j, groups_x: sort_groups.0, _pad: 0 }));
+                ops.push((
+                    Op::Global,
+                    SortStep {
+                        k: kk,
+                        j,
+                        groups_x: sort_groups.0,
+                        _pad: 0,
+                    },
+                ));
                 j /= 2;
             }
-            ops.push((Op::Local, SortStep { k: kk, j: 256, groups_x: block_groups.0, _pad: 0 }));
+            ops.push((
+                Op::Local,
+                SortStep {
+                    k: kk,
+                    j: 256,
+                    groups_x: block_groups.0,
+                    _pad: 0,
+                },
+            ));
             kk *= 2;
         }
         let steps: Vec<SortStep> = ops.iter().map(|o| o.1).collect();

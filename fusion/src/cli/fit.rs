@@ -1,0 +1,287 @@
+//! `mipslam fit`: the smallest end-to-end proof that the rasterizer's gradients are right.
+//! Optimises randomly initialised Gaussians (Adam) to ground-truth views of a synthetic scene
+//! with known poses, printing PSNR as it goes; then perturbs one camera by a known amount and
+//! recovers it by pose-only optimisation on the fitted map.
+
+use anyhow::{Context, bail};
+use clap::Args;
+use datasets_synth::{Intrinsics, RenderOptions, Scene, trajectory};
+use fusion::eval::{image::psnr, to_pose};
+use splat::gaussians::Gaussians;
+use splat::gpu::{AdapterPreference, GpuContext};
+use splat::lie::Pose;
+use splat::optim::{GaussianAdam, LearningRates, PoseAdam};
+use splat::raster::gpu::GpuRasterizer;
+use splat::raster::{AntiAliasing, Camera, RasterParams};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `mipslam fit`.
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// Scene preset.
+    #[arg(long, default_value = "room0")]
+    pub preset: String,
+    /// Seed of the scene, the views and the initialisation.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Training views (spread over a synthetic trajectory).
+    #[arg(long, default_value_t = 10)]
+    pub views: usize,
+    /// Gaussians, randomly initialised along the views' rays.
+    #[arg(long, default_value_t = 30_000)]
+    pub gaussians: usize,
+    /// Optimisation steps (one view per step, round robin).
+    #[arg(long, default_value_t = 2000)]
+    pub iterations: usize,
+    /// Resolution scale relative to Replica (0.25 gives 300x170).
+    #[arg(long, default_value_t = 0.25)]
+    pub scale: f64,
+    /// Anti-aliasing: eaa, mip or point.
+    #[arg(long, default_value = "eaa")]
+    pub aa: String,
+    /// Pose-only refinement steps after fitting (0 to skip).
+    #[arg(long, default_value_t = 300)]
+    pub pose_iterations: usize,
+    /// Write the fitted map here (PLY).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print every N steps.
+    #[arg(long, default_value_t = 100)]
+    pub every: usize,
+}
+
+/// What a fit achieved.
+#[derive(Debug, Clone)]
+pub struct FitReport {
+    /// Mean PSNR over the training views before and after.
+    pub psnr_before: f64,
+    /// After.
+    pub psnr_after: f64,
+    /// Pose error after refinement: translation (m) and rotation (deg), and their start values.
+    pub pose_error: Option<(f64, f64, f64, f64)>,
+    /// Seconds per step.
+    pub seconds_per_step: f64,
+}
+
+fn camera(k: &Intrinsics, c2w: &Pose) -> Camera {
+    Camera {
+        width: k.width,
+        height: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        world_to_camera: c2w.inverse(),
+    }
+}
+
+fn lcg(s: &mut u64) -> f64 {
+    *s = s
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*s >> 11) as f64) / (1u64 << 53) as f64
+}
+
+/// Runs the fit and prints progress; returns the figures.
+pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
+    let aa: AntiAliasing = a.aa.parse().map_err(anyhow::Error::msg)?;
+    if a.views == 0 || a.gaussians == 0 {
+        bail!("--views and --gaussians must be positive");
+    }
+    let scene = Scene::preset(&a.preset, a.seed)?;
+    let k = Intrinsics::replica_scaled(a.scale);
+    let frames = 20 * a.views;
+    let traj = trajectory::generate(&scene, frames, a.seed, &Default::default())?;
+    let poses: Vec<Pose> = traj.iter().step_by(20).map(to_pose).collect();
+    let gts: Vec<Vec<[f32; 3]>> = traj
+        .iter()
+        .step_by(20)
+        .map(|p| {
+            datasets_synth::render(
+                &scene,
+                &k,
+                p,
+                &RenderOptions {
+                    spp: 4,
+                    seed: a.seed,
+                    jitter: true,
+                },
+            )
+            .rgb
+        })
+        .collect();
+    // Random initialisation: a random pixel of a random view, a random depth in [0.5, 6] m.
+    let mut s = a.seed ^ 0x5EED;
+    let mut g = Gaussians::default();
+    for _ in 0..a.gaussians {
+        let v = (lcg(&mut s) * poses.len() as f64) as usize % poses.len();
+        let (u, w) = (
+            lcg(&mut s) * f64::from(k.width),
+            lcg(&mut s) * f64::from(k.height),
+        );
+        let z = 0.5 + 5.5 * lcg(&mut s);
+        let pc = nalgebra::Point3::new((u - k.cx) / k.fx * z, (w - k.cy) / k.fy * z, z);
+        let pw = poses[v] * pc;
+        let ls = (2.0 * z / k.fx).ln() as f32;
+        g.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            [ls; 3],
+            [1.0, 0.0, 0.0, 0.0],
+            -1.0,
+            [lcg(&mut s) as f32, lcg(&mut s) as f32, lcg(&mut s) as f32],
+        );
+    }
+    let ctx = GpuContext::new(AdapterPreference::Cpu).context("GPU context for fitting")?;
+    let r = GpuRasterizer::new(&ctx);
+    let params = RasterParams {
+        aa,
+        ..Default::default()
+    };
+    let mean_psnr = |g: &Gaussians| -> anyhow::Result<f64> {
+        let mut sum = 0.0;
+        for (p, gt) in poses.iter().zip(&gts) {
+            let out = r.render(&ctx, g, &camera(&k, p), &params)?;
+            sum += psnr(&out.rgb, gt, None);
+        }
+        Ok(sum / poses.len() as f64)
+    };
+    let psnr_before = mean_psnr(&g)?;
+    println!(
+        "fit: {} Gaussians, {} views {}x{}, {aa:?}; start PSNR {psnr_before:.2} dB",
+        g.len(),
+        poses.len(),
+        k.width,
+        k.height
+    );
+    let lr = LearningRates {
+        means: 2e-3,
+        log_scales: 5e-3,
+        rotations: 2e-3,
+        opacity: 0.05,
+        color: 1e-2,
+    };
+    let mut adam = GaussianAdam::new(&g, lr);
+    let np = k.pixels();
+    let start = Instant::now();
+    let mut running = 0.0;
+    for it in 0..a.iterations {
+        let v = it % poses.len();
+        let cam = camera(&k, &poses[v]);
+        let (out, _, state) = r.forward(&ctx, &g, &cam, &params, false)?;
+        // L1 on colour, mean over pixels and channels.
+        let scale = 1.0 / (3 * np) as f32;
+        let d_rgb: Vec<[f32; 3]> = out
+            .rgb
+            .iter()
+            .zip(&gts[v])
+            .map(|(o, t)| std::array::from_fn(|c| (o[c] - t[c]).signum() * scale))
+            .collect();
+        let grads = r.backward(&ctx, &state, &d_rgb, &vec![0.0; np], &vec![0.0; np])?;
+        adam.step(&mut g, &grads);
+        running += psnr(&out.rgb, &gts[v], None);
+        if (it + 1) % a.every.max(1) == 0 {
+            println!(
+                "fit: step {:>5}  PSNR {:.2} dB (mean of the last {} steps)  {:.0} ms/step",
+                it + 1,
+                running / a.every.max(1) as f64,
+                a.every,
+                1e3 * start.elapsed().as_secs_f64() / (it + 1) as f64
+            );
+            running = 0.0;
+        }
+    }
+    let seconds_per_step = start.elapsed().as_secs_f64() / a.iterations.max(1) as f64;
+    let psnr_after = mean_psnr(&g)?;
+    println!(
+        "fit: mean PSNR over the {} views {psnr_before:.2} -> {psnr_after:.2} dB in {} steps ({:.0} ms/step)",
+        poses.len(),
+        a.iterations,
+        1e3 * seconds_per_step
+    );
+    if let Some(out) = &a.out {
+        datasets_synth::files::write_atomic(out, &splat::ply::write(&g))?;
+        println!("fit: wrote {}", out.display());
+    }
+
+    let mut pose_error = None;
+    if a.pose_iterations > 0 {
+        // Perturb view 0 by 2 cm and 2 degrees and recover it on the fitted map.
+        let truth = poses[0];
+        let delta = Pose::from_parts(
+            nalgebra::Translation3::new(
+                0.02 / 3f64.sqrt(),
+                -0.02 / 3f64.sqrt(),
+                0.02 / 3f64.sqrt(),
+            ),
+            nalgebra::UnitQuaternion::from_scaled_axis(
+                nalgebra::Vector3::new(1.0, 1.0, -1.0).normalize() * 2f64.to_radians(),
+            ),
+        );
+        let mut w2c = delta * truth.inverse();
+        // Camera-centre distance and relative rotation angle to the truth.
+        let err = |w2c: &Pose| {
+            let c2w = w2c.inverse();
+            (
+                (c2w.translation.vector - truth.translation.vector).norm(),
+                (truth.inverse() * c2w).rotation.angle().to_degrees(),
+            )
+        };
+        let (t0, r0) = err(&w2c);
+        let mut opt = PoseAdam::new(1e-3, 1e-3);
+        for it in 0..a.pose_iterations {
+            // Exponential decay to a tenth over the run: big steps first, fine convergence last.
+            let decay = 0.1f32.powf(it as f32 / a.pose_iterations as f32);
+            opt.lr = [1e-3 * decay, 1e-3 * decay];
+            let cam = Camera {
+                world_to_camera: w2c,
+                ..camera(&k, &truth)
+            };
+            let (out, _, state) = r.forward(&ctx, &g, &cam, &params, false)?;
+            let scale = 1.0 / (3 * np) as f32;
+            let d_rgb: Vec<[f32; 3]> = out
+                .rgb
+                .iter()
+                .zip(&gts[0])
+                .map(|(o, t)| std::array::from_fn(|c| (o[c] - t[c]).signum() * scale))
+                .collect();
+            let grads = r.backward(&ctx, &state, &d_rgb, &vec![0.0; np], &vec![0.0; np])?;
+            // Adam returns the descent step ξ; apply it on the left, T_cw ← exp(ξ) T_cw.
+            let xi = opt.step(&grads.pose);
+            let step = Pose::from_parts(
+                nalgebra::Translation3::new(xi[0], xi[1], xi[2]),
+                nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(
+                    xi[3], xi[4], xi[5],
+                )),
+            );
+            w2c = step * w2c;
+        }
+        let (t1, r1) = err(&w2c);
+        println!(
+            "fit: pose refinement {:.2} cm / {:.3} deg -> {:.3} mm / {:.4} deg in {} steps",
+            100.0 * t0,
+            r0,
+            1000.0 * t1,
+            r1,
+            a.pose_iterations
+        );
+        pose_error = Some((t1, r1, t0, r0));
+    }
+    Ok(FitReport {
+        psnr_before,
+        psnr_after,
+        pose_error,
+        seconds_per_step,
+    })
+}
+
+/// Runs `mipslam fit`.
+pub fn run(a: FitArgs) -> anyhow::Result<()> {
+    let r = fit(&a)?;
+    let pose = r.pose_error.map(|(t1, r1, t0, r0)| serde_json::json!({"start_m": t0, "start_deg": r0, "final_m": t1, "final_deg": r1}));
+    println!(
+        "{}",
+        serde_json::json!({"psnr_before": r.psnr_before, "psnr_after": r.psnr_after, "seconds_per_step": r.seconds_per_step, "pose": pose})
+    );
+    Ok(())
+}
