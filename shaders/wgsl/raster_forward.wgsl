@@ -39,7 +39,8 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     p.opacity = 1.0 / (1.0 + exp(-g.opacity_logit));
     p.color = max(vec3<f32>(0.5) + SH_C0 * g.dc, vec3<f32>(0.0));
     p.valid = 1u;
-    let r = footprint_radius(cam.counts.x, pr.cov);
+    let r = footprint_radius(cam.counts.x, pr.cov, p.opacity, cam.thresholds.x);
+    if (r < 0.0) { projected[i] = p; return; }
     let mean2 = pr.mean2;
     let px0 = floor(mean2.x - r);
     let py0 = floor(mean2.y - r);

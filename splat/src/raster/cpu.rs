@@ -222,13 +222,15 @@ fn project(g: &Gaussians64, i: usize, cam: &Camera, params: &RasterParams) -> Op
     let color_clamped = color.map(|c| c < 0.0);
     let color = color.map(|c| c.max(0.0));
     let rect = if params.alpha_min > 0.0 {
-        let r = radius(params.aa, cov);
-        [
-            (mean2[0] - r).floor() as i64,
-            (mean2[1] - r).floor() as i64,
-            (mean2[0] + r).ceil() as i64,
-            (mean2[1] + r).ceil() as i64,
-        ]
+        match radius(params.aa, cov, opacity, params.alpha_min) {
+            Some(r) => [
+                (mean2[0] - r).floor() as i64,
+                (mean2[1] - r).floor() as i64,
+                (mean2[0] + r).ceil() as i64,
+                (mean2[1] + r).ceil() as i64,
+            ],
+            None => [0, 0, 0, 0],
+        }
     } else {
         [0, 0, i64::from(cam.width), i64::from(cam.height)]
     };

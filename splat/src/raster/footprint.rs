@@ -350,22 +350,33 @@ pub fn footprint(
     }
 }
 
-/// Radius in pixels beyond which the footprint is negligible (3.5 σ of the largest axis of the
-/// covariance the mode evaluates, plus the half-diagonal of a pixel for EAA's box).
-pub fn radius(aa: AntiAliasing, cov: [f64; 3]) -> f64 {
+/// Radius in pixels beyond which a Gaussian of opacity `opacity` cannot reach α ≥ `alpha_min`
+/// (None: it reaches it nowhere). The footprint is at most exp(−d²/2λ) at distance d for the
+/// largest variance λ of the covariance the mode evaluates (for EAA, Σ + I/12 bounds both of its
+/// regimes once the pixel's half-diagonal is added), so α < alpha_min beyond
+/// √λ · √(2 ln(opacity / alpha_min)) (+ the half-diagonal); capped at 3.5 σ.
+pub fn radius(aa: AntiAliasing, cov: [f64; 3], opacity: f64, alpha_min: f64) -> Option<f64> {
     let eps = match aa {
         AntiAliasing::Point => POINT_DILATION,
         AntiAliasing::Mip => MIP_FILTER,
-        AntiAliasing::Eaa => 0.0,
+        AntiAliasing::Eaa => BOX_VARIANCE,
     };
     let [a, b, c] = cov;
     let l1 = 0.5 * (a + c) + (0.25 * (a - c) * (a - c) + b * b).sqrt() + eps;
+    let mult = if alpha_min > 0.0 {
+        if opacity <= alpha_min {
+            return None;
+        }
+        (2.0 * (opacity / alpha_min).ln()).sqrt().min(3.5)
+    } else {
+        3.5
+    };
     let box_margin = if aa == AntiAliasing::Eaa {
         std::f64::consts::FRAC_1_SQRT_2
     } else {
         0.0
     };
-    3.5 * l1.max(0.0).sqrt() + box_margin
+    Some(mult * l1.max(0.0).sqrt() + box_margin)
 }
 
 /// The exact footprint by dense n × n midpoint quadrature of G over the pixel box: the oracle.
