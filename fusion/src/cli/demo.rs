@@ -1,6 +1,8 @@
 //! `mipslam demo`: the main job on an embedded default. Until the SLAM pipeline lands it
 //! synthesises a short room0 sequence, reads it back through the dataset reader, checks the
-//! stored depth against the analytic scene, and runs the GPU check.
+//! stored depth against the analytic scene, runs the GPU check, and fits a small Gaussian map to
+//! four ground-truth views on the WGSL rasterizer (forward and backward), then recovers a
+//! perturbed camera on it.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -16,6 +18,9 @@ pub struct DemoArgs {
     /// Frames to synthesise.
     #[arg(long, default_value_t = 60)]
     frames: usize,
+    /// Steps of the fitting demonstration (and of its pose refinement).
+    #[arg(long, default_value_t = 120)]
+    fit_steps: usize,
 }
 
 /// Runs `mipslam demo`.
@@ -68,5 +73,29 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
         Err(e) => bail!("GPU check: {e}"),
     }
+    let fit = super::fit::FitArgs {
+        preset: "room0".into(),
+        seed: 1,
+        views: 4,
+        gaussians: 4000,
+        iterations: args.fit_steps,
+        scale: 0.25,
+        aa: "eaa".into(),
+        pose_iterations: args.fit_steps,
+        out: Some(args.out.join("fitted_map.ply")),
+        every: 20,
+    };
+    let r = super::fit::fit(&fit)?;
+    if r.psnr_after <= r.psnr_before {
+        bail!(
+            "fitting did not improve the map ({:.2} -> {:.2} dB)",
+            r.psnr_before,
+            r.psnr_after
+        );
+    }
+    println!(
+        "demo: done; dataset and fitted map in {}",
+        args.out.display()
+    );
     Ok(())
 }
