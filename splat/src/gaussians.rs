@@ -83,6 +83,30 @@ impl Gaussians {
         Ok(())
     }
 
+    /// Gaussians no rasterizer draws because a parameter is NaN or infinite or the quaternion is
+    /// zero.
+    pub fn invalid_count(&self) -> usize {
+        (0..self.len())
+            .filter(|&i| {
+                let finite = self.means[i]
+                    .iter()
+                    .chain(&self.log_scales[i])
+                    .chain(&self.rotations[i])
+                    .all(|v| v.is_finite())
+                    && self.opacity_logits[i].is_finite()
+                    && self.sh[i * self.sh_len()..i * self.sh_len() + 3]
+                        .iter()
+                        .all(|v| v.is_finite());
+                !finite
+                    || self.rotations[i]
+                        .iter()
+                        .map(|v| f64::from(*v).powi(2))
+                        .sum::<f64>()
+                        < 1e-24
+            })
+            .count()
+    }
+
     /// The degree-0 colour of Gaussian i: ½ + C0 · f_dc (not clamped).
     pub fn color(&self, i: usize) -> [f64; 3] {
         let s = &self.sh[i * self.sh_len()..i * self.sh_len() + 3];

@@ -251,6 +251,28 @@ impl GpuContext {
             })
     }
 
+    /// A bind group of whole buffers at bindings 0, 1, ... (the layout's order).
+    pub fn bind_buffers(
+        &self,
+        label: &str,
+        layout: &wgpu::BindGroupLayout,
+        buffers: &[&wgpu::Buffer],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout,
+            entries: &entries,
+        })
+    }
+
     /// A compute pipeline for `entry` of `module` with explicit bind-group layouts.
     pub fn compute_pipeline_with(
         &self,

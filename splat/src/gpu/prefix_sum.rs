@@ -93,24 +93,7 @@ impl PrefixSum {
                 .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
             let src = if l == 0 { data } else { &buffers[l - 1] };
             let sums = &buffers[l];
-            let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("prefix-sum"),
-                layout: &self.layout,
-                entries: &[
-                    wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: src.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 1,
-                        resource: sums.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 2,
-                        resource: uniform.as_entire_binding(),
-                    },
-                ],
-            });
+            let bind = ctx.bind_buffers("prefix-sum", &self.layout, &[src, sums, &uniform]);
             levels.push(Level {
                 n: size,
                 groups,

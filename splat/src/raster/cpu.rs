@@ -269,7 +269,6 @@ struct Forward {
     projected: Vec<Projected>,
     pixels: Vec<Vec<Contribution>>,
     out: Render64,
-    invalid: usize,
 }
 
 fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forward, RasterError> {
@@ -279,17 +278,7 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
     let mut projected: Vec<Projected> = (0..g.len())
         .filter_map(|i| project(g, i, cam, params))
         .collect();
-    let invalid = (0..g.len())
-        .filter(|&i| {
-            let finite = g.means[i]
-                .iter()
-                .chain(&g.log_scales[i])
-                .chain(&g.rotations[i])
-                .all(|v| v.is_finite())
-                && g.opacity_logits[i].is_finite();
-            !finite || g.rotations[i].iter().map(|v| v * v).sum::<f64>() < 1e-24
-        })
-        .count();
+
     // Sorted by f32 depth (the key the GPU sorts by), then index: both paths agree on ties.
     projected.sort_by(|a, b| {
         (a.depth as f32)
@@ -357,7 +346,6 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
         projected,
         pixels,
         out,
-        invalid,
     })
 }
 
@@ -374,7 +362,7 @@ pub fn render(
         rgb: f.out.rgb.iter().map(|c| c.map(|v| v as f32)).collect(),
         depth: f.out.depth.iter().map(|v| *v as f32).collect(),
         alpha: f.out.alpha.iter().map(|v| *v as f32).collect(),
-        invalid: f.invalid,
+        invalid: g.invalid_count(),
     })
 }
 

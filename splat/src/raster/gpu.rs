@@ -312,19 +312,7 @@ impl GpuRasterizer {
                 &rgba_buf,
                 &aux_buf,
             ];
-            let e: Vec<wgpu::BindGroupEntry> = bufs
-                .iter()
-                .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry {
-                    binding: i as u32,
-                    resource: b.as_entire_binding(),
-                })
-                .collect();
-            dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("raster"),
-                layout: &self.layout0,
-                entries: &e,
-            })
+            ctx.bind_buffers("raster", &self.layout0, &bufs)
         };
         let steps_for = |steps: &[SortStep]| -> wgpu::Buffer {
             let mut bytes = vec![0u8; (steps.len().max(1) as u64 * align) as usize];
@@ -504,22 +492,7 @@ impl GpuRasterizer {
         let rgba: &[f32] = bytemuck::cast_slice(&rgba);
         let aux: &[f32] = bytemuck::cast_slice(&aux);
         let p = pixels as usize;
-        let invalid = (0..g.len())
-            .filter(|&i| {
-                let finite = g.means[i]
-                    .iter()
-                    .chain(&g.log_scales[i])
-                    .chain(&g.rotations[i])
-                    .all(|v| v.is_finite())
-                    && g.opacity_logits[i].is_finite();
-                !finite
-                    || g.rotations[i]
-                        .iter()
-                        .map(|v| f64::from(*v).powi(2))
-                        .sum::<f64>()
-                        < 1e-24
-            })
-            .count();
+        let invalid = g.invalid_count();
         let out = RenderOutput {
             width: w,
             height: h,
@@ -592,19 +565,7 @@ impl GpuRasterizer {
             &grads2d,
             &grads_out,
         ];
-        let entries: Vec<wgpu::BindGroupEntry> = bufs
-            .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
-            })
-            .collect();
-        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("raster-backward"),
-            layout: &self.layout_bwd,
-            entries: &entries,
-        });
+        let bind = ctx.bind_buffers("raster-backward", &self.layout_bwd, &bufs);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
         let groups_n = dispatch_grid(state.n.div_ceil(64).max(1), max_dim);
         let mut enc = ctx
