@@ -88,16 +88,8 @@ fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
             },
         )?;
         println!(
-            "bench pgo {name}: {v} vertices, {e} edges, {} unknowns, {} nnz(H upper): {} iterations ({} accepted), {:.3} s total, {:.1} ms/iter; chi2 {:.6e} -> {:.6e} ({}); baseline without symbolic reuse {:.3} s ({:.2}x)",
-            r.unknowns,
-            r.nonzeros,
-            r.iterations,
-            r.accepted,
-            r.seconds,
-            1e3 * r.seconds / r.iterations.max(1) as f64,
-            r.initial_chi2,
-            r.final_chi2,
-            r.stop,
+            "bench pgo {name}: {v} vertices, {e} edges: {}; baseline without symbolic reuse {:.3} s ({:.2}x)",
+            super::pgo::report_line(&r),
             cold.seconds,
             cold.seconds / r.seconds.max(1e-12)
         );

@@ -6,7 +6,7 @@
 use anyhow::{Context, bail};
 use clap::Args;
 use datasets_synth::{Intrinsics, RenderOptions, Scene, trajectory};
-use fusion::eval::{image::psnr, to_pose};
+use fusion::eval::{camera_at, image::psnr, to_pose};
 use splat::gaussians::Gaussians;
 use splat::gpu::{AdapterPreference, GpuContext};
 use splat::lie::Pose;
@@ -62,18 +62,6 @@ pub struct FitReport {
     pub pose_error: Option<(f64, f64, f64, f64)>,
     /// Seconds per step.
     pub seconds_per_step: f64,
-}
-
-fn camera(k: &Intrinsics, c2w: &Pose) -> Camera {
-    Camera {
-        width: k.width,
-        height: k.height,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-        world_to_camera: c2w.inverse(),
-    }
 }
 
 fn lcg(s: &mut u64) -> f64 {
@@ -141,7 +129,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
     let mean_psnr = |g: &Gaussians| -> anyhow::Result<f64> {
         let mut sum = 0.0;
         for (p, gt) in poses.iter().zip(&gts) {
-            let out = r.render(&ctx, g, &camera(&k, p), &params)?;
+            let out = r.render(&ctx, g, &camera_at(&k, p), &params)?;
             sum += psnr(&out.rgb, gt, None);
         }
         Ok(sum / poses.len() as f64)
@@ -167,7 +155,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
     let mut running = 0.0;
     for it in 0..a.iterations {
         let v = it % poses.len();
-        let cam = camera(&k, &poses[v]);
+        let cam = camera_at(&k, &poses[v]);
         let (out, _, state) = r.forward(&ctx, &g, &cam, &params, false)?;
         // L1 on colour, mean over pixels and channels.
         let scale = 1.0 / (3 * np) as f32;
@@ -235,7 +223,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             opt.lr = [1e-3 * decay, 1e-3 * decay];
             let cam = Camera {
                 world_to_camera: w2c,
-                ..camera(&k, &truth)
+                ..camera_at(&k, &truth)
             };
             let (out, _, state) = r.forward(&ctx, &g, &cam, &params, false)?;
             let scale = 1.0 / (3 * np) as f32;

@@ -92,8 +92,13 @@ pub fn run(args: PgoArgs) -> anyhow::Result<()> {
 
 /// Prints the one-line LM summary.
 pub fn print_report(r: &pgo::LmReport) {
-    println!(
-        "pgo: {} unknowns, {} nonzeros; {} iterations ({} accepted) in {:.3} s ({:.1} ms/iter); chi2 {:.6e} -> {:.6e}; stop: {}",
+    println!("pgo: {}", report_line(r));
+}
+
+/// The LM summary: problem size, iterations, time, χ² and why it stopped.
+pub fn report_line(r: &pgo::LmReport) -> String {
+    format!(
+        "{} unknowns, {} nonzeros; {} iterations ({} accepted) in {:.3} s ({:.1} ms/iter); chi2 {:.6e} -> {:.6e}; stop: {}",
         r.unknowns,
         r.nonzeros,
         r.iterations,
@@ -103,5 +108,5 @@ pub fn print_report(r: &pgo::LmReport) {
         r.initial_chi2,
         r.final_chi2,
         r.stop
-    );
+    )
 }

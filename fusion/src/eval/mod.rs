@@ -24,6 +24,19 @@ pub fn to_pose(m: &glam::DMat4) -> Pose {
     )
 }
 
+/// The rasterizer's camera for intrinsics `k` at camera-to-world pose `c2w`.
+pub fn camera_at(k: &Intrinsics, c2w: &Pose) -> Camera {
+    Camera {
+        width: k.width,
+        height: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        world_to_camera: c2w.inverse(),
+    }
+}
+
 /// An estimated trajectory and whether it carries real timestamps.
 #[derive(Debug, Clone)]
 pub struct Estimate {
@@ -326,15 +339,7 @@ pub fn evaluate(
                         (f.rgb, f.depth)
                     }
                 };
-                let cam = Camera {
-                    width: k.width,
-                    height: k.height,
-                    fx: k.fx,
-                    fy: k.fy,
-                    cx: k.cx,
-                    cy: k.cy,
-                    world_to_camera: est.trajectory.poses[ei].inverse(),
-                };
+                let cam = camera_at(&k, &est.trajectory.poses[ei]);
                 let out = splat::raster::cpu::render(
                     &map,
                     &cam,
