@@ -9,7 +9,14 @@
 //! <seq>/groundtruth.txt           TUM: timestamp tx ty tz qx qy qz qw
 //! <seq>/cam_params.json           w, h, fx, fy, cx, cy, depth_scale, fps, scale, rule
 //! <seq>/scene.json                the analytic scene (geometry, materials, lights)
+//! <seq>/radio/config.json         radio: effective RadioConfig, noise variance, conventions
+//! <seq>/radio/surfaces.json       radio: reflecting surfaces (plane, corners, coefficient)
+//! <seq>/radio/vas.json            radio: base stations and true virtual anchors, visibility
+//! <seq>/radio/paths.json          radio: true specular paths per frame
+//! <seq>/radio/cfr.json, cfr.bin   radio: channel frequency responses (header + complex64 LE)
 //! ```
+//!
+//! The radio folder (see [`crate::radio`]) is written unless [`SynthConfig::radio`] is `None`.
 //!
 //! Everything is written into a hidden sibling directory that is renamed into place at the end,
 //! so an interrupted or failed run leaves no partial dataset under the requested name.
@@ -19,6 +26,7 @@ use crate::camera::{
 };
 use crate::files::{FileError, encode_depth_png, encode_exr, encode_rgb_png, write_atomic};
 use crate::presets::PresetError;
+use crate::radio::{RadioConfig, RadioDataset, RadioError, RadioSummary};
 use crate::render::{RenderOptions, View, render};
 use crate::scene::Scene;
 use crate::trajectory::{TrajectoryError, TrajectoryOptions, generate};
@@ -41,6 +49,9 @@ pub struct SynthConfig {
     pub spp: u32,
     /// Frames per second (timestamps of groundtruth.txt).
     pub fps: f64,
+    /// The radio channel simulation written to `<seq>/radio/`; `None` writes no radio folder.
+    /// Default: `Some(RadioConfig::default())`.
+    pub radio: Option<RadioConfig>,
 }
 
 impl Default for SynthConfig {
@@ -52,6 +63,7 @@ impl Default for SynthConfig {
             seed: 1,
             spp: 4,
             fps: 30.0,
+            radio: Some(RadioConfig::default()),
         }
     }
 }
@@ -76,6 +88,9 @@ pub enum SynthError {
     /// The output directory holds files and `force` was not given.
     #[error("output directory {0} exists and is not empty (use --force to replace it)")]
     NotEmpty(PathBuf),
+    /// The radio simulation cannot run (bad configuration or base station).
+    #[error(transparent)]
+    Radio(#[from] RadioError),
     /// Writing failed.
     #[error(transparent)]
     File(#[from] FileError),
@@ -141,6 +156,8 @@ pub struct SynthSummary {
     pub path_length: f64,
     /// Total rotation of the camera, radians.
     pub rotation: f64,
+    /// The radio folder, when one was written.
+    pub radio: Option<RadioSummary>,
 }
 
 /// File name of colour frame `i` inside `results/`.
@@ -187,6 +204,9 @@ pub fn validate(cfg: &SynthConfig) -> Result<(), SynthError> {
     }
     if !(cfg.fps.is_finite() && cfg.fps > 0.0) {
         return invalid("fps", format!("{} must be positive", cfg.fps));
+    }
+    if let Some(radio) = &cfg.radio {
+        crate::radio::validate_config(radio)?;
     }
     Ok(())
 }
@@ -238,6 +258,16 @@ pub fn synthesize(
         ..Default::default()
     };
     let poses = generate(&scene, cfg.frames, cfg.seed, &topts)?;
+    // The radio channel is simulated before anything is written, so a bad base station fails
+    // early and leaves nothing behind.
+    let radio = match &cfg.radio {
+        Some(rc) => {
+            let start = std::time::Instant::now();
+            let ds = crate::radio::simulate(&scene, &poses, cfg.fps, rc, cfg.seed)?;
+            Some((ds, start.elapsed().as_secs_f64()))
+        }
+        None => None,
+    };
 
     let name = out
         .file_name()
@@ -252,11 +282,14 @@ pub fn synthesize(
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| FileError::io(&tmp, e))?;
     }
-    let result = write_all(cfg, &scene, &k, &poses, &tmp, progress);
-    if let Err(e) = result {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
+    let result = write_all(cfg, &scene, &k, &poses, radio.as_ref(), &tmp, progress);
+    let radio = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
     // Move the finished dataset into place (replacing an old one only now, under --force).
     if out.exists() {
         let old = parent.join(format!(".{name}.old-{}", std::process::id()));
@@ -281,6 +314,7 @@ pub fn synthesize(
         intrinsics: k,
         path_length,
         rotation,
+        radio,
     })
 }
 
@@ -289,9 +323,10 @@ fn write_all(
     scene: &Scene,
     k: &Intrinsics,
     poses: &[DMat4],
+    radio: Option<&(RadioDataset, f64)>,
     root: &Path,
     progress: &mut dyn FnMut(usize, usize) -> bool,
-) -> Result<(), SynthError> {
+) -> Result<Option<RadioSummary>, SynthError> {
     for sub in ["results", "depth_exr"] {
         let d = root.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| FileError::io(&d, e))?;
@@ -321,6 +356,14 @@ fn write_all(
         gt.push('\n');
     }
     write_atomic(&root.join("groundtruth.txt"), gt.as_bytes())?;
+    let radio = match radio {
+        Some((ds, simulate_seconds)) => {
+            let start = std::time::Instant::now();
+            ds.write(root)?;
+            Some(ds.summary(*simulate_seconds, start.elapsed().as_secs_f64()))
+        }
+        None => None,
+    };
 
     let ropts = RenderOptions {
         spp: cfg.spp,
@@ -334,7 +377,7 @@ fn write_all(
             return Err(SynthError::Cancelled(i + 1));
         }
     }
-    Ok(())
+    Ok(radio)
 }
 
 /// Serialises `value` as pretty JSON and writes it atomically.

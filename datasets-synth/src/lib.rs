@@ -3,7 +3,9 @@
 //! Owns: procedural indoor scenes ([`Scene::preset`]), the supersampled CPU ray-casting renderer
 //! ([`render()`]), handheld-like trajectories ([`trajectory::generate`]), the synthetic dataset
 //! writer ([`synthesize`]) and readers of the synthetic, Replica and TUM RGB-D layouts into one
-//! [`Sequence`] type. Later: the radio channel simulator for the same geometry.
+//! [`Sequence`] type, and the radio channel simulator for the same geometry ([`radio`]: base
+//! stations, image-method virtual anchors, occlusion-checked specular paths and per-antenna
+//! channel frequency responses, written to `<seq>/radio/`).
 //!
 //! Must not know about: Gaussians, rasterizers, SLAM. Other crates read what this one writes.
 
@@ -11,6 +13,7 @@ pub mod camera;
 pub mod dataset;
 pub mod files;
 pub mod presets;
+pub mod radio;
 pub mod render;
 pub mod rng;
 pub mod scene;
@@ -21,6 +24,7 @@ pub mod trajectory;
 pub use camera::Intrinsics;
 pub use dataset::{SynthConfig, SynthError, SynthSummary, synthesize};
 pub use presets::{PRESETS, PresetError};
+pub use radio::{RadioConfig, RadioDataset, RadioError};
 pub use render::{RenderOptions, View, render};
 pub use scene::Scene;
 pub use sequence::{Layout, RgbdFrame, Sequence, SequenceError};

@@ -19,6 +19,7 @@ fn small() -> SynthConfig {
         seed: 3,
         spp: 2,
         fps: 30.0,
+        radio: Some(Default::default()),
     }
 }
 
@@ -125,7 +126,8 @@ fn same_command_twice_gives_identical_bytes() {
     write(&cfg, &b).unwrap();
     let files = all_files(&a);
     assert_eq!(files, all_files(&b));
-    assert_eq!(files.len(), 4 + 3 * 3, "{files:?}");
+    // 4 sequence files, 3 per frame, 6 in radio/.
+    assert_eq!(files.len(), 4 + 3 * 3 + 6, "{files:?}");
     for f in &files {
         assert_eq!(
             std::fs::read(a.join(f)).unwrap(),

@@ -49,6 +49,8 @@ fn synth_writes_a_dataset_and_refuses_to_overwrite() {
         "scene.json",
         "results/frame000002.png",
         "depth_exr/depth000002.exr",
+        "radio/config.json",
+        "radio/cfr.bin",
     ] {
         assert!(out.join(f).is_file(), "{f}");
     }
@@ -69,7 +71,7 @@ fn bad_input_fails_with_a_clear_message() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("x");
     let out_s = out.to_str().unwrap();
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 9] = [
         (
             &["synth", "--preset", "attic", "--out", out_s],
             "unknown preset `attic`",
@@ -77,6 +79,23 @@ fn bad_input_fails_with_a_clear_message() {
         (&["synth", "--scale", "-0.5", "--out", out_s], "scale"),
         (&["synth", "--scale", "0", "--out", out_s], "scale"),
         (&["synth", "--frames", "0", "--out", out_s], "frame count"),
+        (
+            &["synth", "--radio-bs", "9,1,2", "--out", out_s],
+            "--radio-bs 9,1,2: (9.000, 1.000, 2.000) is outside the room",
+        ),
+        (
+            &["synth", "--radio-bs", "1,2", "--out", out_s],
+            "--radio-bs",
+        ),
+        (
+            &["synth", "--radio-max-order", "3", "--out", out_s],
+            "--radio-max-order",
+        ),
+        (&["synth", "--radio-fc", "0", "--out", out_s], "--radio-fc"),
+        (
+            &["synth", "--no-radio", "--radio-snr-db", "3", "--out", out_s],
+            "--no-radio",
+        ),
     ];
     for (args, needle) in cases {
         let o = mipslam(args);

@@ -5,3 +5,19 @@
 //!
 //! An algorithm crate: it takes plain arrays and its own structs, never a dataset path; the
 //! channel simulator lives in `datasets-synth`, fusion with the visual map in `fusion`.
+//!
+//! - [`measurement`]: the measurement types and their JSON file format.
+//! - [`mpc`]: channel frequency response → multipath components.
+//! - [`bp`]: the BP-SLAM filter.
+//! - [`metrics`]: OSPA, GOSPA, RMSE.
+//! - [`scenario`]: 2D range-only scenarios (a generated rectangular room, and the reference
+//!   implementation's own scenario file) and a runner that scores a filter on them.
+
+pub mod bp;
+pub mod measurement;
+pub mod metrics;
+pub mod rng;
+pub mod scenario;
+
+pub use bp::{AgentPrior, BpError, BpParams, BpSlam, StepInput, StepReport, VaEstimate};
+pub use measurement::{Anchor, Aoa, Frame, Measurement, MeasurementError, Measurements};

@@ -2,7 +2,10 @@
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use datasets_synth::{Intrinsics, PRESETS, SynthConfig, files, render_preset_view, synthesize};
+use datasets_synth::radio::{ArrayGeometry, BaseStation, RadioConfig, RadioError};
+use datasets_synth::{
+    Intrinsics, PRESETS, Scene, SynthConfig, files, render_preset_view, synthesize,
+};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -39,6 +42,109 @@ pub struct SynthArgs {
     /// Replace a non-empty output directory.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    radio: RadioArgs,
+}
+
+/// The radio channel simulation written to `<out>/radio/` (defaults: see
+/// `datasets_synth::radio::RadioConfig`).
+#[derive(Debug, Args)]
+struct RadioArgs {
+    /// Write no radio folder.
+    #[arg(long, conflicts_with_all = ["radio_fc", "radio_bandwidth", "radio_subcarriers", "radio_snr_db", "radio_max_order", "radio_bs"])]
+    no_radio: bool,
+    /// Radio carrier frequency, Hz (default 7e9); the 3x3x3 array keeps half-wavelength spacing
+    /// at this carrier.
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    radio_fc: Option<f64>,
+    /// Radio bandwidth, Hz (default 1e9).
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    radio_bandwidth: Option<f64>,
+    /// Number of subcarriers (default 256).
+    #[arg(long, value_name = "N")]
+    radio_subcarriers: Option<usize>,
+    /// Per-sample SNR of a free-space path at 1 m, dB (default 10).
+    #[arg(long, value_name = "DB", allow_negative_numbers = true)]
+    radio_snr_db: Option<f64>,
+    /// Highest reflection order, 0..=2 (default 2).
+    #[arg(long, value_name = "ORDER")]
+    radio_max_order: Option<usize>,
+    /// A base station position "x,y,z" in metres (repeatable; replaces the default one near a
+    /// corner at 0.8 of the room height).
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true, value_parser = parse_point)]
+    radio_bs: Vec<[f64; 3]>,
+}
+
+fn parse_point(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let values: Result<Vec<f64>, _> = parts.iter().map(|p| p.parse::<f64>()).collect();
+    match values {
+        Ok(v) if v.len() == 3 && v.iter().all(|x| x.is_finite()) => Ok([v[0], v[1], v[2]]),
+        _ => Err(format!(
+            "expected three comma-separated finite numbers x,y,z in metres, got {text:?}"
+        )),
+    }
+}
+
+/// The flag that sets a `RadioConfig` field.
+fn radio_flag(what: &str) -> &'static str {
+    match what {
+        "fc_hz" => "--radio-fc",
+        "bandwidth_hz" => "--radio-bandwidth",
+        "subcarriers" => "--radio-subcarriers",
+        "snr_db" => "--radio-snr-db",
+        "max_order" => "--radio-max-order",
+        _ => "--radio-bs",
+    }
+}
+
+/// The radio configuration of the flags, checked (base stations against the preset's room),
+/// with errors that name the flag.
+fn radio_config(args: &RadioArgs, preset: &str, seed: u64) -> anyhow::Result<Option<RadioConfig>> {
+    if args.no_radio {
+        return Ok(None);
+    }
+    let mut rc = RadioConfig::default();
+    if let Some(fc) = args.radio_fc {
+        rc.fc_hz = fc;
+        if fc.is_finite() && fc > 0.0 {
+            rc.array = ArrayGeometry::half_wavelength_cube(fc, rc.speed_of_light);
+        }
+    }
+    if let Some(b) = args.radio_bandwidth {
+        rc.bandwidth_hz = b;
+    }
+    if let Some(n) = args.radio_subcarriers {
+        rc.subcarriers = n;
+    }
+    if let Some(snr) = args.radio_snr_db {
+        rc.snr_db = snr;
+    }
+    if let Some(order) = args.radio_max_order {
+        rc.max_order = order;
+    }
+    rc.base_stations = args
+        .radio_bs
+        .iter()
+        .enumerate()
+        .map(|(id, &position)| BaseStation { id, position })
+        .collect();
+    if let Err(e) = datasets_synth::radio::validate_config(&rc) {
+        match e {
+            RadioError::Invalid { what, message } => bail!("{}: {message}", radio_flag(what)),
+            other => bail!("--radio-bs: {other}"),
+        }
+    }
+    // An unknown preset is reported by the synthesis itself.
+    if let Ok(scene) = Scene::preset(preset, seed) {
+        for bs in &rc.base_stations {
+            if let Err(m) = datasets_synth::radio::check_base_station(&scene, bs.position) {
+                let [x, y, z] = bs.position;
+                bail!("--radio-bs {x},{y},{z}: {m} (room {preset} seed {seed})");
+            }
+        }
+    }
+    Ok(Some(rc))
 }
 
 #[derive(Debug, Subcommand)]
@@ -101,6 +207,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
     let Some(out) = args.out else {
         bail!("--out DIR is required (or --list)");
     };
+    let radio = radio_config(&args.radio, &args.preset, args.seed)?;
     let cfg = SynthConfig {
         preset: args.preset,
         frames: args.frames,
@@ -108,6 +215,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         seed: args.seed,
         spp: args.spp,
         fps: args.fps,
+        radio,
     };
     synthesize_with_progress(&cfg, &out, args.force).map(|_| ())
 }
@@ -142,6 +250,18 @@ pub fn synthesize_with_progress(
         cfg.spp,
         start.elapsed().as_secs_f64()
     );
+    if let Some(r) = &summary.radio {
+        let orders: Vec<String> = r.vas_per_order.iter().map(|n| n.to_string()).collect();
+        println!(
+            "synth radio: {} base station(s), VAs per order {}, {:.1} valid paths per frame, cfr.bin {:.1} MB, simulated in {:.2} s, written in {:.2} s",
+            r.base_stations,
+            orders.join("/"),
+            r.mean_paths_per_frame,
+            r.cfr_bytes as f64 / 1e6,
+            r.simulate_seconds,
+            r.write_seconds
+        );
+    }
     Ok(summary)
 }
 

@@ -1,0 +1,142 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The 2D range-only mode: a generated rectangular room (2 PAs, their first-order VAs,
+//! σ = 0.1 m, P_d = 0.95, one clutter measurement per step per PA) and the reference
+//! implementation's own scenario.
+
+use radio::BpParams;
+use radio::scenario::{RoomSettings, load_reference, rectangular_room, run};
+
+#[test]
+fn rectangular_room_converges() {
+    // Three independent measurement realisations; each must converge.
+    for seed in 1..=3 {
+        let scenario = rectangular_room(&RoomSettings {
+            seed,
+            ..RoomSettings::default()
+        });
+        let params = BpParams {
+            particles: 5000,
+            anchor_noise_std: 0.003,
+            seed,
+            ..BpParams::default()
+        };
+        let r = run(&scenario, &params, Some(200), [1.0, 2.0]).unwrap();
+        let late = &r.errors[100..];
+        let late_rmse = (late.iter().map(|e| e * e).sum::<f64>() / late.len() as f64).sqrt();
+        let late_max = late.iter().copied().fold(0.0, f64::max);
+        println!(
+            "seed {seed}: rmse after step 100 {late_rmse:.3} m (max {late_max:.3}), detected {:?} of {:?}, OSPA(c=1,p=2) {:?}, {:.1} ms/step",
+            r.detected, r.true_vas, r.ospa, r.step_ms_median
+        );
+        assert!(
+            late_rmse < 0.2,
+            "seed {seed}: agent rmse after step 100 {late_rmse}"
+        );
+        assert!(
+            late_max < 0.35,
+            "seed {seed}: agent max error after step 100 {late_max}"
+        );
+        let found: usize = r.detected.iter().sum();
+        assert!(found >= 6, "seed {seed}: only {found} of 8 VAs detected");
+    }
+}
+
+#[test]
+fn an_empty_step_is_a_missed_detection() {
+    let scenario = rectangular_room(&RoomSettings {
+        steps: 60,
+        ..RoomSettings::default()
+    });
+    let mut filter = radio::BpSlam::new(
+        BpParams {
+            particles: 2000,
+            ..BpParams::default()
+        },
+        2,
+        &scenario.pas,
+        scenario.prior,
+    )
+    .unwrap();
+    for k in 1..60 {
+        let meas: &[radio::Measurement] = if (20..25).contains(&k) {
+            &[]
+        } else {
+            &scenario.measurements[k]
+        };
+        let rep = filter
+            .step(&radio::StepInput {
+                dt: 1.0,
+                orientation: None,
+                measurements: meas,
+            })
+            .unwrap();
+        assert!(rep.position.iter().all(|v| v.is_finite()), "step {k}");
+    }
+    let err = filter.position().distance(scenario.trajectory[59]);
+    assert!(err < 0.5, "error after a 5-step outage: {err}");
+}
+
+#[test]
+fn bad_step_input_is_refused() {
+    let mut filter = radio::BpSlam::new(
+        BpParams {
+            particles: 100,
+            ..BpParams::default()
+        },
+        2,
+        &[glam::DVec3::ZERO],
+        radio::AgentPrior {
+            position: glam::DVec3::new(1.0, 1.0, 0.0),
+            position_radius: 0.1,
+            velocity: glam::DVec3::ZERO,
+            velocity_radius: 0.01,
+        },
+    )
+    .unwrap();
+    let m = |pa: usize, d: f64| radio::Measurement {
+        pa,
+        distance: d,
+        var_distance: 0.01,
+        aoa: None,
+        amplitude: None,
+    };
+    let e = filter
+        .step(&radio::StepInput {
+            dt: 1.0,
+            orientation: None,
+            measurements: &[m(3, 1.0)],
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("unknown PA index 3"), "{e}");
+    let e = filter
+        .step(&radio::StepInput {
+            dt: 1.0,
+            orientation: None,
+            measurements: &[m(0, f64::NAN)],
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("distance NaN"), "{e}");
+}
+
+#[test]
+fn reference_scenario_side_by_side() {
+    // The reference's 2D scenario with exactly the measurements it consumed; first 200 steps.
+    // The reference reached a mean agent error of 6.4 cm with 10 000 particles on these steps
+    // and found all 9 VAs (reference_results.json).
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/datasets/bp-slam-2d/scenario.json"
+    );
+    let (scenario, params) = load_reference(std::path::Path::new(path), 5000)
+        .expect("shared/datasets/bp-slam-2d/scenario.json beside the repository");
+    assert_eq!(scenario.trajectory.len(), 900);
+    assert_eq!(scenario.vas.iter().map(Vec::len).sum::<usize>(), 11);
+    let r = run(&scenario, &params, Some(200), [10.0, 1.0]).unwrap();
+    println!(
+        "reference scenario, 200 steps, 5000 particles: mean error {:.3} m, rmse {:.3}, detected {:?} of {:?}, OSPA(c=10,p=1) {:?}, {:.1} ms/step",
+        r.mean, r.rmse, r.detected, r.true_vas, r.ospa, r.step_ms_median
+    );
+    assert!(r.mean < 0.15, "mean agent error {}", r.mean);
+    let found: usize = r.detected.iter().sum();
+    assert!(found >= 8, "detected {found} of 9 VAs");
+}
