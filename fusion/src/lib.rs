@@ -6,3 +6,4 @@
 //! algorithm crates take, and their results back into files.
 
 pub mod eval;
+pub mod radio_run;

@@ -35,6 +35,9 @@ enum Command {
     Fit(Box<cli::fit::FitArgs>),
     /// Optimise a g2o SE(3) pose graph (Levenberg–Marquardt, optional SA-PGO check).
     Pgo(cli::pgo::PgoArgs),
+    /// Radio multipath SLAM on a sequence's channel: MPC extraction, BP-SLAM with virtual
+    /// anchors, map and trajectory metrics.
+    Radio(Box<cli::radio::RadioArgs>),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
     Bench(cli::bench::BenchArgs),
 }
@@ -51,6 +54,7 @@ fn main() -> std::process::ExitCode {
         Command::Compare(a) => cli::eval::compare(a),
         Command::Render(a) => cli::render::run(a),
         Command::Bench(a) => cli::bench::run(a),
+        Command::Radio(a) => cli::radio::run(*a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -134,6 +134,31 @@ impl Default for BpParams {
     }
 }
 
+impl BpParams {
+    /// Defaults for a 3D indoor sequence with range + angle-of-arrival measurements at camera
+    /// frame rate (tens of frames per second, a walking or handheld receiver): driving noise
+    /// 0.5 m/s² (handheld accelerations are a few tenths of m/s²), a VA region of ±15 m, two
+    /// clutter components per frame, P_d 0.9 (an extractor misses weak paths more often than
+    /// the 2D reference's 5 %), VA births 0.05 per frame (VAs appear as walls come into view),
+    /// model-error floors of 5 mm and 0.01 rad, 2000 particles.
+    pub fn indoor_3d() -> Self {
+        Self {
+            particles: 2000,
+            detection_probability: 0.9,
+            clutter_mean: 2.0,
+            max_distance: 30.0,
+            roi_half_size: 15.0,
+            undetected_mean: 6.0,
+            birth_mean: 0.05,
+            driving_noise_std: 0.5,
+            anchor_noise_std: 1e-3,
+            range_std_floor: 0.005,
+            angle_std_floor: 0.01,
+            ..Self::default()
+        }
+    }
+}
+
 /// The agent's prior: uniform in a disc/ball around `position`, velocity uniform in a box.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AgentPrior {

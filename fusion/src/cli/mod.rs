@@ -6,6 +6,7 @@ pub mod eval;
 pub mod fit;
 pub mod gpu;
 pub mod pgo;
+pub mod radio;
 pub mod render;
 pub mod synth;
 

@@ -1,0 +1,397 @@
+//! `mipslam radio`: multipath-based SLAM on a sequence's radio channel. Measurements come from
+//! the MPC extractor run on the simulated CFR (`--extract`, the default), from the true paths
+//! plus noise (`--true-mpcs`), or from a measurement file (`--measurements`, the format of
+//! `radio::measurement`). Writes `radio_map.json`, `traj_radio_tum.txt`, `measurements.json`,
+//! `metrics.json`, `timings.json` and `plots/radio_top.png` into the run directory.
+
+use crate::cli::progress_bar;
+use anyhow::{Context, bail};
+use clap::Args;
+use datasets_synth::radio::RadioDataset;
+use fusion::radio_run::{
+    RadioMetrics, RunOptions, evaluate, rotation_of, run_filter, true_path_measurements, true_vas,
+};
+use glam::DMat4;
+use radio::BpParams;
+use radio::measurement::{Measurements, write_atomic};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `mipslam radio`.
+#[derive(Debug, Args)]
+pub struct RadioArgs {
+    /// Sequence folder with a `radio/` channel simulation (written by `mipslam synth`).
+    seq: PathBuf,
+    /// Run directory to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Particles per belief.
+    #[arg(long)]
+    particles: Option<usize>,
+    /// Measurements from the true paths plus noise instead of the extractor.
+    #[arg(long, conflicts_with = "measurements")]
+    true_mpcs: bool,
+    /// Measurements from a file (mipslam-radio-measurements JSON) instead of the extractor.
+    #[arg(long)]
+    measurements: Option<PathBuf>,
+    /// With --true-mpcs: standard deviation of the distance noise, metres.
+    #[arg(long, default_value_t = 0.01)]
+    true_range_std: f64,
+    /// With --true-mpcs: standard deviation of the angle noise, degrees.
+    #[arg(long, default_value_t = 1.0)]
+    true_angle_std_deg: f64,
+    /// Noise on the true camera orientation given to the filter, degrees.
+    #[arg(long, default_value_t = 1.0)]
+    orientation_noise_deg: f64,
+    /// Only the first N frames.
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Filter parameters (JSON object with any BpParams fields; the rest default to
+    /// BpParams::indoor_3d).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Radius of the uniform position prior around the first true position, metres.
+    #[arg(long, default_value_t = 0.3)]
+    prior_radius: f64,
+    /// Frames excluded from the "after convergence" agent RMSE.
+    #[arg(long, default_value_t = 20)]
+    skip: usize,
+    /// True VAs visible in fewer frames are not counted in the map metrics.
+    #[arg(long, default_value_t = 30)]
+    min_visible: usize,
+    /// OSPA / GOSPA cut-off, metres.
+    #[arg(long, default_value_t = 1.0)]
+    ospa_c: f64,
+    /// OSPA / GOSPA order.
+    #[arg(long, default_value_t = 2.0)]
+    ospa_p: f64,
+    /// Seed of the measurement and orientation noise and of the filter.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Reads the filter parameters: indoor_3d defaults overridden by the fields of a JSON file.
+pub fn read_params(path: Option<&Path>) -> anyhow::Result<BpParams> {
+    let base = serde_json::to_value(BpParams::indoor_3d())?;
+    let Some(path) = path else {
+        return Ok(BpParams::indoor_3d());
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let user: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let (Some(b), Some(u)) = (base.as_object(), user.as_object()) else {
+        bail!(
+            "{}: expected a JSON object of filter parameters",
+            path.display()
+        );
+    };
+    let mut merged = b.clone();
+    for (k, v) in u {
+        if !merged.contains_key(k) {
+            bail!(
+                "{}: unknown parameter {k:?} (known: {})",
+                path.display(),
+                b.keys().cloned().collect::<Vec<_>>().join(", ")
+            );
+        }
+        merged.insert(k.clone(), v.clone());
+    }
+    serde_json::from_value(serde_json::Value::Object(merged))
+        .with_context(|| format!("{}: bad parameter value", path.display()))
+}
+
+/// Runs `mipslam radio`.
+pub fn run(args: RadioArgs) -> anyhow::Result<()> {
+    let t_all = Instant::now();
+    let seq = datasets_synth::Sequence::open(&args.seq)
+        .with_context(|| format!("opening {}", args.seq.display()))?;
+    let poses: Vec<DMat4> = seq.poses().with_context(|| {
+        format!(
+            "{}: the radio run needs ground-truth poses (orientation input, metrics)",
+            args.seq.display()
+        )
+    })?;
+    let ds = RadioDataset::read(&args.seq).with_context(|| {
+        format!(
+            "{}: no readable radio/ folder (synthesise the sequence with radio, the default of `mipslam synth`)",
+            args.seq.display()
+        )
+    })?;
+    let mut params = read_params(args.config.as_deref())?;
+    if let Some(n) = args.particles {
+        params.particles = n;
+    }
+    params.seed = args.seed;
+    let t_meas = Instant::now();
+    let (mut meas, source) = if let Some(path) = &args.measurements {
+        (
+            Measurements::read(path)?,
+            format!("file {}", path.display()),
+        )
+    } else if args.true_mpcs {
+        (
+            true_path_measurements(
+                &ds,
+                &poses,
+                args.true_range_std,
+                args.true_angle_std_deg.to_radians(),
+                args.seed,
+            ),
+            format!(
+                "true paths + noise (σ_d {} m, σ_angle {}°)",
+                args.true_range_std, args.true_angle_std_deg
+            ),
+        )
+    } else {
+        bail!("the MPC extractor is not wired in yet: use --true-mpcs or --measurements");
+    };
+    let meas_s = t_meas.elapsed().as_secs_f64();
+    if let Some(n) = args.frames {
+        meas.frames.truncate(n);
+    }
+    // The orientation input: true rotation (the file's when given), perturbed in run_filter.
+    for (i, f) in meas.frames.iter_mut().enumerate() {
+        if f.orientation.is_none() {
+            f.orientation = poses.get(i).map(rotation_of);
+        }
+    }
+    std::fs::create_dir_all(args.out.join("plots"))
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    meas.write(&args.out.join("measurements.json"))?;
+    let opts = RunOptions {
+        params: params.clone(),
+        prior_radius: args.prior_radius,
+        orientation_noise: args.orientation_noise_deg.to_radians(),
+        seed: args.seed,
+    };
+    let n = meas.frames.len();
+    eprintln!(
+        "radio: {} frames, {} base station(s), {} particles, measurements: {source}",
+        n,
+        meas.anchors.len(),
+        params.particles
+    );
+    let bar = progress_bar(n as u64, "radio");
+    let t_filter = Instant::now();
+    let filter = run_filter(&meas, &poses, &opts, |i, rep| {
+        bar.set_position(i as u64 + 1);
+        if i % 10 == 0 {
+            let err = glam::DVec3::from(rep.position).distance(poses[i].w_axis.truncate());
+            bar.set_message(format!("radio: error {:.3} m, VAs {:?}", err, rep.detected));
+        }
+    })?;
+    bar.finish_and_clear();
+    let filter_s = t_filter.elapsed().as_secs_f64();
+    let truth = true_vas(&ds, args.min_visible);
+    let mut metrics = evaluate(
+        &filter,
+        &poses,
+        &truth,
+        args.min_visible,
+        args.skip,
+        args.ospa_c,
+        args.ospa_p,
+    );
+    metrics.particles = params.particles;
+    write_run(
+        &args.out, &ds, &meas, &filter, &poses, &truth, &metrics, &params, &source,
+    )?;
+    let timings = json!({
+        "measurements_s": meas_s,
+        "filter_s": filter_s,
+        "step_ms_median": metrics.step_ms_median,
+        "step_ms_mean": metrics.step_ms_mean,
+        "total_s": t_all.elapsed().as_secs_f64(),
+        "peak_rss_mib": peak_rss_mib(),
+    });
+    write_atomic(
+        &args.out.join("timings.json"),
+        serde_json::to_string_pretty(&timings)?.as_bytes(),
+    )?;
+    print_summary(&metrics);
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+fn print_summary(m: &RadioMetrics) {
+    println!(
+        "agent RMSE {:.3} m (after frame {}: {:.3} m, max {:.3} m) over {} frames",
+        m.agent_rmse, m.skip, m.agent_rmse_after_skip, m.agent_max_after_skip, m.frames
+    );
+    println!(
+        "VA map: {} detected, {} true (visible ≥ {} frames); OSPA(c={}, p={}) {:.3} m, first order {:.3} m; GOSPA {:.3} (missed {}, false {})",
+        m.detected,
+        m.true_vas,
+        m.min_visible,
+        m.ospa_c,
+        m.ospa_p,
+        m.ospa,
+        m.ospa_first_order,
+        m.gospa.distance,
+        m.gospa.missed,
+        m.gospa.false_
+    );
+    let fo: Vec<String> = m
+        .first_order
+        .iter()
+        .map(|f| match f.error {
+            Some(e) => format!("VA{} {:.3} m", f.id, e),
+            None => format!("VA{} missed", f.id),
+        })
+        .collect();
+    println!("first-order VAs: {}", fo.join(", "));
+    println!(
+        "{:.2} ms per step median ({:.2} mean) at {} particles",
+        m.step_ms_median, m.step_ms_mean, m.particles
+    );
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_run(
+    dir: &Path,
+    ds: &RadioDataset,
+    meas: &Measurements,
+    filter: &fusion::radio_run::FilterRun,
+    poses: &[DMat4],
+    truth: &[fusion::radio_run::TrueVa],
+    metrics: &RadioMetrics,
+    params: &BpParams,
+    source: &str,
+) -> anyhow::Result<()> {
+    // radio_map.json: every PVA above the pruning threshold, flagged when detected.
+    let thr = params.detection_threshold;
+    let vas: Vec<serde_json::Value> = filter
+        .pvas
+        .iter()
+        .filter(|v| !v.is_pa)
+        .map(|v| {
+            json!({
+                "pa": meas.anchors[v.pa].id,
+                "id": v.id,
+                "position": v.position,
+                "covariance": v.covariance,
+                "existence": v.existence,
+                "detected": v.existence > thr,
+                "born_frame": meas.frames.get(v.born).map(|f| f.frame),
+            })
+        })
+        .collect();
+    let map = json!({
+        "format": "mipslam-radio-map",
+        "version": 1,
+        "frame": "world (the sequence's ground-truth frame), metres",
+        "anchors": meas.anchors.iter().map(|a| json!({"id": a.id, "position": a.position.to_array()})).collect::<Vec<_>>(),
+        "detection_threshold": thr,
+        "vas": vas,
+    });
+    write_atomic(
+        &dir.join("radio_map.json"),
+        serde_json::to_string_pretty(&map)?.as_bytes(),
+    )?;
+    // Trajectory (TUM): estimated position, the orientation the filter was given.
+    let mut tum = String::from(
+        "# mipslam radio: timestamp tx ty tz qx qy qz qw (orientation = filter input)\n",
+    );
+    for ((f, r), q) in meas
+        .frames
+        .iter()
+        .zip(&filter.reports)
+        .zip(&filter.orientations)
+    {
+        let p = r.position;
+        tum.push_str(&format!(
+            "{:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}\n",
+            f.timestamp, p[0], p[1], p[2], q.x, q.y, q.z, q.w
+        ));
+    }
+    write_atomic(&dir.join("traj_radio_tum.txt"), tum.as_bytes())?;
+    let out = json!({
+        "protocol": {
+            "agent": "Euclidean error of the filter's weighted-mean position against the ground-truth camera centre, per frame; RMSE over all frames and after the first `skip` frames. No alignment: the radio map is in the world frame of the base stations.",
+            "map": format!("the detected VAs (existence > {thr}) at the end against the true VAs (PAs excluded) visible in ≥ {} frames, coincident order-2 VAs merged; OSPA and GOSPA (α = 2) with cut-off c = {} m and order p = {}", metrics.min_visible, metrics.ospa_c, metrics.ospa_p),
+            "measurements": source,
+        },
+        "params": params,
+        "metrics": metrics,
+        "true_vas": truth,
+    });
+    write_atomic(
+        &dir.join("metrics.json"),
+        serde_json::to_string_pretty(&out)?.as_bytes(),
+    )?;
+    let png = top_view(ds, filter, poses, truth);
+    write_atomic(&dir.join("plots").join("radio_top.png"), &png)?;
+    Ok(())
+}
+
+/// Top view (x right, y up): walls (grey), true trajectory (black), estimate (red), true VAs
+/// (black crosses), detected VAs (red crosses), base stations (blue squares).
+fn top_view(
+    ds: &RadioDataset,
+    filter: &fusion::radio_run::FilterRun,
+    poses: &[DMat4],
+    truth: &[fusion::radio_run::TrueVa],
+) -> Vec<u8> {
+    use fusion::eval::plot;
+    let mut series: Vec<plot::Series> = Vec::new();
+    for s in &ds.surfaces {
+        if s.normal[2].abs() > 0.5 {
+            continue;
+        }
+        let c: Vec<(f64, f64)> = s.corners.iter().map(|c| (c[0], c[1])).collect();
+        series.push((c, [150, 150, 150]));
+    }
+    let cross = |p: [f64; 3], r: f64, c: [u8; 3], out: &mut Vec<plot::Series>| {
+        out.push((vec![(p[0] - r, p[1] - r), (p[0] + r, p[1] + r)], c));
+        out.push((vec![(p[0] - r, p[1] + r), (p[0] + r, p[1] - r)], c));
+    };
+    for t in truth {
+        cross(t.position, 0.25, plot::COLORS[0], &mut series);
+    }
+    if let Some(d) = filter.detected_over_time.last() {
+        for v in d {
+            cross(v.position, 0.18, plot::COLORS[1], &mut series);
+        }
+    }
+    for b in &ds.config.base_stations {
+        let p = b.position;
+        let r = 0.2;
+        series.push((
+            vec![
+                (p[0] - r, p[1] - r),
+                (p[0] + r, p[1] - r),
+                (p[0] + r, p[1] + r),
+                (p[0] - r, p[1] + r),
+                (p[0] - r, p[1] - r),
+            ],
+            plot::COLORS[2],
+        ));
+    }
+    let n = filter.reports.len();
+    series.push((
+        poses[..n]
+            .iter()
+            .map(|p| (p.w_axis.x, p.w_axis.y))
+            .collect(),
+        plot::COLORS[0],
+    ));
+    series.push((
+        filter
+            .reports
+            .iter()
+            .map(|r| (r.position[0], r.position[1]))
+            .collect(),
+        plot::COLORS[1],
+    ));
+    plot::png(&plot::lines(&series, 900, 900, true))
+}
