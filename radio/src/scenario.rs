@@ -300,6 +300,19 @@ pub fn load_reference(
     Ok((scenario, params))
 }
 
+impl BpParams {
+    /// The reference implementation's algorithmic choices on top of these parameters: the
+    /// paired single-sample messages, PVA particles kept in their birth order (no
+    /// decorrelation), resampling at every step, every PVA informing the agent.
+    pub fn reference_mode(mut self) -> Self {
+        self.agent_message_samples = 1;
+        self.decorrelate = false;
+        self.resample_ess = 1.0;
+        self.agent_message_max_spread = f64::INFINITY;
+        self
+    }
+}
+
 /// Scores of a run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
@@ -321,6 +334,8 @@ pub struct RunSummary {
     pub ospa: Vec<f64>,
     /// OSPA cut-off and order.
     pub ospa_c_p: [f64; 2],
+    /// Detected VA positions per PA at the end.
+    pub final_vas: Vec<Vec<[f64; 3]>>,
     /// Median wall time per step, milliseconds.
     pub step_ms_median: f64,
     /// Mean wall time per step, milliseconds.
@@ -355,6 +370,7 @@ pub fn run(
     let mut detected = Vec::new();
     let mut ospas = Vec::new();
     let mut true_vas = Vec::new();
+    let mut final_vas = Vec::new();
     for j in 0..scenario.pas.len() {
         let est: Vec<DVec3> = detected_all
             .iter()
@@ -362,6 +378,7 @@ pub fn run(
             .map(|v| DVec3::from(v.position))
             .collect();
         detected.push(est.len());
+        final_vas.push(est.iter().map(|p| p.to_array()).collect());
         let truth = &scenario.vas[j][1..];
         true_vas.push(truth.len());
         ospas.push(ospa(&est, truth, ospa_c_p[0], ospa_c_p[1]));
@@ -379,6 +396,7 @@ pub fn run(
         true_vas,
         ospa: ospas,
         ospa_c_p,
+        final_vas,
         step_ms_median: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
         step_ms_mean: times.iter().sum::<f64>() / times.len().max(1) as f64,
     })

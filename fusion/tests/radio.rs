@@ -1,0 +1,59 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! MP-SLAM on room0's simulated radio channel (one base station, 3D range + AoA), short
+//! versions of the acceptance runs with their thresholds.
+
+use datasets_synth::radio::{RadioConfig, simulate};
+use datasets_synth::trajectory::{TrajectoryOptions, generate};
+use fusion::radio_run::{RunOptions, evaluate, run_filter, true_path_measurements, true_vas};
+use radio::BpParams;
+
+fn room0(frames: usize) -> (datasets_synth::radio::RadioDataset, Vec<glam::DMat4>) {
+    let scene = datasets_synth::Scene::preset("room0", 1).unwrap();
+    let poses = generate(&scene, frames, 1, &TrajectoryOptions::default()).unwrap();
+    let ds = simulate(&scene, &poses, 30.0, &RadioConfig::default(), 1).unwrap();
+    (ds, poses)
+}
+
+#[test]
+fn room0_true_mpcs() {
+    let (ds, poses) = room0(200);
+    let meas = true_path_measurements(&ds, &poses, 0.01, 1f64.to_radians(), 1);
+    let opts = RunOptions {
+        params: BpParams {
+            particles: 1000,
+            ..BpParams::indoor_3d()
+        },
+        prior_radius: 0.3,
+        orientation_noise: 1f64.to_radians(),
+        seed: 1,
+    };
+    let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();
+    let truth = true_vas(&ds, 30);
+    let m = evaluate(&run, &poses, &truth, 30, 20, 1.0, 2.0);
+    println!(
+        "true MPCs: agent RMSE after 20 frames {:.3} m (max {:.3}), {} detected of {} true VAs, OSPA {:.3} m (first order {:.3}), {:.1} ms/step",
+        m.agent_rmse_after_skip,
+        m.agent_max_after_skip,
+        m.detected,
+        m.true_vas,
+        m.ospa,
+        m.ospa_first_order,
+        m.step_ms_median
+    );
+    assert!(
+        m.agent_rmse_after_skip <= 0.10,
+        "agent RMSE {}",
+        m.agent_rmse_after_skip
+    );
+    for f in &m.first_order {
+        assert!(
+            f.error.is_some(),
+            "first-order VA {} (visible {} frames) missed",
+            f.id,
+            f.visible_frames
+        );
+    }
+    assert!(m.ospa <= 0.3, "OSPA {}", m.ospa);
+    // The final map is mostly right, not a cloud of guesses.
+    assert!(m.gospa.false_ <= 2, "{} false VAs", m.gospa.false_);
+}
