@@ -380,3 +380,127 @@ pub fn evaluate(
         particles: 0,
     }
 }
+
+/// How the extracted components of one path order compare with the true paths.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct OrderStats {
+    /// Reflection order (0: line of sight).
+    pub order: usize,
+    /// True paths over all frames.
+    pub true_paths: usize,
+    /// Of those, matched by an extracted component.
+    pub detected: usize,
+    /// detected / true_paths.
+    pub detection_rate: f64,
+    /// RMSE of the distance c·τ of the matched components, metres.
+    pub distance_rmse: f64,
+    /// RMSE of the azimuth, degrees (wrapped).
+    pub az_rmse_deg: f64,
+    /// RMSE of the elevation, degrees.
+    pub el_rmse_deg: f64,
+    /// Mean of the reported standard deviation of the distance, metres (CRLB of the extractor).
+    pub reported_distance_std: f64,
+}
+
+/// Extraction quality against the true paths.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ExtractionStats {
+    /// Per order 0, 1, 2.
+    pub orders: Vec<OrderStats>,
+    /// Components that matched no true path, per frame (mean).
+    pub false_per_frame: f64,
+    /// Components per frame (mean).
+    pub components_per_frame: f64,
+    /// The matching rule.
+    pub rule: String,
+}
+
+/// Matches the measured components of each frame to its true paths (optimal assignment on
+/// |Δd|/0.05 m + angle/3°, pairs further than 0.15 m or 10° apart not allowed) and scores them
+/// per path order.
+pub fn extraction_stats(meas: &Measurements, ds: &RadioDataset) -> ExtractionStats {
+    let max_order = ds
+        .frames
+        .iter()
+        .flat_map(|f| f.paths.iter().map(|p| p.order))
+        .max()
+        .unwrap_or(0);
+    let mut acc: Vec<(usize, usize, f64, f64, f64, f64)> =
+        vec![(0, 0, 0.0, 0.0, 0.0, 0.0); max_order + 1];
+    let (mut false_total, mut comps) = (0usize, 0usize);
+    for (f, truth) in meas.frames.iter().zip(&ds.frames) {
+        for bs in 0..meas.anchors.len() {
+            let est: Vec<&Measurement> = f.measurements.iter().filter(|m| m.pa == bs).collect();
+            let tru: Vec<&datasets_synth::radio::RadioPath> =
+                truth.paths.iter().filter(|p| p.bs == bs).collect();
+            comps += est.len();
+            for p in &tru {
+                acc[p.order].0 += 1;
+            }
+            let n = est.len().max(tru.len());
+            if n == 0 {
+                continue;
+            }
+            let big = 1e9;
+            let mut cost = vec![big; n * n];
+            for (r, p) in tru.iter().enumerate() {
+                let u = radio::measurement::aoa_direction(p.aoa_azimuth_rad, p.aoa_elevation_rad);
+                for (k, m) in est.iter().enumerate() {
+                    let dd = (m.distance - p.distance_m).abs();
+                    let ang = m
+                        .aoa
+                        .map(|a| radio::measurement::aoa_direction(a.az, a.el).angle_between(u))
+                        .unwrap_or(0.0);
+                    if dd < 0.15 && ang < 10f64.to_radians() {
+                        cost[r * n + k] = dd / 0.05 + ang / 3f64.to_radians();
+                    }
+                }
+            }
+            let assign = radio::metrics::hungarian(&cost, n, n);
+            let mut used = vec![false; est.len()];
+            for (r, p) in tru.iter().enumerate() {
+                let k = assign[r];
+                if k >= est.len() || cost[r * n + k] >= big {
+                    continue;
+                }
+                used[k] = true;
+                let m = est[k];
+                let a = &mut acc[p.order];
+                a.1 += 1;
+                a.2 += (m.distance - p.distance_m).powi(2);
+                if let Some(o) = m.aoa {
+                    let daz = (o.az - p.aoa_azimuth_rad + std::f64::consts::PI)
+                        .rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI;
+                    a.3 += daz.to_degrees().powi(2);
+                    a.4 += (o.el - p.aoa_elevation_rad).to_degrees().powi(2);
+                }
+                a.5 += m.var_distance.sqrt();
+            }
+            false_total += used.iter().filter(|u| !**u).count();
+        }
+    }
+    let frames = meas.frames.len().max(1) as f64;
+    ExtractionStats {
+        orders: acc
+            .iter()
+            .enumerate()
+            .map(|(order, a)| {
+                let d = a.1.max(1) as f64;
+                OrderStats {
+                    order,
+                    true_paths: a.0,
+                    detected: a.1,
+                    detection_rate: a.1 as f64 / a.0.max(1) as f64,
+                    distance_rmse: (a.2 / d).sqrt(),
+                    az_rmse_deg: (a.3 / d).sqrt(),
+                    el_rmse_deg: (a.4 / d).sqrt(),
+                    reported_distance_std: a.5 / d,
+                }
+            })
+            .collect(),
+        false_per_frame: false_total as f64 / frames,
+        components_per_frame: comps as f64 / frames,
+        rule: "per frame and base station, optimal assignment of components to true paths on |Δd|/0.05 m + angle/3°, pairs ≥ 0.15 m or ≥ 10° apart excluded; unmatched components are false".into(),
+    }
+}

@@ -9,6 +9,7 @@ pub mod gaussians;
 pub mod gpu;
 pub mod init;
 pub mod lie;
+pub mod loss;
 pub mod optim;
 pub mod pgo;
 pub mod ply;

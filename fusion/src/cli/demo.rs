@@ -83,6 +83,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         aa: "eaa".into(),
         pose_iterations: args.fit_steps,
         out: Some(args.out.join("fitted_map.ply")),
+        map: None,
+        depth_weight: 1.0,
         every: 20,
     };
     let r = super::fit::fit(&fit)?;

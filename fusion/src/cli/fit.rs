@@ -46,6 +46,14 @@ pub struct FitArgs {
     /// Write the fitted map here (PLY).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Start from this map (INRIA PLY) instead of a random initialisation; with
+    /// `--iterations 0`, only the pose refinement runs on it.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// Weight of the depth L1 term (metres) beside the colour L1 term, in fitting and in the
+    /// pose refinement (0: colour only).
+    #[arg(long, default_value_t = 1.0)]
+    pub depth_weight: f32,
     /// Print every N steps.
     #[arg(long, default_value_t = 100)]
     pub every: usize,
@@ -62,6 +70,22 @@ pub struct FitReport {
     pub pose_error: Option<(f64, f64, f64, f64)>,
     /// Seconds per step.
     pub seconds_per_step: f64,
+}
+
+/// Gradient of `weight` · Σ |depth − gt| over pixels with a valid ground truth (the rendered
+/// depth is α-weighted; the room is closed, so α → 1 where the map is complete).
+fn depth_grad(depth: &[f32], gt: &[f32], weight: f32) -> Vec<f32> {
+    depth
+        .iter()
+        .zip(gt)
+        .map(|(d, t)| {
+            if *t > 0.0 && weight != 0.0 {
+                (d - t).signum() * weight
+            } else {
+                0.0
+            }
+        })
+        .collect()
 }
 
 fn lcg(s: &mut u64) -> f64 {
@@ -82,7 +106,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
     let frames = 20 * a.views;
     let traj = trajectory::generate(&scene, frames, a.seed, &Default::default())?;
     let poses: Vec<Pose> = traj.iter().step_by(20).map(to_pose).collect();
-    let gts: Vec<Vec<[f32; 3]>> = traj
+    let views: Vec<datasets_synth::View> = traj
         .iter()
         .step_by(20)
         .map(|p| {
@@ -96,13 +120,15 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
                     jitter: true,
                 },
             )
-            .rgb
         })
         .collect();
+    let gts: Vec<&[[f32; 3]]> = views.iter().map(|v| v.rgb.as_slice()).collect();
+    let gt_depths: Vec<&[f32]> = views.iter().map(|v| v.depth.as_slice()).collect();
     // Random initialisation: a random pixel of a random view, a random depth in [0.5, 6] m.
     let mut s = a.seed ^ 0x5EED;
     let mut g = Gaussians::default();
-    for _ in 0..a.gaussians {
+    let n_init = if a.map.is_some() { 0 } else { a.gaussians };
+    for _ in 0..n_init {
         let v = (lcg(&mut s) * poses.len() as f64) as usize % poses.len();
         let (u, w) = (
             lcg(&mut s) * f64::from(k.width),
@@ -119,6 +145,10 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             -1.0,
             [lcg(&mut s) as f32, lcg(&mut s) as f32, lcg(&mut s) as f32],
         );
+    }
+    if let Some(path) = &a.map {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        g = splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))?;
     }
     let ctx = GpuContext::new(AdapterPreference::Cpu).context("GPU context for fitting")?;
     let r = GpuRasterizer::new(&ctx);
@@ -162,12 +192,13 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
         let d_rgb: Vec<[f32; 3]> = out
             .rgb
             .iter()
-            .zip(&gts[v])
+            .zip(gts[v])
             .map(|(o, t)| std::array::from_fn(|c| (o[c] - t[c]).signum() * scale))
             .collect();
-        let grads = r.backward(&ctx, &state, &d_rgb, &vec![0.0; np], &vec![0.0; np])?;
+        let d_depth = depth_grad(&out.depth, gt_depths[v], a.depth_weight / np as f32);
+        let grads = r.backward(&ctx, &state, &d_rgb, &d_depth, &vec![0.0; np])?;
         adam.step(&mut g, &grads);
-        running += psnr(&out.rgb, &gts[v], None);
+        running += psnr(&out.rgb, gts[v], None);
         if (it + 1) % a.every.max(1) == 0 {
             println!(
                 "fit: step {:>5}  PSNR {:.2} dB (mean of the last {} steps)  {:.0} ms/step",
@@ -230,10 +261,11 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             let d_rgb: Vec<[f32; 3]> = out
                 .rgb
                 .iter()
-                .zip(&gts[0])
+                .zip(gts[0])
                 .map(|(o, t)| std::array::from_fn(|c| (o[c] - t[c]).signum() * scale))
                 .collect();
-            let grads = r.backward(&ctx, &state, &d_rgb, &vec![0.0; np], &vec![0.0; np])?;
+            let d_depth = depth_grad(&out.depth, gt_depths[0], a.depth_weight / np as f32);
+            let grads = r.backward(&ctx, &state, &d_rgb, &d_depth, &vec![0.0; np])?;
             // Adam returns the descent step ξ; apply it on the left, T_cw ← exp(ξ) T_cw.
             let xi = opt.step(&grads.pose);
             let step = Pose::from_parts(
