@@ -36,7 +36,7 @@
 //! - **Gain**: `g = (Π reflection coefficients) · c / (4π fc d)`: real and frequency-flat (free
 //!   space amplitude at the carrier, no polarisation or angle dependence), stored as `[re, im]`.
 //! - **Subcarriers**: `f_n = fc + (n − (N − 1)/2) · B/N`, n = 0..N−1 (spacing B/N; the delay axis
-//!   is unambiguous over N/B, 256 ns = 77 m with the defaults).
+//!   is unambiguous over N/B, 128 ns = 38 m with the defaults: 2 GHz, 256 subcarriers).
 //! - **CFR**: `H[a][n] = Σ_p g_p exp(−j 2π f_n (τ_p − u_p,world · r_a,world / c)) + w` (plane
 //!   waves across the array), with `r_a,world = R_c2w · positions_body[a]`, and w complex white
 //!   Gaussian with `E|w|² = σ²`.
@@ -130,12 +130,21 @@ impl ArrayGeometry {
         Self { positions_body }
     }
 
-    /// The default array: 3 × 3 × 3 = 27 elements with half-wavelength spacing `c / (2 fc)`.
-    /// A volumetric array because a planar one cannot tell a wave from the front from its mirror
-    /// image behind the plane (front/back ambiguity); the cube resolves azimuth and elevation
-    /// over the whole sphere.
+    /// 3 × 3 × 3 = 27 elements with half-wavelength spacing `c / (2 fc)`. Beware: at exactly
+    /// half a wavelength an axis of the lattice cannot tell a wave along +axis from one along
+    /// −axis (the phase steps e^{±jπ} coincide), and above fc the spacing exceeds λ/2; only the
+    /// bandwidth separates the mirror directions. Use [`ArrayGeometry::unambiguous_cube`].
     pub fn half_wavelength_cube(fc_hz: f64, speed_of_light: f64) -> Self {
         Self::cube(3, speed_of_light / (2.0 * fc_hz))
+    }
+
+    /// The default array: 3 × 3 × 3 = 27 elements with spacing 0.8 · λ_min / 2, λ_min the
+    /// wavelength of the highest subcarrier `max_frequency_hz`. A volumetric array because a
+    /// planar one cannot tell a wave from the front from its mirror image behind the plane;
+    /// spacing below half the shortest wavelength so that no direction, along the axes
+    /// included, aliases onto another at any subcarrier.
+    pub fn unambiguous_cube(max_frequency_hz: f64, speed_of_light: f64) -> Self {
+        Self::cube(3, 0.8 * speed_of_light / (2.0 * max_frequency_hz))
     }
 
     /// Number of antennas.
@@ -150,9 +159,10 @@ impl ArrayGeometry {
 }
 
 impl Default for ArrayGeometry {
-    /// [`ArrayGeometry::half_wavelength_cube`] at 7 GHz (spacing 21.4 mm).
+    /// [`ArrayGeometry::unambiguous_cube`] for the default band, 7 GHz ± 1 GHz (spacing
+    /// 15.0 mm).
     fn default() -> Self {
-        Self::half_wavelength_cube(7e9, SPEED_OF_LIGHT)
+        Self::unambiguous_cube(8e9, SPEED_OF_LIGHT)
     }
 }
 
@@ -173,7 +183,9 @@ pub struct BaseStation {
 pub struct RadioConfig {
     /// Carrier (centre) frequency, Hz. Default 7 GHz (UWB).
     pub fc_hz: f64,
-    /// Bandwidth B, Hz. Default 1 GHz.
+    /// Bandwidth B, Hz. Default 2 GHz (c/B = 15 cm): with 1 GHz, a first-order path off the
+    /// far wall and the second-order paths behind it (10–20 cm longer, a few degrees apart)
+    /// merge for a 3 cm array, and the extracted first-order VAs are biased by decimetres.
     pub bandwidth_hz: f64,
     /// Number of subcarriers N (spacing B/N). Default 256.
     pub subcarriers: usize,
@@ -186,8 +198,8 @@ pub struct RadioConfig {
     pub seed: Option<u64>,
     /// Propagation speed c, m/s. Default 299 792 458.
     pub speed_of_light: f64,
-    /// The UE's antenna array. Default [`ArrayGeometry::default`] (27-element half-wavelength
-    /// cube at 7 GHz; rebuild it with [`ArrayGeometry::half_wavelength_cube`] when changing fc).
+    /// The UE's antenna array. Default [`ArrayGeometry::default`] (27-element cube unambiguous
+    /// up to 8 GHz; rebuild it with [`ArrayGeometry::unambiguous_cube`] when changing the band).
     pub array: ArrayGeometry,
     /// Base stations. Default empty: one base station placed by [`default_base_station`]; the
     /// effective config always lists them.
@@ -198,7 +210,7 @@ impl Default for RadioConfig {
     fn default() -> Self {
         Self {
             fc_hz: 7e9,
-            bandwidth_hz: 1e9,
+            bandwidth_hz: 2e9,
             subcarriers: 256,
             snr_db: 10.0,
             max_order: 2,

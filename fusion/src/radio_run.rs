@@ -504,3 +504,53 @@ pub fn extraction_stats(meas: &Measurements, ds: &RadioDataset) -> ExtractionSta
         rule: "per frame and base station, optimal assignment of components to true paths on |Δd|/0.05 m + angle/3°, pairs ≥ 0.15 m or ≥ 10° apart excluded; unmatched components are false".into(),
     }
 }
+
+/// Measurements extracted from the simulated CFR by [`radio::mpc`]: every frame and base
+/// station, orientation the true camera rotation.
+pub fn extracted_measurements(
+    ds: &RadioDataset,
+    poses: &[DMat4],
+    params: &radio::mpc::MpcParams,
+    frames: Option<usize>,
+) -> anyhow::Result<Measurements> {
+    let array = radio::mpc::ArrayModel {
+        positions_body: ds
+            .config
+            .array
+            .positions_body
+            .iter()
+            .map(|p| DVec3::from(*p))
+            .collect(),
+        frequencies: ds.frequencies(),
+        speed_of_light: ds.config.speed_of_light,
+    };
+    let extractor = radio::mpc::Extractor::new(&array, params)?;
+    let nf = frames.unwrap_or(ds.frames.len()).min(ds.frames.len());
+    let nb = ds.config.base_stations.len();
+    let mut per_frame: Vec<Vec<Measurement>> = vec![Vec::new(); nf];
+    for bs in 0..nb {
+        let cfr: Vec<[f32; 2]> = (0..nf)
+            .flat_map(|f| ds.cfr(f, bs).iter().copied())
+            .collect();
+        let mpcs = extractor
+            .extract_frames(&cfr, ds.noise_variance)
+            .map_err(|e| anyhow::anyhow!("base station {bs}: {e}"))?;
+        for (f, list) in mpcs.into_iter().enumerate() {
+            per_frame[f].extend(list.iter().map(|m| m.to_measurement(bs)));
+        }
+    }
+    Ok(Measurements {
+        dimension: 3,
+        anchors: anchors_of(ds),
+        frames: per_frame
+            .into_iter()
+            .enumerate()
+            .map(|(i, measurements)| Frame {
+                frame: ds.frames[i].frame,
+                timestamp: ds.frames[i].timestamp,
+                orientation: poses.get(i).map(rotation_of),
+                measurements,
+            })
+            .collect(),
+    })
+}

@@ -57,3 +57,68 @@ fn room0_true_mpcs() {
     // The final map is mostly right, not a cloud of guesses.
     assert!(m.gospa.false_ <= 2, "{} false VAs", m.gospa.false_);
 }
+
+#[test]
+fn room0_extracted_mpcs() {
+    // The acceptance run in short: 200 frames, one base station, measurements from the MPC
+    // extractor, the camera orientation with 1° noise as input.
+    let (ds, poses) = room0(200);
+    let meas = fusion::radio_run::extracted_measurements(
+        &ds,
+        &poses,
+        &radio::mpc::MpcParams::default(),
+        None,
+    )
+    .unwrap();
+    let x = fusion::radio_run::extraction_stats(&meas, &ds);
+    for o in &x.orders {
+        println!(
+            "order {}: detected {:.3} of {}, distance RMSE {:.2} cm, az {:.2}°, el {:.2}°",
+            o.order,
+            o.detection_rate,
+            o.true_paths,
+            100.0 * o.distance_rmse,
+            o.az_rmse_deg,
+            o.el_rmse_deg
+        );
+    }
+    assert!(x.orders[0].detection_rate > 0.99 && x.orders[1].detection_rate > 0.95);
+    let opts = RunOptions {
+        params: BpParams {
+            particles: 2000,
+            ..BpParams::indoor_3d()
+        },
+        prior_radius: 0.3,
+        orientation_noise: 1f64.to_radians(),
+        seed: 1,
+    };
+    let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();
+    let truth = true_vas(&ds, 30);
+    let m = evaluate(&run, &poses, &truth, 30, 20, 1.0, 2.0);
+    println!(
+        "extracted MPCs: agent RMSE after 20 frames {:.3} m (max {:.3}), {} detected of {} true VAs, OSPA {:.3} m (first order {:.3}), GOSPA missed {} false {}, {:.1} ms/step",
+        m.agent_rmse_after_skip,
+        m.agent_max_after_skip,
+        m.detected,
+        m.true_vas,
+        m.ospa,
+        m.ospa_first_order,
+        m.gospa.missed,
+        m.gospa.false_,
+        m.step_ms_median
+    );
+    assert!(
+        m.agent_rmse_after_skip <= 0.10,
+        "agent RMSE {}",
+        m.agent_rmse_after_skip
+    );
+    for f in &m.first_order {
+        assert!(
+            f.error.is_some(),
+            "first-order VA {} (visible {} frames) missed",
+            f.id,
+            f.visible_frames
+        );
+    }
+    assert!(m.ospa <= 0.3, "OSPA {}", m.ospa);
+}

@@ -16,6 +16,7 @@
 pub mod bp;
 pub mod measurement;
 pub mod metrics;
+pub mod mpc;
 pub mod rng;
 pub mod scenario;
 

@@ -85,6 +85,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         out: Some(args.out.join("fitted_map.ply")),
         map: None,
         depth_weight: 1.0,
+        pose_lr: 1e-3,
+        pose_lr_decay: 0.01,
         every: 20,
     };
     let r = super::fit::fit(&fit)?;

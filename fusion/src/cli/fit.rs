@@ -43,6 +43,12 @@ pub struct FitArgs {
     /// Pose-only refinement steps after fitting (0 to skip).
     #[arg(long, default_value_t = 300)]
     pub pose_iterations: usize,
+    /// Initial learning rate of the pose refinement (Adam on se(3): metres and radians).
+    #[arg(long, default_value_t = 1e-3)]
+    pub pose_lr: f32,
+    /// Factor by which the pose learning rate decays (exponentially) over the refinement.
+    #[arg(long, default_value_t = 0.01)]
+    pub pose_lr_decay: f32,
     /// Write the fitted map here (PLY).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -247,11 +253,11 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             )
         };
         let (t0, r0) = err(&w2c);
-        let mut opt = PoseAdam::new(1e-3, 1e-3);
+        let mut opt = PoseAdam::new(a.pose_lr, a.pose_lr);
         for it in 0..a.pose_iterations {
-            // Exponential decay to a tenth over the run: big steps first, fine convergence last.
-            let decay = 0.1f32.powf(it as f32 / a.pose_iterations as f32);
-            opt.lr = [1e-3 * decay, 1e-3 * decay];
+            // Exponential decay over the run: big steps first, fine convergence last.
+            let decay = a.pose_lr_decay.powf(it as f32 / a.pose_iterations as f32);
+            opt.lr = [a.pose_lr * decay, a.pose_lr * decay];
             let cam = Camera {
                 world_to_camera: w2c,
                 ..camera_at(&k, &truth)

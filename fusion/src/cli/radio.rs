@@ -9,7 +9,8 @@ use anyhow::{Context, bail};
 use clap::Args;
 use datasets_synth::radio::RadioDataset;
 use fusion::radio_run::{
-    RadioMetrics, RunOptions, evaluate, rotation_of, run_filter, true_path_measurements, true_vas,
+    RadioMetrics, RunOptions, evaluate, extracted_measurements, extraction_stats, rotation_of,
+    run_filter, true_path_measurements, true_vas,
 };
 use glam::DMat4;
 use radio::BpParams;
@@ -44,6 +45,9 @@ pub struct RadioArgs {
     /// Noise on the true camera orientation given to the filter, degrees.
     #[arg(long, default_value_t = 1.0)]
     orientation_noise_deg: f64,
+    /// Extractor: false-alarm probability per frame and base station.
+    #[arg(long, default_value_t = 1e-3)]
+    pfa: f64,
     /// Only the first N frames.
     #[arg(long)]
     frames: Option<usize>,
@@ -145,11 +149,36 @@ pub fn run(args: RadioArgs) -> anyhow::Result<()> {
             ),
         )
     } else {
-        bail!("the MPC extractor is not wired in yet: use --true-mpcs or --measurements");
+        let mp = radio::mpc::MpcParams {
+            pfa: args.pfa,
+            ..Default::default()
+        };
+        (
+            extracted_measurements(&ds, &poses, &mp, args.frames)?,
+            format!("MPC extractor on the CFR (pfa {} per frame)", args.pfa),
+        )
     };
     let meas_s = t_meas.elapsed().as_secs_f64();
     if let Some(n) = args.frames {
         meas.frames.truncate(n);
+    }
+    let extraction = (args.measurements.is_none()).then(|| extraction_stats(&meas, &ds));
+    if let Some(x) = &extraction {
+        for o in &x.orders {
+            eprintln!(
+                "radio: order {} paths: detected {:.3} of {}, distance RMSE {:.2} cm, az {:.2}°, el {:.2}°",
+                o.order,
+                o.detection_rate,
+                o.true_paths,
+                100.0 * o.distance_rmse,
+                o.az_rmse_deg,
+                o.el_rmse_deg
+            );
+        }
+        eprintln!(
+            "radio: {:.1} components per frame, {:.2} false per frame ({:.2} s)",
+            x.components_per_frame, x.false_per_frame, meas_s
+        );
     }
     // The orientation input: true rotation (the file's when given), perturbed in run_filter.
     for (i, f) in meas.frames.iter_mut().enumerate() {
@@ -196,7 +225,16 @@ pub fn run(args: RadioArgs) -> anyhow::Result<()> {
     );
     metrics.particles = params.particles;
     write_run(
-        &args.out, &ds, &meas, &filter, &poses, &truth, &metrics, &params, &source,
+        &args.out,
+        &ds,
+        &meas,
+        &filter,
+        &poses,
+        &truth,
+        &metrics,
+        &params,
+        &source,
+        extraction.as_ref(),
     )?;
     let timings = json!({
         "measurements_s": meas_s,
@@ -267,6 +305,7 @@ fn write_run(
     metrics: &RadioMetrics,
     params: &BpParams,
     source: &str,
+    extraction: Option<&fusion::radio_run::ExtractionStats>,
 ) -> anyhow::Result<()> {
     // radio_map.json: every PVA above the pruning threshold, flagged when detected.
     let thr = params.detection_threshold;
@@ -323,6 +362,7 @@ fn write_run(
         },
         "params": params,
         "metrics": metrics,
+        "extraction": extraction,
         "true_vas": truth,
     });
     write_atomic(

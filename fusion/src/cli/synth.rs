@@ -53,11 +53,11 @@ struct RadioArgs {
     /// Write no radio folder.
     #[arg(long, conflicts_with_all = ["radio_fc", "radio_bandwidth", "radio_subcarriers", "radio_snr_db", "radio_max_order", "radio_bs"])]
     no_radio: bool,
-    /// Radio carrier frequency, Hz (default 7e9); the 3x3x3 array keeps half-wavelength spacing
-    /// at this carrier.
+    /// Radio carrier frequency, Hz (default 7e9); the 3x3x3 array is resized to 0.8 x half the
+    /// wavelength of the highest subcarrier (fc + B/2).
     #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
     radio_fc: Option<f64>,
-    /// Radio bandwidth, Hz (default 1e9).
+    /// Radio bandwidth, Hz (default 2e9).
     #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
     radio_bandwidth: Option<f64>,
     /// Number of subcarriers (default 256).
@@ -107,12 +107,17 @@ fn radio_config(args: &RadioArgs, preset: &str, seed: u64) -> anyhow::Result<Opt
     let mut rc = RadioConfig::default();
     if let Some(fc) = args.radio_fc {
         rc.fc_hz = fc;
-        if fc.is_finite() && fc > 0.0 {
-            rc.array = ArrayGeometry::half_wavelength_cube(fc, rc.speed_of_light);
-        }
     }
     if let Some(b) = args.radio_bandwidth {
         rc.bandwidth_hz = b;
+    }
+    // A changed band gets the array that is unambiguous up to its highest subcarrier.
+    let f_max = rc.fc_hz + rc.bandwidth_hz / 2.0;
+    if (args.radio_fc.is_some() || args.radio_bandwidth.is_some())
+        && f_max.is_finite()
+        && f_max > 0.0
+    {
+        rc.array = ArrayGeometry::unambiguous_cube(f_max, rc.speed_of_light);
     }
     if let Some(n) = args.radio_subcarriers {
         rc.subcarriers = n;

@@ -1,0 +1,256 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! MPC extraction on the simulator's room0 channel (seed 1, default radio configuration): the
+//! extracted components are matched to the true paths by a gated assignment and scored per
+//! reflection order.
+
+use datasets_synth::radio::{RadioDataset, RadioPath, simulate};
+use datasets_synth::trajectory::{TrajectoryOptions, generate};
+use datasets_synth::{RadioConfig, Scene};
+use glam::DVec3;
+use radio::measurement::aoa_direction;
+use radio::mpc::{ArrayModel, Extractor, Mpc, MpcParams};
+use std::f64::consts::TAU;
+use std::time::Instant;
+
+const C: f64 = 299_792_458.0;
+
+/// Gate of the assignment: distance error, metres, and angle between directions, radians.
+const GATE_DISTANCE: f64 = 0.15;
+const GATE_ANGLE: f64 = 0.26;
+
+fn array_model(cfg: &RadioConfig) -> ArrayModel {
+    ArrayModel {
+        positions_body: cfg
+            .array
+            .positions_body
+            .iter()
+            .map(|p| DVec3::from(*p))
+            .collect(),
+        frequencies: cfg.frequencies(),
+        speed_of_light: cfg.speed_of_light,
+    }
+}
+
+fn dataset(frames: usize, every: usize) -> RadioDataset {
+    let scene = Scene::preset("room0", 1).unwrap();
+    let opts = TrajectoryOptions::default();
+    let poses = generate(&scene, frames * every, 1, &opts).unwrap();
+    let subset: Vec<_> = poses.iter().step_by(every).copied().collect();
+    simulate(&scene, &subset, opts.fps, &RadioConfig::default(), 1).unwrap()
+}
+
+fn angle_between(a: DVec3, b: DVec3) -> f64 {
+    a.normalize().dot(b.normalize()).clamp(-1.0, 1.0).acos()
+}
+
+fn wrap(x: f64) -> f64 {
+    (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// Greedy gated assignment: pairs (true index, estimate index) in order of increasing
+/// normalised cost.
+fn assign(paths: &[RadioPath], mpcs: &[Mpc]) -> Vec<(usize, usize)> {
+    let mut pairs = Vec::new();
+    for (i, p) in paths.iter().enumerate() {
+        let dir = aoa_direction(p.aoa_azimuth_rad, p.aoa_elevation_rad);
+        for (j, m) in mpcs.iter().enumerate() {
+            let dd = (m.distance - p.distance_m).abs();
+            let da = angle_between(dir, m.direction());
+            if dd <= GATE_DISTANCE && da <= GATE_ANGLE {
+                pairs.push((
+                    (dd / GATE_DISTANCE).powi(2) + (da / GATE_ANGLE).powi(2),
+                    i,
+                    j,
+                ));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut used_p, mut used_m) = (vec![false; paths.len()], vec![false; mpcs.len()]);
+    let mut out = Vec::new();
+    for (_, i, j) in pairs {
+        if !used_p[i] && !used_m[j] {
+            used_p[i] = true;
+            used_m[j] = true;
+            out.push((i, j));
+        }
+    }
+    out
+}
+
+#[derive(Default)]
+struct OrderStats {
+    paths: usize,
+    detected: usize,
+    strong: usize,
+    strong_detected: usize,
+    se_d: f64,
+    se_az: f64,
+    se_el: f64,
+    z2_d: f64,
+}
+
+impl OrderStats {
+    fn rate(&self) -> f64 {
+        self.detected as f64 / self.paths.max(1) as f64
+    }
+    fn strong_rate(&self) -> f64 {
+        self.strong_detected as f64 / self.strong.max(1) as f64
+    }
+    fn rmse(&self, se: f64) -> f64 {
+        (se / self.strong_detected.max(1) as f64).sqrt()
+    }
+}
+
+#[test]
+fn room0_paths_are_recovered() {
+    let ds = dataset(20, 10);
+    let array = array_model(&ds.config);
+    let ex = Extractor::new(&array, &MpcParams::default()).unwrap();
+    let sigma2 = ds.noise_variance;
+    let s0 = (array.num_antennas() * array.num_subcarriers()) as f64;
+    // A path is "strong" when its matched-filter SNR exceeds the detection threshold by 6 dB.
+    let strong_snr = 4.0 * ex.threshold();
+    let fbar = array.frequencies.iter().sum::<f64>() / array.num_subcarriers() as f64;
+
+    let start = Instant::now();
+    let all: Vec<Vec<Mpc>> = (0..ds.num_frames())
+        .map(|f| ex.extract(ds.cfr(f, 0), sigma2).unwrap())
+        .collect();
+    let ms_per_frame = start.elapsed().as_secs_f64() * 1e3 / ds.num_frames() as f64;
+
+    let mut stats: Vec<OrderStats> = (0..3).map(|_| OrderStats::default()).collect();
+    let (mut false_detections, mut components, mut true_paths) = (0, 0, 0);
+    let (mut worst_gain, mut worst_phase) = (0.0f64, 0.0f64);
+    for (f, mpcs) in all.iter().enumerate() {
+        let paths = &ds.frames[f].paths;
+        true_paths += paths.len();
+        components += mpcs.len();
+        let pairs = assign(paths, mpcs);
+        false_detections += mpcs.len() - pairs.len();
+        let mut hit = vec![None; paths.len()];
+        for &(i, j) in &pairs {
+            hit[i] = Some(j);
+        }
+        for (i, p) in paths.iter().enumerate() {
+            let snr = (p.gain[0].powi(2) + p.gain[1].powi(2)) * s0 / sigma2;
+            let st = &mut stats[p.order];
+            let strong = snr >= strong_snr;
+            st.paths += 1;
+            st.strong += usize::from(strong);
+            let Some(j) = hit[i] else { continue };
+            let m = &mpcs[j];
+            st.detected += 1;
+            if !strong {
+                continue;
+            }
+            st.strong_detected += 1;
+            let dd = m.distance - p.distance_m;
+            st.se_d += dd * dd;
+            st.se_az += (wrap(m.az - p.aoa_azimuth_rad) * p.aoa_elevation_rad.cos()).powi(2);
+            st.se_el += (m.el - p.aoa_elevation_rad).powi(2);
+            st.z2_d += dd * dd / m.var_distance;
+            if p.order == 0 {
+                // |α| is the path gain; the phase of α follows the distance error through the
+                // absolute frequencies (2π f̄ δd / c).
+                let g = p.gain[0].hypot(p.gain[1]);
+                worst_gain = worst_gain.max((m.magnitude() / g - 1.0).abs());
+                let phase = m.amplitude[1].atan2(m.amplitude[0]) - p.gain[1].atan2(p.gain[0]);
+                worst_phase = worst_phase.max(wrap(phase - TAU * fbar * dd / C).abs());
+            }
+        }
+    }
+    let frames = ds.num_frames() as f64;
+    println!(
+        "room0 seed 1, {} frames (every 10th of 200), {:.1} true paths and {:.1} components per \
+         frame; threshold {:.2}; strong = SNR >= {:.1} dB",
+        ds.num_frames(),
+        true_paths as f64 / frames,
+        components as f64 / frames,
+        ex.threshold(),
+        10.0 * strong_snr.log10()
+    );
+    println!(
+        "order  paths  detected  strong  detected (strong)  d RMSE (cm)  az cos(el) RMSE (deg)  \
+         el RMSE (deg)  RMS d error / CRLB std"
+    );
+    for (o, st) in stats.iter().enumerate() {
+        println!(
+            "{o:>5}  {:>5}  {:>8.3}  {:>6}  {:>17.3}  {:>11.2}  {:>21.2}  {:>13.2}  {:>22.2}",
+            st.paths,
+            st.rate(),
+            st.strong,
+            st.strong_rate(),
+            st.rmse(st.se_d) * 100.0,
+            st.rmse(st.se_az).to_degrees(),
+            st.rmse(st.se_el).to_degrees(),
+            st.rmse(st.z2_d)
+        );
+    }
+    let false_per_frame = false_detections as f64 / frames;
+    println!(
+        "false detections per frame {false_per_frame:.2}; {ms_per_frame:.1} ms per frame (one \
+         thread); LOS |α| within {:.2} % of the gain, phase within {:.3} rad",
+        worst_gain * 100.0,
+        worst_phase
+    );
+
+    // Measured (defaults, 16 mm unambiguous cube): LOS 1.000 / 0.07 cm / 0.16° / 0.15°;
+    // order 1 (strong) 1.000 / 2.3 cm / 1.6° / 1.7°; order 2 (strong) 0.92 / 2.0 cm / 3.5° /
+    // 3.0°; 0.05 false detections per frame. (The half-wavelength cube at fc: 1.45 false
+    // detections per frame, mirror images along the lattice axes.)
+    let (los, o1, o2) = (&stats[0], &stats[1], &stats[2]);
+    assert_eq!(los.strong, los.paths, "every LOS path of room0 is strong");
+    assert!(
+        los.strong_rate() >= 0.95,
+        "LOS detection {}",
+        los.strong_rate()
+    );
+    assert!(
+        los.rmse(los.se_d) < 0.005,
+        "LOS distance RMSE {}",
+        los.rmse(los.se_d)
+    );
+    assert!(los.rmse(los.se_az).to_degrees() < 0.5);
+    assert!(los.rmse(los.se_el).to_degrees() < 0.5);
+    assert!(
+        los.rmse(los.z2_d) < 3.0,
+        "LOS distance errors vs CRLB {}",
+        los.rmse(los.z2_d)
+    );
+    assert!(
+        worst_gain < 0.03 && worst_phase < 0.1,
+        "{worst_gain} {worst_phase}"
+    );
+    assert!(o1.strong >= 100, "{}", o1.strong);
+    assert!(
+        o1.strong_rate() >= 0.9,
+        "order-1 detection {}",
+        o1.strong_rate()
+    );
+    assert!(
+        o1.rmse(o1.se_d) < 0.03,
+        "order-1 distance RMSE {}",
+        o1.rmse(o1.se_d)
+    );
+    assert!(o1.rmse(o1.se_az).to_degrees() < 2.0);
+    assert!(o1.rmse(o1.se_el).to_degrees() < 2.0);
+    assert!(
+        o2.strong_rate() >= 0.85,
+        "order-2 detection {}",
+        o2.strong_rate()
+    );
+    assert!(
+        o2.rmse(o2.se_d) < 0.025,
+        "order-2 distance RMSE {}",
+        o2.rmse(o2.se_d)
+    );
+    assert!(o2.rmse(o2.se_az).to_degrees() < 4.5);
+    assert!(o2.rmse(o2.se_el).to_degrees() < 4.0);
+    assert!(
+        false_per_frame < 3.0,
+        "{false_per_frame} false detections per frame"
+    );
+    // Loose: the test shares two cores with the other tests (about 16 ms when alone).
+    assert!(ms_per_frame < 150.0, "{ms_per_frame} ms per frame");
+}
