@@ -330,3 +330,84 @@ fn fit_improves_psnr_and_recovers_a_perturbed_pose() {
         "pose {t0} m / {r0} deg -> {t1} m / {r1} deg"
     );
 }
+
+#[test]
+fn radio_runs_on_a_synthetic_sequence_and_reports_bad_measurements() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let seq_s = seq.to_str().unwrap();
+    let o = mipslam(&[
+        "synth", "--preset", "room0", "--frames", "40", "--scale", "0.05", "--spp", "1", "--out",
+        seq_s,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = dir.path().join("run");
+    let run_s = run.to_str().unwrap();
+    let o = mipslam(&["radio", seq_s, "--out", run_s]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in [
+        "radio_map.json",
+        "traj_radio_tum.txt",
+        "measurements.json",
+        "metrics.json",
+        "timings.json",
+        "plots/radio_top.png",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).unwrap()).unwrap();
+    let rmse = m["metrics"]["agent_rmse_after_skip"].as_f64().unwrap();
+    assert!(rmse < 0.1, "agent RMSE {rmse}");
+    assert!(
+        m["extraction"]["orders"][0]["detection_rate"]
+            .as_f64()
+            .unwrap()
+            > 0.99
+    );
+    // 40 TUM lines plus the header.
+    let tum = std::fs::read_to_string(run.join("traj_radio_tum.txt")).unwrap();
+    assert_eq!(tum.lines().filter(|l| !l.starts_with('#')).count(), 40);
+
+    // The measurements it wrote feed back in; a corrupted copy fails naming file and frame.
+    let meas = std::fs::read_to_string(run.join("measurements.json")).unwrap();
+    let bad = dir.path().join("bad.json");
+    let first = meas.find("\"distance\": ").unwrap() + "\"distance\": ".len();
+    let corrupted = format!("{}-{}", &meas[..first], &meas[first..]);
+    std::fs::write(&bad, corrupted).unwrap();
+    let o = mipslam(&[
+        "radio",
+        seq_s,
+        "--out",
+        dir.path().join("run2").to_str().unwrap(),
+        "--measurements",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("bad.json")
+            && t.contains("frame 0, measurement 0")
+            && t.contains("negative distance"),
+        "{t}"
+    );
+    let o = mipslam(&[
+        "radio",
+        seq_s,
+        "--out",
+        dir.path().join("run3").to_str().unwrap(),
+        "--measurements",
+        run.join("measurements.json").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    // A sequence without a radio folder: the message says how to get one.
+    std::fs::remove_dir_all(seq.join("radio")).unwrap();
+    let o = mipslam(&[
+        "radio",
+        seq_s,
+        "--out",
+        dir.path().join("run4").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("radio/"), "{}", text(&o));
+}
