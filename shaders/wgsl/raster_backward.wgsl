@@ -205,6 +205,14 @@ fn footprint_grad(mode: u32, d: vec2<f32>, cov: vec3<f32>, det: f32) -> Fp {
 
 var<workgroup> shared_partials: array<f32, 5120>; // CHUNK × NV × 64
 var<workgroup> wg_range: vec2<u32>;
+// The largest `last` (one past the last composited entry) over the tile's pixels: entries at or
+// beyond it touched no pixel of the tile and are skipped.
+var<workgroup> wg_last: atomic<u32>;
+var<workgroup> wg_hi: u32;
+// Per entry of a chunk, whether any pixel got a contribution (double-buffered by chunk parity,
+// so the set of the next chunk is cleared while this one is filled). Partials of entries
+// without one stay at the buffer's zero.
+var<workgroup> wg_any: array<atomic<u32>, 16>;
 
 @compute @workgroup_size(8, 8)
 fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
@@ -223,25 +231,38 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     let gc = up.xyz;
     let gd = up.w;
     let ga = upstream_alpha[o];
+    if (inside) { atomicMax(&wg_last, last); }
+    workgroupBarrier();
+    if (li == 0u) { wg_hi = clamp(atomicLoad(&wg_last), range.x, range.y); }
+    let hi_start = workgroupUniformLoad(&wg_hi);
     var sc = vec3<f32>(0.0);
     var sd = 0.0;
     var sa = 0.0;
     let pix = vec2<f32>(f32(px), f32(py));
     let mode = cam.counts.x;
-    let n_entries = range.y - range.x;
+    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
+    let n_entries = hi_start - range.x;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
     for (var chunk = 0u; chunk < n_chunks; chunk++) {
         // Entries of this chunk, back to front: hi - 1 - j for j < CHUNK.
-        let hi = range.y - chunk * CHUNK;
+        let hi = hi_start - chunk * CHUNK;
+        let cset = (chunk & 1u) * CHUNK;
+        if (li < CHUNK) { atomicStore(&wg_any[(CHUNK - cset) + li], 0u); }
         for (var j = 0u; j < CHUNK; j++) {
             var vals = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
             if (j < hi - range.x) {
                 let k = hi - 1u - j;
-                if (inside && k < last) {
-                    let p = projected[entries[k].w];
+                var p: Projected;
+                var skip = !(inside && k < last);
+                if (!skip) {
+                    p = projected[entries[k].w];
+                    skip = negligible(pix - p.mean2, p.cov, cut);
+                }
+                if (!skip) {
                     let fp = footprint_grad(mode, pix - p.mean2, p.cov, p.det);
                     let raw = p.opacity * fp.value;
                     if (raw >= cam.thresholds.x && raw > 0.0) {
+                        atomicOr(&wg_any[cset + j], 1u);
                         let clamped = raw > cam.thresholds.y;
                         let alpha = min(raw, cam.thresholds.y);
                         let inv = 1.0 / max(1.0 - alpha, 1e-12);
@@ -278,7 +299,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         for (var slot = li; slot < CHUNK * NV; slot += 64u) {
             let j = slot / NV;
             let v = slot % NV;
-            if (j < hi - range.x) {
+            if (j < hi - range.x && atomicLoad(&wg_any[cset + j]) != 0u) {
                 var acc = 0.0;
                 for (var q = 0u; q < 64u; q++) {
                     acc += shared_partials[slot * 64u + q];

@@ -1,5 +1,7 @@
-// Forward rasterizer: project → (host prefix sum of tile counts) → emit (tile, depth) entries →
-// bitonic sort → tile ranges → per-tile front-to-back compositing. Mirrors splat::raster::cpu
+// Forward rasterizer: project (and count the Gaussians of every tile) → (host prefix sums of
+// the per-Gaussian and per-tile counts) → emit each (tile, depth) entry into its tile's segment
+// → sort every tile's segment by depth in one dispatch (one workgroup per tile) → per-tile
+// front-to-back compositing. Mirrors splat::raster::cpu
 // (f64) in f32: same projection (EWA, 3DGS's J clamp), same footprints (Point, Mip, EAA), same
 // thresholds. Tile size is TILE × TILE = 8 × 8 (one invocation per pixel).
 
@@ -12,14 +14,10 @@
 @group(0) @binding(6) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_aux: array<vec4<f32>>;
 
-// Bitonic step parameters (k, j) for one dispatch, at a dynamic offset.
-struct SortStep {
-    k: u32,
-    j: u32,
-    groups_x: u32,
-    _pad: u32,
-}
-@group(1) @binding(0) var<uniform> step: SortStep;
+// Per tile: the number of entries (counted in `project`, then turned into the start of the
+// tile's segment by the host's exclusive scan), and the fill cursor of `emit`.
+@group(1) @binding(0) var<storage, read_write> tile_count: array<atomic<u32>>;
+@group(1) @binding(1) var<storage, read_write> tile_fill: array<atomic<u32>>;
 
 @compute @workgroup_size(64)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -57,9 +55,17 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     p.rect = vec4<u32>(tx0, tx1, ty0, ty1);
     projected[i] = p;
     counts[i] = (tx1 - tx0) * (ty1 - ty0);
+    for (var ty = ty0; ty < ty1; ty++) {
+        for (var tx = tx0; tx < tx1; tx++) {
+            atomicAdd(&tile_count[ty * cam.size.z + tx], 1u);
+        }
+    }
 }
 
-// counts[] now holds the exclusive prefix sum (the host ran the scan in place).
+// counts[] now holds the exclusive prefix sum over Gaussians (the emit position of a Gaussian's
+// first entry, which orders the backward pass's per-entry partials) and tile_count[] the start of
+// every tile's segment. The slot inside the segment comes from an atomic cursor (any order: the
+// segment is sorted next).
 @compute @workgroup_size(64)
 fn emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 64u;
@@ -70,106 +76,72 @@ fn emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let depth_bits = bitcast<u32>(p.depth);
     for (var ty = p.rect.z; ty < p.rect.w; ty++) {
         for (var tx = p.rect.x; tx < p.rect.y; tx++) {
-            entries[k] = vec4<u32>(ty * cam.size.z + tx, depth_bits, k, i);
+            let tile = ty * cam.size.z + tx;
+            let slot = atomicLoad(&tile_count[tile]) + atomicAdd(&tile_fill[tile], 1u);
+            entries[slot] = vec4<u32>(tile, depth_bits, k, i);
             k++;
         }
     }
 }
 
+// Front to back: positive f32 depths compare as their bits; ties by emit position (the Gaussian
+// index order), so the order is unique and matches the CPU reference.
 fn entry_less(a: vec4<u32>, b: vec4<u32>) -> bool {
-    if (a.x != b.x) { return a.x < b.x; }
     if (a.y != b.y) { return a.y < b.y; }
     return a.z < b.z;
 }
 
-@compute @workgroup_size(256)
-fn sort_step(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x + gid.y * step.groups_x * 256u;
-    if (i >= cam.counts.z) { return; }
-    let l = i ^ step.j;
-    if (l <= i) { return; }
+fn compare_swap(i: u32, l: u32) {
     let a = entries[i];
     let b = entries[l];
-    let ascending = (i & step.k) == 0u;
-    if (entry_less(b, a) == ascending) {
+    if (entry_less(b, a)) {
         entries[i] = b;
         entries[l] = a;
     }
 }
 
-// Bitonic stages inside blocks of 512 entries in workgroup memory (one pair per invocation per
-// stage): `sort_block` runs every stage with k ≤ 512; `sort_merge_local` finishes a merge of
-// size k > 512 from j = 256 down to 1 after the global steps for j ≥ 512.
-const BLOCK: u32 = 512u;
-var<workgroup> block_keys: array<vec4<u32>, 512>;
+var<workgroup> wg_seg: vec2<u32>;
 
-fn load_block(base: u32, t: u32) {
-    for (var h = 0u; h < 2u; h++) {
-        let i = base + t + h * 256u;
-        if (i < cam.counts.z) {
-            block_keys[t + h * 256u] = entries[i];
-        } else {
-            block_keys[t + h * 256u] = vec4<u32>(0xffffffffu);
-        }
-    }
-}
-
-fn store_block(base: u32, t: u32) {
-    for (var h = 0u; h < 2u; h++) {
-        let i = base + t + h * 256u;
-        if (i < cam.counts.z) {
-            entries[i] = block_keys[t + h * 256u];
-        }
-    }
-}
-
-fn local_step(base: u32, t: u32, k: u32, j: u32) {
-    let i = 2u * j * (t / j) + (t % j);
-    let l = i + j;
-    let a = block_keys[i];
-    let b = block_keys[l];
-    let ascending = ((base + i) & k) == 0u;
-    if (entry_less(b, a) == ascending) {
-        block_keys[i] = b;
-        block_keys[l] = a;
-    }
-}
-
+// One workgroup per tile: writes the tile's range and sorts its segment in place with a bitonic
+// network in the all-ascending form (the first step of every merge compares mirrored
+// positions), so the segment is padded to a power of two only virtually: a partner at or past
+// the end is +∞ and never swaps.
 @compute @workgroup_size(256)
-fn sort_block(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let base = (wg.x + wg.y * step.groups_x) * BLOCK;
-    let t = lid.x;
-    load_block(base, t);
-    workgroupBarrier();
-    for (var k = 2u; k <= BLOCK; k = k << 1u) {
-        for (var j = k >> 1u; j > 0u; j = j >> 1u) {
-            local_step(base, t, k, j);
+fn tile_sort(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let tile = wg.y * cam.size.z + wg.x;
+    if (li == 0u) {
+        let start = atomicLoad(&tile_count[tile]);
+        let m = atomicLoad(&tile_fill[tile]);
+        wg_seg = vec2<u32>(start, m);
+        ranges[tile] = vec2<u32>(start, start + m);
+    }
+    let seg = workgroupUniformLoad(&wg_seg);
+    let start = seg.x;
+    let m = seg.y;
+    var size = 1u;
+    while (size < m) { size = size << 1u; }
+    let half = size >> 1u;
+    for (var k = 2u; k <= size; k = k << 1u) {
+        let hk = k >> 1u;
+        for (var t = li; t < half; t += 256u) {
+            let blk = t / hk;
+            let off = t % hk;
+            let i = blk * k + off;
+            let l = blk * k + k - 1u - off;
+            if (l < m) { compare_swap(start + i, start + l); }
+        }
+        storageBarrier();
+        workgroupBarrier();
+        for (var j = k >> 2u; j > 0u; j = j >> 1u) {
+            for (var t = li; t < half; t += 256u) {
+                let i = 2u * j * (t / j) + (t % j);
+                let l = i + j;
+                if (l < m) { compare_swap(start + i, start + l); }
+            }
+            storageBarrier();
             workgroupBarrier();
         }
     }
-    store_block(base, t);
-}
-
-@compute @workgroup_size(256)
-fn sort_merge_local(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let base = (wg.x + wg.y * step.groups_x) * BLOCK;
-    let t = lid.x;
-    load_block(base, t);
-    workgroupBarrier();
-    for (var j = BLOCK >> 1u; j > 0u; j = j >> 1u) {
-        local_step(base, t, step.k, j);
-        workgroupBarrier();
-    }
-    store_block(base, t);
-}
-
-@compute @workgroup_size(256)
-fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 256u;
-    if (i >= cam.counts.w) { return; }
-    let tile = entries[i].x;
-    if (i == 0u || entries[i - 1u].x != tile) { ranges[tile].x = i; }
-    if (i + 1u == cam.counts.w || entries[i + 1u].x != tile) { ranges[tile].y = i + 1u; }
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
@@ -188,9 +160,11 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     var alpha_acc = 0.0;
     var last = range.x;
     let mode = cam.counts.x;
+    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
     for (var k = range.x; k < range.y; k++) {
         let gi = entries[k].w;
         let p = projected[gi];
+        if (negligible(pix - p.mean2, p.cov, cut)) { continue; }
         let f = footprint(mode, pix - p.mean2, p.cov, p.det);
         let raw = p.opacity * f;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }

@@ -63,6 +63,10 @@ struct RasterBench {
     /// Repetitions of each GPU measurement (the median is printed).
     #[arg(long, default_value_t = 3)]
     repeat: usize,
+    /// Also print the stages of one forward pass (project, scan, emit + sort, composite,
+    /// read-back), each waited for.
+    #[arg(long)]
+    breakdown: bool,
 }
 
 #[derive(Debug, Args)]
@@ -305,6 +309,19 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     fmt(cf),
                     fmt(cb)
                 );
+                if b.breakdown {
+                    let (_, tm, _) = r.forward(&ctx, &g, &cam, &p, true)?;
+                    println!(
+                        "{:>27} forward stages: project {:.1} ms, scan {:.1} ms, emit+sort {:.1} ms ({} dispatches), composite {:.1} ms, read-back {:.1} ms",
+                        "",
+                        tm.project_ms,
+                        tm.scan_ms,
+                        tm.sort_ms,
+                        tm.sort_dispatches,
+                        tm.raster_ms,
+                        tm.readback_ms
+                    );
+                }
                 if aa == AntiAliasing::Point {
                     point_cost.insert((n, size.clone()), gf + gb);
                 } else if aa == AntiAliasing::Eaa

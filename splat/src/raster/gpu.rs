@@ -1,10 +1,12 @@
 //! The WGSL rasterizer driven through wgpu: the forward pass (`raster_forward.wgsl`).
 //!
-//! project → prefix sum of per-Gaussian tile counts (one read-back: the entry count sizes the
-//! sort) → emit (tile, f32 depth bits, emit position, Gaussian) entries → bitonic sort over the
-//! entries padded to a power of two (keys are unique, so the order is deterministic) → tile
-//! ranges → composite, one workgroup per 8×8 tile. Results match [`super::cpu`] (f64) to f32
-//! precision; the backward pass is still to come on the GPU.
+//! project (counting the entries of every tile with atomics) → prefix sums of the per-Gaussian
+//! and the per-tile counts (one read-back: the entry count sizes the entry buffer) → emit
+//! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
+//! sort every segment by (depth, emit position) with a bitonic network, one workgroup per tile in
+//! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
+//! → composite, one workgroup per 8×8 tile. Results match [`super::cpu`] (f64) to f32
+//! precision. The backward pass (`raster_backward.wgsl`) reuses the sorted entries.
 
 use super::{AntiAliasing, Camera, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::Gaussians;
@@ -39,15 +41,6 @@ struct GaussianGpu {
     _pad1: f32,
 }
 
-#[repr(C)]
-#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SortStep {
-    k: u32,
-    j: u32,
-    groups_x: u32,
-    _pad: u32,
-}
-
 /// Size of one `Projected` record in the shader.
 const PROJECTED_BYTES: u64 = 64;
 
@@ -69,7 +62,7 @@ pub struct ForwardTimings {
     pub project_ms: f64,
     /// Prefix sum and the read-back of the entry count.
     pub scan_ms: f64,
-    /// Emit and bitonic sort.
+    /// Emit and the per-tile sort.
     pub sort_ms: f64,
     /// Tile ranges and compositing.
     pub raster_ms: f64,
@@ -77,7 +70,7 @@ pub struct ForwardTimings {
     pub readback_ms: f64,
     /// Tile entries (Gaussian–tile pairs).
     pub entries: u32,
-    /// Sort dispatches.
+    /// Dispatches of emit and sort.
     pub sort_dispatches: usize,
 }
 
@@ -88,10 +81,7 @@ pub struct GpuRasterizer {
     layout1: wgpu::BindGroupLayout,
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
-    sort_step: wgpu::ComputePipeline,
-    sort_block: wgpu::ComputePipeline,
-    sort_merge_local: wgpu::ComputePipeline,
-    tile_ranges: wgpu::ComputePipeline,
+    tile_sort: wgpu::ComputePipeline,
     rasterize: wgpu::ComputePipeline,
     layout_bwd: wgpu::BindGroupLayout,
     backward_tiles: wgpu::ComputePipeline,
@@ -135,23 +125,7 @@ impl GpuRasterizer {
             "raster-forward",
             &[Uniform, Storage { read_only: true }, rw, rw, rw, rw, rw, rw],
         );
-        let layout1 = ctx
-            .device
-            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some("sort-step"),
-                entries: &[wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: Uniform,
-                        has_dynamic_offset: true,
-                        min_binding_size: wgpu::BufferSize::new(
-                            std::mem::size_of::<SortStep>() as u64
-                        ),
-                    },
-                    count: None,
-                }],
-            });
+        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw]);
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
         let layouts = [&layout0, &layout1];
         let ro = Storage { read_only: true };
@@ -168,10 +142,7 @@ impl GpuRasterizer {
             layout_bwd,
             project: ctx.compute_pipeline_with(&module, "project", &layouts),
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
-            sort_step: ctx.compute_pipeline_with(&module, "sort_step", &layouts),
-            sort_block: ctx.compute_pipeline_with(&module, "sort_block", &layouts),
-            sort_merge_local: ctx.compute_pipeline_with(&module, "sort_merge_local", &layouts),
-            tile_ranges: ctx.compute_pipeline_with(&module, "tile_ranges", &layouts),
+            tile_sort: ctx.compute_pipeline_with(&module, "tile_sort", &layouts),
             rasterize: ctx.compute_pipeline_with(&module, "rasterize", &layouts),
             scan: PrefixSum::new(ctx),
             layout0,
@@ -299,8 +270,9 @@ impl GpuRasterizer {
         ctx.check_binding("output image", pixels * 16)?;
         let rgba_buf = ctx.storage_buffer::<f32>("rgba", &vec![0.0; 4 * pixels as usize])?;
         let aux_buf = ctx.storage_buffer::<f32>("aux", &vec![0.0; 4 * pixels as usize])?;
-        let align = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(256);
-
+        let n_tiles = (tiles_x * tiles_y) as usize;
+        let tile_count_buf = ctx.storage_buffer::<u32>("tile counts", &vec![0; n_tiles])?;
+        let tile_fill_buf = ctx.storage_buffer::<u32>("tile fill", &vec![0; n_tiles])?;
         let bind0 = |entries: &wgpu::Buffer| {
             let bufs = [
                 &cam_buf,
@@ -314,41 +286,16 @@ impl GpuRasterizer {
             ];
             ctx.bind_buffers("raster", &self.layout0, &bufs)
         };
-        let steps_for = |steps: &[SortStep]| -> wgpu::Buffer {
-            let mut bytes = vec![0u8; (steps.len().max(1) as u64 * align) as usize];
-            for (i, s) in steps.iter().enumerate() {
-                let o = i * align as usize;
-                bytes[o..o + 16].copy_from_slice(bytemuck::bytes_of(s));
-            }
-            let b = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("sort steps"),
-                size: bytes.len() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            ctx.queue.write_buffer(&b, 0, &bytes);
-            b
-        };
-        let bind1 = |buf: &wgpu::Buffer| {
-            dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("sort step"),
-                layout: &self.layout1,
-                entries: &[wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                        buffer: buf,
-                        offset: 0,
-                        size: wgpu::BufferSize::new(16),
-                    }),
-                }],
-            })
-        };
+        let b1 = ctx.bind_buffers(
+            "raster tiles",
+            &self.layout1,
+            &[&tile_count_buf, &tile_fill_buf],
+        );
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
 
-        // 1. Project and count tiles.
+        // 1. Project and count the entries of every Gaussian and every tile.
         let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
-        let steps0 = steps_for(&[]);
-        let (b0, b1) = (bind0(&placeholder), bind1(&steps0));
+        let b0 = bind0(&placeholder);
         let groups_n = dispatch_grid(n.div_ceil(64).max(1), max_dim);
         let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("project"),
@@ -360,7 +307,7 @@ impl GpuRasterizer {
             });
             pass.set_pipeline(&self.project);
             pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[0]);
+            pass.set_bind_group(1, &b1, &[]);
             pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
         }
         ctx.queue.submit([enc.finish()]);
@@ -371,67 +318,25 @@ impl GpuRasterizer {
                 .try_into()
                 .unwrap_or([0; 4]),
         );
+        self.scan
+            .scan_in_place(ctx, &tile_count_buf, n_tiles as u32)?;
         lap(&mut tm.scan_ms, ctx)?;
         tm.entries = k;
 
-        // 2. Emit, sort, ranges, composite.
-        let padded = k.max(1).next_power_of_two();
-        ctx.check_binding("tile entries", u64::from(padded) * 16)?;
-        let entries_buf =
-            ctx.storage_buffer::<u32>("entries", &vec![u32::MAX; 4 * padded as usize])?;
-        uni.counts[2] = padded;
+        // 2. Emit into the tile segments, sort every segment, composite.
+        ctx.check_binding("tile entries", u64::from(k.max(1)) * 16)?;
+        let entries_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("entries"),
+            size: u64::from(k.max(1)) * 16,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        uni.counts[2] = 0;
         uni.counts[3] = k;
         ctx.queue
             .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
-        // Bitonic plan: every stage with k ≤ 512 inside 512-entry blocks; then per merge size k
-        // the global steps j ≥ 512 and one local pass for j ≤ 256.
-        let sort_groups = dispatch_grid(padded.div_ceil(256), max_dim);
-        let block_groups = dispatch_grid(padded.div_ceil(512), max_dim);
-        #[derive(Clone, Copy)]
-        enum Op {
-            Block,
-            Global,
-            Local,
-        }
-        let mut ops: Vec<(Op, SortStep)> = vec![(
-            Op::Block,
-            SortStep {
-                k: 512,
-                j: 0,
-                groups_x: block_groups.0,
-                _pad: 0,
-            },
-        )];
-        let mut kk = 1024u32;
-        while kk <= padded {
-            let mut j = kk / 2;
-            while j >= 512 {
-                ops.push((
-                    Op::Global,
-                    SortStep {
-                        k: kk,
-                        j,
-                        groups_x: sort_groups.0,
-                        _pad: 0,
-                    },
-                ));
-                j /= 2;
-            }
-            ops.push((
-                Op::Local,
-                SortStep {
-                    k: kk,
-                    j: 256,
-                    groups_x: block_groups.0,
-                    _pad: 0,
-                },
-            ));
-            kk *= 2;
-        }
-        let steps: Vec<SortStep> = ops.iter().map(|o| o.1).collect();
-        let steps_buf = steps_for(&steps);
-        tm.sort_dispatches = steps.len();
-        let (b0, b1) = (bind0(&entries_buf), bind1(&steps_buf));
+        tm.sort_dispatches = 2;
+        let b0 = bind0(&entries_buf);
         let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("sort"),
         });
@@ -441,28 +346,11 @@ impl GpuRasterizer {
                 timestamp_writes: None,
             });
             pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[0]);
+            pass.set_bind_group(1, &b1, &[]);
             pass.set_pipeline(&self.emit);
             pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
-            if k > 1 {
-                for (i, (op, _)) in ops.iter().enumerate() {
-                    pass.set_bind_group(1, &b1, &[(i as u64 * align) as u32]);
-                    match op {
-                        Op::Block => {
-                            pass.set_pipeline(&self.sort_block);
-                            pass.dispatch_workgroups(block_groups.0, block_groups.1, 1);
-                        }
-                        Op::Global => {
-                            pass.set_pipeline(&self.sort_step);
-                            pass.dispatch_workgroups(sort_groups.0, sort_groups.1, 1);
-                        }
-                        Op::Local => {
-                            pass.set_pipeline(&self.sort_merge_local);
-                            pass.dispatch_workgroups(block_groups.0, block_groups.1, 1);
-                        }
-                    }
-                }
-            }
+            pass.set_pipeline(&self.tile_sort);
+            pass.dispatch_workgroups(tiles_x, tiles_y, 1);
         }
         ctx.queue.submit([enc.finish()]);
         lap(&mut tm.sort_ms, ctx)?;
@@ -475,12 +363,7 @@ impl GpuRasterizer {
                 timestamp_writes: None,
             });
             pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[0]);
-            if k > 0 {
-                let rg = dispatch_grid(k.div_ceil(256), max_dim);
-                pass.set_pipeline(&self.tile_ranges);
-                pass.dispatch_workgroups(rg.0, rg.1, 1);
-            }
+            pass.set_bind_group(1, &b1, &[]);
             pass.set_pipeline(&self.rasterize);
             pass.dispatch_workgroups(tiles_x, tiles_y, 1);
         }
