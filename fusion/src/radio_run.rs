@@ -135,7 +135,12 @@ pub fn run_filter(
         velocity: DVec3::ZERO,
         velocity_radius: 0.1,
     };
-    let mut filter = BpSlam::new(opts.params.clone(), meas.dimension, &pas, prior)?;
+    // The orientation input is uncertain by `orientation_noise`: every angle measurement inherits
+    // it (added in quadrature to the filter's angle floor), or the filter trusts the angles too
+    // much and locks onto an early offset.
+    let mut params = opts.params.clone();
+    params.angle_std_floor = params.angle_std_floor.hypot(opts.orientation_noise);
+    let mut filter = BpSlam::new(params, meas.dimension, &pas, prior)?;
     let mut rng = Rng::new(opts.seed, 0x0C1E);
     let mut reports = Vec::with_capacity(meas.frames.len());
     let mut detected_over_time = Vec::with_capacity(meas.frames.len());

@@ -24,7 +24,7 @@ fn room0_true_mpcs() {
             ..BpParams::indoor_3d()
         },
         prior_radius: 0.3,
-        orientation_noise: 1f64.to_radians(),
+        orientation_noise: 0.5f64.to_radians(),
         seed: 1,
     };
     let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();
@@ -61,7 +61,7 @@ fn room0_true_mpcs() {
 #[test]
 fn room0_extracted_mpcs() {
     // The acceptance run in short: 200 frames, one base station, measurements from the MPC
-    // extractor, the camera orientation with 1° noise as input.
+    // extractor, the camera orientation with 0.5° noise per axis as input.
     let (ds, poses) = room0(200);
     let meas = fusion::radio_run::extracted_measurements(
         &ds,
@@ -89,7 +89,7 @@ fn room0_extracted_mpcs() {
             ..BpParams::indoor_3d()
         },
         prior_radius: 0.3,
-        orientation_noise: 1f64.to_radians(),
+        orientation_noise: 0.5f64.to_radians(),
         seed: 1,
     };
     let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();

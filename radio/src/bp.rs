@@ -100,6 +100,10 @@ pub struct BpParams {
     /// drags the agent back towards where the VA was born. `f64::INFINITY`: the reference's
     /// behaviour.
     pub agent_message_max_spread: f64,
+    /// Kernel regularisation of the resampled agent particles (position and velocity), as a
+    /// fraction of Silverman's bandwidth times the cloud's spread (0: none, the reference's
+    /// behaviour).
+    pub agent_jitter: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
@@ -129,6 +133,7 @@ impl Default for BpParams {
             decorrelate: true,
             resample_ess: 0.5,
             agent_message_max_spread: 1.0,
+            agent_jitter: 0.0,
             seed: 1,
         }
     }
@@ -154,6 +159,7 @@ impl BpParams {
             anchor_noise_std: 1e-3,
             range_std_floor: 0.005,
             angle_std_floor: 0.01,
+            agent_jitter: 0.5,
             ..Self::default()
         }
     }
@@ -869,6 +875,13 @@ impl BpSlam {
         let (op, ov) = (std::mem::take(&mut self.pos), std::mem::take(&mut self.vel));
         self.pos = idx.iter().map(|&i| op[i]).collect();
         self.vel = idx.iter().map(|&i| ov[i]).collect();
+        if p.agent_jitter > 0.0 {
+            // Regularised resampling: a sharp likelihood (centimetre ranges, sub-degree angles)
+            // leaves a few distinct agent particles after resampling, and the small driving
+            // noise cannot spread them again, so an early offset would persist.
+            jitter(&mut self.pos, self.dim, p.agent_jitter, &mut self.rng);
+            jitter(&mut self.vel, self.dim, p.agent_jitter, &mut self.rng);
+        }
         let report = StepReport {
             step: self.step,
             position: mp.to_array(),

@@ -309,6 +309,7 @@ impl BpParams {
         self.decorrelate = false;
         self.resample_ess = 1.0;
         self.agent_message_max_spread = f64::INFINITY;
+        self.agent_jitter = 0.0;
         self
     }
 }

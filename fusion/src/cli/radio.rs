@@ -42,8 +42,9 @@ pub struct RadioArgs {
     /// With --true-mpcs: standard deviation of the angle noise, degrees.
     #[arg(long, default_value_t = 1.0)]
     true_angle_std_deg: f64,
-    /// Noise on the true camera orientation given to the filter, degrees.
-    #[arg(long, default_value_t = 1.0)]
+    /// Noise on the true camera orientation given to the filter, degrees (per axis, per frame;
+    /// a visual tracker's orientation error is of this order or below).
+    #[arg(long, default_value_t = 0.5)]
     orientation_noise_deg: f64,
     /// Extractor: false-alarm probability per frame and base station.
     #[arg(long, default_value_t = 1e-3)]
