@@ -274,16 +274,24 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     aa,
                     ..Default::default()
                 };
-                let _ = r.render(&ctx, &g, &cam, &p)?;
                 let (mut fwd, mut bwd, mut entries) = (Vec::new(), Vec::new(), 0);
-                for _ in 0..b.repeat.max(1) {
-                    let t = Instant::now();
-                    let (_, tm, state) = r.forward(&ctx, &g, &cam, &p, false)?;
-                    fwd.push(t.elapsed().as_secs_f64() * 1e3);
-                    entries = tm.entries;
-                    let t = Instant::now();
-                    r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
-                    bwd.push(t.elapsed().as_secs_f64() * 1e3);
+                // A configuration the device cannot hold is reported and skipped.
+                let measured = (|| -> Result<(), splat::raster::gpu::GpuRasterError> {
+                    let _ = r.render(&ctx, &g, &cam, &p)?;
+                    for _ in 0..b.repeat.max(1) {
+                        let t = Instant::now();
+                        let (_, tm, state) = r.forward(&ctx, &g, &cam, &p, false)?;
+                        fwd.push(t.elapsed().as_secs_f64() * 1e3);
+                        entries = tm.entries;
+                        let t = Instant::now();
+                        r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
+                        bwd.push(t.elapsed().as_secs_f64() * 1e3);
+                    }
+                    Ok(())
+                })();
+                if let Err(e) = measured {
+                    println!("{n:>8} {size:>10} {m:>6}  does not fit the device: {e}");
+                    continue;
                 }
                 let (gf, gb) = (median(fwd), median(bwd));
                 let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
