@@ -165,6 +165,20 @@ impl BpParams {
     }
 }
 
+impl BpParams {
+    /// The reference implementation's algorithmic choices on top of these parameters: the
+    /// paired single-sample messages, PVA particles kept in their birth order (no
+    /// decorrelation), resampling at every step, every PVA informing the agent.
+    pub fn reference_mode(mut self) -> Self {
+        self.agent_message_samples = 1;
+        self.decorrelate = false;
+        self.resample_ess = 1.0;
+        self.agent_message_max_spread = f64::INFINITY;
+        self.agent_jitter = 0.0;
+        self
+    }
+}
+
 /// The agent's prior: uniform in a disc/ball around `position`, velocity uniform in a box.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AgentPrior {
@@ -660,7 +674,7 @@ impl BpSlam {
             }
             let v_new: Vec<f64> = models
                 .iter()
-                .map(|mm| state.undetected * pd * self_new_constant(dim, mm) / mm.clutter)
+                .map(|mm| state.undetected * pd * new_pva_constant(dim, mm) / mm.clutter)
                 .collect();
             // 3. Data association.
             let da = associate(
@@ -897,7 +911,9 @@ impl BpSlam {
     }
 }
 
-fn self_new_constant(dim: usize, mm: &MeasModel) -> f64 {
+/// ∫ f(z | x, a) da over the VA position: the Jacobian of the measurement coordinates (a ring
+/// 2πd in 2D, d² cos(el) for range + angles, a sphere 4πd² for a 3D range).
+fn new_pva_constant(dim: usize, mm: &MeasModel) -> f64 {
     let d = mm.z[0].max(1e-3);
     match (dim, mm.n) {
         (2, _) => TAU * d,

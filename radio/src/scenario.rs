@@ -300,20 +300,6 @@ pub fn load_reference(
     Ok((scenario, params))
 }
 
-impl BpParams {
-    /// The reference implementation's algorithmic choices on top of these parameters: the
-    /// paired single-sample messages, PVA particles kept in their birth order (no
-    /// decorrelation), resampling at every step, every PVA informing the agent.
-    pub fn reference_mode(mut self) -> Self {
-        self.agent_message_samples = 1;
-        self.decorrelate = false;
-        self.resample_ess = 1.0;
-        self.agent_message_max_spread = f64::INFINITY;
-        self.agent_jitter = 0.0;
-        self
-    }
-}
-
 /// Scores of a run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
