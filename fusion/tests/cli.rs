@@ -267,6 +267,35 @@ fn render_draws_a_ply_map() {
         datasets_synth::files::read_exr_channel(&out.join("depth.exr"), "Y").unwrap();
     let d = depth[15 * 40 + 20] / alpha[15 * 40 + 20];
     assert!((d - 2.0).abs() < 1e-3, "{d}");
+    // The CPU reference gives the same images to f32 precision.
+    let out_cpu = tmp.path().join("view_cpu");
+    let o = mipslam(&[
+        "render",
+        map.to_str().unwrap(),
+        "--width",
+        "40",
+        "--height",
+        "30",
+        "--fx",
+        "40",
+        "--fy",
+        "40",
+        "--c2w",
+        c2w,
+        "--renderer",
+        "cpu",
+        "--out",
+        out_cpu.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (_, _, alpha_cpu) =
+        datasets_synth::files::read_exr_channel(&out_cpu.join("alpha.exr"), "Y").unwrap();
+    let worst = alpha
+        .iter()
+        .zip(&alpha_cpu)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "GPU and CPU alpha differ by {worst}");
     let o = mipslam(&[
         "render",
         "nope.ply",

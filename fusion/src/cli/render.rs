@@ -1,5 +1,6 @@
 //! `mipslam render`: render a 3DGS map (INRIA PLY) at one camera into PNG and float EXR images.
-//! Renders with the f64 CPU reference rasterizer (the WGSL path will take over once it lands).
+//! Renders with the WGSL rasterizer (lavapipe or a GPU) by default, or with the f64 CPU
+//! reference (`--renderer cpu`), the oracle the WGSL path is tested against.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -41,6 +42,9 @@ pub struct RenderArgs {
     /// Output directory: rgb.png, rgb.exr, depth.exr (α-weighted depth), alpha.exr.
     #[arg(long)]
     out: PathBuf,
+    /// Rasterizer: gpu (the WGSL path) or cpu (the f64 reference).
+    #[arg(long, default_value = "gpu")]
+    renderer: String,
 }
 
 /// Converts a c2w matrix to the rasterizer's world-to-camera pose.
@@ -74,15 +78,24 @@ pub fn run(a: RenderArgs) -> anyhow::Result<()> {
         cy: a.cy.unwrap_or((f64::from(a.height) - 1.0) / 2.0),
         world_to_camera: world_to_camera(&super::parse_c2w(&a.c2w)?)?,
     };
+    let params = RasterParams {
+        aa,
+        ..Default::default()
+    };
     let start = Instant::now();
-    let out = cpu::render(
-        &g,
-        &cam,
-        &RasterParams {
-            aa,
-            ..Default::default()
-        },
-    )?;
+    let (out, which) = match a.renderer.as_str() {
+        "cpu" => (cpu::render(&g, &cam, &params)?, "CPU reference".to_string()),
+        "gpu" => {
+            let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+                .context("GPU context for rendering (--renderer cpu avoids it)")?;
+            let r = splat::raster::gpu::GpuRasterizer::new(&ctx);
+            (
+                r.render(&ctx, &g, &cam, &params)?,
+                format!("WGSL on {}", ctx.describe()),
+            )
+        }
+        other => bail!("--renderer {other}: expected gpu or cpu"),
+    };
     let secs = start.elapsed().as_secs_f64();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let (w, h) = (a.width, a.height);
@@ -101,7 +114,7 @@ pub fn run(a: RenderArgs) -> anyhow::Result<()> {
     files::write_atomic(&a.out.join("depth.exr"), &exr(&[("Y", &out.depth)])?)?;
     files::write_atomic(&a.out.join("alpha.exr"), &exr(&[("Y", &out.alpha)])?)?;
     println!(
-        "render: {} Gaussians ({} invalid skipped) at {w}x{h}, {aa:?}, CPU reference in {secs:.2} s -> {}",
+        "render: {} Gaussians ({} invalid skipped) at {w}x{h}, {aa:?}, {which} in {secs:.2} s -> {}",
         g.len(),
         out.invalid,
         a.out.display()
