@@ -44,6 +44,9 @@ pub struct EvalArgs {
     /// Supersampling (per axis) of the re-rendered ground truth.
     #[arg(long, default_value_t = 4)]
     spp: u32,
+    /// Map renderer: gpu (the WGSL rasterizer) or cpu (the f64 reference).
+    #[arg(long, default_value = "gpu")]
+    renderer: String,
 }
 
 #[derive(Debug, Subcommand)]
@@ -148,6 +151,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         rpe_delta: args.rpe_delta,
         aa: args.aa.parse().map_err(anyhow::Error::msg)?,
         spp: args.spp.clamp(1, 64),
+        gpu: match args.renderer.as_str() {
+            "gpu" => true,
+            "cpu" => false,
+            other => bail!("--renderer {other}: expected gpu or cpu"),
+        },
     };
     let seq =
         Sequence::open(&seq_path).with_context(|| format!("opening {}", seq_path.display()))?;

@@ -123,6 +123,8 @@ pub struct EvalOptions {
     pub aa: AntiAliasing,
     /// Supersampling of the re-rendered ground truth (samples per axis).
     pub spp: u32,
+    /// Render the map with the WGSL rasterizer (true) or the f64 CPU reference (false).
+    pub gpu: bool,
 }
 
 /// Per-frame rendering metrics at one scale.
@@ -308,6 +310,14 @@ pub fn evaluate(
         let map =
             splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))?;
         let scene = seq.scene()?;
+        let gpu = if opts.gpu {
+            let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+                .context("GPU context for the map renders (--renderer cpu avoids it)")?;
+            let r = splat::raster::gpu::GpuRasterizer::new(&ctx);
+            Some((ctx, r))
+        } else {
+            None
+        };
         if scene.is_none() && opts.scales.iter().any(|s| (*s - 1.0).abs() > 1e-12) {
             bail!(
                 "{}: no scene.json, so ground truth exists only at scale 1 (use --scales 1)",
@@ -340,14 +350,14 @@ pub fn evaluate(
                     }
                 };
                 let cam = camera_at(&k, &est.trajectory.poses[ei]);
-                let out = splat::raster::cpu::render(
-                    &map,
-                    &cam,
-                    &RasterParams {
-                        aa: opts.aa,
-                        ..Default::default()
-                    },
-                )?;
+                let params = RasterParams {
+                    aa: opts.aa,
+                    ..Default::default()
+                };
+                let out = match &gpu {
+                    Some((ctx, r)) => r.render(ctx, &map, &cam, &params)?,
+                    None => splat::raster::cpu::render(&map, &cam, &params)?,
+                };
                 let depth: Vec<f32> = out
                     .depth
                     .iter()
@@ -442,7 +452,7 @@ pub fn evaluate(
         "every": opts.every,
         "scales": opts.scales,
         "aa": format!("{:?}", opts.aa).to_lowercase(),
-        "renderer": "splat CPU reference rasterizer (f64), black background",
+        "renderer": if opts.gpu { "splat WGSL rasterizer (f32), black background" } else { "splat CPU reference rasterizer (f64), black background" },
         "ground_truth_images": "datasets-synth ray casting re-rendered at each scale at the ground-truth pose (scene.json), stratified jittered supersampling",
         "ground_truth_spp": spp_text(opts.spp),
         "psnr": "10 log10(1/MSE) on linear RGB in [0,1]; psnr_masked keeps pixels with valid ground-truth depth",
