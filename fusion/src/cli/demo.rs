@@ -2,7 +2,7 @@
 //! synthesises a short room0 sequence, reads it back through the dataset reader, checks the
 //! stored depth against the analytic scene, runs the GPU check, and fits a small Gaussian map to
 //! four ground-truth views on the WGSL rasterizer (forward and backward), then recovers a
-//! perturbed camera on it.
+//! perturbed camera on it, and runs radio MP-SLAM on the sequence's simulated channel.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -97,9 +97,27 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             r.psnr_after
         );
     }
+    // The radio half on the same sequence: MPC extraction from the simulated channel and
+    // BP-SLAM with virtual anchors, the camera orientation (plus noise) as input.
+    let radio_out = args.out.with_file_name(format!(
+        "{}-radio",
+        args.out
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    ));
+    let m = super::radio::run_with_metrics(super::radio::default_args(&args.out, &radio_out)?)?;
+    if m.agent_rmse_after_skip > 0.1 {
+        bail!(
+            "radio SLAM: agent RMSE {:.3} m after frame {} (expected below 0.1 m)",
+            m.agent_rmse_after_skip,
+            m.skip
+        );
+    }
     println!(
-        "demo: done; dataset and fitted map in {}",
-        args.out.display()
+        "demo: done; dataset and fitted map in {}, radio run in {}",
+        args.out.display(),
+        radio_out.display()
     );
     Ok(())
 }

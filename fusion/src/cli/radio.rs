@@ -107,8 +107,25 @@ pub fn read_params(path: Option<&Path>) -> anyhow::Result<BpParams> {
         .with_context(|| format!("{}: bad parameter value", path.display()))
 }
 
-/// Runs `mipslam radio`.
+/// `mipslam radio SEQ --out RUN` with every other flag at its default.
+pub fn default_args(seq: &Path, out: &Path) -> anyhow::Result<RadioArgs> {
+    #[derive(clap::Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        args: RadioArgs,
+    }
+    use clap::Parser;
+    let (seq, out) = (seq.as_os_str(), out.as_os_str());
+    Ok(Wrapper::try_parse_from([std::ffi::OsStr::new("radio"), seq, "--out".as_ref(), out])?.args)
+}
+
+/// Runs `mipslam radio` and returns its metrics.
 pub fn run(args: RadioArgs) -> anyhow::Result<()> {
+    run_with_metrics(args).map(|_| ())
+}
+
+/// Runs `mipslam radio`, returning the metrics it wrote.
+pub fn run_with_metrics(args: RadioArgs) -> anyhow::Result<RadioMetrics> {
     let t_all = Instant::now();
     let seq = datasets_synth::Sequence::open(&args.seq)
         .with_context(|| format!("opening {}", args.seq.display()))?;
@@ -251,7 +268,7 @@ pub fn run(args: RadioArgs) -> anyhow::Result<()> {
     )?;
     print_summary(&metrics);
     println!("wrote {}", args.out.display());
-    Ok(())
+    Ok(metrics)
 }
 
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
