@@ -49,7 +49,7 @@ macro_rules! raster_shader {
 raster_shader!(
     RASTER_FORWARD,
     "raster_forward.wgsl",
-    "Forward Gaussian rasterizer: project, emit tile entries, bitonic sort, tile ranges, composite."
+    "Forward Gaussian rasterizer: project and count tiles, emit entries into tile segments, per-tile sort, composite."
 );
 
 raster_shader!(
