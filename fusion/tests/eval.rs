@@ -403,3 +403,30 @@ fn bad_input_fails_clearly_and_writes_nothing() {
         text(&o)
     );
 }
+
+#[test]
+fn ssim_metric_and_ssim_loss_agree() {
+    // The evaluation's SSIM and the training loss 1 − SSIM are one definition.
+    let (w, h) = (31, 23);
+    let a: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            [
+                (0.3 * x).sin() * 0.4 + 0.5,
+                (0.2 * y).cos() * 0.3 + 0.4,
+                0.5,
+            ]
+        })
+        .collect();
+    let b: Vec<[f32; 3]> = a
+        .iter()
+        .enumerate()
+        .map(|(i, p)| [p[0] * 0.9, p[1] + 0.05 * ((i % 7) as f32 / 7.0), p[2]])
+        .collect();
+    let metric = ssim(&a, &b, w, h).unwrap();
+    let (loss, _) = splat::loss::ssim(&a, &b, w, h);
+    assert!(
+        (1.0 - metric - loss).abs() < 1e-12,
+        "metric {metric}, loss {loss}"
+    );
+}

@@ -75,8 +75,9 @@ pub fn ssim_window() -> [f64; 11] {
     w.map(|v| v / s)
 }
 
-/// Separable valid filtering: output (w − 10) × (h − 10).
-fn filter_valid(p: &[f64], w: usize, h: usize, k: &[f64; 11]) -> Vec<f64> {
+/// Separable valid filtering with an 11-tap window: output (w − 10) × (h − 10), row-major.
+/// `w` and `h` must be at least 11.
+pub fn filter_valid(p: &[f64], w: usize, h: usize, k: &[f64; 11]) -> Vec<f64> {
     let (ow, oh) = (w - 10, h - 10);
     let mut tmp = vec![0.0; ow * h];
     for y in 0..h {

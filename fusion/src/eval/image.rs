@@ -29,33 +29,15 @@ pub fn psnr(a: &[[f32; 3]], b: &[[f32; 3]], mask: Option<&[bool]>) -> f64 {
     }
 }
 
-/// The normalised 1D Gaussian window (11 taps, σ = 1.5).
+/// The normalised 1D Gaussian window (11 taps, σ = 1.5): the one the SSIM loss of tracking
+/// and mapping uses, so that the metric and the loss agree.
 pub fn gaussian_window() -> [f64; 11] {
-    let mut w = [0.0; 11];
-    for (i, v) in w.iter_mut().enumerate() {
-        let x = i as f64 - 5.0;
-        *v = (-x * x / (2.0 * 1.5 * 1.5)).exp();
-    }
-    let s: f64 = w.iter().sum();
-    w.map(|v| v / s)
+    splat::loss::ssim_window()
 }
 
 /// Separable "valid" filtering of a w×h plane with the window.
 fn filter_valid(p: &[f64], w: usize, h: usize, k: &[f64; 11]) -> (Vec<f64>, usize, usize) {
-    let (ow, oh) = (w - 10, h - 10);
-    let mut tmp = vec![0.0; ow * h];
-    for y in 0..h {
-        for x in 0..ow {
-            tmp[y * ow + x] = (0..11).map(|i| k[i] * p[y * w + x + i]).sum();
-        }
-    }
-    let mut out = vec![0.0; ow * oh];
-    for y in 0..oh {
-        for x in 0..ow {
-            out[y * ow + x] = (0..11).map(|i| k[i] * tmp[(y + i) * ow + x]).sum();
-        }
-    }
-    (out, ow, oh)
+    (splat::loss::filter_valid(p, w, h, k), w - 10, h - 10)
 }
 
 /// SSIM of two RGB images (w × h, both at least 11 × 11).
