@@ -14,32 +14,47 @@ fn room0(frames: usize) -> (datasets_synth::radio::RadioDataset, Vec<glam::DMat4
     (ds, poses)
 }
 
-#[test]
-fn room0_true_mpcs() {
-    let (ds, poses) = room0(200);
-    let meas = true_path_measurements(&ds, &poses, 0.01, 1f64.to_radians(), 1);
+/// Filters `meas` with `particles` particles (orientation + 0.5° per axis) and scores the run;
+/// prints the figures under `label`.
+fn filter_and_score(
+    ds: &datasets_synth::radio::RadioDataset,
+    poses: &[glam::DMat4],
+    meas: &radio::Measurements,
+    particles: usize,
+    label: &str,
+) -> fusion::radio_run::RadioMetrics {
     let opts = RunOptions {
         params: BpParams {
-            particles: 1000,
+            particles,
             ..BpParams::indoor_3d()
         },
         prior_radius: 0.3,
         orientation_noise: 0.5f64.to_radians(),
         seed: 1,
     };
-    let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();
-    let truth = true_vas(&ds, 30);
-    let m = evaluate(&run, &poses, &truth, 30, 20, 1.0, 2.0);
+    let run = run_filter(meas, poses, &opts, |_, _| {}).unwrap();
+    let truth = true_vas(ds, 30);
+    let m = evaluate(&run, poses, &truth, 30, 20, 1.0, 2.0);
     println!(
-        "true MPCs: agent RMSE after 20 frames {:.3} m (max {:.3}), {} detected of {} true VAs, OSPA {:.3} m (first order {:.3}), {:.1} ms/step",
+        "{label}: agent RMSE after 20 frames {:.3} m (max {:.3}), {} detected of {} true VAs, OSPA {:.3} m (first order {:.3}), GOSPA missed {} false {}, {:.1} ms/step",
         m.agent_rmse_after_skip,
         m.agent_max_after_skip,
         m.detected,
         m.true_vas,
         m.ospa,
         m.ospa_first_order,
+        m.gospa.missed,
+        m.gospa.false_,
         m.step_ms_median
     );
+    m
+}
+
+#[test]
+fn room0_true_mpcs() {
+    let (ds, poses) = room0(200);
+    let meas = true_path_measurements(&ds, &poses, 0.01, 1f64.to_radians(), 1);
+    let m = filter_and_score(&ds, &poses, &meas, 1000, "true MPCs");
     assert!(
         m.agent_rmse_after_skip <= 0.10,
         "agent RMSE {}",
@@ -83,30 +98,7 @@ fn room0_extracted_mpcs() {
         );
     }
     assert!(x.orders[0].detection_rate > 0.99 && x.orders[1].detection_rate > 0.95);
-    let opts = RunOptions {
-        params: BpParams {
-            particles: 2000,
-            ..BpParams::indoor_3d()
-        },
-        prior_radius: 0.3,
-        orientation_noise: 0.5f64.to_radians(),
-        seed: 1,
-    };
-    let run = run_filter(&meas, &poses, &opts, |_, _| {}).unwrap();
-    let truth = true_vas(&ds, 30);
-    let m = evaluate(&run, &poses, &truth, 30, 20, 1.0, 2.0);
-    println!(
-        "extracted MPCs: agent RMSE after 20 frames {:.3} m (max {:.3}), {} detected of {} true VAs, OSPA {:.3} m (first order {:.3}), GOSPA missed {} false {}, {:.1} ms/step",
-        m.agent_rmse_after_skip,
-        m.agent_max_after_skip,
-        m.detected,
-        m.true_vas,
-        m.ospa,
-        m.ospa_first_order,
-        m.gospa.missed,
-        m.gospa.false_,
-        m.step_ms_median
-    );
+    let m = filter_and_score(&ds, &poses, &meas, 2000, "extracted MPCs");
     assert!(
         m.agent_rmse_after_skip <= 0.10,
         "agent RMSE {}",

@@ -108,6 +108,33 @@ pub struct ForwardState {
     sh_total: usize,
 }
 
+/// Records one compute pass with `groups` bound from slot 0 and the dispatches in order
+/// (pipeline, workgroups x × y), and submits it.
+fn submit_passes(
+    ctx: &GpuContext,
+    label: &str,
+    groups: &[&wgpu::BindGroup],
+    dispatches: &[(&wgpu::ComputePipeline, (u32, u32))],
+) {
+    let mut enc = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some(label),
+            timestamp_writes: None,
+        });
+        for (i, g) in groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, *g, &[]);
+        }
+        for (pipeline, (x, y)) in dispatches {
+            pass.set_pipeline(pipeline);
+            pass.dispatch_workgroups(*x, *y, 1);
+        }
+    }
+    ctx.queue.submit([enc.finish()]);
+}
+
 fn mode_index(aa: AntiAliasing) -> u32 {
     match aa {
         AntiAliasing::Point => 0,
@@ -297,20 +324,7 @@ impl GpuRasterizer {
         let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
         let b0 = bind0(&placeholder);
         let groups_n = dispatch_grid(n.div_ceil(64).max(1), max_dim);
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("project"),
-        });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("project"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(&self.project);
-            pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[]);
-            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
-        }
-        ctx.queue.submit([enc.finish()]);
+        submit_passes(ctx, "project", &[&b0, &b1], &[(&self.project, groups_n)]);
         lap(&mut tm.project_ms, ctx)?;
         let total = self.scan.scan_in_place(ctx, &counts_buf, n.max(1))?;
         let k = u32::from_le_bytes(
@@ -337,37 +351,22 @@ impl GpuRasterizer {
             .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
         tm.sort_dispatches = 2;
         let b0 = bind0(&entries_buf);
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("sort"),
-        });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("sort"),
-                timestamp_writes: None,
-            });
-            pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[]);
-            pass.set_pipeline(&self.emit);
-            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
-            pass.set_pipeline(&self.tile_sort);
-            pass.dispatch_workgroups(tiles_x, tiles_y, 1);
-        }
-        ctx.queue.submit([enc.finish()]);
+        submit_passes(
+            ctx,
+            "sort",
+            &[&b0, &b1],
+            &[
+                (&self.emit, groups_n),
+                (&self.tile_sort, (tiles_x, tiles_y)),
+            ],
+        );
         lap(&mut tm.sort_ms, ctx)?;
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("raster"),
-        });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("raster"),
-                timestamp_writes: None,
-            });
-            pass.set_bind_group(0, &b0, &[]);
-            pass.set_bind_group(1, &b1, &[]);
-            pass.set_pipeline(&self.rasterize);
-            pass.dispatch_workgroups(tiles_x, tiles_y, 1);
-        }
-        ctx.queue.submit([enc.finish()]);
+        submit_passes(
+            ctx,
+            "raster",
+            &[&b0, &b1],
+            &[(&self.rasterize, (tiles_x, tiles_y))],
+        );
         lap(&mut tm.raster_ms, ctx)?;
         let rgba = ctx.read_buffer(&rgba_buf, pixels * 16)?;
         let aux = ctx.read_buffer(&aux_buf, pixels * 16)?;
