@@ -4,7 +4,8 @@
 //! strings here. Each kernel is a `Shader` with a stable name; [`ALL`] lists every one, and the
 //! validation test checks that the list and the folder agree, so a new `.wgsl` file cannot be
 //! forgotten by the naga validator. Files ending in `.wgsli` are fragments prepended to the
-//! kernels that need them (`raster_common.wgsli` to the rasterizer kernels).
+//! kernels that need them (`raster_common.wgsli` to the rasterizer kernels, `raster_footprint_grad.wgsli` to those that
+//! differentiate the footprints).
 
 /// One WGSL source file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,14 +53,36 @@ raster_shader!(
     "Forward Gaussian rasterizer: project and count tiles, emit entries into tile segments, per-tile sort, composite."
 );
 
-raster_shader!(
+/// A rasterizer kernel file that also differentiates the footprints: `raster_common.wgsli` and
+/// `raster_footprint_grad.wgsli` prepended.
+macro_rules! raster_grad_shader {
+    ($name:ident, $file:literal, $doc:literal) => {
+        #[doc = $doc]
+        pub const $name: Shader = Shader {
+            file: $file,
+            source: concat!(
+                include_str!("../wgsl/raster_common.wgsli"),
+                include_str!("../wgsl/raster_footprint_grad.wgsli"),
+                include_str!(concat!("../wgsl/", $file))
+            ),
+        };
+    };
+}
+
+raster_grad_shader!(
     RASTER_BACKWARD,
     "raster_backward.wgsl",
     "Backward Gaussian rasterizer: per-tile partials, per-Gaussian reduction, projection chain rule."
 );
 
+raster_grad_shader!(
+    RASTER_JACOBIAN,
+    "raster_jacobian.wgsl",
+    "Forward-mode per-pixel pose Jacobian of the render (Gauss–Newton tracking)."
+);
+
 /// Every shader of the project, in file-name order.
-pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_BACKWARD, RASTER_FORWARD];
+pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_BACKWARD, RASTER_FORWARD, RASTER_JACOBIAN];
 
 /// Workgroup size of the prefix-sum kernels (must match `prefix_sum.wgsl`).
 pub const PREFIX_SUM_WORKGROUP: u32 = 256;

@@ -8,7 +8,7 @@
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use splat::gaussians::Gaussians;
 use splat::lie::Pose;
-use splat::raster::cpu::{Gaussians64, backward64, render64};
+use splat::raster::cpu::{Gaussians64, backward64, pose_jacobian64, render64};
 use splat::raster::footprint::{dense_box_integral, footprint};
 use splat::raster::{AntiAliasing, Camera, RasterParams};
 
@@ -203,6 +203,76 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
         for (name, e) in groups {
             assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
         }
+    }
+}
+
+fn shifted_camera(cam: &Camera, k: usize, d: f64) -> Camera {
+    let mut xi = [0.0; 6];
+    xi[k] = d;
+    let step = Pose::from_parts(
+        Translation3::new(xi[0], xi[1], xi[2]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(xi[3], xi[4], xi[5])),
+    );
+    Camera {
+        world_to_camera: step * cam.world_to_camera,
+        ..*cam
+    }
+}
+
+/// The forward-mode pose Jacobian (Gauss–Newton tracking) against central differences of the
+/// render, output by output, and against the backward pass: Σ_pixels Jᵀ u = ∂(u · render)/∂ξ.
+#[test]
+fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
+    let cam = camera();
+    let npix = (cam.width * cam.height) as usize;
+    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+        let mut rng = Rng(7);
+        let g = scene(&mut rng, 12);
+        let p = RasterParams::smooth(aa);
+        let (_, jac) = pose_jacobian64(&g, &cam, &p).unwrap();
+        assert_eq!(jac.len(), npix);
+        let h = 1e-6;
+        for k in 0..6 {
+            let rp = render64(&g, &shifted_camera(&cam, k, h), &p).unwrap();
+            let rm = render64(&g, &shifted_camera(&cam, k, -h), &p).unwrap();
+            let (mut a, mut f) = (vec![], vec![]);
+            for i in 0..npix {
+                for c in 0..3 {
+                    a.push(jac[i][c][k]);
+                    f.push((rp.rgb[i][c] - rm.rgb[i][c]) / (2.0 * h));
+                }
+                a.push(jac[i][3][k]);
+                f.push((rp.depth[i] - rm.depth[i]) / (2.0 * h));
+                a.push(jac[i][4][k]);
+                f.push((rp.alpha[i] - rm.alpha[i]) / (2.0 * h));
+            }
+            let e = rel_err(&a, &f);
+            assert!(e < 1e-3, "{aa:?} ξ[{k}]: relative error {e:.2e}");
+        }
+        let up: Vec<[f64; 5]> = (0..npix)
+            .map(|_| std::array::from_fn(|_| rng.range(-1.0, 1.0)))
+            .collect();
+        let grads = backward64(
+            &g,
+            &cam,
+            &p,
+            &up.iter().map(|u| [u[0], u[1], u[2]]).collect::<Vec<_>>(),
+            &up.iter().map(|u| u[3]).collect::<Vec<_>>(),
+            &up.iter().map(|u| u[4]).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        let jt_u: Vec<f64> = (0..6)
+            .map(|k| {
+                (0..npix)
+                    .map(|i| (0..5).map(|r| jac[i][r][k] * up[i][r]).sum::<f64>())
+                    .sum()
+            })
+            .collect();
+        let e = rel_err(&jt_u, &grads.pose);
+        assert!(
+            e < 1e-9,
+            "{aa:?}: Jᵀu against the backward pose gradient: {e:.2e}"
+        );
     }
 }
 

@@ -215,3 +215,34 @@ fn gpu_backward_matches_the_cpu_reference_in_every_mode() {
         }
     }
 }
+
+/// The WGSL forward-mode pose Jacobian against the f64 reference, per output channel (norm-wise
+/// over all pixels and the six pose components), on the 10k scene in every mode.
+#[test]
+fn gpu_pose_jacobian_matches_the_cpu_reference_in_every_mode() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(96, 64);
+    let g = scene(10_000, &cam, &mut Rng(11));
+    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+        let p = RasterParams {
+            aa,
+            ..Default::default()
+        };
+        let (_, c) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
+        let (_, _, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+        let t = std::time::Instant::now();
+        let o = r.pose_jacobian(ctx, &state).unwrap();
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let mut errs = vec![];
+        for (row, name) in ["r", "g", "b", "depth", "alpha"].iter().enumerate() {
+            let a: Vec<f64> = o.iter().flat_map(|j| j[row].map(f64::from)).collect();
+            let b: Vec<f64> = c.iter().flat_map(|j| j[row]).collect();
+            errs.push((*name, rel(&a, &b)));
+        }
+        println!("{aa:?} pose Jacobian (GPU {ms:.1} ms): {errs:?}");
+        for (name, e) in errs {
+            assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
+        }
+    }
+}

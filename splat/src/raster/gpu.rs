@@ -87,8 +87,15 @@ pub struct GpuRasterizer {
     backward_tiles: wgpu::ComputePipeline,
     reduce_entries: wgpu::ComputePipeline,
     project_backward: wgpu::ComputePipeline,
+    layout_jac: wgpu::BindGroupLayout,
+    project_pose_jacobian: wgpu::ComputePipeline,
+    rasterize_pose_jacobian: wgpu::ComputePipeline,
     scan: PrefixSum,
 }
+
+/// Per-pixel pose Jacobian of a render (rows r, g, b, α-weighted depth, α; columns [ρ, φ], the
+/// convention of [`super::cpu::pose_jacobian64`]).
+pub type PoseJacobian = [[f32; 6]; 5];
 
 /// What the backward pass needs from a forward pass.
 #[derive(Debug)]
@@ -162,7 +169,18 @@ impl GpuRasterizer {
         );
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
+        let layout_jac =
+            ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw]);
+        let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
+        let jl = [&layout_jac];
         Self {
+            project_pose_jacobian: ctx.compute_pipeline_with(&jac, "project_pose_jacobian", &jl),
+            rasterize_pose_jacobian: ctx.compute_pipeline_with(
+                &jac,
+                "rasterize_pose_jacobian",
+                &jl,
+            ),
+            layout_jac,
             backward_tiles: ctx.compute_pipeline_with(&bwd, "backward_tiles", &bl),
             reduce_entries: ctx.compute_pipeline_with(&bwd, "reduce_entries", &bl),
             project_backward: ctx.compute_pipeline_with(&bwd, "project_backward", &bl),
@@ -496,5 +514,50 @@ impl GpuRasterizer {
             }
         }
         Ok(grads)
+    }
+
+    /// The per-pixel pose Jacobian of the render of `state`'s forward pass (Gauss–Newton
+    /// tracking), by forward-mode differentiation of the compositing.
+    pub fn pose_jacobian(
+        &self,
+        ctx: &GpuContext,
+        state: &ForwardState,
+    ) -> Result<Vec<PoseJacobian>, GpuRasterError> {
+        let n1 = u64::from(state.n.max(1));
+        ctx.check_binding("pose Jacobian of the projections", n1 * 12 * 16)?;
+        ctx.check_binding("per-pixel pose Jacobian", state.pixels * 10 * 16)?;
+        let pose_jac =
+            ctx.storage_buffer::<f32>("pose jacobian", &vec![0.0; (n1 * 48) as usize])?;
+        let out =
+            ctx.storage_buffer::<f32>("pixel jacobian", &vec![0.0; (state.pixels * 40) as usize])?;
+        let bufs = [
+            &state.cam_buf,
+            &state.gauss_buf,
+            &state.proj_buf,
+            &state.entries_buf,
+            &state.ranges_buf,
+            &pose_jac,
+            &out,
+        ];
+        let bind = ctx.bind_buffers("raster-jacobian", &self.layout_jac, &bufs);
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
+        let groups_n = dispatch_grid(state.n.div_ceil(64).max(1), max_dim);
+        submit_passes(
+            ctx,
+            "pose jacobian",
+            &[&bind],
+            &[
+                (&self.project_pose_jacobian, groups_n),
+                (&self.rasterize_pose_jacobian, state.tiles),
+            ],
+        );
+        let bytes = ctx.read_buffer(&out, state.pixels * 160)?;
+        let v: &[f32] = bytemuck::cast_slice(&bytes);
+        Ok((0..state.pixels as usize)
+            .map(|i| {
+                let o = &v[i * 40..i * 40 + 40];
+                std::array::from_fn(|r| std::array::from_fn(|k| o[(2 * r + k / 3) * 4 + k % 3]))
+            })
+            .collect())
     }
 }

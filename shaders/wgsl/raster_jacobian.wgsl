@@ -1,0 +1,146 @@
+// Forward-mode pose Jacobian of the render, for Gauss–Newton tracking. Runs after a forward pass
+// (same projected records, sorted entries and tile ranges):
+//
+// 1. `project_pose_jacobian`, one invocation per Gaussian: ∂(mean2, cov, depth)/∂ξ for the left
+//    perturbation T_cw ← exp(ξ) T_cw, ξ = [ρ, φ] (p_c moves by ρ + φ × p_c, W by φ× W);
+// 2. `rasterize_pose_jacobian`, one invocation per pixel: the front-to-back compositing of
+//    `rasterize` (same acceptance tests, same order) carrying ∂T (a 6-vector) along:
+//    ∂C = Σ c_k ∂(α_k T_k), ∂D = Σ z_k ∂(α_k T_k) + ∂z_k α_k T_k, ∂A = Σ ∂(α_k T_k),
+//    ∂T_{k+1} = ∂T_k (1 − α_k) − T_k ∂α_k.
+// Mirrors splat::raster::cpu::pose_jacobian64. 6-vectors are carried as (ρ part, φ part) vec3
+// pairs so nothing is indexed dynamically.
+
+@group(0) @binding(0) var<uniform> cam: Camera;
+@group(0) @binding(1) var<storage, read> gaussians: array<Gaussian>;
+@group(0) @binding(2) var<storage, read> projected: array<Projected>;
+@group(0) @binding(3) var<storage, read> entries: array<vec4<u32>>;
+@group(0) @binding(4) var<storage, read> ranges: array<vec2<u32>>;
+// Per Gaussian, 12 rows (xyz used): mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, each as
+// (∂/∂ρ, ∂/∂φ).
+@group(0) @binding(5) var<storage, read_write> pose_jac: array<vec4<f32>>;
+// Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
+@group(0) @binding(6) var<storage, read_write> out_jac: array<vec4<f32>>;
+
+const PJ_ROWS: u32 = 12u;
+const OUT_ROWS: u32 = 10u;
+
+fn skew3(v: vec3<f32>) -> mat3x3<f32> {
+    // Columns of [v]×.
+    return mat3x3<f32>(vec3<f32>(0.0, v.z, -v.y), vec3<f32>(-v.z, 0.0, v.x), vec3<f32>(v.y, -v.x, 0.0));
+}
+
+@compute @workgroup_size(64)
+fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    if (i >= cam.counts.y) { return; }
+    let b = i * PJ_ROWS;
+    let pr = project_gaussian(gaussians[i], cam);
+    if (!pr.ok || projected[i].valid == 0u) {
+        for (var r = 0u; r < PJ_ROWS; r++) { pose_jac[b + r] = vec4<f32>(0.0); }
+        return;
+    }
+    let pc = pr.pc;
+    let x = pc.x; let y = pc.y; let z = pc.z;
+    let fx = cam.intr.x; let fy = cam.intr.y;
+    let sigma3 = pr.m * transpose(pr.m);
+    let st0 = sigma3 * pr.t0;
+    let st1 = sigma3 * pr.t1;
+    let cx = clamp(x / z, -cam.lims.x, cam.lims.x);
+    let cy = clamp(y / z, -cam.lims.y, cam.lims.y);
+    var rows: array<vec3<f32>, 12>;
+    for (var k = 0u; k < 6u; k++) {
+        var e = vec3<f32>(0.0);
+        e[k % 3u] = 1.0;
+        var dpc = e;
+        var dw = mat3x3<f32>(vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0));
+        if (k >= 3u) {
+            dpc = cross(e, pc);
+            dw = skew3(e) * pr.w;
+        }
+        let dz = dpc.z;
+        var dj0 = vec3<f32>(-fx * dz / (z * z), 0.0, 0.0);
+        var dj1 = vec3<f32>(0.0, -fy * dz / (z * z), 0.0);
+        if (pr.clamp_x) { dj0.z = fx * cx * dz / (z * z); } else { dj0.z = -fx * (dpc.x * z - 2.0 * x * dz) / (z * z * z); }
+        if (pr.clamp_y) { dj1.z = fy * cy * dz / (z * z); } else { dj1.z = -fy * (dpc.y * z - 2.0 * y * dz) / (z * z * z); }
+        let dt0 = dj0 * pr.w + pr.j0 * dw;
+        let dt1 = dj1 * pr.w + pr.j1 * dw;
+        let vals = array<f32, 6>(
+            fx * (dpc.x * z - x * dz) / (z * z),
+            fy * (dpc.y * z - y * dz) / (z * z),
+            2.0 * dot(dt0, st0),
+            dot(dt0, st1) + dot(dt1, st0),
+            2.0 * dot(dt1, st1),
+            dz);
+        let half = k / 3u;
+        for (var r = 0u; r < 6u; r++) {
+            rows[2u * r + half][k % 3u] = vals[r];
+        }
+    }
+    for (var r = 0u; r < PJ_ROWS; r++) { pose_jac[b + r] = vec4<f32>(rows[r], 0.0); }
+}
+
+@compute @workgroup_size(8, 8)
+fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tile = wg.y * cam.size.z + wg.x;
+    let px = wg.x * TILE + lid.x;
+    let py = wg.y * TILE + lid.y;
+    if (px >= cam.size.x || py >= cam.size.y) { return; }
+    let range = ranges[tile];
+    let pix = vec2<f32>(f32(px), f32(py));
+    var t = 1.0;
+    var dta = vec3<f32>(0.0);
+    var dtb = vec3<f32>(0.0);
+    var jra = vec3<f32>(0.0); var jrb = vec3<f32>(0.0);
+    var jga = vec3<f32>(0.0); var jgb = vec3<f32>(0.0);
+    var jba = vec3<f32>(0.0); var jbb = vec3<f32>(0.0);
+    var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
+    var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
+    let mode = cam.counts.x;
+    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
+    for (var k = range.x; k < range.y; k++) {
+        let gi = entries[k].w;
+        let p = projected[gi];
+        if (negligible(pix - p.mean2, p.cov, cut)) { continue; }
+        let fp = footprint_grad(mode, pix - p.mean2, p.cov, p.det);
+        let raw = p.opacity * fp.value;
+        if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
+        let alpha = min(raw, cam.thresholds.y);
+        let t_next = t * (1.0 - alpha);
+        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
+        var daa = vec3<f32>(0.0);
+        var dab = vec3<f32>(0.0);
+        let b = gi * PJ_ROWS;
+        if (raw <= cam.thresholds.y) {
+            // ∂α = o (∂f/∂mean2 · ∂mean2 + ∂f/∂cov · ∂cov), ∂f/∂mean2 = −∂f/∂d.
+            let o = p.opacity;
+            let gmx = -o * fp.dd.x; let gmy = -o * fp.dd.y;
+            let ga = o * fp.dcov.x; let gb = o * fp.dcov.y; let gcv = o * fp.dcov.z;
+            daa = gmx * pose_jac[b].xyz + gmy * pose_jac[b + 2u].xyz + ga * pose_jac[b + 4u].xyz
+                + gb * pose_jac[b + 6u].xyz + gcv * pose_jac[b + 8u].xyz;
+            dab = gmx * pose_jac[b + 1u].xyz + gmy * pose_jac[b + 3u].xyz + ga * pose_jac[b + 5u].xyz
+                + gb * pose_jac[b + 7u].xyz + gcv * pose_jac[b + 9u].xyz;
+        }
+        let dwa = daa * t + alpha * dta;
+        let dwb = dab * t + alpha * dtb;
+        jra += p.color.x * dwa; jrb += p.color.x * dwb;
+        jga += p.color.y * dwa; jgb += p.color.y * dwb;
+        jba += p.color.z * dwa; jbb += p.color.z * dwb;
+        jda += p.depth * dwa + (alpha * t) * pose_jac[b + 10u].xyz;
+        jdb += p.depth * dwb + (alpha * t) * pose_jac[b + 11u].xyz;
+        jaa += dwa; jab += dwb;
+        dta = dta * (1.0 - alpha) - t * daa;
+        dtb = dtb * (1.0 - alpha) - t * dab;
+        t = t_next;
+    }
+    let o = (py * cam.size.x + px) * OUT_ROWS;
+    out_jac[o] = vec4<f32>(jra, 0.0);
+    out_jac[o + 1u] = vec4<f32>(jrb, 0.0);
+    out_jac[o + 2u] = vec4<f32>(jga, 0.0);
+    out_jac[o + 3u] = vec4<f32>(jgb, 0.0);
+    out_jac[o + 4u] = vec4<f32>(jba, 0.0);
+    out_jac[o + 5u] = vec4<f32>(jbb, 0.0);
+    out_jac[o + 6u] = vec4<f32>(jda, 0.0);
+    out_jac[o + 7u] = vec4<f32>(jdb, 0.0);
+    out_jac[o + 8u] = vec4<f32>(jaa, 0.0);
+    out_jac[o + 9u] = vec4<f32>(jab, 0.0);
+}
