@@ -5,6 +5,7 @@
 //! An algorithm crate: it takes plain arrays, glam types and its own structs, never a dataset
 //! path. File formats of datasets live in `datasets-synth`; the command-line program in `fusion`.
 
+pub mod engine;
 pub mod gaussians;
 pub mod gpu;
 pub mod init;
@@ -15,3 +16,4 @@ pub mod pgo;
 pub mod ply;
 pub mod raster;
 pub mod spectral;
+pub mod track;

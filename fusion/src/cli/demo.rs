@@ -87,6 +87,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         depth_weight: 1.0,
         pose_lr: 1e-3,
         pose_lr_decay: 0.01,
+        pose_solver: "adam".into(),
+        track_config: None,
         every: 20,
     };
     let r = super::fit::fit(&fit)?;

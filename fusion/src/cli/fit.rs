@@ -60,6 +60,15 @@ pub struct FitArgs {
     /// pose refinement (0: colour only).
     #[arg(long, default_value_t = 1.0)]
     pub depth_weight: f32,
+    /// Pose solver of the refinement: `gn` (Levenberg–Marquardt on the rasterizer's per-pixel
+    /// pose Jacobian, what `mipslam slam` tracks with; `--pose-iterations` caps its renders) or
+    /// `adam` (first-order, on the L1 loss's pose gradient).
+    #[arg(long, default_value = "gn")]
+    pub pose_solver: String,
+    /// Tracking parameters for `--pose-solver gn`, as JSON overriding the defaults (e.g.
+    /// `{"depth_sigma": 0.02}`).
+    #[arg(long)]
+    pub track_config: Option<String>,
     /// Print every N steps.
     #[arg(long, default_value_t = 100)]
     pub every: usize,
@@ -253,8 +262,51 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             )
         };
         let (t0, r0) = err(&w2c);
+        let mut steps = a.pose_iterations;
+        if a.pose_solver == "gn" {
+            let engine = splat::engine::Engine::Gpu {
+                ctx: &ctx,
+                raster: &r,
+            };
+            let mut tp: splat::track::TrackParams = match &a.track_config {
+                Some(j) => serde_json::from_str(j).context("--track-config")?,
+                None => Default::default(),
+            };
+            tp.max_iterations = a.pose_iterations;
+            let t = Instant::now();
+            let res = splat::track::track(
+                &engine,
+                &g,
+                &camera_at(&k, &truth),
+                &params,
+                &splat::track::Observation {
+                    rgb: gts[0],
+                    depth: gt_depths[0],
+                },
+                &w2c,
+                &tp,
+            )?;
+            println!(
+                "fit: Gauss-Newton tracking: {} renders, cost {:.4} -> {:.4}, {:.1}% of pixels used, converged {}, {:.0} ms",
+                res.iterations,
+                res.initial_cost,
+                res.final_cost,
+                100.0 * res.valid_fraction,
+                res.converged,
+                t.elapsed().as_secs_f64() * 1e3
+            );
+            w2c = res.world_to_camera;
+            steps = res.iterations;
+        } else if a.pose_solver != "adam" {
+            bail!("--pose-solver must be gn or adam, not `{}`", a.pose_solver);
+        }
+        let adam_steps = if a.pose_solver == "adam" {
+            a.pose_iterations
+        } else {
+            0
+        };
         let mut opt = PoseAdam::new(a.pose_lr, a.pose_lr);
-        for it in 0..a.pose_iterations {
+        for it in 0..adam_steps {
             // Exponential decay over the run: big steps first, fine convergence last.
             let decay = a.pose_lr_decay.powf(it as f32 / a.pose_iterations as f32);
             opt.lr = [a.pose_lr * decay, a.pose_lr * decay];
@@ -289,7 +341,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             r0,
             1000.0 * t1,
             r1,
-            a.pose_iterations
+            steps
         );
         pose_error = Some((t1, r1, t0, r0));
     }

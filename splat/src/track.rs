@@ -1,0 +1,280 @@
+//! Camera tracking: the pose of a new RGB-D frame against the Gaussian map, by
+//! Levenberg–Marquardt on the photometric and geometric residuals of the render, with the
+//! rasterizer's per-pixel pose Jacobian (forward-mode, [`crate::raster::cpu::pose_jacobian64`]).
+//!
+//! Residuals, on pixels where the render's silhouette α exceeds `min_alpha` (the map is known
+//! there) and the observed depth is valid:
+//! - colour, 3 per pixel: C − C_obs, scaled by 1/`color_sigma`;
+//! - depth, 1 per pixel: D/α − z_obs (the expected depth, so the partly transparent border of
+//!   the map does not pull the pose towards the camera), scaled by 1/`depth_sigma`.
+//!
+//! Each residual gets a Huber weight (threshold `huber` in σ units, iteratively reweighted),
+//! the 6×6 normal equations are summed in f64 and solved with Marquardt damping
+//! (H + λ diag H) δ = −g; the step is taken on the left, T_cw ← exp(δ) T_cw. A step that raises
+//! the mean robust cost is refused and λ grows tenfold; an accepted one shrinks it. Tracking stops
+//! when the step falls below `tol_translation` and `tol_rotation`, or after `max_iterations`
+//! renders.
+//!
+//! Gauss–Newton instead of Adam (the usual 3DGS-SLAM choice): a handful of renders instead of
+//! 40–200 per frame, and no learning rate; the measured comparison is in the session note of the
+//! SLAM issue and in `fusion`'s `fit --pose-solver`.
+
+use crate::engine::Engine;
+use crate::gaussians::Gaussians;
+use crate::lie::Pose;
+use crate::raster::gpu::GpuRasterError;
+use crate::raster::{Camera, RasterParams};
+use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+/// Tracking parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackParams {
+    /// Most renders per frame (each gives the cost at a candidate pose and the next Jacobian).
+    pub max_iterations: usize,
+    /// Colour noise scale (linear RGB units).
+    pub color_sigma: f64,
+    /// Depth noise scale, metres.
+    pub depth_sigma: f64,
+    /// Huber threshold, in σ units.
+    pub huber: f64,
+    /// Pixels whose rendered silhouette is below this are not used.
+    pub min_alpha: f64,
+    /// Initial Marquardt damping.
+    pub lambda: f64,
+    /// Convergence: translation step, metres.
+    pub tol_translation: f64,
+    /// Convergence: rotation step, radians.
+    pub tol_rotation: f64,
+    /// Minimum fraction of the image that must be usable.
+    pub min_valid_fraction: f64,
+}
+
+impl Default for TrackParams {
+    fn default() -> Self {
+        Self {
+            max_iterations: 12,
+            color_sigma: 0.05,
+            depth_sigma: 0.01,
+            huber: 2.0,
+            min_alpha: 0.95,
+            lambda: 1e-4,
+            tol_translation: 2e-5,
+            tol_rotation: 2e-5,
+            min_valid_fraction: 0.05,
+        }
+    }
+}
+
+/// An observed RGB-D frame at the camera's resolution.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Linear RGB.
+    pub rgb: &'a [[f32; 3]],
+    /// z-depth, metres (≤ 0 or non-finite: invalid).
+    pub depth: &'a [f32],
+}
+
+/// What tracking did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackResult {
+    /// The estimated world-to-camera transform.
+    pub world_to_camera: Pose,
+    /// Renders made.
+    pub iterations: usize,
+    /// Mean robust cost per used pixel at the first and the final pose.
+    pub initial_cost: f64,
+    /// Final cost.
+    pub final_cost: f64,
+    /// Fraction of pixels used at the final pose.
+    pub valid_fraction: f64,
+    /// Whether the step tolerance was reached.
+    pub converged: bool,
+    /// Every candidate step after the first render.
+    pub history: Vec<TrackStep>,
+}
+
+/// One Levenberg–Marquardt candidate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackStep {
+    /// Mean robust cost at the candidate.
+    pub cost: f64,
+    /// Whether it was taken.
+    pub accepted: bool,
+    /// Step length, metres.
+    pub step_translation: f64,
+    /// Step angle, radians.
+    pub step_rotation: f64,
+}
+
+/// Errors of tracking.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    /// The renderer failed.
+    #[error(transparent)]
+    Render(#[from] GpuRasterError),
+    /// The observation does not match the camera.
+    #[error("observation has {0} pixels, the camera {1}")]
+    Size(usize, usize),
+    /// Too little of the map is visible to track against.
+    #[error("only {0:.1}% of the image shows the map (need {1:.1}%)")]
+    NotEnoughOverlap(f64, f64),
+}
+
+/// The left step exp(δ) with δ = [ρ, φ].
+pub fn left_step(delta: &Vector6<f64>) -> Pose {
+    Pose::from_parts(
+        Translation3::new(delta[0], delta[1], delta[2]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5])),
+    )
+}
+
+/// Constant-velocity prediction of the next camera-to-world pose from the last two.
+pub fn predict_constant_velocity(prev: &Pose, last: &Pose) -> Pose {
+    last * (prev.inverse() * last)
+}
+
+struct Normal {
+    h: Matrix6<f64>,
+    g: Vector6<f64>,
+    cost: f64,
+    used: usize,
+}
+
+fn huber_weight(e: f64, k: f64) -> (f64, f64) {
+    let a = e.abs();
+    if a <= k {
+        (1.0, 0.5 * e * e)
+    } else {
+        (k / a, k * (a - 0.5 * k))
+    }
+}
+
+fn normal_equations(
+    out: &crate::raster::RenderOutput,
+    jac: &[crate::raster::gpu::PoseJacobian],
+    obs: &Observation,
+    p: &TrackParams,
+) -> Normal {
+    let mut n = Normal {
+        h: Matrix6::zeros(),
+        g: Vector6::zeros(),
+        cost: 0.0,
+        used: 0,
+    };
+    let (ic, id) = (1.0 / p.color_sigma, 1.0 / p.depth_sigma);
+    let add = |row: Vector6<f64>, r: f64, s: f64, n: &mut Normal| {
+        let e = r * s;
+        let (w, rho) = huber_weight(e, p.huber);
+        let js = row * s;
+        n.h += w * js * js.transpose();
+        n.g += w * js * e;
+        n.cost += rho;
+    };
+    for i in 0..out.alpha.len() {
+        let a = f64::from(out.alpha[i]);
+        let z = f64::from(obs.depth[i]);
+        if a < p.min_alpha || !(z.is_finite() && z > 0.0) {
+            continue;
+        }
+        let jm = &jac[i];
+        let row = |r: usize| Vector6::from_fn(|k, _| f64::from(jm[r][k]));
+        for c in 0..3 {
+            let r = f64::from(out.rgb[i][c]) - f64::from(obs.rgb[i][c]);
+            add(row(c), r, ic, &mut n);
+        }
+        let d = f64::from(out.depth[i]);
+        let dhat = d / a;
+        let jd = (row(3) - dhat * row(4)) / a;
+        add(jd, dhat - z, id, &mut n);
+        n.used += 1;
+    }
+    n
+}
+
+/// Tracks one frame from `init` (world-to-camera); `cam` gives the intrinsics.
+pub fn track(
+    engine: &Engine,
+    g: &Gaussians,
+    cam: &Camera,
+    raster: &RasterParams,
+    obs: &Observation,
+    init: &Pose,
+    p: &TrackParams,
+) -> Result<TrackResult, TrackError> {
+    let np = (cam.width * cam.height) as usize;
+    if obs.rgb.len() != np || obs.depth.len() != np {
+        return Err(TrackError::Size(obs.rgb.len().min(obs.depth.len()), np));
+    }
+    let at = |pose: &Pose| Camera {
+        world_to_camera: *pose,
+        ..*cam
+    };
+    let mut pose = *init;
+    let (out, jac) = engine.render_pose_jacobian(g, &at(&pose), raster)?;
+    let mut cur = normal_equations(&out, &jac, obs, p);
+    let need = p.min_valid_fraction * np as f64;
+    if (cur.used as f64) < need {
+        return Err(TrackError::NotEnoughOverlap(
+            100.0 * cur.used as f64 / np as f64,
+            100.0 * p.min_valid_fraction,
+        ));
+    }
+    let mean = |n: &Normal| n.cost / n.used.max(1) as f64;
+    let initial_cost = mean(&cur);
+    let mut lambda = p.lambda;
+    let mut iterations = 1;
+    let mut converged = false;
+    let mut history = Vec::new();
+    while iterations < p.max_iterations {
+        let mut a = cur.h;
+        for k in 0..6 {
+            a[(k, k)] += lambda * cur.h[(k, k)].max(1e-9);
+        }
+        let Some(delta) = a.cholesky().map(|c| -c.solve(&cur.g)) else {
+            lambda *= 10.0;
+            iterations += 1;
+            continue;
+        };
+        let cand = left_step(&delta) * pose;
+        let (out, jac) = engine.render_pose_jacobian(g, &at(&cand), raster)?;
+        iterations += 1;
+        let next = normal_equations(&out, &jac, obs, p);
+        history.push(TrackStep {
+            cost: mean(&next),
+            accepted: false,
+            step_translation: delta.fixed_rows::<3>(0).norm(),
+            step_rotation: delta.fixed_rows::<3>(3).norm(),
+        });
+        let small = delta.fixed_rows::<3>(0).norm() < p.tol_translation
+            && delta.fixed_rows::<3>(3).norm() < p.tol_rotation;
+        if (next.used as f64) >= need && mean(&next) <= mean(&cur) {
+            pose = cand;
+            cur = next;
+            if let Some(h) = history.last_mut() {
+                h.accepted = true;
+            }
+            lambda = (lambda * 0.1).max(1e-7);
+            if small {
+                converged = true;
+                break;
+            }
+        } else {
+            if small {
+                converged = true;
+                break;
+            }
+            lambda *= 10.0;
+        }
+    }
+    Ok(TrackResult {
+        world_to_camera: pose,
+        iterations,
+        initial_cost,
+        final_cost: mean(&cur),
+        valid_fraction: cur.used as f64 / np as f64,
+        converged,
+        history,
+    })
+}
