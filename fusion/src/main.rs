@@ -38,6 +38,9 @@ enum Command {
     /// Radio multipath SLAM on a sequence's channel: MPC extraction, BP-SLAM with virtual
     /// anchors, map and trajectory metrics.
     Radio(Box<cli::radio::RadioArgs>),
+    /// RGB-D Gaussian-splatting SLAM over a sequence (tracking, mapping, SA-PGO back end),
+    /// writing a run directory that `mipslam eval` scores.
+    Slam(Box<cli::slam::SlamArgs>),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
     Bench(cli::bench::BenchArgs),
 }
@@ -55,6 +58,7 @@ fn main() -> std::process::ExitCode {
         Command::Render(a) => cli::render::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Radio(a) => cli::radio::run(*a),
+        Command::Slam(a) => cli::slam::run(*a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -62,6 +62,32 @@ impl Gaussians {
         self.sh.extend(std::iter::repeat_n(0.0, n - 3));
     }
 
+    /// Keeps the Gaussians whose `keep` entry is true (same order).
+    pub fn retain(&mut self, keep: &[bool]) {
+        assert_eq!(keep.len(), self.len(), "retain: mask length");
+        let sl = self.sh_len();
+        let pick = |i: &usize| keep[*i];
+        let idx: Vec<usize> = (0..self.len()).filter(pick).collect();
+        self.means = idx.iter().map(|&i| self.means[i]).collect();
+        self.log_scales = idx.iter().map(|&i| self.log_scales[i]).collect();
+        self.rotations = idx.iter().map(|&i| self.rotations[i]).collect();
+        self.opacity_logits = idx.iter().map(|&i| self.opacity_logits[i]).collect();
+        self.sh = idx
+            .iter()
+            .flat_map(|&i| self.sh[i * sl..(i + 1) * sl].iter().copied())
+            .collect();
+    }
+
+    /// Appends every Gaussian of `other` (same SH degree).
+    pub fn extend(&mut self, other: &Gaussians) {
+        assert_eq!(self.sh_len(), other.sh_len(), "extend: SH degree");
+        self.means.extend_from_slice(&other.means);
+        self.log_scales.extend_from_slice(&other.log_scales);
+        self.rotations.extend_from_slice(&other.rotations);
+        self.opacity_logits.extend_from_slice(&other.opacity_logits);
+        self.sh.extend_from_slice(&other.sh);
+    }
+
     /// Checks that the arrays agree in length.
     pub fn validate(&self) -> Result<(), String> {
         let n = self.len();

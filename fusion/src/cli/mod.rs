@@ -8,6 +8,7 @@ pub mod gpu;
 pub mod pgo;
 pub mod radio;
 pub mod render;
+pub mod slam;
 pub mod synth;
 
 /// Parses 16 whitespace- or comma-separated numbers (row-major 4×4 c2w).

@@ -1,0 +1,342 @@
+//! `mipslam slam`: the visual SLAM pipeline ([`splat::slam`]) over a sequence, writing the run
+//! directory of DESIGN.md: `traj_est.txt` (Replica layout), `traj_est_tum.txt`, `map.ply`
+//! (INRIA 3DGS), `config.json` (the effective configuration), `frames.jsonl` (one log line per
+//! frame), `backend.log` (every λ₂ and loop decision), `timings.json`, and `checkpoint/`
+//! (state + map every `--checkpoint-every` frames and at the end; `--resume RUN` continues
+//! from it to the same result as an uninterrupted run).
+
+use anyhow::{Context, bail};
+use clap::Args;
+use datasets_synth::{Sequence, files};
+use fusion::eval::{camera_at, to_pose};
+use splat::engine::Engine;
+use splat::lie::Pose;
+use splat::slam::{Checkpoint, Slam, SlamConfig};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `mipslam slam`.
+#[derive(Debug, Args)]
+pub struct SlamArgs {
+    /// The sequence: synthetic, Replica (NICE-SLAM layout) or TUM RGB-D folder.
+    #[arg(required_unless_present = "print_config")]
+    pub seq: Option<PathBuf>,
+    /// Run directory to write (created; must be given unless --resume).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Anti-aliasing mode: eaa, mip or point (overrides the config file).
+    #[arg(long)]
+    pub aa: Option<String>,
+    /// Process only the first N frames.
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Configuration file (JSON; every field optional, defaults in `splat::slam::SlamConfig`;
+    /// `mipslam slam --print-config` prints them all).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue the interrupted run in this directory from its checkpoint.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Checkpoint every K frames (0: only at the end).
+    #[arg(long, default_value_t = 25)]
+    pub checkpoint_every: usize,
+    /// Rasterizer: gpu (the WGSL kernels through wgpu) or cpu (the f64 reference; slow).
+    #[arg(long, default_value = "gpu")]
+    pub renderer: String,
+    /// Disable the back end (no loop closure, no SA-PGO): the ablation baseline.
+    #[arg(long)]
+    pub no_backend: bool,
+    /// Start in the ground-truth frame: the first camera gets the sequence's first
+    /// ground-truth pose instead of the identity.
+    #[arg(long)]
+    pub start_from_gt: bool,
+    /// Print the default configuration as JSON and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// No progress bar (log lines instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// What a run did, for the demo's summary.
+#[derive(Debug, Clone)]
+pub struct SlamSummary {
+    /// Frames processed.
+    pub frames: usize,
+    /// Keyframes.
+    pub keyframes: usize,
+    /// Gaussians in the final map.
+    pub gaussians: usize,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Mean tracking time per tracked frame, ms.
+    pub track_ms: f64,
+    /// Mean mapping time per keyframe, ms.
+    pub map_ms: f64,
+}
+
+fn load_config(a: &SlamArgs) -> anyhow::Result<SlamConfig> {
+    let mut c: SlamConfig = match &a.config {
+        Some(p) => {
+            let text = files::read_text(p)?;
+            serde_json::from_str(&text).with_context(|| format!("{}: bad configuration", p.display()))?
+        }
+        None => SlamConfig::default(),
+    };
+    if let Some(aa) = &a.aa {
+        c.aa = aa.clone();
+    }
+    if a.no_backend {
+        c.backend.enabled = false;
+    }
+    c.raster().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(c)
+}
+
+fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(v)?;
+    files::write_atomic(path, text.as_bytes())?;
+    Ok(())
+}
+
+fn row_major(p: &Pose) -> [f64; 16] {
+    let m = p.to_homogeneous();
+    std::array::from_fn(|k| m[(k / 4, k % 4)])
+}
+
+/// Writes the trajectory files, the map, the logs and the timings.
+fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::Result<()> {
+    let mut rep = String::new();
+    let mut tum = String::from("# mipslam slam estimate: timestamp tx ty tz qx qy qz qw (c2w)\n");
+    for (p, &f) in s.poses.iter().zip(&s.frame_ids) {
+        let v = row_major(p);
+        rep.push_str(
+            &v.iter()
+                .map(|x| format!("{x:.9e}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+        );
+        rep.push('\n');
+        let t = p.translation.vector;
+        let q = p.rotation.quaternion();
+        tum.push_str(&format!(
+            "{:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
+            seq.frames[f].timestamp, t.x, t.y, t.z, q.i, q.j, q.k, q.w
+        ));
+    }
+    files::write_atomic(&dir.join("traj_est.txt"), rep.as_bytes())?;
+    files::write_atomic(&dir.join("traj_est_tum.txt"), tum.as_bytes())?;
+    files::write_atomic(&dir.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
+    let lines: Vec<String> = s
+        .log
+        .iter()
+        .map(serde_json::to_string)
+        .collect::<Result<_, _>>()?;
+    files::write_atomic(&dir.join("frames.jsonl"), (lines.join("\n") + "\n").as_bytes())?;
+    files::write_atomic(
+        &dir.join("backend.log"),
+        (s.backend_log.join("\n") + "\n").as_bytes(),
+    )?;
+    let kfs: String = s
+        .keyframes
+        .iter()
+        .map(|k| format!("{}\n", k.frame))
+        .collect();
+    files::write_atomic(&dir.join("keyframes.txt"), kfs.as_bytes())?;
+    let tracked: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_ms).collect();
+    let mapped: Vec<f64> = s.log.iter().filter(|l| l.keyframe).map(|l| l.map_ms).collect();
+    let backend: Vec<f64> = s.log.iter().filter(|l| l.backend_ms > 0.0).map(|l| l.backend_ms).collect();
+    let stats = |v: &[f64]| {
+        let mut w = v.to_vec();
+        w.sort_by(f64::total_cmp);
+        serde_json::json!({
+            "count": v.len(),
+            "mean_ms": if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 },
+            "median_ms": w.get(w.len() / 2).copied().unwrap_or(0.0),
+            "max_ms": w.last().copied().unwrap_or(0.0),
+        })
+    };
+    let iters: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_iterations as f64).collect();
+    write_json(
+        &dir.join("timings.json"),
+        &serde_json::json!({
+            "frames": s.poses.len(),
+            "keyframes": s.keyframes.len(),
+            "gaussians": s.map.gaussians.len(),
+            "resolution": [s.cam.width, s.cam.height],
+            "wall_seconds_this_process": seconds,
+            "tracking_per_frame": stats(&tracked),
+            "tracking_renders_per_frame_mean": if iters.is_empty() { 0.0 } else { iters.iter().sum::<f64>() / iters.len() as f64 },
+            "mapping_per_keyframe": stats(&mapped),
+            "backend_per_run": stats(&backend),
+            "peak_rss_mib": crate::cli::radio::peak_rss_mib(),
+        }),
+    )?;
+    Ok(())
+}
+
+fn write_checkpoint(dir: &Path, s: &Slam) -> anyhow::Result<()> {
+    let cp = dir.join("checkpoint");
+    std::fs::create_dir_all(&cp).with_context(|| format!("creating {}", cp.display()))?;
+    // The map first: a state file always refers to a complete map (the anchors count checks it).
+    files::write_atomic(&cp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
+    write_json(&cp.join("state.json"), &s.checkpoint())?;
+    Ok(())
+}
+
+/// Runs SLAM; returns the summary.
+pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
+    let seq_path = a.seq.clone().context("the sequence folder is required")?;
+    let seq = Sequence::open(&seq_path)?;
+    if seq.is_empty() {
+        bail!("{}: no frames", seq_path.display());
+    }
+    let k = seq.intrinsics;
+    let cam = camera_at(&k, &Pose::identity());
+    let (dir, mut s) = match &a.resume {
+        Some(run) => {
+            if a.config.is_some() || a.aa.is_some() {
+                bail!("--resume continues with the run's own configuration: drop --config/--aa");
+            }
+            let cp = run.join("checkpoint");
+            let text = files::read_text(&cp.join("state.json"))?;
+            let c: Checkpoint = serde_json::from_str(&text)
+                .with_context(|| format!("{}: bad checkpoint", cp.join("state.json").display()))?;
+            let bytes = std::fs::read(cp.join("map.ply"))
+                .with_context(|| format!("reading {}", cp.join("map.ply").display()))?;
+            let g = splat::ply::read(&bytes)
+                .with_context(|| format!("parsing {}", cp.join("map.ply").display()))?;
+            let s = Slam::restore(c, cam, g, |f| {
+                seq.frame(f)
+                    .map(|fr| (fr.rgb, fr.depth))
+                    .map_err(|e| e.to_string())
+            })
+            .map_err(|e| anyhow::anyhow!("{}: {e}", cp.display()))?;
+            (run.clone(), s)
+        }
+        None => {
+            let Some(dir) = a.out.clone() else {
+                bail!("--out RUN is required (or --resume RUN)");
+            };
+            let config = load_config(a)?;
+            let mut s = Slam::new(config, cam).map_err(|e| anyhow::anyhow!("{e}"))?;
+            if a.start_from_gt {
+                let m = seq.frames[0].c2w.with_context(|| {
+                    format!("{}: --start-from-gt, but frame 0 has no ground-truth pose", seq_path.display())
+                })?;
+                if !m.to_cols_array().iter().all(|v| v.is_finite()) {
+                    bail!(
+                        "{}: the ground-truth pose of frame 0 is not finite; cannot start from it",
+                        seq_path.display()
+                    );
+                }
+                s.origin = to_pose(&m);
+            }
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            (dir, s)
+        }
+    };
+    write_json(
+        &dir.join("config.json"),
+        &serde_json::json!({
+            "sequence": seq_path,
+            "renderer": a.renderer,
+            "slam": s.config,
+        }),
+    )?;
+    let n = a.frames.unwrap_or(seq.len()).min(seq.len());
+    let start_frame = s.poses.len();
+    let ctx;
+    let raster;
+    let engine = match a.renderer.as_str() {
+        "gpu" => {
+            ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+                .context("GPU context for SLAM (--renderer cpu avoids it)")?;
+            raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
+            Engine::Gpu {
+                ctx: &ctx,
+                raster: &raster,
+            }
+        }
+        "cpu" => Engine::Cpu,
+        other => bail!("--renderer {other}: expected gpu or cpu"),
+    };
+    let bar = if a.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        super::progress_bar((n.saturating_sub(start_frame)) as u64, "slam")
+    };
+    let t0 = Instant::now();
+    for f in start_frame..n {
+        let fr = seq
+            .frame(f)
+            .with_context(|| format!("{}: frame {f}", seq_path.display()))?;
+        let tf = Instant::now();
+        let log = s
+            .process(&engine, f, &fr.rgb, &fr.depth)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", seq_path.display()))?
+            .clone();
+        let ms = tf.elapsed().as_secs_f64() * 1e3;
+        let msg = format!(
+            "slam frame {f}{} {ms:.0} ms ({} renders), {} Gaussians",
+            if log.keyframe { " [kf]" } else { "" },
+            log.track_iterations,
+            log.gaussians
+        );
+        if a.quiet {
+            if log.keyframe || !log.notes.is_empty() {
+                eprintln!("{msg}");
+            }
+        } else {
+            bar.set_message(msg);
+            bar.inc(1);
+        }
+        for note in &log.notes {
+            bar.suspend(|| eprintln!("frame {f}: {note}"));
+        }
+        if a.checkpoint_every > 0 && (f + 1) % a.checkpoint_every == 0 && f + 1 < n {
+            write_checkpoint(&dir, &s)?;
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = t0.elapsed().as_secs_f64();
+    write_checkpoint(&dir, &s)?;
+    write_outputs(&dir, &seq, &s, seconds)?;
+    let tracked: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_ms).collect();
+    let mapped: Vec<f64> = s.log.iter().filter(|l| l.keyframe).map(|l| l.map_ms).collect();
+    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+    Ok(SlamSummary {
+        frames: s.poses.len(),
+        keyframes: s.keyframes.len(),
+        gaussians: s.map.gaussians.len(),
+        seconds,
+        track_ms: mean(&tracked),
+        map_ms: mean(&mapped),
+    })
+}
+
+/// Runs `mipslam slam`.
+pub fn run(a: SlamArgs) -> anyhow::Result<()> {
+    if a.print_config {
+        println!("{}", serde_json::to_string_pretty(&SlamConfig::default())?);
+        return Ok(());
+    }
+    let r = slam(&a)?;
+    let dir = a.resume.as_ref().or(a.out.as_ref()).cloned().unwrap_or_default();
+    println!(
+        "slam: {} frames, {} keyframes, {} Gaussians in {:.1} s (tracking {:.0} ms/frame, mapping {:.0} ms/keyframe); wrote {}",
+        r.frames,
+        r.keyframes,
+        r.gaussians,
+        r.seconds,
+        r.track_ms,
+        r.map_ms,
+        dir.display()
+    );
+    println!(
+        "slam: evaluate with `mipslam eval {} {}`",
+        a.seq.clone().unwrap_or_default().display(),
+        dir.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,382 @@
+//! Mapping: keyframes, densification from back-projected depth, window optimisation of the
+//! Gaussians, pruning, and the keyframe anchors that let a pose-graph correction move the map.
+//!
+//! - **Densification** (at each keyframe, before optimising): render the map at the keyframe's
+//!   pose; where the silhouette is below `densify_alpha`, or where the measured depth lies more
+//!   than `densify_depth_error` (metres, or `densify_depth_median` × the frame's median depth
+//!   error, whichever is larger) in front of the rendered expected depth, back-project every
+//!   `densify_stride`-th pixel to an isotropic Gaussian with σ one stride cell (so neighbours
+//!   overlap into an opaque surface), with the pixel's
+//!   colour and opacity `new_opacity`. Each new Gaussian is anchored to the keyframe.
+//! - **Window optimisation**: Adam over every Gaussian parameter (poses fixed), alternating the
+//!   new keyframe with the `window − 1` earlier keyframes that overlap it most; loss
+//!   (1 − λ_s)·L1(colour) + λ_s·(1 − SSIM) + w_d·L1(depth, valid pixels) + w_f·frequency loss on
+//!   depth (DESIGN.md's mapping loss, the frequency term of [`crate::loss::frequency_depth`]).
+//! - **Pruning**: Gaussians with opacity below `prune_opacity`, a scale above `prune_max_scale`
+//!   metres, or a non-finite parameter are removed.
+
+use crate::engine::{Engine, Upstream};
+use crate::gaussians::Gaussians;
+use crate::lie::Pose;
+use crate::loss;
+use crate::optim::{GaussianAdam, LearningRates};
+use crate::raster::gpu::GpuRasterError;
+use crate::raster::{Camera, RasterParams, RenderOutput};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Mapping parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapParams {
+    /// Optimisation steps per keyframe.
+    pub iterations: usize,
+    /// Steps for the first keyframe (the map starts from one view).
+    pub first_iterations: usize,
+    /// Keyframes optimised together (the new one and the most overlapping earlier ones).
+    pub window: usize,
+    /// λ_s: weight of 1 − SSIM in the colour loss.
+    pub ssim_weight: f64,
+    /// w_d: weight of the depth L1 (metres).
+    pub depth_weight: f64,
+    /// w_f: weight of the frequency-domain depth loss (0: off).
+    pub frequency_weight: f64,
+    /// Adam learning rates (SplaTAM's defaults).
+    pub lr_means: f32,
+    /// Log-scales.
+    pub lr_log_scales: f32,
+    /// Quaternions.
+    pub lr_rotations: f32,
+    /// Opacity logits.
+    pub lr_opacity: f32,
+    /// Colour (SH dc).
+    pub lr_color: f32,
+    /// New Gaussians where the rendered silhouette is below this.
+    pub densify_alpha: f32,
+    /// New Gaussians where the measured depth is this much (metres) in front of the render.
+    pub densify_depth_error: f32,
+    /// ... or this many median depth errors, whichever is larger.
+    pub densify_depth_median: f32,
+    /// Pixel stride of the back-projection.
+    pub densify_stride: u32,
+    /// Opacity of new Gaussians.
+    pub new_opacity: f32,
+    /// Prune below this opacity.
+    pub prune_opacity: f32,
+    /// Prune above this scale, metres.
+    pub prune_max_scale: f32,
+}
+
+impl Default for MapParams {
+    fn default() -> Self {
+        Self {
+            iterations: 20,
+            first_iterations: 60,
+            window: 4,
+            ssim_weight: 0.2,
+            depth_weight: 1.0,
+            frequency_weight: 0.0,
+            lr_means: 1e-4,
+            lr_log_scales: 1e-3,
+            lr_rotations: 1e-3,
+            lr_opacity: 0.05,
+            lr_color: 2.5e-3,
+            densify_alpha: 0.5,
+            densify_depth_error: 0.1,
+            densify_depth_median: 50.0,
+            densify_stride: 2,
+            new_opacity: 0.98,
+            prune_opacity: 0.005,
+            prune_max_scale: 0.5,
+        }
+    }
+}
+
+/// A keyframe: its frame, its current pose estimate and its observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Keyframe {
+    /// Frame index in the sequence.
+    pub frame: usize,
+    /// Camera-to-world estimate.
+    pub c2w: Pose,
+    /// Linear RGB.
+    pub rgb: Vec<[f32; 3]>,
+    /// Depth, metres (≤ 0: invalid).
+    pub depth: Vec<f32>,
+}
+
+/// The Gaussians and the keyframe each is anchored to.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GaussianMap {
+    /// The Gaussians.
+    pub gaussians: Gaussians,
+    /// Anchor keyframe (index into the keyframe list) of every Gaussian.
+    pub anchors: Vec<u32>,
+}
+
+/// What one mapping round did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MapReport {
+    /// Gaussians added by densification.
+    pub added: usize,
+    /// Gaussians pruned.
+    pub pruned: usize,
+    /// Optimisation steps.
+    pub iterations: usize,
+    /// Loss of the first and the last step.
+    pub first_loss: f64,
+    /// Last loss.
+    pub last_loss: f64,
+    /// Keyframes in the window.
+    pub window: usize,
+}
+
+/// `cam`'s intrinsics at camera-to-world pose `c2w`.
+pub fn camera_at(cam: &Camera, c2w: &Pose) -> Camera {
+    Camera {
+        world_to_camera: c2w.inverse(),
+        ..*cam
+    }
+}
+
+fn median(mut v: Vec<f32>) -> f32 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let m = v.len() / 2;
+    let (_, x, _) = v.select_nth_unstable_by(m, f32::total_cmp);
+    *x
+}
+
+/// Adds Gaussians where the map misses the keyframe (see the module notes); returns how many.
+pub fn densify(
+    map: &mut GaussianMap,
+    anchor: u32,
+    kf: &Keyframe,
+    render: Option<&RenderOutput>,
+    cam: &Camera,
+    p: &MapParams,
+) -> usize {
+    let np = kf.depth.len();
+    let valid = |i: usize| kf.depth[i].is_finite() && kf.depth[i] > 0.0;
+    let mask: Vec<bool> = match render {
+        None => (0..np).map(valid).collect(),
+        Some(r) => {
+            let expected = |i: usize| r.depth[i] / r.alpha[i].max(1e-6);
+            let errors: Vec<f32> = (0..np)
+                .filter(|&i| valid(i) && r.alpha[i] >= p.densify_alpha)
+                .map(|i| (expected(i) - kf.depth[i]).abs())
+                .collect();
+            let thr = p
+                .densify_depth_error
+                .max(p.densify_depth_median * median(errors));
+            (0..np)
+                .map(|i| {
+                    valid(i)
+                        && (r.alpha[i] < p.densify_alpha || expected(i) - kf.depth[i] > thr)
+                })
+                .collect()
+        }
+    };
+    let w = cam.width as usize;
+    let stride = p.densify_stride.max(1) as usize;
+    let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
+    let before = map.gaussians.len();
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        let (u, v) = (i % w, i / w);
+        if u % stride != 0 || v % stride != 0 {
+            continue;
+        }
+        let z = f64::from(kf.depth[i]);
+        let pc = Vector3::new(
+            (u as f64 - cam.cx) / cam.fx * z,
+            (v as f64 - cam.cy) / cam.fy * z,
+            z,
+        );
+        let pw = kf.c2w * Point3::from(pc);
+        let s = (z / cam.fx.min(cam.fy) * stride as f64).ln() as f32;
+        map.gaussians.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            [s; 3],
+            [1.0, 0.0, 0.0, 0.0],
+            logit,
+            kf.rgb[i],
+        );
+    }
+    let added = map.gaussians.len() - before;
+    map.anchors.extend(std::iter::repeat_n(anchor, added));
+    added
+}
+
+/// Removes transparent, huge or broken Gaussians; returns how many.
+pub fn prune(map: &mut GaussianMap, p: &MapParams) -> usize {
+    let g = &map.gaussians;
+    let logit_min = (p.prune_opacity / (1.0 - p.prune_opacity)).ln();
+    let ls_max = p.prune_max_scale.ln();
+    let keep: Vec<bool> = (0..g.len())
+        .map(|i| {
+            let finite = g.means[i].iter().all(|v| v.is_finite())
+                && g.log_scales[i].iter().all(|v| v.is_finite())
+                && g.rotations[i].iter().all(|v| v.is_finite())
+                && g.opacity_logits[i].is_finite();
+            finite
+                && g.opacity_logits[i] >= logit_min
+                && g.log_scales[i].iter().all(|v| *v <= ls_max)
+        })
+        .collect();
+    let removed = keep.iter().filter(|k| !**k).count();
+    if removed > 0 {
+        map.gaussians.retain(&keep);
+        map.anchors = map
+            .anchors
+            .iter()
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|(a, _)| *a)
+            .collect();
+    }
+    removed
+}
+
+/// Fraction of `a`'s valid pixels (sampled on a grid of about 400) that land inside `b`'s image
+/// at a depth consistent with `b`'s measurement (within 10 % or 5 cm): their covisibility.
+pub fn overlap(a: &Keyframe, b: &Keyframe, cam: &Camera) -> f64 {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let step = ((w * h) as f64 / 400.0).sqrt().max(1.0) as usize;
+    let b_w2c = b.c2w.inverse();
+    let (mut n, mut hit) = (0usize, 0usize);
+    for v in (step / 2..h).step_by(step) {
+        for u in (step / 2..w).step_by(step) {
+            let z = f64::from(a.depth[v * w + u]);
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            n += 1;
+            let pc = Vector3::new(
+                (u as f64 - cam.cx) / cam.fx * z,
+                (v as f64 - cam.cy) / cam.fy * z,
+                z,
+            );
+            let q = b_w2c * (a.c2w * Point3::from(pc));
+            if q.z <= 0.0 {
+                continue;
+            }
+            let (x, y) = (
+                cam.fx * q.x / q.z + cam.cx,
+                cam.fy * q.y / q.z + cam.cy,
+            );
+            if x < -0.5 || y < -0.5 || x >= w as f64 - 0.5 || y >= h as f64 - 0.5 {
+                continue;
+            }
+            let zb = f64::from(b.depth[(y.round() as usize).min(h - 1) * w + (x.round() as usize).min(w - 1)]);
+            if zb > 0.0 && (zb - q.z).abs() < (0.1 * q.z).max(0.05) {
+                hit += 1;
+            }
+        }
+    }
+    if n == 0 { 0.0 } else { hit as f64 / n as f64 }
+}
+
+/// The mapping loss of one keyframe view and its upstream gradients.
+pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstream {
+    let (w, h) = (out.width as usize, out.height as usize);
+    let (l1, g1) = loss::l1_rgb(&out.rgb, &kf.rgb, None);
+    let ls = p.ssim_weight;
+    let (mut total, mut d_rgb) = ((1.0 - ls) * l1, g1);
+    for g in &mut d_rgb {
+        for c in g.iter_mut() {
+            *c *= (1.0 - ls) as f32;
+        }
+    }
+    if ls > 0.0 && w >= 11 && h >= 11 {
+        let (s, gs) = loss::ssim(&out.rgb, &kf.rgb, w, h);
+        total += ls * s;
+        for (g, s) in d_rgb.iter_mut().zip(&gs) {
+            for c in 0..3 {
+                g[c] += (ls as f32) * s[c];
+            }
+        }
+    }
+    let (ld, gd) = loss::l1_depth(&out.depth, &out.alpha, &kf.depth, 0.0);
+    total += p.depth_weight * ld;
+    let mut d_depth: Vec<f32> = gd.iter().map(|v| v * p.depth_weight as f32).collect();
+    if p.frequency_weight > 0.0 {
+        let (lf, gf) =
+            loss::frequency_depth(&out.depth, &kf.depth, w, h, &Default::default());
+        total += p.frequency_weight * lf;
+        for (d, g) in d_depth.iter_mut().zip(&gf) {
+            *d += (p.frequency_weight as f32) * g;
+        }
+    }
+    Upstream {
+        d_rgb,
+        d_depth,
+        d_alpha: vec![0.0; w * h],
+        loss: total,
+    }
+}
+
+/// Optimises the Gaussians on `window` (the new keyframe first) for `iterations` Adam steps,
+/// alternating the new keyframe with the others.
+pub fn optimize_window(
+    engine: &Engine,
+    map: &mut GaussianMap,
+    window: &[&Keyframe],
+    cam: &Camera,
+    raster: &RasterParams,
+    p: &MapParams,
+    iterations: usize,
+) -> Result<(f64, f64), GpuRasterError> {
+    let lr = LearningRates {
+        means: p.lr_means,
+        log_scales: p.lr_log_scales,
+        rotations: p.lr_rotations,
+        opacity: p.lr_opacity,
+        color: p.lr_color,
+    };
+    let mut adam = GaussianAdam::new(&map.gaussians, lr);
+    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    for it in 0..iterations {
+        let kf = if it % 2 == 0 || window.len() == 1 {
+            window[0]
+        } else {
+            window[1 + (it / 2) % (window.len() - 1)]
+        };
+        let (_, grads, l) =
+            engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
+                mapping_loss(out, kf, p)
+            })?;
+        adam.step(&mut map.gaussians, &grads);
+        if it == 0 {
+            first = l;
+        }
+        last = l;
+    }
+    Ok((first, last))
+}
+
+/// Moves every Gaussian with its anchor keyframe: the keyframe's pose went from `old[a]` to
+/// `new[a]`, so its Gaussians move by new[a] · old[a]⁻¹ (means and orientations).
+pub fn apply_corrections(map: &mut GaussianMap, old: &[Pose], new: &[Pose]) {
+    let deltas: Vec<Pose> = old.iter().zip(new).map(|(o, n)| n * o.inverse()).collect();
+    for (i, &a) in map.anchors.iter().enumerate() {
+        let Some(d) = deltas.get(a as usize) else {
+            continue;
+        };
+        if d.translation.vector.norm() == 0.0 && d.rotation.angle() == 0.0 {
+            continue;
+        }
+        let m = map.gaussians.means[i];
+        let q = d * Point3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]));
+        map.gaussians.means[i] = [q.x as f32, q.y as f32, q.z as f32];
+        let r = map.gaussians.rotations[i];
+        let qr = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            f64::from(r[0]),
+            f64::from(r[1]),
+            f64::from(r[2]),
+            f64::from(r[3]),
+        ));
+        let qn = d.rotation * qr;
+        map.gaussians.rotations[i] = [qn.w as f32, qn.i as f32, qn.j as f32, qn.k as f32];
+    }
+}
