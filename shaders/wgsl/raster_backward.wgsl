@@ -59,7 +59,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     var sd = 0.0;
     var sa = 0.0;
     let pix = vec2<f32>(f32(px), f32(py));
-    let mode = cam.counts.x;
+    let mode = AA_MODE;
     let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
     let n_entries = hi_start - range.x;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;

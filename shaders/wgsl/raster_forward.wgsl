@@ -1,6 +1,6 @@
 // Forward rasterizer: project (and count the Gaussians of every tile) → (host prefix sums of
 // the per-Gaussian and per-tile counts) → emit each (tile, depth) entry into its tile's segment
-// → sort every tile's segment by depth in one dispatch (one workgroup per tile) → per-tile
+// → sort every tile's segment by depth in one dispatch (a merge sort per tile, one invocation each) → per-tile
 // front-to-back compositing. Mirrors splat::raster::cpu
 // (f64) in f32: same projection (EWA, 3DGS's J clamp), same footprints (Point, Mip, EAA), same
 // thresholds. Tile size is TILE × TILE = 8 × 8 (one invocation per pixel).
@@ -13,11 +13,15 @@
 @group(0) @binding(5) var<storage, read_write> ranges: array<vec2<u32>>;
 @group(0) @binding(6) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_aux: array<vec4<f32>>;
+// Per sorted entry, what compositing reads, in three vec4 (see `gather_records`).
+@group(0) @binding(8) var<storage, read_write> records: array<vec4<f32>>;
 
 // Per tile: the number of entries (counted in `project`, then turned into the start of the
 // tile's segment by the host's exclusive scan), and the fill cursor of `emit`.
 @group(1) @binding(0) var<storage, read_write> tile_count: array<atomic<u32>>;
 @group(1) @binding(1) var<storage, read_write> tile_fill: array<atomic<u32>>;
+// Scratch of the merge sort (as long as the entry buffer).
+@group(1) @binding(2) var<storage, read_write> scratch: array<vec4<u32>>;
 
 @compute @workgroup_size(64)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -91,57 +95,91 @@ fn entry_less(a: vec4<u32>, b: vec4<u32>) -> bool {
     return a.z < b.z;
 }
 
-fn compare_swap(i: u32, l: u32) {
-    let a = entries[i];
-    let b = entries[l];
-    if (entry_less(b, a)) {
-        entries[i] = b;
-        entries[l] = a;
+// Sorts entries[start + lo .. start + hi) into dst (scratch when to_scratch, else entries) from
+// the other buffer, merging the runs [lo, mid) and [mid, hi).
+fn merge_runs(start: u32, lo: u32, mid: u32, hi: u32, to_scratch: bool) {
+    var i = lo;
+    var j = mid;
+    var a: vec4<u32>;
+    var b: vec4<u32>;
+    if (to_scratch) {
+        if (i < mid) { a = entries[start + i]; }
+        if (j < hi) { b = entries[start + j]; }
+    } else {
+        if (i < mid) { a = scratch[start + i]; }
+        if (j < hi) { b = scratch[start + j]; }
+    }
+    for (var o = lo; o < hi; o++) {
+        let take_b = i >= mid || (j < hi && entry_less(b, a));
+        var v = a;
+        if (take_b) { v = b; }
+        if (to_scratch) { scratch[start + o] = v; } else { entries[start + o] = v; }
+        if (take_b) {
+            j++;
+            if (j < hi) { if (to_scratch) { b = entries[start + j]; } else { b = scratch[start + j]; } }
+        } else {
+            i++;
+            if (i < mid) { if (to_scratch) { a = entries[start + i]; } else { a = scratch[start + i]; } }
+        }
     }
 }
 
-var<workgroup> wg_seg: vec2<u32>;
-
-// One workgroup per tile: writes the tile's range and sorts its segment in place with a bitonic
-// network in the all-ascending form (the first step of every merge compares mirrored
-// positions), so the segment is padded to a power of two only virtually: a partner at or past
-// the end is +∞ and never swaps.
-@compute @workgroup_size(256)
-fn tile_sort(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let tile = wg.y * cam.size.z + wg.x;
-    if (li == 0u) {
-        let start = atomicLoad(&tile_count[tile]);
-        let m = atomicLoad(&tile_fill[tile]);
-        wg_seg = vec2<u32>(start, m);
-        ranges[tile] = vec2<u32>(start, start + m);
-    }
-    let seg = workgroupUniformLoad(&wg_seg);
-    let start = seg.x;
-    let m = seg.y;
-    var size = 1u;
-    while (size < m) { size = size << 1u; }
-    let half = size >> 1u;
-    for (var k = 2u; k <= size; k = k << 1u) {
-        let hk = k >> 1u;
-        for (var t = li; t < half; t += 256u) {
-            let blk = t / hk;
-            let off = t % hk;
-            let i = blk * k + off;
-            let l = blk * k + k - 1u - off;
-            if (l < m) { compare_swap(start + i, start + l); }
-        }
-        storageBarrier();
-        workgroupBarrier();
-        for (var j = k >> 2u; j > 0u; j = j >> 1u) {
-            for (var t = li; t < half; t += 256u) {
-                let i = 2u * j * (t / j) + (t % j);
-                let l = i + j;
-                if (l < m) { compare_swap(start + i, start + l); }
+// One invocation per tile: writes the tile's range and sorts its segment by a bottom-up merge
+// sort (insertion-sorted runs of 8, then merge passes ping-ponging between the entry buffer and
+// the scratch buffer, a final copy back when the passes end in scratch). Sequential within a
+// tile, with no barriers: on lavapipe a tile per SIMD lane beats a workgroup-wide sorting network
+// (every load is a per-lane gather anyway, and barriers switch coroutines).
+@compute @workgroup_size(64)
+fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let tile = gid.x + gid.y * nwg.x * 64u;
+    if (tile >= cam.size.z * cam.size.w) { return; }
+    let start = atomicLoad(&tile_count[tile]);
+    let m = atomicLoad(&tile_fill[tile]);
+    ranges[tile] = vec2<u32>(start, start + m);
+    // Runs of 8 by insertion.
+    for (var r = 0u; r < m; r += 8u) {
+        let e = min(r + 8u, m);
+        for (var i = r + 1u; i < e; i++) {
+            let v = entries[start + i];
+            var j = i;
+            while (j > r && entry_less(v, entries[start + j - 1u])) {
+                entries[start + j] = entries[start + j - 1u];
+                j--;
             }
-            storageBarrier();
-            workgroupBarrier();
+            entries[start + j] = v;
         }
     }
+    var in_scratch = false;
+    for (var w = 8u; w < m; w = w * 2u) {
+        for (var lo = 0u; lo < m; lo += 2u * w) {
+            let mid = min(lo + w, m);
+            let hi = min(lo + 2u * w, m);
+            merge_runs(start, lo, mid, hi, !in_scratch);
+        }
+        in_scratch = !in_scratch;
+    }
+    if (in_scratch) {
+        for (var i = 0u; i < m; i++) { entries[start + i] = scratch[start + i]; }
+    }
+}
+
+// One invocation per sorted entry: the entry's Gaussian as three vec4 in entry order, so the
+// compositing loops read consecutive records (one vec4 load decides whether a pixel is reached;
+// on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
+// [3k] mean2.x, mean2.y, reach², opacity; [3k+1] cov.a, cov.b, cov.c, det; [3k+2] colour, depth.
+// reach = √2/2 + √((λ₁ + 0.3) cut): `negligible` holds exactly when |d|² > reach².
+@compute @workgroup_size(64)
+fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let k = gid.x + gid.y * nwg.x * 64u;
+    if (k >= cam.counts.w) { return; }
+    let p = projected[entries[k].w];
+    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
+    let x = 0.5 * (p.cov.x - p.cov.z);
+    let l1 = 0.5 * (p.cov.x + p.cov.z) + sqrt(x * x + p.cov.y * p.cov.y);
+    let reach = 0.70711 + sqrt((l1 + 0.3) * cut);
+    records[3u * k] = vec4<f32>(p.mean2, reach * reach, p.opacity);
+    records[3u * k + 1u] = vec4<f32>(p.cov, p.det);
+    records[3u * k + 2u] = vec4<f32>(p.color, p.depth);
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
@@ -159,20 +197,21 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     var depth = 0.0;
     var alpha_acc = 0.0;
     var last = range.x;
-    let mode = cam.counts.x;
-    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
+    let mode = AA_MODE;
     for (var k = range.x; k < range.y; k++) {
-        let gi = entries[k].w;
-        let p = projected[gi];
-        if (negligible(pix - p.mean2, p.cov, cut)) { continue; }
-        let f = footprint(mode, pix - p.mean2, p.cov, p.det);
-        let raw = p.opacity * f;
+        let a = records[3u * k];
+        let d = pix - a.xy;
+        if (dot(d, d) > a.z) { continue; }
+        let b = records[3u * k + 1u];
+        let f = footprint(mode, d, b.xyz, b.w);
+        let raw = a.w * f;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
-        color += p.color * (alpha * t);
-        depth += p.depth * (alpha * t);
+        let c = records[3u * k + 2u];
+        color += c.xyz * (alpha * t);
+        depth += c.w * (alpha * t);
         alpha_acc += alpha * t;
         t = t_next;
         last = k + 1u;

@@ -95,7 +95,7 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jba = vec3<f32>(0.0); var jbb = vec3<f32>(0.0);
     var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
-    let mode = cam.counts.x;
+    let mode = AA_MODE;
     let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
     for (var k = range.x; k < range.y; k++) {
         let gi = entries[k].w;

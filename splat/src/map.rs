@@ -172,8 +172,7 @@ pub fn densify(
                 .max(p.densify_depth_median * median(errors));
             (0..np)
                 .map(|i| {
-                    valid(i)
-                        && (r.alpha[i] < p.densify_alpha || expected(i) - kf.depth[i] > thr)
+                    valid(i) && (r.alpha[i] < p.densify_alpha || expected(i) - kf.depth[i] > thr)
                 })
                 .collect()
         }
@@ -261,14 +260,13 @@ pub fn overlap(a: &Keyframe, b: &Keyframe, cam: &Camera) -> f64 {
             if q.z <= 0.0 {
                 continue;
             }
-            let (x, y) = (
-                cam.fx * q.x / q.z + cam.cx,
-                cam.fy * q.y / q.z + cam.cy,
-            );
+            let (x, y) = (cam.fx * q.x / q.z + cam.cx, cam.fy * q.y / q.z + cam.cy);
             if x < -0.5 || y < -0.5 || x >= w as f64 - 0.5 || y >= h as f64 - 0.5 {
                 continue;
             }
-            let zb = f64::from(b.depth[(y.round() as usize).min(h - 1) * w + (x.round() as usize).min(w - 1)]);
+            let zb = f64::from(
+                b.depth[(y.round() as usize).min(h - 1) * w + (x.round() as usize).min(w - 1)],
+            );
             if zb > 0.0 && (zb - q.z).abs() < (0.1 * q.z).max(0.05) {
                 hit += 1;
             }
@@ -301,8 +299,7 @@ pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstrea
     total += p.depth_weight * ld;
     let mut d_depth: Vec<f32> = gd.iter().map(|v| v * p.depth_weight as f32).collect();
     if p.frequency_weight > 0.0 {
-        let (lf, gf) =
-            loss::frequency_depth(&out.depth, &kf.depth, w, h, &Default::default());
+        let (lf, gf) = loss::frequency_depth(&out.depth, &kf.depth, w, h, &Default::default());
         total += p.frequency_weight * lf;
         for (d, g) in d_depth.iter_mut().zip(&gf) {
             *d += (p.frequency_weight as f32) * g;

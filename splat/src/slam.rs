@@ -284,7 +284,9 @@ impl Slam {
         cam.validate()
             .map_err(|e| SlamError::Config(e.to_string()))?;
         if config.keyframe_every == 0 {
-            return Err(SlamError::Config("keyframe_every must be at least 1".into()));
+            return Err(SlamError::Config(
+                "keyframe_every must be at least 1".into(),
+            ));
         }
         Ok(Self {
             config,
@@ -393,9 +395,9 @@ impl Slam {
                     tracked = true;
                 }
                 Err(TrackError::Render(e)) => return Err(e.into()),
-                Err(e) => log
-                    .notes
-                    .push(format!("not tracked ({e}); kept the constant-velocity prediction")),
+                Err(e) => log.notes.push(format!(
+                    "not tracked ({e}); kept the constant-velocity prediction"
+                )),
             }
         } else {
             log.notes.push(format!(
@@ -580,7 +582,8 @@ impl Slam {
             &self.config.track,
         ) {
             Ok(r) => {
-                let ok = r.valid_fraction >= b.verify_min_valid && r.final_cost <= b.verify_max_cost;
+                let ok =
+                    r.valid_fraction >= b.verify_min_valid && r.final_cost <= b.verify_max_cost;
                 let msg = format!(
                     "loop {i}-{j}: submap of {} Gaussians, tracked {:.0}% of the image, cost {:.3} -> {:.3}: {}",
                     sub.len(),
@@ -650,14 +653,22 @@ impl Slam {
         }
         graph.vertices[0].fixed = true;
         for e in &self.edges {
-            let info = diag_information(if e.is_loop { b.loop_sigma } else { b.odometry_sigma });
+            let info = diag_information(if e.is_loop {
+                b.loop_sigma
+            } else {
+                b.odometry_sigma
+            });
             graph
                 .add_edge(
                     e.from,
                     e.to,
                     pose_from_array(&e.measurement),
                     info,
-                    if e.is_loop { Robust::Huber(1.0) } else { Robust::None },
+                    if e.is_loop {
+                        Robust::Huber(1.0)
+                    } else {
+                        Robust::None
+                    },
                 )
                 .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
         }
@@ -671,7 +682,10 @@ impl Slam {
             match self.verify_loop(engine, old, new, &poses) {
                 Ok((Some(z), _)) => {
                     extra.push((old, new, z));
-                    Some((if old == i { z } else { z.inverse() }, diag_information(b.loop_sigma)))
+                    Some((
+                        if old == i { z } else { z.inverse() },
+                        diag_information(b.loop_sigma),
+                    ))
                 }
                 _ => None,
             }
@@ -694,7 +708,11 @@ impl Slam {
             report.lambda_before,
             report.lambda_after,
             b.tau,
-            if report.passed { "optimised" } else { "not optimised" }
+            if report.passed {
+                "optimised"
+            } else {
+                "not optimised"
+            }
         ));
         if lm.is_none() {
             return Ok(());
@@ -757,7 +775,9 @@ impl Slam {
             )));
         }
         if c.poses.len() != c.frame_ids.len() || c.poses.len() != c.attach.len() {
-            return Err(SlamError::Checkpoint("pose lists disagree in length".into()));
+            return Err(SlamError::Checkpoint(
+                "pose lists disagree in length".into(),
+            ));
         }
         let mut s = Slam::new(c.config, cam)?;
         for (frame, p) in &c.keyframes {

@@ -79,7 +79,8 @@ fn load_config(a: &SlamArgs) -> anyhow::Result<SlamConfig> {
     let mut c: SlamConfig = match &a.config {
         Some(p) => {
             let text = files::read_text(p)?;
-            serde_json::from_str(&text).with_context(|| format!("{}: bad configuration", p.display()))?
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: bad configuration", p.display()))?
         }
         None => SlamConfig::default(),
     };
@@ -132,7 +133,10 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
         .iter()
         .map(serde_json::to_string)
         .collect::<Result<_, _>>()?;
-    files::write_atomic(&dir.join("frames.jsonl"), (lines.join("\n") + "\n").as_bytes())?;
+    files::write_atomic(
+        &dir.join("frames.jsonl"),
+        (lines.join("\n") + "\n").as_bytes(),
+    )?;
     files::write_atomic(
         &dir.join("backend.log"),
         (s.backend_log.join("\n") + "\n").as_bytes(),
@@ -143,9 +147,24 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
         .map(|k| format!("{}\n", k.frame))
         .collect();
     files::write_atomic(&dir.join("keyframes.txt"), kfs.as_bytes())?;
-    let tracked: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_ms).collect();
-    let mapped: Vec<f64> = s.log.iter().filter(|l| l.keyframe).map(|l| l.map_ms).collect();
-    let backend: Vec<f64> = s.log.iter().filter(|l| l.backend_ms > 0.0).map(|l| l.backend_ms).collect();
+    let tracked: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.track_iterations > 0)
+        .map(|l| l.track_ms)
+        .collect();
+    let mapped: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.keyframe)
+        .map(|l| l.map_ms)
+        .collect();
+    let backend: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.backend_ms > 0.0)
+        .map(|l| l.backend_ms)
+        .collect();
     let stats = |v: &[f64]| {
         let mut w = v.to_vec();
         w.sort_by(f64::total_cmp);
@@ -156,7 +175,12 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
             "max_ms": w.last().copied().unwrap_or(0.0),
         })
     };
-    let iters: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_iterations as f64).collect();
+    let iters: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.track_iterations > 0)
+        .map(|l| l.track_iterations as f64)
+        .collect();
     write_json(
         &dir.join("timings.json"),
         &serde_json::json!({
@@ -222,7 +246,10 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             let mut s = Slam::new(config, cam).map_err(|e| anyhow::anyhow!("{e}"))?;
             if a.start_from_gt {
                 let m = seq.frames[0].c2w.with_context(|| {
-                    format!("{}: --start-from-gt, but frame 0 has no ground-truth pose", seq_path.display())
+                    format!(
+                        "{}: --start-from-gt, but frame 0 has no ground-truth pose",
+                        seq_path.display()
+                    )
                 })?;
                 if !m.to_cols_array().iter().all(|v| v.is_finite()) {
                     bail!(
@@ -302,9 +329,25 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     let seconds = t0.elapsed().as_secs_f64();
     write_checkpoint(&dir, &s)?;
     write_outputs(&dir, &seq, &s, seconds)?;
-    let tracked: Vec<f64> = s.log.iter().filter(|l| l.track_iterations > 0).map(|l| l.track_ms).collect();
-    let mapped: Vec<f64> = s.log.iter().filter(|l| l.keyframe).map(|l| l.map_ms).collect();
-    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let tracked: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.track_iterations > 0)
+        .map(|l| l.track_ms)
+        .collect();
+    let mapped: Vec<f64> = s
+        .log
+        .iter()
+        .filter(|l| l.keyframe)
+        .map(|l| l.map_ms)
+        .collect();
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
     Ok(SlamSummary {
         frames: s.poses.len(),
         keyframes: s.keyframes.len(),
@@ -322,7 +365,12 @@ pub fn run(a: SlamArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let r = slam(&a)?;
-    let dir = a.resume.as_ref().or(a.out.as_ref()).cloned().unwrap_or_default();
+    let dir = a
+        .resume
+        .as_ref()
+        .or(a.out.as_ref())
+        .cloned()
+        .unwrap_or_default();
     println!(
         "slam: {} frames, {} keyframes, {} Gaussians in {:.1} s (tracking {:.0} ms/frame, mapping {:.0} ms/keyframe); wrote {}",
         r.frames,

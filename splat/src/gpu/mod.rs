@@ -280,6 +280,18 @@ impl GpuContext {
         entry: &str,
         layouts: &[&wgpu::BindGroupLayout],
     ) -> wgpu::ComputePipeline {
+        self.compute_pipeline_specialized(module, entry, layouts, &[])
+    }
+
+    /// [`Self::compute_pipeline_with`] with values for the module's `override` constants (the
+    /// driver then compiles the branches they rule out away).
+    pub fn compute_pipeline_specialized(
+        &self,
+        module: &wgpu::ShaderModule,
+        entry: &str,
+        layouts: &[&wgpu::BindGroupLayout],
+        constants: &[(&str, f64)],
+    ) -> wgpu::ComputePipeline {
         let layouts: Vec<Option<&wgpu::BindGroupLayout>> =
             layouts.iter().map(|l| Some(*l)).collect();
         let layout = self
@@ -295,7 +307,10 @@ impl GpuContext {
                 layout: Some(&layout),
                 module,
                 entry_point: Some(entry),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
                 cache: None,
             })
     }

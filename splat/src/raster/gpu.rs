@@ -82,14 +82,15 @@ pub struct GpuRasterizer {
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
     tile_sort: wgpu::ComputePipeline,
-    rasterize: wgpu::ComputePipeline,
+    gather_records: wgpu::ComputePipeline,
+    rasterize: [wgpu::ComputePipeline; 3],
     layout_bwd: wgpu::BindGroupLayout,
-    backward_tiles: wgpu::ComputePipeline,
+    backward_tiles: [wgpu::ComputePipeline; 3],
     reduce_entries: wgpu::ComputePipeline,
     project_backward: wgpu::ComputePipeline,
     layout_jac: wgpu::BindGroupLayout,
     project_pose_jacobian: wgpu::ComputePipeline,
-    rasterize_pose_jacobian: wgpu::ComputePipeline,
+    rasterize_pose_jacobian: [wgpu::ComputePipeline; 3],
     scan: PrefixSum,
 }
 
@@ -107,6 +108,8 @@ pub struct ForwardState {
     entries_buf: wgpu::Buffer,
     ranges_buf: wgpu::Buffer,
     aux_buf: wgpu::Buffer,
+    records_buf: wgpu::Buffer,
+    mode: u32,
     n: u32,
     entries: u32,
     tiles: (u32, u32),
@@ -157,9 +160,19 @@ impl GpuRasterizer {
         let rw = Storage { read_only: false };
         let layout0 = ctx.bind_group_layout(
             "raster-forward",
-            &[Uniform, Storage { read_only: true }, rw, rw, rw, rw, rw, rw],
+            &[
+                Uniform,
+                Storage { read_only: true },
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+            ],
         );
-        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw]);
+        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw, rw]);
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
         let layouts = [&layout0, &layout1];
         let ro = Storage { read_only: true };
@@ -169,26 +182,27 @@ impl GpuRasterizer {
         );
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
+        let per_mode = |m: &wgpu::ShaderModule, entry: &str, l: &[&wgpu::BindGroupLayout]| {
+            [0.0, 1.0, 2.0]
+                .map(|mode| ctx.compute_pipeline_specialized(m, entry, l, &[("AA_MODE", mode)]))
+        };
         let layout_jac =
             ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw]);
         let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
         let jl = [&layout_jac];
         Self {
             project_pose_jacobian: ctx.compute_pipeline_with(&jac, "project_pose_jacobian", &jl),
-            rasterize_pose_jacobian: ctx.compute_pipeline_with(
-                &jac,
-                "rasterize_pose_jacobian",
-                &jl,
-            ),
+            rasterize_pose_jacobian: per_mode(&jac, "rasterize_pose_jacobian", &jl),
             layout_jac,
-            backward_tiles: ctx.compute_pipeline_with(&bwd, "backward_tiles", &bl),
+            backward_tiles: per_mode(&bwd, "backward_tiles", &bl),
             reduce_entries: ctx.compute_pipeline_with(&bwd, "reduce_entries", &bl),
             project_backward: ctx.compute_pipeline_with(&bwd, "project_backward", &bl),
             layout_bwd,
             project: ctx.compute_pipeline_with(&module, "project", &layouts),
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
             tile_sort: ctx.compute_pipeline_with(&module, "tile_sort", &layouts),
-            rasterize: ctx.compute_pipeline_with(&module, "rasterize", &layouts),
+            gather_records: ctx.compute_pipeline_with(&module, "gather_records", &layouts),
+            rasterize: per_mode(&module, "rasterize", &layouts),
             scan: PrefixSum::new(ctx),
             layout0,
             layout1,
@@ -318,7 +332,7 @@ impl GpuRasterizer {
         let n_tiles = (tiles_x * tiles_y) as usize;
         let tile_count_buf = ctx.storage_buffer::<u32>("tile counts", &vec![0; n_tiles])?;
         let tile_fill_buf = ctx.storage_buffer::<u32>("tile fill", &vec![0; n_tiles])?;
-        let bind0 = |entries: &wgpu::Buffer| {
+        let bind0 = |entries: &wgpu::Buffer, records: &wgpu::Buffer| {
             let bufs = [
                 &cam_buf,
                 &gauss_buf,
@@ -328,19 +342,23 @@ impl GpuRasterizer {
                 &ranges_buf,
                 &rgba_buf,
                 &aux_buf,
+                records,
             ];
             ctx.bind_buffers("raster", &self.layout0, &bufs)
         };
-        let b1 = ctx.bind_buffers(
-            "raster tiles",
-            &self.layout1,
-            &[&tile_count_buf, &tile_fill_buf],
-        );
+        let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
+        let b1_with = |scratch: &wgpu::Buffer| {
+            ctx.bind_buffers(
+                "raster tiles",
+                &self.layout1,
+                &[&tile_count_buf, &tile_fill_buf, scratch],
+            )
+        };
+        let b1 = b1_with(&placeholder);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
 
         // 1. Project and count the entries of every Gaussian and every tile.
-        let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
-        let b0 = bind0(&placeholder);
+        let b0 = bind0(&placeholder, &placeholder);
         let groups_n = dispatch_grid(n.div_ceil(64).max(1), max_dim);
         submit_passes(ctx, "project", &[&b0, &b1], &[(&self.project, groups_n)]);
         lap(&mut tm.project_ms, ctx)?;
@@ -363,19 +381,36 @@ impl GpuRasterizer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
+        ctx.check_binding("entry records", u64::from(k.max(1)) * 48)?;
+        let records_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("records"),
+            size: u64::from(k.max(1)) * 48,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
         uni.counts[2] = 0;
         uni.counts[3] = k;
         ctx.queue
             .write_buffer(&cam_buf, 0, bytemuck::bytes_of(&uni));
-        tm.sort_dispatches = 2;
-        let b0 = bind0(&entries_buf);
+        tm.sort_dispatches = 3;
+        let scratch_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sort scratch"),
+            size: u64::from(k.max(1)) * 16,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let b0 = bind0(&entries_buf, &records_buf);
+        let b1 = b1_with(&scratch_buf);
+        let groups_t = dispatch_grid(n_tiles.div_ceil(64).max(1) as u32, max_dim);
+        let groups_k = dispatch_grid(k.div_ceil(64).max(1), max_dim);
         submit_passes(
             ctx,
             "sort",
             &[&b0, &b1],
             &[
                 (&self.emit, groups_n),
-                (&self.tile_sort, (tiles_x, tiles_y)),
+                (&self.tile_sort, groups_t),
+                (&self.gather_records, groups_k),
             ],
         );
         lap(&mut tm.sort_ms, ctx)?;
@@ -383,7 +418,10 @@ impl GpuRasterizer {
             ctx,
             "raster",
             &[&b0, &b1],
-            &[(&self.rasterize, (tiles_x, tiles_y))],
+            &[(
+                &self.rasterize[mode_index(params.aa) as usize],
+                (tiles_x, tiles_y),
+            )],
         );
         lap(&mut tm.raster_ms, ctx)?;
         let rgba = ctx.read_buffer(&rgba_buf, pixels * 16)?;
@@ -411,6 +449,8 @@ impl GpuRasterizer {
             entries_buf,
             ranges_buf,
             aux_buf,
+            records_buf,
+            mode: mode_index(params.aa),
             n,
             entries: k,
             tiles: (tiles_x, tiles_y),
@@ -479,7 +519,7 @@ impl GpuRasterizer {
                 timestamp_writes: None,
             });
             pass.set_bind_group(0, &bind, &[]);
-            pass.set_pipeline(&self.backward_tiles);
+            pass.set_pipeline(&self.backward_tiles[state.mode as usize]);
             pass.dispatch_workgroups(state.tiles.0, state.tiles.1, 1);
             pass.set_pipeline(&self.reduce_entries);
             pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
@@ -548,7 +588,10 @@ impl GpuRasterizer {
             &[&bind],
             &[
                 (&self.project_pose_jacobian, groups_n),
-                (&self.rasterize_pose_jacobian, state.tiles),
+                (
+                    &self.rasterize_pose_jacobian[state.mode as usize],
+                    state.tiles,
+                ),
             ],
         );
         let bytes = ctx.read_buffer(&out, state.pixels * 160)?;
