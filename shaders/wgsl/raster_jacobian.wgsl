@@ -20,6 +20,8 @@
 @group(0) @binding(5) var<storage, read_write> pose_jac: array<vec4<f32>>;
 // Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
 @group(0) @binding(6) var<storage, read_write> out_jac: array<vec4<f32>>;
+// The forward's per-entry records (raster_forward.wgsl, `gather_records`).
+@group(0) @binding(7) var<storage, read> records: array<vec4<f32>>;
 
 const PJ_ROWS: u32 = 12u;
 const OUT_ROWS: u32 = 10u;
@@ -96,23 +98,25 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
     let mode = AA_MODE;
-    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
     for (var k = range.x; k < range.y; k++) {
-        let gi = entries[k].w;
-        let p = projected[gi];
-        if (negligible(pix - p.mean2, p.cov, cut)) { continue; }
-        let fp = footprint_grad(mode, pix - p.mean2, p.cov, p.det);
-        let raw = p.opacity * fp.value;
+        let ra = records[3u * k];
+        let d = pix - ra.xy;
+        if (dot(d, d) > ra.z) { continue; }
+        let rb = records[3u * k + 1u];
+        let fp = footprint_grad(mode, d, rb.xyz, rb.w);
+        let raw = ra.w * fp.value;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
+        let rc = records[3u * k + 2u];
+        let gi = entries[k].w;
         var daa = vec3<f32>(0.0);
         var dab = vec3<f32>(0.0);
         let b = gi * PJ_ROWS;
         if (raw <= cam.thresholds.y) {
             // ∂α = o (∂f/∂mean2 · ∂mean2 + ∂f/∂cov · ∂cov), ∂f/∂mean2 = −∂f/∂d.
-            let o = p.opacity;
+            let o = ra.w;
             let gmx = -o * fp.dd.x; let gmy = -o * fp.dd.y;
             let ga = o * fp.dcov.x; let gb = o * fp.dcov.y; let gcv = o * fp.dcov.z;
             daa = gmx * pose_jac[b].xyz + gmy * pose_jac[b + 2u].xyz + ga * pose_jac[b + 4u].xyz
@@ -122,11 +126,11 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         }
         let dwa = daa * t + alpha * dta;
         let dwb = dab * t + alpha * dtb;
-        jra += p.color.x * dwa; jrb += p.color.x * dwb;
-        jga += p.color.y * dwa; jgb += p.color.y * dwb;
-        jba += p.color.z * dwa; jbb += p.color.z * dwb;
-        jda += p.depth * dwa + (alpha * t) * pose_jac[b + 10u].xyz;
-        jdb += p.depth * dwb + (alpha * t) * pose_jac[b + 11u].xyz;
+        jra += rc.x * dwa; jrb += rc.x * dwb;
+        jga += rc.y * dwa; jgb += rc.y * dwb;
+        jba += rc.z * dwa; jbb += rc.z * dwb;
+        jda += rc.w * dwa + (alpha * t) * pose_jac[b + 10u].xyz;
+        jdb += rc.w * dwb + (alpha * t) * pose_jac[b + 11u].xyz;
         jaa += dwa; jab += dwb;
         dta = dta * (1.0 - alpha) - t * daa;
         dtb = dtb * (1.0 - alpha) - t * dab;

@@ -243,8 +243,17 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
         ctx.describe()
     );
     println!(
-        "{:>8} {:>10} {:>6} {:>9} {:>10} {:>11} {:>10} {:>11} {:>8}",
-        "N", "size", "mode", "entries", "gpu fwd", "gpu bwd", "cpu fwd", "cpu bwd", "cpu/gpu"
+        "{:>8} {:>10} {:>6} {:>9} {:>10} {:>11} {:>11} {:>10} {:>11} {:>8}",
+        "N",
+        "size",
+        "mode",
+        "entries",
+        "gpu fwd",
+        "gpu bwd",
+        "gpu pose J",
+        "cpu fwd",
+        "cpu bwd",
+        "cpu/gpu"
     );
     let mut point_cost = std::collections::BTreeMap::new();
     for &n in &b.gaussians {
@@ -274,7 +283,8 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     aa,
                     ..Default::default()
                 };
-                let (mut fwd, mut bwd, mut entries) = (Vec::new(), Vec::new(), 0);
+                let (mut fwd, mut bwd, mut jac, mut entries) =
+                    (Vec::new(), Vec::new(), Vec::new(), 0);
                 // A configuration the device cannot hold is reported and skipped.
                 let measured = (|| -> Result<(), splat::raster::gpu::GpuRasterError> {
                     let _ = r.render(&ctx, &g, &cam, &p)?;
@@ -286,6 +296,9 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                         let t = Instant::now();
                         r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
                         bwd.push(t.elapsed().as_secs_f64() * 1e3);
+                        let t = Instant::now();
+                        r.pose_jacobian(&ctx, &state)?;
+                        jac.push(t.elapsed().as_secs_f64() * 1e3);
                     }
                     Ok(())
                 })();
@@ -293,7 +306,7 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     println!("{n:>8} {size:>10} {m:>6}  does not fit the device: {e}");
                     continue;
                 }
-                let (gf, gb) = (median(fwd), median(bwd));
+                let (gf, gb, gj) = (median(fwd), median(bwd), median(jac));
                 let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
                     let t = Instant::now();
                     cpu::render(&g, &cam, &p)?;
@@ -313,7 +326,7 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     _ => "-".into(),
                 };
                 println!(
-                    "{n:>8} {size:>10} {m:>6} {entries:>9} {gf:>7.1} ms {gb:>8.1} ms {:>10} {:>11} {ratio:>8}",
+                    "{n:>8} {size:>10} {m:>6} {entries:>9} {gf:>7.1} ms {gb:>8.1} ms {gj:>8.1} ms {:>10} {:>11} {ratio:>8}",
                     fmt(cf),
                     fmt(cb)
                 );

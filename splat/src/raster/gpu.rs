@@ -187,7 +187,7 @@ impl GpuRasterizer {
                 .map(|mode| ctx.compute_pipeline_specialized(m, entry, l, &[("AA_MODE", mode)]))
         };
         let layout_jac =
-            ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw]);
+            ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw, ro]);
         let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
         let jl = [&layout_jac];
         Self {
@@ -578,6 +578,7 @@ impl GpuRasterizer {
             &state.ranges_buf,
             &pose_jac,
             &out,
+            &state.records_buf,
         ];
         let bind = ctx.bind_buffers("raster-jacobian", &self.layout_jac, &bufs);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
