@@ -64,6 +64,45 @@ pub fn l1_depth(depth: &[f32], alpha: &[f32], target: &[f32], min_alpha: f32) ->
     (loss, grad)
 }
 
+/// Masked L1 on the expected depth D/α: mean over pixels with a valid target (> 0) and a
+/// silhouette of at least `min_alpha` of |D/α − t|, with the gradients with respect to the
+/// α-weighted depth D and the silhouette α. Unlike [`l1_depth`], a partly transparent map cannot
+/// lower it by trading α for depth (L1 on D pulls the surface behind the truth where α < 1,
+/// and tracking against D/α then moves the camera back by the same amount).
+pub fn l1_expected_depth(
+    depth: &[f32],
+    alpha: &[f32],
+    target: &[f32],
+    min_alpha: f32,
+) -> (f64, Vec<f32>, Vec<f32>) {
+    assert_eq!(depth.len(), target.len());
+    assert_eq!(alpha.len(), target.len());
+    let floor = min_alpha.max(1e-3);
+    let on = |i: usize| target[i] > 0.0 && target[i].is_finite() && alpha[i] >= floor;
+    let count = (0..depth.len()).filter(|&i| on(i)).count();
+    let mut gd = vec![0.0f32; depth.len()];
+    let mut ga = vec![0.0f32; depth.len()];
+    if count == 0 {
+        return (0.0, gd, ga);
+    }
+    let s = 1.0 / count as f64;
+    let mut loss = 0.0;
+    for i in 0..depth.len() {
+        if on(i) {
+            let a = f64::from(alpha[i]);
+            let e = f64::from(depth[i]) / a;
+            let r = e - f64::from(target[i]);
+            loss += r.abs() * s;
+            if r != 0.0 {
+                let g = r.signum() * s;
+                gd[i] = (g / a) as f32;
+                ga[i] = (-g * e / a) as f32;
+            }
+        }
+    }
+    (loss, gd, ga)
+}
+
 /// The 11-tap Gaussian window (σ = 1.5) of SSIM, normalised.
 pub fn ssim_window() -> [f64; 11] {
     let mut w = [0.0; 11];

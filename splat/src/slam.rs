@@ -162,8 +162,10 @@ pub struct FrameLog {
     pub keyframe: bool,
     /// Tracking renders.
     pub track_iterations: usize,
-    /// Mean robust cost before and after tracking.
+    /// Mean robust cost before (coarsest level) and after (full resolution) tracking.
     pub track_cost: [f64; 2],
+    /// Per pyramid level, coarsest first: [cost at start, cost at end, renders].
+    pub track_levels: Vec<[f64; 3]>,
     /// Fraction of the image used by tracking.
     pub track_valid: f64,
     /// Whether tracking converged.
@@ -202,12 +204,16 @@ pub fn pose_to_array(p: &Pose) -> [f64; 7] {
     [t.x, t.y, t.z, q.i, q.j, q.k, q.w]
 }
 
-/// The inverse of [`pose_to_array`].
+/// The inverse of [`pose_to_array`], bit for bit (a quaternion already of unit norm is not
+/// renormalised, so a checkpointed pose comes back identical).
 pub fn pose_from_array(a: &[f64; 7]) -> Pose {
-    Pose::from_parts(
-        Translation3::new(a[0], a[1], a[2]),
-        UnitQuaternion::new_normalize(Quaternion::new(a[6], a[3], a[4], a[5])),
-    )
+    let q = Quaternion::new(a[6], a[3], a[4], a[5]);
+    let q = if (q.norm() - 1.0).abs() < 1e-12 {
+        UnitQuaternion::new_unchecked(q)
+    } else {
+        UnitQuaternion::new_normalize(q)
+    };
+    Pose::from_parts(Translation3::new(a[0], a[1], a[2]), q)
 }
 
 /// The pipeline's state.
@@ -339,6 +345,7 @@ impl Slam {
             keyframe: false,
             track_iterations: 0,
             track_cost: [0.0; 2],
+            track_levels: Vec::new(),
             track_valid: 0.0,
             converged: false,
             track_ms: 0.0,
@@ -390,6 +397,7 @@ impl Slam {
                     pose = r.world_to_camera.inverse();
                     log.track_iterations = r.iterations;
                     log.track_cost = [r.initial_cost, r.final_cost];
+                    log.track_levels = r.levels.iter().map(|l| [l.0, l.1, l.2 as f64]).collect();
                     log.track_valid = r.valid_fraction;
                     log.converged = r.converged;
                     tracked = true;

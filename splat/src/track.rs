@@ -10,8 +10,10 @@
 //!
 //! Each residual gets a Huber weight (threshold `huber` in σ units, iteratively reweighted),
 //! the 6×6 normal equations are summed in f64 and solved with Marquardt damping
-//! (H + λ diag H) δ = −g; the step is taken on the left, T_cw ← exp(δ) T_cw. A step that raises
-//! the mean robust cost is refused and λ grows tenfold; an accepted one shrinks it. Tracking stops
+//! (H + λ diag H) δ = −g, shortened to at most `max_step`; the step is taken on the left,
+//! T_cw ← exp(δ) T_cw. A step that raises the mean robust cost (over the observed pixels, an
+//! uncovered one costing as much as a pixel at the Huber threshold) is refused and λ grows
+//! tenfold; an accepted one shrinks it. Tracking stops
 //! when the step falls below `tol_translation` and `tol_rotation`, or after `max_iterations`
 //! renders.
 //!
@@ -49,6 +51,15 @@ pub struct TrackParams {
     pub tol_rotation: f64,
     /// Minimum fraction of the image that must be usable.
     pub min_valid_fraction: f64,
+    /// Coarse-to-fine: this many half-resolution levels are tracked first (0: full resolution
+    /// only). The observation is 2×2 box-averaged per level (what a pixel footprint integrates),
+    /// so the anti-aliased render and the coarse image agree.
+    pub coarse_levels: usize,
+    /// Renders per coarse level.
+    pub coarse_iterations: usize,
+    /// Largest step per iteration: translation (m) and rotation (rad); longer steps are
+    /// scaled down (a trust region against leaps into another basin).
+    pub max_step: [f64; 2],
 }
 
 impl Default for TrackParams {
@@ -60,9 +71,12 @@ impl Default for TrackParams {
             huber: 2.0,
             min_alpha: 0.95,
             lambda: 1e-4,
-            tol_translation: 2e-5,
-            tol_rotation: 2e-5,
+            tol_translation: 1e-4,
+            tol_rotation: 1e-4,
             min_valid_fraction: 0.05,
+            coarse_levels: 1,
+            coarse_iterations: 5,
+            max_step: [0.02, 0.035],
         }
     }
 }
@@ -83,10 +97,12 @@ pub struct TrackResult {
     pub world_to_camera: Pose,
     /// Renders made.
     pub iterations: usize,
-    /// Mean robust cost per used pixel at the first and the final pose.
+    /// Mean robust cost per used pixel at the initial pose, on the first (coarsest) level.
     pub initial_cost: f64,
-    /// Final cost.
+    /// Mean robust cost at the final pose, full resolution.
     pub final_cost: f64,
+    /// Per level, coarsest first: (cost at the level's start, cost at its end, renders).
+    pub levels: Vec<(f64, f64, usize)>,
     /// Fraction of pixels used at the final pose.
     pub valid_fraction: f64,
     /// Whether the step tolerance was reached.
@@ -140,6 +156,18 @@ struct Normal {
     g: Vector6<f64>,
     cost: f64,
     used: usize,
+    /// Observed pixels with valid depth (fixed per frame and level).
+    observed: usize,
+}
+
+impl Normal {
+    /// Mean robust cost over the observed pixels, a pixel the map does not cover costing what a
+    /// pixel with every residual at the Huber threshold costs (so losing coverage never looks
+    /// like an improvement).
+    fn mean(&self, huber: f64) -> f64 {
+        let miss = 4.0 * 0.5 * huber * huber;
+        (self.cost + miss * (self.observed - self.used) as f64) / self.observed.max(1) as f64
+    }
 }
 
 fn huber_weight(e: f64, k: f64) -> (f64, f64) {
@@ -162,6 +190,11 @@ fn normal_equations(
         g: Vector6::zeros(),
         cost: 0.0,
         used: 0,
+        observed: obs
+            .depth
+            .iter()
+            .filter(|z| z.is_finite() && **z > 0.0)
+            .count(),
     };
     let (ic, id) = (1.0 / p.color_sigma, 1.0 / p.depth_sigma);
     let add = |row: Vector6<f64>, r: f64, s: f64, n: &mut Normal| {
@@ -193,8 +226,117 @@ fn normal_equations(
     n
 }
 
-/// Tracks one frame from `init` (world-to-camera); `cam` gives the intrinsics.
+/// Halves a camera (pixel-centre convention: cx' = (cx + ½)/2 − ½).
+pub fn half_camera(cam: &Camera) -> Camera {
+    Camera {
+        width: (cam.width / 2).max(1),
+        height: (cam.height / 2).max(1),
+        fx: cam.fx / 2.0,
+        fy: cam.fy / 2.0,
+        cx: (cam.cx + 0.5) / 2.0 - 0.5,
+        cy: (cam.cy + 0.5) / 2.0 - 0.5,
+        world_to_camera: cam.world_to_camera,
+    }
+}
+
+/// 2×2 box average of colour, and of the valid depths (0 where none of the four is valid).
+pub fn downsample(
+    rgb: &[[f32; 3]],
+    depth: &[f32],
+    width: u32,
+    height: u32,
+) -> (Vec<[f32; 3]>, Vec<f32>) {
+    let (w, h) = (width as usize, height as usize);
+    let (w2, h2) = ((w / 2).max(1), (h / 2).max(1));
+    let mut c = Vec::with_capacity(w2 * h2);
+    let mut d = Vec::with_capacity(w2 * h2);
+    for y in 0..h2 {
+        for x in 0..w2 {
+            let mut acc = [0.0f32; 3];
+            let (mut zs, mut nz) = (0.0f32, 0u32);
+            let mut n = 0u32;
+            for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                let (yy, xx) = ((2 * y + dy).min(h - 1), (2 * x + dx).min(w - 1));
+                let i = yy * w + xx;
+                for k in 0..3 {
+                    acc[k] += rgb[i][k];
+                }
+                n += 1;
+                if depth[i] > 0.0 && depth[i].is_finite() {
+                    zs += depth[i];
+                    nz += 1;
+                }
+            }
+            c.push(acc.map(|v| v / n as f32));
+            d.push(if nz > 0 { zs / nz as f32 } else { 0.0 });
+        }
+    }
+    (c, d)
+}
+
+/// Tracks one frame from `init` (world-to-camera); `cam` gives the intrinsics. With
+/// `coarse_levels` > 0 the pose is first refined on the half-resolution pyramid.
 pub fn track(
+    engine: &Engine,
+    g: &Gaussians,
+    cam: &Camera,
+    raster: &RasterParams,
+    obs: &Observation,
+    init: &Pose,
+    p: &TrackParams,
+) -> Result<TrackResult, TrackError> {
+    let np = (cam.width * cam.height) as usize;
+    if obs.rgb.len() != np || obs.depth.len() != np {
+        return Err(TrackError::Size(obs.rgb.len().min(obs.depth.len()), np));
+    }
+    let mut levels = vec![(*cam, obs.rgb.to_vec(), obs.depth.to_vec())];
+    for _ in 0..p.coarse_levels {
+        let (c, rgb, depth) = levels.last().expect("level 0");
+        if c.width < 16 || c.height < 16 {
+            break;
+        }
+        let (r2, d2) = downsample(rgb, depth, c.width, c.height);
+        levels.push((half_camera(c), r2, d2));
+    }
+    let mut pose = *init;
+    let mut renders = 0;
+    let mut first_cost = None;
+    let mut history = Vec::new();
+    let mut level_costs = Vec::new();
+    for (lvl, (c, rgb, depth)) in levels.iter().enumerate().rev() {
+        let lp = TrackParams {
+            max_iterations: if lvl == 0 {
+                p.max_iterations
+            } else {
+                p.coarse_iterations
+            },
+            ..p.clone()
+        };
+        let o = Observation { rgb, depth };
+        let r = track_level(engine, g, c, raster, &o, &pose, &lp)?;
+        renders += r.iterations;
+        first_cost.get_or_insert(r.initial_cost);
+        level_costs.push((r.initial_cost, r.final_cost, r.iterations));
+        history.extend(r.history.iter().copied());
+        pose = r.world_to_camera;
+        if lvl == 0 {
+            return Ok(TrackResult {
+                world_to_camera: pose,
+                iterations: renders,
+                initial_cost: first_cost.unwrap_or(r.initial_cost),
+                final_cost: r.final_cost,
+                valid_fraction: r.valid_fraction,
+                converged: r.converged,
+                levels: level_costs,
+                history,
+            });
+        }
+    }
+    unreachable!("level 0 always runs")
+}
+
+/// Tracks at one resolution.
+fn track_level(
     engine: &Engine,
     g: &Gaussians,
     cam: &Camera,
@@ -221,7 +363,7 @@ pub fn track(
             100.0 * p.min_valid_fraction,
         ));
     }
-    let mean = |n: &Normal| n.cost / n.used.max(1) as f64;
+    let mean = |n: &Normal| n.mean(p.huber);
     let initial_cost = mean(&cur);
     let mut lambda = p.lambda;
     let mut iterations = 1;
@@ -232,11 +374,16 @@ pub fn track(
         for k in 0..6 {
             a[(k, k)] += lambda * cur.h[(k, k)].max(1e-9);
         }
-        let Some(delta) = a.cholesky().map(|c| -c.solve(&cur.g)) else {
+        let Some(mut delta) = a.cholesky().map(|c| -c.solve(&cur.g)) else {
             lambda *= 10.0;
             iterations += 1;
             continue;
         };
+        let shrink = (delta.fixed_rows::<3>(0).norm() / p.max_step[0])
+            .max(delta.fixed_rows::<3>(3).norm() / p.max_step[1]);
+        if shrink > 1.0 {
+            delta /= shrink;
+        }
         let cand = left_step(&delta) * pose;
         let (out, jac) = engine.render_pose_jacobian(g, &at(&cand), raster)?;
         iterations += 1;
@@ -275,6 +422,7 @@ pub fn track(
         final_cost: mean(&cur),
         valid_fraction: cur.used as f64 / np as f64,
         converged,
+        levels: Vec::new(),
         history,
     })
 }

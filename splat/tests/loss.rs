@@ -2,7 +2,9 @@
 //! Every loss against central differences (directional derivatives along random directions),
 //! plus the values at known points.
 
-use splat::loss::{FrequencyLossParams, frequency_depth, l1_depth, l1_rgb, ssim};
+use splat::loss::{
+    FrequencyLossParams, frequency_depth, l1_depth, l1_expected_depth, l1_rgb, ssim,
+};
 
 fn lcg(s: &mut u64) -> f64 {
     *s = s
@@ -105,6 +107,54 @@ fn l1_losses() {
             .enumerate()
             .all(|(i, g)| (i % 5 != 0 && i % 7 != 0) || *g == 0.0)
     );
+}
+
+#[test]
+fn expected_depth_l1_gradients() {
+    let (w, h) = (13, 9);
+    let mut s = 5u64;
+    let t: Vec<f32> = (0..w * h)
+        .map(|i| {
+            if i % 5 == 0 {
+                0.0
+            } else {
+                1.0 + lcg(&mut s) as f32
+            }
+        })
+        .collect();
+    let alpha: Vec<f32> = (0..w * h)
+        .map(|i| {
+            if i % 7 == 0 {
+                0.2
+            } else {
+                0.6 + 0.39 * lcg(&mut s) as f32
+            }
+        })
+        .collect();
+    let d: Vec<f32> = (0..w * h)
+        .map(|i| alpha[i] * (t[i] + 0.3 * (lcg(&mut s) as f32 - 0.5)))
+        .collect();
+    let (_, gd, ga) = l1_expected_depth(&d, &alpha, &t, 0.5);
+    check_dir(
+        "l1_expected_depth (depth)",
+        &d,
+        &gd,
+        |x| l1_expected_depth(x, &alpha, &t, 0.5).0,
+        1e-4,
+        1e-3,
+    );
+    check_dir(
+        "l1_expected_depth (alpha)",
+        &alpha,
+        &ga,
+        |x| l1_expected_depth(&d, x, &t, 0.5).0,
+        1e-5,
+        1e-3,
+    );
+    // A map that is right where it is opaque has no loss whatever its α.
+    let exact: Vec<f32> = t.iter().zip(&alpha).map(|(z, a)| z * a).collect();
+    assert!(l1_expected_depth(&exact, &alpha, &t, 0.5).0 < 1e-6);
+    assert!(l1_depth(&exact, &alpha, &t, 0.5).0 > 0.05);
 }
 
 #[test]

@@ -1,0 +1,193 @@
+//! `mipslam slam` end to end on a tiny synthetic sequence (20 frames at 160×91): the run
+//! directory, ATE and PSNR thresholds a broken tracker or mapper would miss, resume after an
+//! interruption to the same trajectory, and bad input (a corrupt frame, a frame whose depth is
+//! all zero, a non-finite ground-truth start pose).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn mipslam(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mipslam"))
+        .args(args)
+        .output()
+        .expect("run mipslam")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn synth(dir: &Path, frames: usize) {
+    let o = mipslam(&[
+        "synth",
+        "--preset",
+        "room0",
+        "--frames",
+        &frames.to_string(),
+        "--scale",
+        "0.1334",
+        "--spp",
+        "2",
+        "--no-radio",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+/// A small configuration for tests: fewer mapping steps.
+const CONFIG: &str = r#"{"map": {"iterations": 10, "first_iterations": 40}}"#;
+
+fn slam(seq: &Path, run: &Path, extra: &[&str]) -> Output {
+    let cfg = run.with_extension("config.json");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let mut args = vec![
+        "slam",
+        seq.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--config",
+        cfg.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    mipslam(&args)
+}
+
+fn metric(json: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut v = json;
+    for p in path {
+        v = match p.parse::<usize>() {
+            Ok(i) => &v[i],
+            Err(_) => &v[*p],
+        };
+    }
+    v.as_f64()
+        .unwrap_or_else(|| panic!("{path:?} missing in {json}"))
+}
+
+#[test]
+fn slam_tracks_and_maps_a_tiny_sequence_and_resumes_to_the_same_result() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 20);
+
+    // The whole run.
+    let full = tmp.path().join("full");
+    let o = slam(&seq, &full, &["--checkpoint-every", "10"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in [
+        "traj_est.txt",
+        "traj_est_tum.txt",
+        "map.ply",
+        "config.json",
+        "frames.jsonl",
+        "timings.json",
+        "backend.log",
+        "checkpoint/state.json",
+        "checkpoint/map.ply",
+    ] {
+        assert!(full.join(f).is_file(), "{f} missing");
+    }
+    let o = mipslam(&[
+        "eval",
+        seq.to_str().unwrap(),
+        full.to_str().unwrap(),
+        "--scales",
+        "1",
+        "--every",
+        "5",
+        "--spp",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("metrics.json")).unwrap()).unwrap();
+    let ate = metric(&m, &["ate", "rmse"]);
+    let psnr = metric(&m, &["rendering", "0", "psnr"]);
+    println!(
+        "tiny sequence: ATE {:.3} cm, PSNR {psnr:.2} dB",
+        100.0 * ate
+    );
+    // Identity poses (no tracking) give several cm on this path; a working tracker stays near
+    // a millimetre. An empty or broken map renders far below 18 dB.
+    assert!(ate < 0.005, "ATE {ate} m");
+    assert!(psnr > 18.0, "PSNR {psnr}");
+
+    // Interrupted after frame 10, resumed: the same trajectory, bit for bit.
+    let part = tmp.path().join("part");
+    let o = slam(&seq, &part, &["--frames", "10"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = mipslam(&[
+        "slam",
+        seq.to_str().unwrap(),
+        "--resume",
+        part.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let a = std::fs::read_to_string(full.join("traj_est.txt")).unwrap();
+    let b = std::fs::read_to_string(part.join("traj_est.txt")).unwrap();
+    assert_eq!(a.lines().count(), 20);
+    assert_eq!(
+        a, b,
+        "resumed trajectory differs from the uninterrupted one"
+    );
+}
+
+#[test]
+fn slam_reports_bad_frames_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 6);
+
+    // A frame whose depth is all zero: a logged fallback, the run completes with finite poses.
+    let depth_png = seq.join("results/depth000003.png");
+    let img = image::open(&depth_png).unwrap().to_luma16();
+    let zero = image::ImageBuffer::<image::Luma<u16>, _>::new(img.width(), img.height());
+    zero.save(&depth_png).unwrap();
+    let run = tmp.path().join("run");
+    let o = slam(&seq, &run, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let log = std::fs::read_to_string(run.join("frames.jsonl")).unwrap();
+    let line3: serde_json::Value = serde_json::from_str(log.lines().nth(3).unwrap()).unwrap();
+    let notes = line3["notes"].to_string();
+    assert!(notes.contains("valid depth"), "{notes}");
+    let traj = std::fs::read_to_string(run.join("traj_est.txt")).unwrap();
+    assert!(
+        traj.split_whitespace()
+            .all(|v| v.parse::<f64>().unwrap().is_finite())
+    );
+
+    // A corrupt colour image: a clear error naming the frame and the file.
+    std::fs::write(seq.join("results/frame000004.png"), b"not a png").unwrap();
+    let o = slam(&seq, &tmp.path().join("run2"), &[]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("frame 4") && t.contains("frame000004.png"),
+        "{t}"
+    );
+
+    // A non-finite ground-truth start pose with --start-from-gt.
+    let traj_path = seq.join("traj.txt");
+    let gt = std::fs::read_to_string(&traj_path).unwrap();
+    let mut lines: Vec<String> = gt.lines().map(str::to_owned).collect();
+    let mut first: Vec<&str> = lines[0].split_whitespace().collect();
+    first[3] = "nan";
+    lines[0] = first.join(" ");
+    std::fs::write(&traj_path, lines.join("\n") + "\n").unwrap();
+    let tum = seq.join("groundtruth.txt");
+    if tum.is_file() {
+        std::fs::remove_file(&tum).unwrap();
+    }
+    let o = slam(&seq, &tmp.path().join("run3"), &["--start-from-gt"]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(t.contains("non-finite") || t.contains("not finite"), "{t}");
+}
