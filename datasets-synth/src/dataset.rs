@@ -52,6 +52,9 @@ pub struct SynthConfig {
     /// The radio channel simulation written to `<seq>/radio/`; `None` writes no radio folder.
     /// Default: `Some(RadioConfig::default())`.
     pub radio: Option<RadioConfig>,
+    /// Walk the path out and back, so the second half revisits the first half's places in
+    /// reverse (a loop-closure sequence).
+    pub revisit: bool,
 }
 
 impl Default for SynthConfig {
@@ -64,6 +67,7 @@ impl Default for SynthConfig {
             spp: 4,
             fps: 30.0,
             radio: Some(RadioConfig::default()),
+            revisit: false,
         }
     }
 }
@@ -255,6 +259,7 @@ pub fn synthesize(
     let k = Intrinsics::replica_scaled(cfg.scale);
     let topts = TrajectoryOptions {
         fps: cfg.fps,
+        revisit: cfg.revisit,
         ..Default::default()
     };
     let poses = generate(&scene, cfg.frames, cfg.seed, &topts)?;

@@ -27,6 +27,10 @@ pub struct TrajectoryOptions {
     pub max_turn_rate: f64,
     /// Smallest distance to the surface hit by the optical axis, metres.
     pub min_view_depth: f64,
+    /// Out and back: the first ⌈n/2⌉ frames walk the path, the rest walk it back (frame
+    /// n − 1 − f at the place of frame f, looking at the same targets), so the sequence
+    /// revisits where it started.
+    pub revisit: bool,
 }
 
 impl Default for TrajectoryOptions {
@@ -38,6 +42,7 @@ impl Default for TrajectoryOptions {
             clearance: 0.3,
             max_turn_rate: 50f64.to_radians(),
             min_view_depth: 0.6,
+            revisit: false,
         }
     }
 }
@@ -202,7 +207,12 @@ fn attempt_path(
     rng: &mut Rng,
     opts: &TrajectoryOptions,
 ) -> Result<Vec<DMat4>, String> {
-    let duration = frames as f64 / opts.fps;
+    let forward = if opts.revisit {
+        frames.div_ceil(2)
+    } else {
+        frames
+    };
+    let duration = forward as f64 / opts.fps;
     let length = duration * opts.speed;
     // Waypoints 0.8–2 m apart, joined by clear straight segments, until the polyline is long
     // enough (with slack for the speed variation).
@@ -256,8 +266,18 @@ fn attempt_path(
     let mut poses = Vec::with_capacity(frames);
     let dt = 1.0 / opts.fps;
     let total_len = cum.last().copied().unwrap_or(0.0);
+    // Arc length of every forward frame; a revisit walks them back.
+    let mut arc = Vec::with_capacity(forward);
+    for f in 0..forward {
+        arc.push(s);
+        s += opts.speed * (1.0 + speed_mod.at(f as f64 * dt)) * dt;
+        if s > total_len {
+            return Err("path too short".into());
+        }
+    }
     for f in 0..frames {
         let t = f as f64 * dt;
+        let s = arc[if f < forward { f } else { frames - 1 - f }];
         let p = at_arc_length(&curve, &cum, s) + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
         // The target moves with the same curve index as the position.
         let idx = cum.partition_point(|&c| c <= s).min(target_curve.len() - 1);
@@ -266,10 +286,6 @@ fn attempt_path(
             return Err(format!("frame {f}: target too close"));
         }
         poses.push(look_at(p, target, DVec3::Z, jroll.at(t)));
-        s += opts.speed * (1.0 + speed_mod.at(t)) * dt;
-        if s > total_len {
-            return Err("path too short".into());
-        }
     }
     Ok(poses)
 }

@@ -20,6 +20,7 @@ fn small() -> SynthConfig {
         spp: 2,
         fps: 30.0,
         radio: Some(Default::default()),
+        revisit: false,
     }
 }
 

@@ -207,6 +207,28 @@ fn trajectories_stay_in_free_space_at_replica_like_rates() {
 }
 
 #[test]
+fn revisiting_trajectories_come_back_to_where_they_started() {
+    let opts = TrajectoryOptions {
+        revisit: true,
+        ..Default::default()
+    };
+    let scene = Scene::preset("room0", 1).unwrap();
+    let poses = trajectory::generate(&scene, 200, 1, &opts).unwrap();
+    assert_eq!(poses.len(), 200);
+    trajectory::check(&scene, &poses, &opts).unwrap();
+    let out = translation(&poses[0]);
+    let far = translation(&poses[99]);
+    assert!((far - out).length() > 0.5, "the path should go somewhere");
+    for f in [0, 10, 50] {
+        // Mirror frames share the place (up to the hand jitter, a few cm) and the gaze.
+        let (a, b) = (&poses[f], &poses[199 - f]);
+        let d = (translation(a) - translation(b)).length();
+        assert!(d < 0.06, "frame {f} and {}: {d:.3} m apart", 199 - f);
+        assert!(rotation_angle_between(a, b) < 8f64.to_radians());
+    }
+}
+
+#[test]
 fn supersampling_removes_aliasing_and_converges() {
     // Stripes of 1.6 cm period on a wall 3 m away, seen at fx = 60 px: 5 cm per pixel, so about
     // three periods per pixel, far above Nyquist. One sample per pixel aliases; the box-filtered

@@ -1,8 +1,9 @@
-//! `mipslam demo`: the main job on an embedded default. Until the SLAM pipeline lands it
-//! synthesises a short room0 sequence, reads it back through the dataset reader, checks the
-//! stored depth against the analytic scene, runs the GPU check, and fits a small Gaussian map to
-//! four ground-truth views on the WGSL rasterizer (forward and backward), then recovers a
-//! perturbed camera on it, and runs radio MP-SLAM on the sequence's simulated channel.
+//! `mipslam demo`: the main job on an embedded default. It synthesises a short room0 sequence
+//! (RGB-D and radio channel), reads it back through the dataset reader and checks the stored
+//! depth against the analytic scene, runs the GPU check, runs the visual SLAM (tracking, mapping,
+//! back end on the WGSL rasterizer), evaluates it (ATE, PSNR, SSIM at the training resolution
+//! and half of it), runs radio MP-SLAM on the sequence's channel, and prints a summary table and
+//! where the files are.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -16,17 +17,22 @@ pub struct DemoArgs {
     #[arg(long, default_value = "demo-out/room0")]
     out: PathBuf,
     /// Frames to synthesise.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 100)]
     frames: usize,
-    /// Steps of the fitting demonstration (and of its pose refinement).
-    #[arg(long, default_value_t = 120)]
-    fit_steps: usize,
+    /// Resolution scale relative to Replica (0.1334: 160×91).
+    #[arg(long, default_value_t = 0.1334)]
+    scale: f64,
+    /// Anti-aliasing mode of the SLAM run.
+    #[arg(long, default_value = "eaa")]
+    aa: String,
 }
 
 /// Runs `mipslam demo`.
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    let t_demo = std::time::Instant::now();
     let cfg = SynthConfig {
         frames: args.frames,
+        scale: args.scale,
         ..SynthConfig::default()
     };
     super::synth::synthesize_with_progress(&cfg, &args.out, true)?;
@@ -73,53 +79,104 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
         Err(e) => bail!("GPU check: {e}"),
     }
-    let fit = super::fit::FitArgs {
-        preset: "room0".into(),
-        seed: 1,
-        views: 4,
-        gaussians: 4000,
-        iterations: args.fit_steps,
-        scale: 0.25,
-        aa: "eaa".into(),
-        pose_iterations: args.fit_steps,
-        out: Some(args.out.join("fitted_map.ply")),
-        map: None,
-        depth_weight: 1.0,
-        pose_lr: 1e-3,
-        pose_lr_decay: 0.01,
-        pose_solver: "adam".into(),
-        track_config: None,
-        every: 20,
+    // Visual SLAM on the sequence, then its evaluation.
+    let slam_out = sibling(&args.out, "slam");
+    let sa = super::slam::SlamArgs {
+        seq: Some(args.out.clone()),
+        out: Some(slam_out.clone()),
+        aa: Some(args.aa.clone()),
+        frames: None,
+        config: None,
+        resume: None,
+        checkpoint_every: 25,
+        renderer: "gpu".into(),
+        no_backend: false,
+        start_from_gt: false,
+        print_config: false,
+        quiet: false,
     };
-    let r = super::fit::fit(&fit)?;
-    if r.psnr_after <= r.psnr_before {
-        bail!(
-            "fitting did not improve the map ({:.2} -> {:.2} dB)",
-            r.psnr_before,
-            r.psnr_after
-        );
-    }
+    let sr = super::slam::slam(&sa)?;
+    let opts = fusion::eval::EvalOptions {
+        align: "se3".parse().map_err(anyhow::Error::msg)?,
+        every: 5,
+        scales: vec![1.0, 0.5],
+        trajectory_only: false,
+        max_diff: 0.02,
+        rpe_delta: 1,
+        aa: args.aa.parse().map_err(anyhow::Error::msg)?,
+        spp: 4,
+        gpu: true,
+    };
+    let (m, outputs) = fusion::eval::evaluate(&seq, &slam_out, &opts)?;
+    fusion::eval::write_outputs(&slam_out, &outputs)?;
+    let r1 = m.rendering.first().context("no rendering metrics")?;
     // The radio half on the same sequence: MPC extraction from the simulated channel and
     // BP-SLAM with virtual anchors, the camera orientation (plus noise) as input.
-    let radio_out = args.out.with_file_name(format!(
-        "{}-radio",
-        args.out
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    ));
-    let m = super::radio::run_with_metrics(super::radio::default_args(&args.out, &radio_out)?)?;
-    if m.agent_rmse_after_skip > 0.1 {
+    let radio_out = sibling(&args.out, "radio");
+    let m_radio =
+        super::radio::run_with_metrics(super::radio::default_args(&args.out, &radio_out)?)?;
+    if m_radio.agent_rmse_after_skip > 0.1 {
         bail!(
             "radio SLAM: agent RMSE {:.3} m after frame {} (expected below 0.1 m)",
-            m.agent_rmse_after_skip,
-            m.skip
+            m_radio.agent_rmse_after_skip,
+            m_radio.skip
+        );
+    }
+    println!();
+    println!(
+        "| {} frames of room0 at {}x{} | value |",
+        seq.len(),
+        k.width,
+        k.height
+    );
+    println!("|---|---|");
+    println!(
+        "| visual ATE RMSE (SE(3)-aligned, all frames) | {:.2} cm |",
+        100.0 * m.ate.rmse
+    );
+    for r in &m.rendering {
+        println!(
+            "| PSNR / SSIM / depth L1 at {}x{} (every 5th frame) | {:.2} dB / {:.3} / {:.2} cm |",
+            r.width, r.height, r.psnr, r.ssim, r.depth_l1_cm
         );
     }
     println!(
-        "demo: done; dataset and fitted map in {}, radio run in {}",
+        "| SLAM: keyframes, Gaussians, wall time | {}, {}, {:.0} s ({:.0} ms tracking per frame, {:.0} ms mapping per keyframe) |",
+        sr.keyframes, sr.gaussians, sr.seconds, sr.track_ms, sr.map_ms
+    );
+    println!(
+        "| radio agent RMSE after frame {} / map OSPA | {:.2} cm / {:.3} m |",
+        m_radio.skip,
+        100.0 * m_radio.agent_rmse_after_skip,
+        m_radio.ospa
+    );
+    println!(
+        "| demo wall time | {:.0} s |",
+        t_demo.elapsed().as_secs_f64()
+    );
+    println!();
+    println!(
+        "demo: dataset in {}, SLAM run (traj_est.txt, map.ply, metrics.json, plots/) in {}, radio run in {}",
         args.out.display(),
+        slam_out.display(),
         radio_out.display()
     );
+    if m.ate.rmse > 0.03 || r1.psnr < 20.0 {
+        bail!(
+            "visual SLAM far off its expected quality: ATE {:.2} cm (expected below 3), PSNR {:.2} dB (expected above 20)",
+            100.0 * m.ate.rmse,
+            r1.psnr
+        );
+    }
     Ok(())
+}
+
+/// `<dir>-<suffix>` beside `dir`.
+fn sibling(dir: &std::path::Path, suffix: &str) -> PathBuf {
+    dir.with_file_name(format!(
+        "{}-{suffix}",
+        dir.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    ))
 }

@@ -42,6 +42,10 @@ pub struct SynthArgs {
     /// Replace a non-empty output directory.
     #[arg(long)]
     force: bool,
+    /// Walk the path out and back, revisiting the start (a loop-closure sequence for the
+    /// SA-PGO back end).
+    #[arg(long)]
+    revisit: bool,
     #[command(flatten)]
     radio: RadioArgs,
 }
@@ -221,6 +225,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         spp: args.spp,
         fps: args.fps,
         radio,
+        revisit: args.revisit,
     };
     synthesize_with_progress(&cfg, &out, args.force).map(|_| ())
 }
