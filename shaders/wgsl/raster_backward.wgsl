@@ -16,6 +16,8 @@
 @group(0) @binding(9) var<storage, read_write> partials: array<f32>;
 @group(0) @binding(10) var<storage, read_write> grads2d: array<f32>;
 @group(0) @binding(11) var<storage, read_write> grads_out: array<f32>;
+// The forward's per-entry records (raster_forward.wgsl, `gather_records`).
+@group(0) @binding(12) var<storage, read> records: array<vec4<f32>>;
 
 // Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth).
 const NV: u32 = 10u;
@@ -23,7 +25,14 @@ const CHUNK: u32 = 8u;
 const NOUT: u32 = 20u;
 
 
-var<workgroup> shared_partials: array<f32, 5120>; // CHUNK × NV × 64
+// Pixels per invocation: each invocation handles a 2×2 block of the tile, so every entry's
+// partials are summed over its four pixels in registers and only 16 values per (entry, slot)
+// go through workgroup memory (on lavapipe each workgroup load or store costs about as much as
+// a storage gather, and the 64-value reduction per slot was most of the backward pass).
+const PIX: u32 = 4u;
+const LANES: u32 = 16u;
+
+var<workgroup> shared_partials: array<f32, 1280>; // CHUNK × NV × LANES
 var<workgroup> wg_range: vec2<u32>;
 // The largest `last` (one past the last composited entry) over the tile's pixels: entries at or
 // beyond it touched no pixel of the tile and are skipped.
@@ -34,33 +43,45 @@ var<workgroup> wg_hi: u32;
 // without one stay at the buffer's zero.
 var<workgroup> wg_any: array<atomic<u32>, 16>;
 
-@compute @workgroup_size(8, 8)
-fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
-                  @builtin(local_invocation_index) li: u32) {
+@compute @workgroup_size(16)
+fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let tile = wg.y * cam.size.z + wg.x;
     if (li == 0u) { wg_range = ranges[tile]; }
     let range = workgroupUniformLoad(&wg_range);
-    let px = wg.x * TILE + lid.x;
-    let py = wg.y * TILE + lid.y;
-    let inside = px < cam.size.x && py < cam.size.y;
-    let o = min(py * cam.size.x + px, cam.size.x * cam.size.y - 1u);
-    let a = aux[o];
-    var t_after = a.y;
-    let last = bitcast<u32>(a.z);
-    let up = upstream[o];
-    let gc = up.xyz;
-    let gd = up.w;
-    let ga = upstream_alpha[o];
-    if (inside) { atomicMax(&wg_last, last); }
+    var inside: array<bool, 4>;
+    var pix: array<vec2<f32>, 4>;
+    var t_after: array<f32, 4>;
+    var last: array<u32, 4>;
+    var gc: array<vec3<f32>, 4>;
+    var gd: array<f32, 4>;
+    var ga: array<f32, 4>;
+    var sc: array<vec3<f32>, 4>;
+    var sd: array<f32, 4>;
+    var sa: array<f32, 4>;
+    var my_last = 0u;
+    for (var q = 0u; q < PIX; q++) {
+        let px = wg.x * TILE + (li % 4u) * 2u + (q % 2u);
+        let py = wg.y * TILE + (li / 4u) * 2u + (q / 2u);
+        inside[q] = px < cam.size.x && py < cam.size.y;
+        let o = min(py * cam.size.x + px, cam.size.x * cam.size.y - 1u);
+        let a = aux[o];
+        t_after[q] = a.y;
+        last[q] = bitcast<u32>(a.z);
+        let up = upstream[o];
+        gc[q] = up.xyz;
+        gd[q] = up.w;
+        ga[q] = upstream_alpha[o];
+        sc[q] = vec3<f32>(0.0);
+        sd[q] = 0.0;
+        sa[q] = 0.0;
+        pix[q] = vec2<f32>(f32(px), f32(py));
+        if (inside[q]) { my_last = max(my_last, last[q]); }
+    }
+    atomicMax(&wg_last, my_last);
     workgroupBarrier();
     if (li == 0u) { wg_hi = clamp(atomicLoad(&wg_last), range.x, range.y); }
     let hi_start = workgroupUniformLoad(&wg_hi);
-    var sc = vec3<f32>(0.0);
-    var sd = 0.0;
-    var sa = 0.0;
-    let pix = vec2<f32>(f32(px), f32(py));
     let mode = AA_MODE;
-    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
     let n_entries = hi_start - range.x;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
     for (var chunk = 0u; chunk < n_chunks; chunk++) {
@@ -70,59 +91,59 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         if (li < CHUNK) { atomicStore(&wg_any[(CHUNK - cset) + li], 0u); }
         for (var j = 0u; j < CHUNK; j++) {
             var vals = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            var any = false;
             if (j < hi - range.x) {
                 let k = hi - 1u - j;
-                var p: Projected;
-                var skip = !(inside && k < last);
-                if (!skip) {
-                    p = projected[entries[k].w];
-                    skip = negligible(pix - p.mean2, p.cov, cut);
-                }
-                if (!skip) {
-                    let fp = footprint_grad(mode, pix - p.mean2, p.cov, p.det);
-                    let raw = p.opacity * fp.value;
-                    if (raw >= cam.thresholds.x && raw > 0.0) {
-                        atomicOr(&wg_any[cset + j], 1u);
-                        let clamped = raw > cam.thresholds.y;
-                        let alpha = min(raw, cam.thresholds.y);
-                        let inv = 1.0 / max(1.0 - alpha, 1e-12);
-                        let t = t_after * inv;
-                        var g_alpha = dot(gc, p.color * t - sc * inv);
-                        g_alpha += gd * (p.depth * t - sd * inv) + ga * (t - sa * inv);
-                        let col = gc * (alpha * t);
-                        vals[5] = col.x;
-                        vals[6] = col.y;
-                        vals[7] = col.z;
-                        vals[9] = gd * alpha * t;
-                        sc += p.color * (alpha * t);
-                        sd += p.depth * alpha * t;
-                        sa += alpha * t;
-                        t_after = t;
-                        if (!clamped) {
-                            vals[8] = g_alpha * fp.value;
-                            let gf = g_alpha * p.opacity;
-                            vals[0] = -gf * fp.dd.x;
-                            vals[1] = -gf * fp.dd.y;
-                            vals[2] = gf * fp.dcov.x;
-                            vals[3] = gf * fp.dcov.y;
-                            vals[4] = gf * fp.dcov.z;
-                        }
+                let ra = records[3u * k];
+                let rb = records[3u * k + 1u];
+                let rc = records[3u * k + 2u];
+                for (var q = 0u; q < PIX; q++) {
+                    let d = pix[q] - ra.xy;
+                    if (!(inside[q] && k < last[q]) || dot(d, d) > ra.z) { continue; }
+                    let fp = footprint_grad(mode, d, rb.xyz, rb.w);
+                    let raw = ra.w * fp.value;
+                    if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
+                    any = true;
+                    let clamped = raw > cam.thresholds.y;
+                    let alpha = min(raw, cam.thresholds.y);
+                    let inv = 1.0 / max(1.0 - alpha, 1e-12);
+                    let t = t_after[q] * inv;
+                    var g_alpha = dot(gc[q], rc.xyz * t - sc[q] * inv);
+                    g_alpha += gd[q] * (rc.w * t - sd[q] * inv) + ga[q] * (t - sa[q] * inv);
+                    let col = gc[q] * (alpha * t);
+                    vals[5] += col.x;
+                    vals[6] += col.y;
+                    vals[7] += col.z;
+                    vals[9] += gd[q] * alpha * t;
+                    sc[q] += rc.xyz * (alpha * t);
+                    sd[q] += rc.w * alpha * t;
+                    sa[q] += alpha * t;
+                    t_after[q] = t;
+                    if (!clamped) {
+                        vals[8] += g_alpha * fp.value;
+                        let gf = g_alpha * ra.w;
+                        vals[0] -= gf * fp.dd.x;
+                        vals[1] -= gf * fp.dd.y;
+                        vals[2] += gf * fp.dcov.x;
+                        vals[3] += gf * fp.dcov.y;
+                        vals[4] += gf * fp.dcov.z;
                     }
                 }
             }
+            if (any) { atomicOr(&wg_any[cset + j], 1u); }
             for (var v = 0u; v < NV; v++) {
-                shared_partials[(j * NV + v) * 64u + li] = vals[v];
+                shared_partials[(j * NV + v) * LANES + li] = vals[v];
             }
         }
         workgroupBarrier();
-        // Fixed-order sums over the 64 pixels: invocation li handles (entry, value) slots.
-        for (var slot = li; slot < CHUNK * NV; slot += 64u) {
+        // Fixed-order sums over the 16 invocations: invocation li handles (entry, value) slots.
+        for (var slot = li; slot < CHUNK * NV; slot += LANES) {
             let j = slot / NV;
             let v = slot % NV;
             if (j < hi - range.x && atomicLoad(&wg_any[cset + j]) != 0u) {
                 var acc = 0.0;
-                for (var q = 0u; q < 64u; q++) {
-                    acc += shared_partials[slot * 64u + q];
+                for (var q = 0u; q < LANES; q++) {
+                    acc += shared_partials[slot * LANES + q];
                 }
                 let k = hi - 1u - j;
                 partials[entries[k].z * NV + v] = acc;

@@ -178,7 +178,7 @@ impl GpuRasterizer {
         let ro = Storage { read_only: true };
         let layout_bwd = ctx.bind_group_layout(
             "raster-backward",
-            &[Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw],
+            &[Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw, ro],
         );
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
@@ -504,6 +504,7 @@ impl GpuRasterizer {
             &partials,
             &grads2d,
             &grads_out,
+            &state.records_buf,
         ];
         let bind = ctx.bind_buffers("raster-backward", &self.layout_bwd, &bufs);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
