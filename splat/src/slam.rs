@@ -6,8 +6,9 @@
 //! 1. frame 0 defines the SLAM frame (its camera-to-world pose is the identity), becomes keyframe
 //!    0, and the map starts from its back-projected depth;
 //! 2. every later frame starts from the constant-velocity prediction and is tracked against the
-//!    map; a frame with too little valid depth or too little map in view keeps the prediction and
-//!    says so in its log (documented fallback: it is neither tracked nor mapped);
+//!    map; a frame with too little valid depth keeps the prediction, one with too little map in
+//!    view keeps the last pose, and the log says so (documented fallback: neither is tracked
+//!    nor mapped);
 //! 3. a frame becomes a keyframe every `keyframe_every` frames, or earlier when its covisibility
 //!    with the last keyframe falls below `keyframe_min_overlap`; keyframes densify, optimise a
 //!    window and prune the map;
@@ -52,7 +53,8 @@ pub struct BackendParams {
     pub submap_radius: usize,
     /// Verification: the tracked fraction of the image must reach this,
     pub verify_min_valid: f64,
-    /// ... and the final mean robust cost must stay below this.
+    /// ... and the final mean robust cost per used pixel must stay below this (a pixel's four
+    /// residuals at 1σ cost 2; tracking against the full map ends near 2.5–3.5 on room0).
     pub verify_max_cost: f64,
     /// Odometry edge standard deviations: translation (m), rotation (degrees).
     pub odometry_sigma: [f64; 2],
@@ -72,7 +74,7 @@ impl Default for BackendParams {
             loop_min_overlap: 0.3,
             submap_radius: 2,
             verify_min_valid: 0.3,
-            verify_max_cost: 1.5,
+            verify_max_cost: 4.0,
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
             tau: 1e-3,
@@ -394,7 +396,7 @@ impl Slam {
                 &self.config.track,
             ) {
                 Ok(r) => {
-                    pose = r.world_to_camera.inverse();
+                    pose = track::renormalized(&r.world_to_camera.inverse());
                     log.track_iterations = r.iterations;
                     log.track_cost = [r.initial_cost, r.final_cost];
                     log.track_levels = r.levels.iter().map(|l| [l.0, l.1, l.2 as f64]).collect();
@@ -417,8 +419,10 @@ impl Slam {
         self.poses.push(pose);
         self.frame_ids.push(frame);
         let last_kf = self.keyframes.len() - 1;
-        self.attach
-            .push((last_kf, self.keyframes[last_kf].c2w.inverse() * pose));
+        self.attach.push((
+            last_kf,
+            track::renormalized(&(self.keyframes[last_kf].c2w.inverse() * pose)),
+        ));
 
         // Keyframe decision.
         if tracked {
@@ -728,10 +732,10 @@ impl Slam {
         let new: Vec<Pose> = graph.vertices.iter().map(|v| v.pose).collect();
         map::apply_corrections(&mut self.map, &poses, &new);
         for (k, p) in self.keyframes.iter_mut().zip(&new) {
-            k.c2w = *p;
+            k.c2w = track::renormalized(p);
         }
         for (f, (a, rel)) in self.attach.iter().enumerate() {
-            self.poses[f] = new[*a] * rel;
+            self.poses[f] = track::renormalized(&(new[*a] * rel));
         }
         Ok(())
     }

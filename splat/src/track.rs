@@ -11,11 +11,10 @@
 //! Each residual gets a Huber weight (threshold `huber` in σ units, iteratively reweighted),
 //! the 6×6 normal equations are summed in f64 and solved with Marquardt damping
 //! (H + λ diag H) δ = −g, shortened to at most `max_step`; the step is taken on the left,
-//! T_cw ← exp(δ) T_cw. A step that raises the mean robust cost (over the observed pixels, an
-//! uncovered one costing as much as a pixel at the Huber threshold) is refused and λ grows
-//! tenfold; an accepted one shrinks it. Tracking stops
-//! when the step falls below `tol_translation` and `tol_rotation`, or after `max_iterations`
-//! renders.
+//! T_cw ← exp(δ) T_cw. A step that raises the robust cost over the pixels both poses use (or
+//! loses more than a tenth of them) is refused and λ grows tenfold; an accepted one shrinks it.
+//! Tracking stops when an accepted step falls below `tol_translation` and `tol_rotation`
+//! (converged), or after `max_iterations` renders.
 //!
 //! Gauss–Newton instead of Adam (the usual 3DGS-SLAM choice): a handful of renders instead of
 //! 40–200 per frame, and no learning rate; the measured comparison is in the session note of the
@@ -99,8 +98,11 @@ pub struct TrackResult {
     pub iterations: usize,
     /// Mean robust cost per used pixel at the initial pose, on the first (coarsest) level.
     pub initial_cost: f64,
-    /// Mean robust cost at the final pose, full resolution.
+    /// Mean robust cost at the final pose, full resolution (over the observed pixels, a pixel
+    /// the map does not cover counted at the Huber threshold).
     pub final_cost: f64,
+    /// Mean robust cost over the pixels used at the final pose.
+    pub final_cost_used: f64,
     /// Per level, coarsest first: (cost at the level's start, cost at its end, renders).
     pub levels: Vec<(f64, f64, usize)>,
     /// Fraction of pixels used at the final pose.
@@ -146,9 +148,21 @@ pub fn left_step(delta: &Vector6<f64>) -> Pose {
     )
 }
 
+/// The pose with its quaternion renormalised. nalgebra composes unit quaternions without
+/// renormalising; the constant-velocity product last · prev⁻¹ · last feeds each frame's rounding
+/// error back into the next (measured: the norm drifts by ×2.4 per frame, 1 + 10⁻⁸ by frame 24,
+/// 1.02 by frame 40, and the trajectory explodes), so every pose that is composed and kept goes
+/// through here.
+pub fn renormalized(p: &Pose) -> Pose {
+    Pose::from_parts(
+        p.translation,
+        UnitQuaternion::new_normalize(p.rotation.into_inner()),
+    )
+}
+
 /// Constant-velocity prediction of the next camera-to-world pose from the last two.
 pub fn predict_constant_velocity(prev: &Pose, last: &Pose) -> Pose {
-    last * (prev.inverse() * last)
+    renormalized(&(last * (prev.inverse() * last)))
 }
 
 struct Normal {
@@ -158,6 +172,23 @@ struct Normal {
     used: usize,
     /// Observed pixels with valid depth (fixed per frame and level).
     observed: usize,
+    /// Robust cost of every pixel (negative: not used).
+    pixel_cost: Vec<f32>,
+}
+
+/// Whether `next` improves on `cur`: the mean robust cost over the pixels both use must not
+/// rise, and `next` must keep at least 90 % of `cur`'s pixels (the pixel sets differ between
+/// poses, so their own means are not comparable: the silhouette border moves with the pose).
+fn improves(cur: &Normal, next: &Normal) -> bool {
+    let (mut a, mut b, mut n) = (0.0f64, 0.0f64, 0usize);
+    for (x, y) in cur.pixel_cost.iter().zip(&next.pixel_cost) {
+        if *x >= 0.0 && *y >= 0.0 {
+            a += f64::from(*x);
+            b += f64::from(*y);
+            n += 1;
+        }
+    }
+    n > 0 && b <= a && (next.used as f64) >= 0.9 * cur.used as f64
 }
 
 impl Normal {
@@ -190,6 +221,7 @@ fn normal_equations(
         g: Vector6::zeros(),
         cost: 0.0,
         used: 0,
+        pixel_cost: vec![-1.0; out.alpha.len()],
         observed: obs
             .depth
             .iter()
@@ -204,6 +236,7 @@ fn normal_equations(
         n.h += w * js * js.transpose();
         n.g += w * js * e;
         n.cost += rho;
+        rho
     };
     for i in 0..out.alpha.len() {
         let a = f64::from(out.alpha[i]);
@@ -213,14 +246,16 @@ fn normal_equations(
         }
         let jm = &jac[i];
         let row = |r: usize| Vector6::from_fn(|k, _| f64::from(jm[r][k]));
+        let mut pc = 0.0;
         for c in 0..3 {
             let r = f64::from(out.rgb[i][c]) - f64::from(obs.rgb[i][c]);
-            add(row(c), r, ic, &mut n);
+            pc += add(row(c), r, ic, &mut n);
         }
         let d = f64::from(out.depth[i]);
         let dhat = d / a;
         let jd = (row(3) - dhat * row(4)) / a;
-        add(jd, dhat - z, id, &mut n);
+        pc += add(jd, dhat - z, id, &mut n);
+        n.pixel_cost[i] = pc as f32;
         n.used += 1;
     }
     n
@@ -325,6 +360,7 @@ pub fn track(
                 iterations: renders,
                 initial_cost: first_cost.unwrap_or(r.initial_cost),
                 final_cost: r.final_cost,
+                final_cost_used: r.final_cost_used,
                 valid_fraction: r.valid_fraction,
                 converged: r.converged,
                 levels: level_costs,
@@ -384,7 +420,7 @@ fn track_level(
         if shrink > 1.0 {
             delta /= shrink;
         }
-        let cand = left_step(&delta) * pose;
+        let cand = renormalized(&(left_step(&delta) * pose));
         let (out, jac) = engine.render_pose_jacobian(g, &at(&cand), raster)?;
         iterations += 1;
         let next = normal_equations(&out, &jac, obs, p);
@@ -396,7 +432,7 @@ fn track_level(
         });
         let small = delta.fixed_rows::<3>(0).norm() < p.tol_translation
             && delta.fixed_rows::<3>(3).norm() < p.tol_rotation;
-        if (next.used as f64) >= need && mean(&next) <= mean(&cur) {
+        if (next.used as f64) >= need && improves(&cur, &next) {
             pose = cand;
             cur = next;
             if let Some(h) = history.last_mut() {
@@ -408,10 +444,6 @@ fn track_level(
                 break;
             }
         } else {
-            if small {
-                converged = true;
-                break;
-            }
             lambda *= 10.0;
         }
     }
@@ -420,6 +452,7 @@ fn track_level(
         iterations,
         initial_cost,
         final_cost: mean(&cur),
+        final_cost_used: cur.cost / cur.used.max(1) as f64,
         valid_fraction: cur.used as f64 / np as f64,
         converged,
         levels: Vec::new(),
