@@ -405,9 +405,11 @@ impl Slam {
                     tracked = true;
                 }
                 Err(TrackError::Render(e)) => return Err(e.into()),
-                Err(e) => log.notes.push(format!(
-                    "not tracked ({e}); kept the constant-velocity prediction"
-                )),
+                Err(e) => {
+                    // Hold the last pose: extrapolating a lost camera only takes it further.
+                    pose = self.poses[n - 1];
+                    log.notes.push(format!("not tracked ({e}); kept the last pose"));
+                }
             }
         } else {
             log.notes.push(format!(
@@ -594,14 +596,14 @@ impl Slam {
             &self.config.track,
         ) {
             Ok(r) => {
-                let ok =
-                    r.valid_fraction >= b.verify_min_valid && r.final_cost <= b.verify_max_cost;
+                let ok = r.valid_fraction >= b.verify_min_valid
+                    && r.final_cost_used <= b.verify_max_cost;
                 let msg = format!(
-                    "loop {i}-{j}: submap of {} Gaussians, tracked {:.0}% of the image, cost {:.3} -> {:.3}: {}",
+                    "loop {i}-{j}: submap of {} Gaussians, tracked {:.0}% of the image, cost per used pixel {:.3} (limit {:.2}): {}",
                     sub.len(),
                     100.0 * r.valid_fraction,
-                    r.initial_cost,
-                    r.final_cost,
+                    r.final_cost_used,
+                    b.verify_max_cost,
                     if ok { "verified" } else { "refused" }
                 );
                 if !ok {
