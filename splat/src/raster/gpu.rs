@@ -1,12 +1,16 @@
-//! The WGSL rasterizer driven through wgpu: the forward pass (`raster_forward.wgsl`).
+//! The WGSL rasterizer driven through wgpu: the forward pass (`raster_forward.wgsl`), the
+//! backward pass (`raster_backward.wgsl`) and the forward-mode pose Jacobian
+//! (`raster_jacobian.wgsl`).
 //!
 //! project (counting the entries of every tile with atomics) → prefix sums of the per-Gaussian
 //! and the per-tile counts (one read-back: the entry count sizes the entry buffer) → emit
 //! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
-//! sort every segment by (depth, emit position) with a bitonic network, one workgroup per tile in
+//! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
 //! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
-//! → composite, one workgroup per 8×8 tile. Results match [`super::cpu`] (f64) to f32
-//! precision. The backward pass (`raster_backward.wgsl`) reuses the sorted entries.
+//! → pack each sorted entry's Gaussian into three vec4 records → composite, one workgroup per
+//! 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
+//! constant), so each carries only its own footprint code. Results match [`super::cpu`] (f64) to
+//! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
 
 use super::{AntiAliasing, Camera, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::Gaussians;
