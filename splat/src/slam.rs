@@ -408,7 +408,8 @@ impl Slam {
                 Err(e) => {
                     // Hold the last pose: extrapolating a lost camera only takes it further.
                     pose = self.poses[n - 1];
-                    log.notes.push(format!("not tracked ({e}); kept the last pose"));
+                    log.notes
+                        .push(format!("not tracked ({e}); kept the last pose"));
                 }
             }
         } else {
