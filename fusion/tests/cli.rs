@@ -321,7 +321,9 @@ fn render_draws_a_ply_map() {
 
 #[test]
 fn fit_improves_psnr_and_recovers_a_perturbed_pose() {
-    // The suite's small version of the fitting example: 2 views at 120x68, 3000 random Gaussians.
+    // The suite's small version of the fitting example: 2 views at 120x68, 3000 random Gaussians;
+    // the pose refinement by Adam on the backward pass's pose gradient (Gauss–Newton, the
+    // default, is tested through tracking in tests/slam.rs).
     let o = mipslam(&[
         "fit",
         "--views",
@@ -334,6 +336,8 @@ fn fit_improves_psnr_and_recovers_a_perturbed_pose() {
         "0.1",
         "--pose-iterations",
         "100",
+        "--pose-solver",
+        "adam",
         "--every",
         "40",
     ]);
