@@ -4,22 +4,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn mipslam(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mipslam"))
-        .args(args)
-        .output()
-        .expect("run mipslam")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod common;
+use common::{mipslam, text};
 
 #[test]
 fn list_names_every_preset() {

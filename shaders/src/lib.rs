@@ -32,15 +32,16 @@ shader!(
     "Work-efficient exclusive prefix sum of `u32` (block scan, block-sum scan, add back)."
 );
 
-/// A rasterizer kernel file with `raster_common.wgsli` (records, projection, footprints)
-/// prepended.
+/// A rasterizer kernel file with fragments (`.wgsli`) prepended in the order given:
+/// `raster_common.wgsli` (records, projection, footprints) for every one, and
+/// `raster_footprint_grad.wgsli` for those that differentiate the footprints.
 macro_rules! raster_shader {
-    ($name:ident, $file:literal, $doc:literal) => {
+    ($name:ident, $file:literal, [$($frag:literal),+], $doc:literal) => {
         #[doc = $doc]
         pub const $name: Shader = Shader {
             file: $file,
             source: concat!(
-                include_str!("../wgsl/raster_common.wgsli"),
+                $(include_str!(concat!("../wgsl/", $frag)),)+
                 include_str!(concat!("../wgsl/", $file))
             ),
         };
@@ -50,34 +51,21 @@ macro_rules! raster_shader {
 raster_shader!(
     RASTER_FORWARD,
     "raster_forward.wgsl",
+    ["raster_common.wgsli"],
     "Forward Gaussian rasterizer: project and count tiles, emit entries into tile segments, per-tile sort, composite."
 );
 
-/// A rasterizer kernel file that also differentiates the footprints: `raster_common.wgsli` and
-/// `raster_footprint_grad.wgsli` prepended.
-macro_rules! raster_grad_shader {
-    ($name:ident, $file:literal, $doc:literal) => {
-        #[doc = $doc]
-        pub const $name: Shader = Shader {
-            file: $file,
-            source: concat!(
-                include_str!("../wgsl/raster_common.wgsli"),
-                include_str!("../wgsl/raster_footprint_grad.wgsli"),
-                include_str!(concat!("../wgsl/", $file))
-            ),
-        };
-    };
-}
-
-raster_grad_shader!(
+raster_shader!(
     RASTER_BACKWARD,
     "raster_backward.wgsl",
+    ["raster_common.wgsli", "raster_footprint_grad.wgsli"],
     "Backward Gaussian rasterizer: per-tile partials, per-Gaussian reduction, projection chain rule."
 );
 
-raster_grad_shader!(
+raster_shader!(
     RASTER_JACOBIAN,
     "raster_jacobian.wgsl",
+    ["raster_common.wgsli", "raster_footprint_grad.wgsli"],
     "Forward-mode per-pixel pose Jacobian of the render (Gauss–Newton tracking)."
 );
 

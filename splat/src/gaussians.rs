@@ -62,20 +62,27 @@ impl Gaussians {
         self.sh.extend(std::iter::repeat_n(0.0, n - 3));
     }
 
+    /// The Gaussians whose `keep` entry is true, in order.
+    pub fn select(&self, keep: &[bool]) -> Gaussians {
+        assert_eq!(keep.len(), self.len(), "select: mask length");
+        let sl = self.sh_len();
+        let idx: Vec<usize> = (0..self.len()).filter(|&i| keep[i]).collect();
+        Gaussians {
+            means: idx.iter().map(|&i| self.means[i]).collect(),
+            log_scales: idx.iter().map(|&i| self.log_scales[i]).collect(),
+            rotations: idx.iter().map(|&i| self.rotations[i]).collect(),
+            opacity_logits: idx.iter().map(|&i| self.opacity_logits[i]).collect(),
+            sh_degree: self.sh_degree,
+            sh: idx
+                .iter()
+                .flat_map(|&i| self.sh[i * sl..(i + 1) * sl].iter().copied())
+                .collect(),
+        }
+    }
+
     /// Keeps the Gaussians whose `keep` entry is true (same order).
     pub fn retain(&mut self, keep: &[bool]) {
-        assert_eq!(keep.len(), self.len(), "retain: mask length");
-        let sl = self.sh_len();
-        let pick = |i: &usize| keep[*i];
-        let idx: Vec<usize> = (0..self.len()).filter(pick).collect();
-        self.means = idx.iter().map(|&i| self.means[i]).collect();
-        self.log_scales = idx.iter().map(|&i| self.log_scales[i]).collect();
-        self.rotations = idx.iter().map(|&i| self.rotations[i]).collect();
-        self.opacity_logits = idx.iter().map(|&i| self.opacity_logits[i]).collect();
-        self.sh = idx
-            .iter()
-            .flat_map(|&i| self.sh[i * sl..(i + 1) * sl].iter().copied())
-            .collect();
+        *self = self.select(keep);
     }
 
     /// Appends every Gaussian of `other` (same SH degree).

@@ -250,16 +250,17 @@ pub fn prune(map: &mut GaussianMap, p: &MapParams) -> usize {
     removed
 }
 
-/// Fraction of `a`'s valid pixels (sampled on a grid of about 400) that land inside `b`'s image
-/// at a depth consistent with `b`'s measurement (within 10 % or 5 cm): their covisibility.
-pub fn overlap(a: &Keyframe, b: &Keyframe, cam: &Camera) -> f64 {
+/// Fraction of the valid pixels of a view (pose `a_c2w`, depth `a_depth`; sampled on a grid of
+/// about 400) that land inside keyframe `b`'s image at a depth consistent with `b`'s measurement
+/// (within 10 % or 5 cm): their covisibility.
+pub fn overlap(a_c2w: &Pose, a_depth: &[f32], b: &Keyframe, cam: &Camera) -> f64 {
     let (w, h) = (cam.width as usize, cam.height as usize);
     let step = ((w * h) as f64 / 400.0).sqrt().max(1.0) as usize;
     let b_w2c = b.c2w.inverse();
     let (mut n, mut hit) = (0usize, 0usize);
     for v in (step / 2..h).step_by(step) {
         for u in (step / 2..w).step_by(step) {
-            let z = f64::from(a.depth[v * w + u]);
+            let z = f64::from(a_depth[v * w + u]);
             if !(z.is_finite() && z > 0.0) {
                 continue;
             }
@@ -269,7 +270,7 @@ pub fn overlap(a: &Keyframe, b: &Keyframe, cam: &Camera) -> f64 {
                 (v as f64 - cam.cy) / cam.fy * z,
                 z,
             );
-            let q = b_w2c * (a.c2w * Point3::from(pc));
+            let q = b_w2c * (a_c2w * Point3::from(pc));
             if q.z <= 0.0 {
                 continue;
             }

@@ -432,13 +432,7 @@ impl Slam {
             let since = frame.saturating_sub(self.keyframes[last_kf].frame);
             let mut is_kf = since >= self.config.keyframe_every;
             if !is_kf && self.config.keyframe_min_overlap > 0.0 {
-                let probe = Keyframe {
-                    frame,
-                    c2w: pose,
-                    rgb: Vec::new(),
-                    depth: depth.clone(),
-                };
-                let ov = map::overlap(&probe, &self.keyframes[last_kf], &self.cam);
+                let ov = map::overlap(&pose, &depth, &self.keyframes[last_kf], &self.cam);
                 if ov < self.config.keyframe_min_overlap {
                     is_kf = true;
                     log.notes
@@ -501,7 +495,7 @@ impl Slam {
             .keyframes
             .iter()
             .enumerate()
-            .map(|(i, k)| (map::overlap(&kf, k, &self.cam), i))
+            .map(|(i, k)| (map::overlap(&kf.c2w, &kf.depth, k, &self.cam), i))
             .collect();
         scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
         self.keyframes.push(kf);
@@ -574,8 +568,7 @@ impl Slam {
             .iter()
             .map(|a| (lo..=hi).contains(a))
             .collect();
-        let mut sub = self.map.gaussians.clone();
-        sub.retain(&keep);
+        let sub = self.map.gaussians.select(&keep);
         if sub.is_empty() {
             return Ok((None, format!("loop {i}-{j}: empty submap")));
         }
@@ -633,7 +626,8 @@ impl Slam {
             {
                 continue;
             }
-            let ov = map::overlap(&self.keyframes[j], &self.keyframes[i], &self.cam);
+            let kj = &self.keyframes[j];
+            let ov = map::overlap(&kj.c2w, &kj.depth, &self.keyframes[i], &self.cam);
             if ov < b.loop_min_overlap {
                 continue;
             }

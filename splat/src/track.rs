@@ -324,51 +324,48 @@ pub fn track(
     if obs.rgb.len() != np || obs.depth.len() != np {
         return Err(TrackError::Size(obs.rgb.len().min(obs.depth.len()), np));
     }
-    let mut levels = vec![(*cam, obs.rgb.to_vec(), obs.depth.to_vec())];
+    // The half-resolution pyramid, finest first (level 0 is the observation itself).
+    let mut coarse: Vec<(Camera, Vec<[f32; 3]>, Vec<f32>)> = Vec::new();
     for _ in 0..p.coarse_levels {
-        let (c, rgb, depth) = levels.last().expect("level 0");
+        let (c, rgb, depth) = match coarse.last() {
+            Some((c, r, d)) => (*c, r.as_slice(), d.as_slice()),
+            None => (*cam, obs.rgb, obs.depth),
+        };
         if c.width < 16 || c.height < 16 {
             break;
         }
         let (r2, d2) = downsample(rgb, depth, c.width, c.height);
-        levels.push((half_camera(c), r2, d2));
+        coarse.push((half_camera(&c), r2, d2));
     }
     let mut pose = *init;
     let mut renders = 0;
     let mut first_cost = None;
     let mut history = Vec::new();
     let mut level_costs = Vec::new();
-    for (lvl, (c, rgb, depth)) in levels.iter().enumerate().rev() {
+    let mut run = |c: &Camera, o: &Observation, max_iterations: usize, pose: &Pose| {
         let lp = TrackParams {
-            max_iterations: if lvl == 0 {
-                p.max_iterations
-            } else {
-                p.coarse_iterations
-            },
+            max_iterations,
             ..p.clone()
         };
-        let o = Observation { rgb, depth };
-        let r = track_level(engine, g, c, raster, &o, &pose, &lp)?;
+        let r = track_level(engine, g, c, raster, o, pose, &lp)?;
         renders += r.iterations;
         first_cost.get_or_insert(r.initial_cost);
         level_costs.push((r.initial_cost, r.final_cost, r.iterations));
         history.extend(r.history.iter().copied());
-        pose = r.world_to_camera;
-        if lvl == 0 {
-            return Ok(TrackResult {
-                world_to_camera: pose,
-                iterations: renders,
-                initial_cost: first_cost.unwrap_or(r.initial_cost),
-                final_cost: r.final_cost,
-                final_cost_used: r.final_cost_used,
-                valid_fraction: r.valid_fraction,
-                converged: r.converged,
-                levels: level_costs,
-                history,
-            });
-        }
+        Ok::<_, TrackError>(r)
+    };
+    for (c, rgb, depth) in coarse.iter().rev() {
+        let o = Observation { rgb, depth };
+        pose = run(c, &o, p.coarse_iterations, &pose)?.world_to_camera;
     }
-    unreachable!("level 0 always runs")
+    let r = run(cam, obs, p.max_iterations, &pose)?;
+    Ok(TrackResult {
+        iterations: renders,
+        initial_cost: first_cost.unwrap_or(r.initial_cost),
+        levels: level_costs,
+        history,
+        ..r
+    })
 }
 
 /// Tracks at one resolution.
@@ -382,9 +379,6 @@ fn track_level(
     p: &TrackParams,
 ) -> Result<TrackResult, TrackError> {
     let np = (cam.width * cam.height) as usize;
-    if obs.rgb.len() != np || obs.depth.len() != np {
-        return Err(TrackError::Size(obs.rgb.len().min(obs.depth.len()), np));
-    }
     let at = |pose: &Pose| Camera {
         world_to_camera: *pose,
         ..*cam

@@ -173,24 +173,13 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
             a_o.push(grads.opacity_logits[i]);
             f_o.push(fd(&|g, d| g.opacity_logits[i] += d));
         }
-        let mut f_pose = vec![];
-        for k in 0..6 {
-            let shifted = |d: f64| {
-                let mut xi = [0.0; 6];
-                xi[k] = d;
-                let step = Pose::from_parts(
-                    Translation3::new(xi[0], xi[1], xi[2]),
-                    UnitQuaternion::from_scaled_axis(Vector3::new(xi[3], xi[4], xi[5])),
-                );
-                Camera {
-                    world_to_camera: step * cam.world_to_camera,
-                    ..cam
-                }
-            };
-            f_pose.push(
-                (loss(&g, &shifted(h), &p, &up) - loss(&g, &shifted(-h), &p, &up)) / (2.0 * h),
-            );
-        }
+        let f_pose: Vec<f64> = (0..6)
+            .map(|k| {
+                (loss(&g, &shifted_camera(&cam, k, h), &p, &up)
+                    - loss(&g, &shifted_camera(&cam, k, -h), &p, &up))
+                    / (2.0 * h)
+            })
+            .collect();
         let groups = [
             ("means", rel_err(&a_m, &f_m)),
             ("log-scales", rel_err(&a_s, &f_s)),

@@ -147,24 +147,7 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
         .map(|k| format!("{}\n", k.frame))
         .collect();
     files::write_atomic(&dir.join("keyframes.txt"), kfs.as_bytes())?;
-    let tracked: Vec<f64> = s
-        .log
-        .iter()
-        .filter(|l| l.track_iterations > 0)
-        .map(|l| l.track_ms)
-        .collect();
-    let mapped: Vec<f64> = s
-        .log
-        .iter()
-        .filter(|l| l.keyframe)
-        .map(|l| l.map_ms)
-        .collect();
-    let backend: Vec<f64> = s
-        .log
-        .iter()
-        .filter(|l| l.backend_ms > 0.0)
-        .map(|l| l.backend_ms)
-        .collect();
+    let (tracked, mapped, backend) = stage_times(s);
     let stats = |v: &[f64]| {
         let mut w = v.to_vec();
         w.sort_by(f64::total_cmp);
@@ -197,6 +180,19 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
         }),
     )?;
     Ok(())
+}
+
+/// Milliseconds of tracking (tracked frames), mapping (keyframes) and the back end (keyframes
+/// that ran it), from the frame logs.
+fn stage_times(s: &Slam) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let pick = |keep: fn(&splat::slam::FrameLog) -> Option<f64>| -> Vec<f64> {
+        s.log.iter().filter_map(keep).collect()
+    };
+    (
+        pick(|l| (l.track_iterations > 0).then_some(l.track_ms)),
+        pick(|l| l.keyframe.then_some(l.map_ms)),
+        pick(|l| (l.backend_ms > 0.0).then_some(l.backend_ms)),
+    )
 }
 
 fn write_checkpoint(dir: &Path, s: &Slam) -> anyhow::Result<()> {
@@ -329,18 +325,7 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     let seconds = t0.elapsed().as_secs_f64();
     write_checkpoint(&dir, &s)?;
     write_outputs(&dir, &seq, &s, seconds)?;
-    let tracked: Vec<f64> = s
-        .log
-        .iter()
-        .filter(|l| l.track_iterations > 0)
-        .map(|l| l.track_ms)
-        .collect();
-    let mapped: Vec<f64> = s
-        .log
-        .iter()
-        .filter(|l| l.keyframe)
-        .map(|l| l.map_ms)
-        .collect();
+    let (tracked, mapped, _) = stage_times(&s);
     let mean = |v: &[f64]| {
         if v.is_empty() {
             0.0
