@@ -76,6 +76,11 @@ pub struct MapParams {
     pub prune_opacity: f32,
     /// Prune above this scale, metres.
     pub prune_max_scale: f32,
+    /// Final refinement when the run ends ([`refine`]): this many Adam steps per keyframe over
+    /// all keyframes (0: none). The trajectory is not changed; the map is.
+    pub refine_per_keyframe: usize,
+    /// Learning-rate factor reached at the end of the refinement (exponential decay from 1).
+    pub refine_lr_decay: f32,
 }
 
 impl Default for MapParams {
@@ -101,6 +106,8 @@ impl Default for MapParams {
             init_scale: 0.5,
             prune_opacity: 0.005,
             prune_max_scale: 0.5,
+            refine_per_keyframe: 10,
+            refine_lr_decay: 0.1,
         }
     }
 }
@@ -348,14 +355,7 @@ pub fn optimize_window(
     p: &MapParams,
     iterations: usize,
 ) -> Result<(f64, f64), GpuRasterError> {
-    let lr = LearningRates {
-        means: p.lr_means,
-        log_scales: p.lr_log_scales,
-        rotations: p.lr_rotations,
-        opacity: p.lr_opacity,
-        color: p.lr_color,
-    };
-    let mut adam = GaussianAdam::new(&map.gaussians, lr);
+    let mut adam = GaussianAdam::new(&map.gaussians, learning_rates(p));
     let (mut first, mut last) = (f64::NAN, f64::NAN);
     for it in 0..iterations {
         let kf = if it % 2 == 0 || window.len() == 1 {
@@ -374,6 +374,111 @@ pub fn optimize_window(
         last = l;
     }
     Ok((first, last))
+}
+
+/// The final refinement of a finished run: `iterations` Adam steps over every keyframe, each
+/// epoch visiting all of them once in a fresh order (a seeded shuffle, so runs repeat), with the
+/// learning rates decaying exponentially to `refine_lr_decay` of the mapping ones; a prune ends
+/// the pass. During the run a keyframe's Gaussians are only optimised while the keyframe is in
+/// a window; this pass lets every view pull on the whole map. `progress(step, loss)` follows
+/// it.
+///
+/// Measured on room0 (300×170, 200 frames, 40 keyframes, 16.5k Gaussians, EAA): PSNR 29.14 →
+/// 30.68 dB with 10 steps per keyframe at constant rates, 30.98 dB with the decay to 0.1, and
+/// 30.39 dB with 25 steps per keyframe at constant rates (the late steps only add noise). A
+/// 3DGS-style split of the half of the Gaussians with the largest mean gradients, twice during
+/// the pass (16.5k → 37k Gaussians), lowered it to 29.94 dB and doubled the depth error: the
+/// halves of a still isotropic Gaussian are offset along the surface normal too, and 130 steps
+/// do not pull them back, so it is not done.
+#[allow(clippy::too_many_arguments)]
+pub fn refine(
+    engine: &Engine,
+    map: &mut GaussianMap,
+    keyframes: &[Keyframe],
+    cam: &Camera,
+    raster: &RasterParams,
+    p: &MapParams,
+    iterations: usize,
+    mut progress: impl FnMut(usize, f64),
+) -> Result<RefineReport, GpuRasterError> {
+    let mut report = RefineReport {
+        steps: iterations,
+        ..Default::default()
+    };
+    if keyframes.is_empty() || iterations == 0 {
+        return Ok(report);
+    }
+    let n = keyframes.len();
+    let mut rng = Lcg(0x9e37_79b9_7f4a_7c15);
+    let mut order: Vec<usize> = Vec::with_capacity(iterations);
+    while order.len() < iterations {
+        let mut epoch: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            epoch.swap(i, (rng.next() % (i as u64 + 1)) as usize);
+        }
+        order.extend(epoch);
+    }
+    let base = learning_rates(p);
+    let mut adam = GaussianAdam::new(&map.gaussians, base);
+    for it in 0..iterations {
+        let f = p.refine_lr_decay.powf(it as f32 / iterations as f32);
+        adam.lr = LearningRates {
+            means: base.means * f,
+            log_scales: base.log_scales * f,
+            rotations: base.rotations * f,
+            opacity: base.opacity * f,
+            color: base.color * f,
+        };
+        let kf = &keyframes[order[it]];
+        let (_, grads, l) =
+            engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
+                mapping_loss(out, kf, p)
+            })?;
+        adam.step(&mut map.gaussians, &grads);
+        if it == 0 {
+            report.first_loss = l;
+        }
+        report.last_loss = l;
+        progress(it + 1, l);
+    }
+    report.pruned = prune(map, p);
+    Ok(report)
+}
+
+/// What [`refine`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RefineReport {
+    /// Adam steps.
+    pub steps: usize,
+    /// Loss of the first and the last step (different views: a trace, not a comparison).
+    pub first_loss: f64,
+    /// Last loss.
+    pub last_loss: f64,
+    /// Gaussians pruned at the end.
+    pub pruned: usize,
+}
+
+/// A small seeded generator (PCG-style LCG, upper bits), so refinement runs repeat exactly.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        self.0 >> 33
+    }
+}
+
+fn learning_rates(p: &MapParams) -> LearningRates {
+    LearningRates {
+        means: p.lr_means,
+        log_scales: p.lr_log_scales,
+        rotations: p.lr_rotations,
+        opacity: p.lr_opacity,
+        color: p.lr_color,
+    }
 }
 
 /// Moves every Gaussian with its anchor keyframe: the keyframe's pose went from `old[a]` to
@@ -399,5 +504,116 @@ pub fn apply_corrections(map: &mut GaussianMap, old: &[Pose], new: &[Pose]) {
         ));
         let qn = d.rotation * qr;
         map.gaussians.rotations[i] = [qn.w as f32, qn.i as f32, qn.j as f32, qn.k as f32];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> Camera {
+        Camera {
+            width: 40,
+            height: 30,
+            fx: 40.0,
+            fy: 40.0,
+            cx: 20.0,
+            cy: 15.0,
+            world_to_camera: Pose::identity(),
+        }
+    }
+
+    /// A grid of small Gaussians on the plane z = 2 with a checkered colour.
+    fn wall(n: usize, jitter: f32) -> GaussianMap {
+        let mut g = Gaussians::default();
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (
+                    (i as f32 / (n - 1) as f32 - 0.5) * 2.4,
+                    (j as f32 / (n - 1) as f32 - 0.5) * 1.8,
+                );
+                let c = if (i + j) % 2 == 0 { 0.9 } else { 0.1 };
+                g.push(
+                    [x, y, 2.0],
+                    [(0.06f32).ln(); 3],
+                    [1.0, 0.0, 0.0, 0.0],
+                    2.0,
+                    [c, (c + jitter).min(1.0), 1.0 - c],
+                );
+            }
+        }
+        let anchors = (0..g.len() as u32).map(|i| i % 3).collect();
+        GaussianMap {
+            gaussians: g,
+            anchors,
+        }
+    }
+
+    #[test]
+    fn refinement_lowers_the_loss_and_repeats_exactly() {
+        let cam = camera();
+        let raster = RasterParams::default();
+        let truth = wall(9, 0.0);
+        let views: Vec<Keyframe> = [-0.1f64, 0.1]
+            .iter()
+            .enumerate()
+            .map(|(k, &x)| {
+                let c2w = Pose::from_parts(
+                    nalgebra::Translation3::new(x, 0.0, 0.0),
+                    UnitQuaternion::identity(),
+                );
+                let out = Engine::Cpu
+                    .render(&truth.gaussians, &camera_at(&cam, &c2w), &raster)
+                    .unwrap();
+                let depth = (0..out.alpha.len())
+                    .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
+                    .collect();
+                Keyframe {
+                    frame: k,
+                    c2w,
+                    rgb: out.rgb,
+                    depth,
+                }
+            })
+            .collect();
+        let p = MapParams::default();
+        let loss_of = |m: &GaussianMap| -> f64 {
+            views
+                .iter()
+                .map(|kf| {
+                    let out = Engine::Cpu
+                        .render(&m.gaussians, &camera_at(&cam, &kf.c2w), &raster)
+                        .unwrap();
+                    loss::l1_rgb(&out.rgb, &kf.rgb, None).0
+                })
+                .sum()
+        };
+        let start = wall(9, 0.08);
+        let run = || {
+            let mut m = start.clone();
+            let mut trace = Vec::new();
+            let r = refine(
+                &Engine::Cpu,
+                &mut m,
+                &views,
+                &cam,
+                &raster,
+                &p,
+                100,
+                |i, l| trace.push((i, l)),
+            )
+            .unwrap();
+            assert_eq!(trace.len(), 100);
+            (m, r)
+        };
+        let (a, ra) = run();
+        let (b, rb) = run();
+        assert_eq!(a, b, "seeded: two refinements agree exactly");
+        assert_eq!(ra, rb);
+        assert_eq!(a.gaussians.len(), start.gaussians.len() - ra.pruned);
+        assert_eq!(a.anchors.len(), a.gaussians.len());
+        let (l0, l1) = (loss_of(&start), loss_of(&a));
+        println!("colour L1 {l0:.4} -> {l1:.4}");
+        assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
     }
 }

@@ -737,6 +737,37 @@ impl Slam {
         Ok(())
     }
 
+    /// The final map refinement ([`map::refine`], `map.refine_per_keyframe` steps per
+    /// keyframe) on the map as it stands. Callers that checkpoint save the state before it, so
+    /// that a resumed run that goes on with more frames continues from the unrefined map, as an
+    /// uninterrupted run does.
+    pub fn refine(
+        &mut self,
+        engine: &Engine,
+        progress: impl FnMut(usize, f64),
+    ) -> Result<map::RefineReport, SlamError> {
+        let iterations = self.config.map.refine_per_keyframe * self.keyframes.len();
+        let r = map::refine(
+            engine,
+            &mut self.map,
+            &self.keyframes,
+            &self.cam,
+            &self.raster,
+            &self.config.map,
+            iterations,
+            progress,
+        )?;
+        self.backend_log.push(format!(
+            "final refinement: {iterations} steps over {} keyframes, loss {:.5} -> {:.5}, {} pruned, {} Gaussians",
+            self.keyframes.len(),
+            r.first_loss,
+            r.last_loss,
+            r.pruned,
+            self.map.gaussians.len()
+        ));
+        Ok(r)
+    }
+
     /// The state to save (the keyframe images are re-read on resume).
     pub fn checkpoint(&self) -> Checkpoint {
         Checkpoint {

@@ -13,8 +13,9 @@
 //! (H + λ diag H) δ = −g, shortened to at most `max_step`; the step is taken on the left,
 //! T_cw ← exp(δ) T_cw. A step that raises the robust cost over the pixels both poses use (or
 //! loses more than a tenth of them) is refused and λ grows tenfold; an accepted one shrinks it.
-//! Tracking stops when an accepted step falls below `tol_translation` and `tol_rotation`
-//! (converged), or after `max_iterations` renders.
+//! Tracking stops when a step falls below `tol_translation` and `tol_rotation` (converged:
+//! an accepted one, or an undamped one proposed from the current pose, which is then taken
+//! without a render), or after `max_iterations` renders.
 //!
 //! Gauss–Newton instead of Adam (the usual 3DGS-SLAM choice): a handful of renders instead of
 //! 40–200 per frame, and no learning rate; the measured comparison is in the session note of the
@@ -415,6 +416,16 @@ fn track_level(
             delta /= shrink;
         }
         let cand = renormalized(&(left_step(&delta) * pose));
+        let small = delta.fixed_rows::<3>(0).norm() < p.tol_translation
+            && delta.fixed_rows::<3>(3).norm() < p.tol_rotation;
+        if small && lambda <= 10.0 * p.lambda {
+            // The (barely damped) Gauss–Newton step from an accepted pose is already below
+            // the tolerance: the pose is converged, and rendering the step to verify a change
+            // smaller than the tolerance would cost a render for nothing.
+            pose = cand;
+            converged = true;
+            break;
+        }
         let (out, jac) = engine.render_pose_jacobian(g, &at(&cand), raster)?;
         iterations += 1;
         let next = normal_equations(&out, &jac, obs, p);
@@ -424,8 +435,6 @@ fn track_level(
             step_translation: delta.fixed_rows::<3>(0).norm(),
             step_rotation: delta.fixed_rows::<3>(3).norm(),
         });
-        let small = delta.fixed_rows::<3>(0).norm() < p.tol_translation
-            && delta.fixed_rows::<3>(3).norm() < p.tol_rotation;
         if (next.used as f64) >= need && improves(&cur, &next) {
             pose = cand;
             cur = next;

@@ -1,9 +1,10 @@
 //! `mipslam slam`: the visual SLAM pipeline ([`splat::slam`]) over a sequence, writing the run
 //! directory of DESIGN.md: `traj_est.txt` (Replica layout), `traj_est_tum.txt`, `map.ply`
-//! (INRIA 3DGS), `config.json` (the effective configuration), `frames.jsonl` (one log line per
-//! frame), `backend.log` (every λ₂ and loop decision), `timings.json`, and `checkpoint/`
-//! (state + map every `--checkpoint-every` frames and at the end; `--resume RUN` continues
-//! from it to the same result as an uninterrupted run).
+//! (INRIA 3DGS, after the final refinement), `config.json` (the effective configuration),
+//! `frames.jsonl` (one log line per frame), `backend.log` (every λ₂ and loop decision),
+//! `timings.json`, and `checkpoint/` (state + map every `--checkpoint-every` frames and at the
+//! end, before the final refinement; `--resume RUN` continues from it to the same result as an
+//! uninterrupted run).
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -106,7 +107,13 @@ fn row_major(p: &Pose) -> [f64; 16] {
 }
 
 /// Writes the trajectory files, the map, the logs and the timings.
-fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::Result<()> {
+fn write_outputs(
+    dir: &Path,
+    seq: &Sequence,
+    s: &Slam,
+    seconds: f64,
+    refine_seconds: f64,
+) -> anyhow::Result<()> {
     let mut rep = String::new();
     let mut tum = String::from("# mipslam slam estimate: timestamp tx ty tz qx qy qz qw (c2w)\n");
     for (p, &f) in s.poses.iter().zip(&s.frame_ids) {
@@ -176,6 +183,8 @@ fn write_outputs(dir: &Path, seq: &Sequence, s: &Slam, seconds: f64) -> anyhow::
             "tracking_renders_per_frame_mean": if iters.is_empty() { 0.0 } else { iters.iter().sum::<f64>() / iters.len() as f64 },
             "mapping_per_keyframe": stats(&mapped),
             "backend_per_run": stats(&backend),
+            "final_refinement_seconds": refine_seconds,
+            "final_refinement_steps": s.config.map.refine_per_keyframe * s.keyframes.len(),
             "peak_rss_mib": crate::cli::radio::peak_rss_mib(),
         }),
     )?;
@@ -322,9 +331,33 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
         }
     }
     bar.finish_and_clear();
-    let seconds = t0.elapsed().as_secs_f64();
+    // The checkpoint holds the unrefined state: a resumed run that goes on with more frames
+    // continues from it exactly as an uninterrupted run would.
     write_checkpoint(&dir, &s)?;
-    write_outputs(&dir, &seq, &s, seconds)?;
+    let steps = s.config.map.refine_per_keyframe * s.keyframes.len();
+    let tr = Instant::now();
+    if steps > 0 {
+        let bar = if a.quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            super::progress_bar(steps as u64, "refine")
+        };
+        let r = s
+            .refine(&engine, |i, l| {
+                bar.set_message(format!("final refinement, loss {l:.4}"));
+                bar.set_position(i as u64);
+            })
+            .map_err(|e| anyhow::anyhow!("final refinement: {e}"))?;
+        bar.finish_and_clear();
+        eprintln!(
+            "slam: final refinement, {steps} steps: {} pruned, {} Gaussians",
+            r.pruned,
+            s.map.gaussians.len()
+        );
+    }
+    let refine_seconds = tr.elapsed().as_secs_f64();
+    let seconds = t0.elapsed().as_secs_f64();
+    write_outputs(&dir, &seq, &s, seconds, refine_seconds)?;
     let (tracked, mapped, _) = stage_times(&s);
     let mean = |v: &[f64]| {
         if v.is_empty() {
