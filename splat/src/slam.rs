@@ -15,9 +15,11 @@
 //! 4. back end: consecutive keyframes are joined by odometry edges; an older keyframe close in
 //!    pose and covisible with the new one (at least `loop_min_gap` keyframes back) is a loop
 //!    candidate, verified by render-and-compare: the new keyframe's observation is tracked
-//!    against the Gaussians anchored near the old keyframe only. A verified loop triggers SA-PGO
-//!    on the keyframe graph (Fiedler check, spectral weights); the corrected keyframe poses move
-//!    their anchored Gaussians and the frames attached to them.
+//!    against the old map only (the Gaussians anchored up to `submap_lead` keyframes after the
+//!    old keyframe). A verified loop triggers SA-PGO on the keyframe graph (Fiedler check,
+//!    spectral weights); the corrected keyframe poses move their anchored Gaussians and the
+//!    frames attached to them;
+//! 5. when the sequence ends, [`Slam::refine`] optimises the map over all keyframes.
 //!
 //! Determinism: the rasterizer's reductions have a fixed order and nothing here is random, so one
 //! machine gives identical results run after run, and a run resumed from a checkpoint
@@ -49,8 +51,12 @@ pub struct BackendParams {
     pub loop_max_angle_deg: f64,
     /// ... and at least this covisible.
     pub loop_min_overlap: f64,
-    /// Keyframes either side of the old keyframe whose Gaussians form the verification submap.
-    pub submap_radius: usize,
+    /// The verification submap is the map as it stood this many keyframes after the old
+    /// keyframe: every Gaussian anchored to a keyframe up to i + `submap_lead`. (Only the
+    /// Gaussians anchored near i would be too few: a keyframe anchors only what it added, the
+    /// parts of its view the map missed; at 300×170 on room0 such submaps covered 3–4% of the
+    /// new view at 0.9 covisibility.)
+    pub submap_lead: usize,
     /// Verification: the tracked fraction of the image must reach this,
     pub verify_min_valid: f64,
     /// ... and the final mean robust cost per used pixel must stay below this (a pixel's four
@@ -72,7 +78,7 @@ impl Default for BackendParams {
             loop_max_distance: 0.6,
             loop_max_angle_deg: 40.0,
             loop_min_overlap: 0.3,
-            submap_radius: 2,
+            submap_lead: 2,
             verify_min_valid: 0.3,
             verify_max_cost: 4.0,
             odometry_sigma: [0.003, 0.15],
@@ -550,8 +556,9 @@ impl Slam {
     }
 
     /// Render-and-compare verification of a loop between keyframes `i` (old) and `j` (new):
-    /// track `j`'s observation against the Gaussians anchored within `submap_radius` keyframes
-    /// of `i`. Returns the measured T_i⁻¹ T_j.
+    /// track `j`'s observation against the Gaussians anchored to keyframes up to
+    /// i + `submap_lead` (the old map, without what was added since). Returns the measured
+    /// T_i⁻¹ T_j.
     fn verify_loop(
         &self,
         engine: &Engine,
@@ -560,14 +567,8 @@ impl Slam {
         poses: &[Pose],
     ) -> Result<(Option<Pose>, String), SlamError> {
         let b = &self.config.backend;
-        let lo = i.saturating_sub(b.submap_radius) as u32;
-        let hi = (i + b.submap_radius) as u32;
-        let keep: Vec<bool> = self
-            .map
-            .anchors
-            .iter()
-            .map(|a| (lo..=hi).contains(a))
-            .collect();
+        let hi = (i + b.submap_lead) as u32;
+        let keep: Vec<bool> = self.map.anchors.iter().map(|a| *a <= hi).collect();
         let sub = self.map.gaussians.select(&keep);
         if sub.is_empty() {
             return Ok((None, format!("loop {i}-{j}: empty submap")));
