@@ -363,11 +363,7 @@ pub fn optimize_window(
         } else {
             window[1 + (it / 2) % (window.len() - 1)]
         };
-        let (_, grads, l) =
-            engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
-                mapping_loss(out, kf, p)
-            })?;
-        adam.step(&mut map.gaussians, &grads);
+        let l = view_step(engine, map, &mut adam, kf, cam, raster, p)?;
         if it == 0 {
             first = l;
         }
@@ -422,19 +418,16 @@ pub fn refine(
     let mut adam = GaussianAdam::new(&map.gaussians, base);
     for it in 0..iterations {
         let f = p.refine_lr_decay.powf(it as f32 / iterations as f32);
-        adam.lr = LearningRates {
-            means: base.means * f,
-            log_scales: base.log_scales * f,
-            rotations: base.rotations * f,
-            opacity: base.opacity * f,
-            color: base.color * f,
-        };
-        let kf = &keyframes[order[it]];
-        let (_, grads, l) =
-            engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
-                mapping_loss(out, kf, p)
-            })?;
-        adam.step(&mut map.gaussians, &grads);
+        adam.lr = base.scaled(f);
+        let l = view_step(
+            engine,
+            map,
+            &mut adam,
+            &keyframes[order[it]],
+            cam,
+            raster,
+            p,
+        )?;
         if it == 0 {
             report.first_loss = l;
         }
@@ -443,6 +436,24 @@ pub fn refine(
     }
     report.pruned = prune(map, p);
     Ok(report)
+}
+
+/// One Adam step of the Gaussians on the mapping loss of view `kf`; returns the loss.
+fn view_step(
+    engine: &Engine,
+    map: &mut GaussianMap,
+    adam: &mut GaussianAdam,
+    kf: &Keyframe,
+    cam: &Camera,
+    raster: &RasterParams,
+    p: &MapParams,
+) -> Result<f64, GpuRasterError> {
+    let (_, grads, l) =
+        engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
+            mapping_loss(out, kf, p)
+        })?;
+    adam.step(&mut map.gaussians, &grads);
+    Ok(l)
 }
 
 /// What [`refine`] did.

@@ -19,6 +19,19 @@ pub struct LearningRates {
     pub color: f32,
 }
 
+impl LearningRates {
+    /// Every rate times `f`.
+    pub fn scaled(self, f: f32) -> Self {
+        Self {
+            means: self.means * f,
+            log_scales: self.log_scales * f,
+            rotations: self.rotations * f,
+            opacity: self.opacity * f,
+            color: self.color * f,
+        }
+    }
+}
+
 impl Default for LearningRates {
     fn default() -> Self {
         // SplaTAM's mapping rates.

@@ -738,6 +738,11 @@ impl Slam {
         Ok(())
     }
 
+    /// Steps of the final refinement: `map.refine_per_keyframe` per keyframe.
+    pub fn refine_steps(&self) -> usize {
+        self.config.map.refine_per_keyframe * self.keyframes.len()
+    }
+
     /// The final map refinement ([`map::refine`], `map.refine_per_keyframe` steps per
     /// keyframe) on the map as it stands. Callers that checkpoint save the state before it, so
     /// that a resumed run that goes on with more frames continues from the unrefined map, as an
@@ -747,7 +752,7 @@ impl Slam {
         engine: &Engine,
         progress: impl FnMut(usize, f64),
     ) -> Result<map::RefineReport, SlamError> {
-        let iterations = self.config.map.refine_per_keyframe * self.keyframes.len();
+        let iterations = self.refine_steps();
         let r = map::refine(
             engine,
             &mut self.map,

@@ -184,7 +184,7 @@ fn write_outputs(
             "mapping_per_keyframe": stats(&mapped),
             "backend_per_run": stats(&backend),
             "final_refinement_seconds": refine_seconds,
-            "final_refinement_steps": s.config.map.refine_per_keyframe * s.keyframes.len(),
+            "final_refinement_steps": s.refine_steps(),
             "peak_rss_mib": crate::cli::radio::peak_rss_mib(),
         }),
     )?;
@@ -334,7 +334,7 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     // The checkpoint holds the unrefined state: a resumed run that goes on with more frames
     // continues from it exactly as an uninterrupted run would.
     write_checkpoint(&dir, &s)?;
-    let steps = s.config.map.refine_per_keyframe * s.keyframes.len();
+    let steps = s.refine_steps();
     let tr = Instant::now();
     if steps > 0 {
         let bar = if a.quiet {
