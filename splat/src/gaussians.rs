@@ -55,9 +55,8 @@ impl Gaussians {
         self.rotations.push(rotation);
         self.opacity_logits.push(opacity_logit);
         let n = self.sh_len();
-        for (k, c) in rgb.iter().enumerate() {
-            self.sh.push(((f64::from(*c) - 0.5) / SH_C0) as f32);
-            let _ = k;
+        for c in rgb {
+            self.sh.push(((f64::from(c) - 0.5) / SH_C0) as f32);
         }
         self.sh.extend(std::iter::repeat_n(0.0, n - 3));
     }

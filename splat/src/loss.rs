@@ -223,6 +223,45 @@ pub fn ssim(render: &[[f32; 3]], target: &[[f32; 3]], w: usize, h: usize) -> (f6
     (1.0 - total / (3.0 * n_out), grad)
 }
 
+/// The SSIM map of [`ssim`] (mean over the channels), one value per pixel: the SSIM of the
+/// window centred on it, the nearest window's at the 5-pixel border. Its mean over the interior
+/// is 1 − the SSIM loss. Images must be at least 11 × 11.
+pub fn ssim_map(render: &[[f32; 3]], target: &[[f32; 3]], w: usize, h: usize) -> Vec<f64> {
+    assert!(
+        w >= 11 && h >= 11,
+        "SSIM needs at least 11x11 pixels, got {w}x{h}"
+    );
+    let k = ssim_window();
+    let (c1, c2) = (0.01f64 * 0.01, 0.03f64 * 0.03);
+    let (ow, oh) = (w - 10, h - 10);
+    let mut valid = vec![0.0; ow * oh];
+    for c in 0..3 {
+        let x: Vec<f64> = render.iter().map(|p| f64::from(p[c])).collect();
+        let y: Vec<f64> = target.iter().map(|p| f64::from(p[c])).collect();
+        let prod =
+            |a: &[f64], b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(p, q)| p * q).collect() };
+        let mx = filter_valid(&x, w, h, &k);
+        let my = filter_valid(&y, w, h, &k);
+        let exx = filter_valid(&prod(&x, &x), w, h, &k);
+        let eyy = filter_valid(&prod(&y, &y), w, h, &k);
+        let exy = filter_valid(&prod(&x, &y), w, h, &k);
+        for i in 0..valid.len() {
+            let (ux, uy) = (mx[i], my[i]);
+            let a = (2.0 * ux * uy + c1) * (2.0 * (exy[i] - ux * uy) + c2);
+            let b = (ux * ux + uy * uy + c1) * (exx[i] - ux * ux + eyy[i] - uy * uy + c2);
+            valid[i] += a / b / 3.0;
+        }
+    }
+    let mut out = vec![0.0; w * h];
+    for v in 0..h {
+        let y = v.clamp(5, h - 6) - 5;
+        for u in 0..w {
+            out[v * w + u] = valid[y * ow + u.clamp(5, w - 6) - 5];
+        }
+    }
+    out
+}
+
 /// Settings of the frequency-domain depth loss.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrequencyLossParams {

@@ -14,6 +14,9 @@
 //!   (DESIGN.md's mapping loss, with the frequency term of [`crate::loss::frequency_depth`]).
 //! - **Pruning**: Gaussians with opacity below `prune_opacity`, a scale above `prune_max_scale`
 //!   metres, or a non-finite parameter are removed.
+//! - **Final refinement** ([`refine`], when the run ends): Adam over all keyframes, with
+//!   `refine_detail_rounds` rounds of detail densification ([`densify_detail`]: one Gaussian per
+//!   pixel where the colour is still off and no Gaussian lies on that pixel's surface).
 
 use crate::engine::{Engine, Upstream};
 use crate::gaussians::Gaussians;
@@ -81,6 +84,18 @@ pub struct MapParams {
     pub refine_per_keyframe: usize,
     /// Learning-rate factor reached at the end of the refinement (exponential decay from 1).
     pub refine_lr_decay: f32,
+    /// Detail densification rounds in the final refinement ([`densify_detail`] over every
+    /// keyframe), at the starts of its epochs 1, 3, 5, … (0: none).
+    pub refine_detail_rounds: usize,
+    /// Detail densification: new Gaussians where the render's colour is off by more than this
+    /// (mean absolute error over the channels, linear RGB).
+    pub detail_error: f32,
+    /// ... or where the local SSIM (11×11 window, [`loss::ssim_map`]) is below this: a faint
+    /// texture that the map blurs is a small colour error but a large SSIM one.
+    pub detail_ssim: f32,
+    /// Detail densification: σ along the surface normal (from the keyframe's depth) as a
+    /// fraction of σ across it (1: isotropic).
+    pub detail_flatten: f32,
 }
 
 impl Default for MapParams {
@@ -108,6 +123,10 @@ impl Default for MapParams {
             prune_max_scale: 0.5,
             refine_per_keyframe: 10,
             refine_lr_decay: 0.1,
+            refine_detail_rounds: 1,
+            detail_error: 0.04,
+            detail_ssim: 0.0,
+            detail_flatten: 0.2,
         }
     }
 }
@@ -221,6 +240,116 @@ pub fn densify(
             logit,
             kf.rgb[i],
         );
+    }
+    let added = map.gaussians.len() - before;
+    map.anchors.extend(std::iter::repeat_n(anchor, added));
+    added
+}
+
+/// Detail densification (the final refinement's): one new Gaussian, anchored to `anchor`, on
+/// each pixel of keyframe `kf` with measured depth where `render` (the map at the keyframe's
+/// pose) is off the keyframe's colour by more than `detail_error` and no Gaussian centre
+/// projects within 5 % of the measured depth (the map already spends a Gaussian there). It sits
+/// at the measured depth with the pixel's colour, opacity `new_opacity` and σ `init_scale` pixel
+/// footprints across the surface, `detail_flatten` times that along the normal estimated from
+/// the neighbouring depths (isotropic where they are missing or disagree). Returns how many.
+///
+/// The mapping back-projects every `densify_stride`-th pixel, so where a texture varies from
+/// pixel to pixel the map can only blur it: room0's noise-textured walls cost SSIM there while
+/// PSNR is already high. This adds the missing samples where, and only where, the error shows.
+pub fn densify_detail(
+    map: &mut GaussianMap,
+    anchor: u32,
+    kf: &Keyframe,
+    render: &RenderOutput,
+    cam: &Camera,
+    p: &MapParams,
+) -> usize {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let np = w * h;
+    if kf.depth.len() != np || render.rgb.len() != np {
+        return 0;
+    }
+    let z_at = |u: usize, v: usize| {
+        let z = kf.depth[v * w + u];
+        (z.is_finite() && z > 0.0).then_some(f64::from(z))
+    };
+    let back = |u: usize, v: usize, z: f64| {
+        Vector3::new(
+            (u as f64 - cam.cx) / cam.fx * z,
+            (v as f64 - cam.cy) / cam.fy * z,
+            z,
+        )
+    };
+    // Pixels some Gaussian centre already lands on, near the measured surface.
+    let w2c = kf.c2w.inverse();
+    let mut taken = vec![false; np];
+    for m in &map.gaussians.means {
+        let q = w2c * Point3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]));
+        if q.z <= 0.0 {
+            continue;
+        }
+        let (x, y) = (
+            (cam.fx * q.x / q.z + cam.cx).round(),
+            (cam.fy * q.y / q.z + cam.cy).round(),
+        );
+        if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+            continue;
+        }
+        let (u, v) = (x as usize, y as usize);
+        if z_at(u, v).is_some_and(|z| (q.z - z).abs() < 0.05 * z) {
+            taken[v * w + u] = true;
+        }
+    }
+    let local = (p.detail_ssim > 0.0 && w >= 11 && h >= 11)
+        .then(|| loss::ssim_map(&render.rgb, &kf.rgb, w, h));
+    let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
+    let rot = kf.c2w.rotation;
+    let before = map.gaussians.len();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let Some(z) = z_at(u, v) else { continue };
+            let err = (0..3)
+                .map(|c| (render.rgb[i][c] - kf.rgb[i][c]).abs())
+                .sum::<f32>()
+                / 3.0;
+            let faint = local
+                .as_ref()
+                .is_some_and(|m| m[i] < f64::from(p.detail_ssim));
+            if taken[i] || !(err > p.detail_error || faint) {
+                continue;
+            }
+            let pc = back(u, v, z);
+            let pw = kf.c2w * Point3::from(pc);
+            let s = z / cam.fx.min(cam.fy) * f64::from(p.init_scale);
+            let mut scales = [s.ln() as f32; 3];
+            let mut q = [1.0f32, 0.0, 0.0, 0.0];
+            if p.detail_flatten != 1.0 && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
+                let near = |a: Option<f64>| a.filter(|za| (za - z).abs() < 0.05 * z);
+                if let (Some(zl), Some(zr), Some(zu), Some(zd)) = (
+                    near(z_at(u - 1, v)),
+                    near(z_at(u + 1, v)),
+                    near(z_at(u, v - 1)),
+                    near(z_at(u, v + 1)),
+                ) {
+                    let dx = back(u + 1, v, zr) - back(u - 1, v, zl);
+                    let dy = back(u, v + 1, zd) - back(u, v - 1, zu);
+                    let n = rot * dx.cross(&dy);
+                    if let Some(r) = UnitQuaternion::rotation_between(&Vector3::z(), &n) {
+                        scales[2] = (s * f64::from(p.detail_flatten)).ln() as f32;
+                        q = [r.w as f32, r.i as f32, r.j as f32, r.k as f32];
+                    }
+                }
+            }
+            map.gaussians.push(
+                [pw.x as f32, pw.y as f32, pw.z as f32],
+                scales,
+                q,
+                logit,
+                kf.rgb[i],
+            );
+        }
     }
     let added = map.gaussians.len() - before;
     map.anchors.extend(std::iter::repeat_n(anchor, added));
@@ -417,6 +546,13 @@ pub fn refine(
     let base = learning_rates(p);
     let mut adam = GaussianAdam::new(&map.gaussians, base);
     for it in 0..iterations {
+        if it % n == 0 && (it / n) % 2 == 1 && (it / n) / 2 < p.refine_detail_rounds {
+            for (k, kf) in keyframes.iter().enumerate() {
+                let out = engine.render(&map.gaussians, &camera_at(cam, &kf.c2w), raster)?;
+                report.detail_added += densify_detail(map, k as u32, kf, &out, cam, p);
+            }
+            adam.grow(&map.gaussians);
+        }
         let f = p.refine_lr_decay.powf(it as f32 / iterations as f32);
         adam.lr = base.scaled(f);
         let l = view_step(
@@ -465,6 +601,8 @@ pub struct RefineReport {
     pub first_loss: f64,
     /// Last loss.
     pub last_loss: f64,
+    /// Gaussians added by detail densification ([`densify_detail`]).
+    pub detail_added: usize,
     /// Gaussians pruned at the end.
     pub pruned: usize,
 }
@@ -621,10 +759,111 @@ mod tests {
         let (b, rb) = run();
         assert_eq!(a, b, "seeded: two refinements agree exactly");
         assert_eq!(ra, rb);
-        assert_eq!(a.gaussians.len(), start.gaussians.len() - ra.pruned);
+        assert_eq!(
+            a.gaussians.len(),
+            start.gaussians.len() + ra.detail_added - ra.pruned
+        );
         assert_eq!(a.anchors.len(), a.gaussians.len());
         let (l0, l1) = (loss_of(&start), loss_of(&a));
         println!("colour L1 {l0:.4} -> {l1:.4}");
         assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
+    }
+
+    #[test]
+    fn detail_densification_fills_the_blurred_texture_once() {
+        let cam = camera();
+        let raster = RasterParams::default();
+        // The truth: a fine checker of one-pixel Gaussians; the map: the same wall, coarse.
+        let truth = wall(21, 0.0);
+        let c2w = Pose::identity();
+        let out = Engine::Cpu
+            .render(&truth.gaussians, &camera_at(&cam, &c2w), &raster)
+            .unwrap();
+        let depth: Vec<f32> = (0..out.alpha.len())
+            .map(|i| {
+                if out.alpha[i] > 0.5 {
+                    out.depth[i] / out.alpha[i]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let kf = Keyframe {
+            frame: 0,
+            c2w,
+            rgb: out.rgb,
+            depth,
+        };
+        // The map: the wall at half the sampling, blurred to its mean colour.
+        let mut coarse = wall(11, 0.0);
+        for l in &mut coarse.gaussians.log_scales {
+            *l = [(0.12f32).ln(); 3];
+        }
+        coarse.gaussians.sh.fill(0.0);
+        let p = MapParams {
+            detail_flatten: 0.1,
+            ..MapParams::default()
+        };
+        let render = |m: &GaussianMap| {
+            Engine::Cpu
+                .render(&m.gaussians, &camera_at(&cam, &kf.c2w), &raster)
+                .unwrap()
+        };
+        let before = render(&coarse);
+        let mut m = coarse.clone();
+        let added = densify_detail(&mut m, 5, &kf, &before, &cam, &p);
+        let n0 = coarse.gaussians.len();
+        assert!(added > 300, "{added} added");
+        assert_eq!(m.gaussians.len(), n0 + added);
+        assert_eq!(m.anchors.len(), m.gaussians.len());
+        assert!(m.anchors[n0..].iter().all(|&a| a == 5));
+        // Every new Gaussian sits on the wall (z = 2), its normal on the z axis; all but those
+        // on the image border (no neighbouring depths) are flattened along it.
+        let mut flat = 0;
+        for i in n0..m.gaussians.len() {
+            assert!((m.gaussians.means[i][2] - 2.0).abs() < 1e-3);
+            let q = m.gaussians.rotations[i];
+            let r = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                f64::from(q[0]),
+                f64::from(q[1]),
+                f64::from(q[2]),
+                f64::from(q[3]),
+            ));
+            assert!((r * Vector3::z()).z.abs() > 0.999);
+            let s = m.gaussians.log_scales[i];
+            if (s[2] - s[0] - (0.1f32).ln()).abs() < 1e-4 {
+                flat += 1;
+            } else {
+                assert_eq!(s[2], s[0]);
+            }
+        }
+        assert!(flat + 2 * (40 + 30) >= added, "{flat} of {added} flattened");
+        // A second round finds the pixels taken.
+        let again = densify_detail(&mut m, 5, &kf, &before, &cam, &p);
+        assert!(
+            again * 10 < added,
+            "second round added {again} after {added}"
+        );
+        // What it is for: the same refinement reaches a lower error with the detail round.
+        let refined = |rounds: usize| {
+            let mut m = coarse.clone();
+            let q = MapParams {
+                refine_detail_rounds: rounds,
+                ..p.clone()
+            };
+            let kfs = std::slice::from_ref(&kf);
+            let r = refine(&Engine::Cpu, &mut m, kfs, &cam, &raster, &q, 40, |_, _| {}).unwrap();
+            (
+                loss::l1_rgb(&render(&m).rgb, &kf.rgb, None).0,
+                r.detail_added,
+            )
+        };
+        let ((plain, n_plain), (detail, n_detail)) = (refined(0), refined(1));
+        println!(
+            "colour L1 after 40 steps: {plain:.4} without, {detail:.4} with {n_detail} detail Gaussians"
+        );
+        assert_eq!(n_plain, 0);
+        assert!(n_detail > 300);
+        assert!(detail < 0.7 * plain, "{plain:.4} without, {detail:.4} with");
     }
 }

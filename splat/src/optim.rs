@@ -59,6 +59,10 @@ impl Moments {
             v: vec![0.0; n],
         }
     }
+    fn resize(&mut self, n: usize) {
+        self.m.resize(n, 0.0);
+        self.v.resize(n, 0.0);
+    }
     fn step(&mut self, x: &mut [f32], g: impl Iterator<Item = f64>, lr: f32, t: i32) {
         let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-15f32);
         let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
@@ -100,6 +104,17 @@ impl GaussianAdam {
             opacity: Moments::new(n),
             sh: Moments::new(g.sh.len()),
         }
+    }
+
+    /// Extends the state to `g` after Gaussians were appended to the set it was made for: the
+    /// new ones start with zero moments (the existing ones keep theirs).
+    pub fn grow(&mut self, g: &Gaussians) {
+        let n = g.len();
+        self.means.resize(3 * n);
+        self.log_scales.resize(3 * n);
+        self.rotations.resize(4 * n);
+        self.opacity.resize(n);
+        self.sh.resize(g.sh.len());
     }
 
     /// One step along `grads`.
@@ -180,5 +195,50 @@ impl PoseAdam {
             f64::from(xr[1]),
             f64::from(xr[2]),
         ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grads(n: usize, v: f64) -> Gradients {
+        Gradients {
+            means: vec![[v; 3]; n],
+            log_scales: vec![[v; 3]; n],
+            rotations: vec![[v; 4]; n],
+            opacity_logits: vec![v; n],
+            sh: vec![v; 3 * n],
+            pose: [0.0; 6],
+        }
+    }
+
+    fn one(x: f32) -> Gaussians {
+        let mut g = Gaussians::default();
+        g.push([x; 3], [x; 3], [1.0, 0.0, 0.0, 0.0], x, [0.5; 3]);
+        g
+    }
+
+    #[test]
+    fn growing_keeps_the_old_moments_and_steps_the_new_gaussians() {
+        let lr = LearningRates::default();
+        let mut a = one(0.0);
+        let mut adam = GaussianAdam::new(&a, lr);
+        let mut b = a.clone();
+        let mut plain = GaussianAdam::new(&b, lr);
+        for _ in 0..3 {
+            adam.step(&mut a, &grads(1, 1.0));
+            plain.step(&mut b, &grads(1, 1.0));
+        }
+        a.extend(&one(1.0));
+        adam.grow(&a);
+        adam.step(&mut a, &grads(2, -1.0));
+        plain.step(&mut b, &grads(1, -1.0));
+        // The first Gaussian steps as if nothing had been appended...
+        assert_eq!(a.means[0], b.means[0]);
+        assert_eq!(a.sh[..3], b.sh[..]);
+        // ... and the new one moves against its gradient from where it was.
+        assert!(a.means[1].iter().all(|v| *v > 1.0));
+        assert!(a.opacity_logits[1] > 1.0);
     }
 }

@@ -764,10 +764,11 @@ impl Slam {
             progress,
         )?;
         self.backend_log.push(format!(
-            "final refinement: {iterations} steps over {} keyframes, loss {:.5} -> {:.5}, {} pruned, {} Gaussians",
+            "final refinement: {iterations} steps over {} keyframes, loss {:.5} -> {:.5}, {} detail Gaussians added, {} pruned, {} Gaussians",
             self.keyframes.len(),
             r.first_loss,
             r.last_loss,
+            r.detail_added,
             r.pruned,
             self.map.gaussians.len()
         ));

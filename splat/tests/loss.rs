@@ -3,7 +3,7 @@
 //! plus the values at known points.
 
 use splat::loss::{
-    FrequencyLossParams, frequency_depth, l1_depth, l1_expected_depth, l1_rgb, ssim,
+    FrequencyLossParams, frequency_depth, l1_depth, l1_expected_depth, l1_rgb, ssim, ssim_map,
 };
 
 fn lcg(s: &mut u64) -> f64 {
@@ -172,6 +172,32 @@ fn ssim_loss_and_gradient() {
         |x| ssim(&unflat(x), &b, w, h).0,
         1e-3,
         1e-3,
+    );
+}
+
+#[test]
+fn ssim_map_averages_to_the_ssim() {
+    let (w, h) = (23, 17);
+    let a = image(w, h, 3);
+    let b = image(w, h, 4);
+    let m = ssim_map(&a, &b, w, h);
+    assert_eq!(m.len(), w * h);
+    let interior: Vec<f64> = (5..h - 5)
+        .flat_map(|v| (5..w - 5).map(move |u| (u, v)))
+        .map(|(u, v)| m[v * w + u])
+        .collect();
+    let mean = interior.iter().sum::<f64>() / interior.len() as f64;
+    assert!(
+        (mean - (1.0 - ssim(&a, &b, w, h).0)).abs() < 1e-12,
+        "{mean}"
+    );
+    // The border repeats the nearest window.
+    assert_eq!(m[0], m[5 * w + 5]);
+    assert_eq!(m[w * h - 1], m[(h - 6) * w + w - 6]);
+    assert!(
+        ssim_map(&a, &a, w, h)
+            .iter()
+            .all(|s| (s - 1.0).abs() < 1e-12)
     );
 }
 

@@ -350,7 +350,8 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             .map_err(|e| anyhow::anyhow!("final refinement: {e}"))?;
         bar.finish_and_clear();
         eprintln!(
-            "slam: final refinement, {steps} steps: {} pruned, {} Gaussians",
+            "slam: final refinement, {steps} steps: {} detail Gaussians added, {} pruned, {} Gaussians",
+            r.detail_added,
             r.pruned,
             s.map.gaussians.len()
         );
