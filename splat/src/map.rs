@@ -22,7 +22,7 @@ use crate::engine::{Engine, Upstream};
 use crate::gaussians::Gaussians;
 use crate::lie::Pose;
 use crate::loss;
-use crate::optim::{GaussianAdam, LearningRates};
+use crate::optim::{GaussianAdam, LearningRates, PoseAdam};
 use crate::raster::gpu::GpuRasterError;
 use crate::raster::{Camera, RasterParams, RenderOutput};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
@@ -80,10 +80,16 @@ pub struct MapParams {
     /// Prune above this scale, metres.
     pub prune_max_scale: f32,
     /// Final refinement when the run ends ([`refine`]): this many Adam steps per keyframe over
-    /// all keyframes (0: none). The trajectory is not changed; the map is.
+    /// all keyframes (0: none), with the keyframe poses (`refine_pose_lr`).
     pub refine_per_keyframe: usize,
     /// Learning-rate factor reached at the end of the refinement (exponential decay from 1).
     pub refine_lr_decay: f32,
+    /// Final refinement: Adam rates (translation m, rotation rad per step) of the keyframe poses,
+    /// refined with the map (photometric bundle adjustment; keyframe 0 holds the gauge; every
+    /// frame follows its keyframe); `[0, 0]`: poses fixed. On room0 (300×170, 200 frames, the
+    /// detail defaults) 5e-4 moved keyframes by up to 2.5 mm: ATE 0.286 → 0.268 cm, PSNR 34.45 →
+    /// 34.58 dB, SSIM 0.902 → 0.904.
+    pub refine_pose_lr: [f32; 2],
     /// Detail densification rounds in the final refinement ([`densify_detail`] over every
     /// keyframe), at the starts of its epochs 1, 3, 5, … (0: none).
     pub refine_detail_rounds: usize,
@@ -93,6 +99,8 @@ pub struct MapParams {
     /// ... or where the local SSIM (11×11 window, [`loss::ssim_map`]) is below this: a faint
     /// texture that the map blurs is a small colour error but a large SSIM one.
     pub detail_ssim: f32,
+    /// Detail densification: σ across the surface in pixel footprints (σ = detail_scale · z / f).
+    pub detail_scale: f32,
     /// Detail densification: σ along the surface normal (from the keyframe's depth) as a
     /// fraction of σ across it (1: isotropic).
     pub detail_flatten: f32,
@@ -123,9 +131,11 @@ impl Default for MapParams {
             prune_max_scale: 0.5,
             refine_per_keyframe: 10,
             refine_lr_decay: 0.1,
+            refine_pose_lr: [5e-4, 5e-4],
             refine_detail_rounds: 1,
-            detail_error: 0.04,
+            detail_error: 0.03,
             detail_ssim: 0.0,
+            detail_scale: 0.35,
             detail_flatten: 0.2,
         }
     }
@@ -250,13 +260,20 @@ pub fn densify(
 /// each pixel of keyframe `kf` with measured depth where `render` (the map at the keyframe's
 /// pose) is off the keyframe's colour by more than `detail_error` and no Gaussian centre
 /// projects within 5 % of the measured depth (the map already spends a Gaussian there). It sits
-/// at the measured depth with the pixel's colour, opacity `new_opacity` and σ `init_scale` pixel
-/// footprints across the surface, `detail_flatten` times that along the normal estimated from
+/// at the measured depth with the pixel's colour, opacity `new_opacity` and σ `detail_scale`
+/// pixel footprints across the surface, `detail_flatten` times that along the normal estimated from
 /// the neighbouring depths (isotropic where they are missing or disagree). Returns how many.
 ///
 /// The mapping back-projects every `densify_stride`-th pixel, so where a texture varies from
 /// pixel to pixel the map can only blur it: room0's noise-textured walls cost SSIM there while
 /// PSNR is already high. This adds the missing samples where, and only where, the error shows.
+///
+/// Measured on room0 (300×170, 200 frames, 40 keyframes, EAA; the same run's map before its
+/// final refinement, 16.5k Gaussians, refined with one detail round at the start of epoch 1 of
+/// 10): without the round 30.98 dB / SSIM 0.847; error 0.04, isotropic σ 0.5 px: +70k Gaussians,
+/// 34.16 dB / 0.898; flattened to 0.2: 34.38 / 0.900; error 0.03: +80k, 34.44 / 0.901; σ 0.35 px
+/// (the defaults): +77k, 34.45 / 0.902; with `detail_ssim` 0.8 as well: +95k, 34.48 / 0.902 (off
+/// by default). At ¼ resolution the many small Gaussians cost 1.8 dB (31.79 → 30.01).
 pub fn densify_detail(
     map: &mut GaussianMap,
     anchor: u32,
@@ -322,7 +339,7 @@ pub fn densify_detail(
             }
             let pc = back(u, v, z);
             let pw = kf.c2w * Point3::from(pc);
-            let s = z / cam.fx.min(cam.fy) * f64::from(p.init_scale);
+            let s = z / cam.fx.min(cam.fy) * f64::from(p.detail_scale);
             let mut scales = [s.ln() as f32; 3];
             let mut q = [1.0f32, 0.0, 0.0, 0.0];
             if p.detail_flatten != 1.0 && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
@@ -492,7 +509,7 @@ pub fn optimize_window(
         } else {
             window[1 + (it / 2) % (window.len() - 1)]
         };
-        let l = view_step(engine, map, &mut adam, kf, cam, raster, p)?;
+        let (l, _) = view_step(engine, map, &mut adam, kf, cam, raster, p)?;
         if it == 0 {
             first = l;
         }
@@ -519,7 +536,7 @@ pub fn optimize_window(
 pub fn refine(
     engine: &Engine,
     map: &mut GaussianMap,
-    keyframes: &[Keyframe],
+    keyframes: &mut [Keyframe],
     cam: &Camera,
     raster: &RasterParams,
     p: &MapParams,
@@ -545,6 +562,8 @@ pub fn refine(
     }
     let base = learning_rates(p);
     let mut adam = GaussianAdam::new(&map.gaussians, base);
+    let [lr_t, lr_r] = p.refine_pose_lr;
+    let mut pose_adam: Vec<PoseAdam> = (0..n).map(|_| PoseAdam::new(lr_t, lr_r)).collect();
     for it in 0..iterations {
         if it % n == 0 && (it / n) % 2 == 1 && (it / n) / 2 < p.refine_detail_rounds {
             for (k, kf) in keyframes.iter().enumerate() {
@@ -555,15 +574,18 @@ pub fn refine(
         }
         let f = p.refine_lr_decay.powf(it as f32 / iterations as f32);
         adam.lr = base.scaled(f);
-        let l = view_step(
-            engine,
-            map,
-            &mut adam,
-            &keyframes[order[it]],
-            cam,
-            raster,
-            p,
-        )?;
+        let k = order[it];
+        let (l, d_pose) = view_step(engine, map, &mut adam, &keyframes[k], cam, raster, p)?;
+        if k > 0 && (lr_t > 0.0 || lr_r > 0.0) {
+            // The backward pass's ∂L/∂ξ is for T_cw ← exp(ξ) T_cw.
+            pose_adam[k].lr = [lr_t * f, lr_r * f];
+            let xi = pose_adam[k].step(&d_pose);
+            let step = Pose::from_parts(
+                nalgebra::Translation3::new(xi[0], xi[1], xi[2]),
+                UnitQuaternion::from_scaled_axis(Vector3::new(xi[3], xi[4], xi[5])),
+            );
+            keyframes[k].c2w = (step * keyframes[k].c2w.inverse()).inverse();
+        }
         if it == 0 {
             report.first_loss = l;
         }
@@ -574,7 +596,8 @@ pub fn refine(
     Ok(report)
 }
 
-/// One Adam step of the Gaussians on the mapping loss of view `kf`; returns the loss.
+/// One Adam step of the Gaussians on the mapping loss of view `kf`; returns the loss and its
+/// gradient with respect to the view's pose (a left perturbation of world-to-camera).
 fn view_step(
     engine: &Engine,
     map: &mut GaussianMap,
@@ -583,13 +606,13 @@ fn view_step(
     cam: &Camera,
     raster: &RasterParams,
     p: &MapParams,
-) -> Result<f64, GpuRasterError> {
+) -> Result<(f64, [f64; 6]), GpuRasterError> {
     let (_, grads, l) =
         engine.render_backward(&map.gaussians, &camera_at(cam, &kf.c2w), raster, |out| {
             mapping_loss(out, kf, p)
         })?;
     adam.step(&mut map.gaussians, &grads);
-    Ok(l)
+    Ok((l, grads.pose))
 }
 
 /// What [`refine`] did.
@@ -725,7 +748,10 @@ mod tests {
                 }
             })
             .collect();
-        let p = MapParams::default();
+        let p = MapParams {
+            refine_pose_lr: [0.0; 2],
+            ..MapParams::default()
+        };
         let loss_of = |m: &GaussianMap| -> f64 {
             views
                 .iter()
@@ -741,10 +767,11 @@ mod tests {
         let run = || {
             let mut m = start.clone();
             let mut trace = Vec::new();
+            let mut kfs = views.clone();
             let r = refine(
                 &Engine::Cpu,
                 &mut m,
-                &views,
+                &mut kfs,
                 &cam,
                 &raster,
                 &p,
@@ -753,6 +780,7 @@ mod tests {
             )
             .unwrap();
             assert_eq!(trace.len(), 100);
+            assert_eq!(kfs, views, "poses fixed at zero rates");
             (m, r)
         };
         let (a, ra) = run();
@@ -767,6 +795,73 @@ mod tests {
         let (l0, l1) = (loss_of(&start), loss_of(&a));
         println!("colour L1 {l0:.4} -> {l1:.4}");
         assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
+    }
+
+    #[test]
+    fn refinement_with_poses_pulls_a_displaced_keyframe_back() {
+        let cam = camera();
+        let raster = RasterParams::default();
+        // A checkered wall at 2 m and a smaller one at 1 m: parallax, so that a sideways shift
+        // of the camera is not a turn.
+        let mut truth = wall(9, 0.0);
+        let near = wall(5, 0.3);
+        for (i, m) in near.gaussians.means.iter().enumerate() {
+            truth.gaussians.push(
+                [0.25 * m[0], 0.25 * m[1], 1.0],
+                [(0.02f32).ln(); 3],
+                [1.0, 0.0, 0.0, 0.0],
+                3.0,
+                [0.2, 0.8 * (i % 2) as f32, 0.5],
+            );
+        }
+        truth.anchors.resize(truth.gaussians.len(), 0);
+        let at = |x: f64| {
+            Pose::from_parts(
+                nalgebra::Translation3::new(x, 0.0, 0.0),
+                UnitQuaternion::identity(),
+            )
+        };
+        let mut views: Vec<Keyframe> = [-0.1f64, 0.1, 0.0]
+            .iter()
+            .enumerate()
+            .map(|(k, &x)| {
+                let out = Engine::Cpu
+                    .render(&truth.gaussians, &camera_at(&cam, &at(x)), &raster)
+                    .unwrap();
+                let depth = (0..out.alpha.len())
+                    .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
+                    .collect();
+                Keyframe {
+                    frame: k,
+                    c2w: at(x),
+                    rgb: out.rgb,
+                    depth,
+                }
+            })
+            .collect();
+        // Keyframe 1 estimated 1 cm off; the map is the truth.
+        views[1].c2w = at(0.11);
+        let p = MapParams {
+            refine_pose_lr: [2e-3, 2e-3],
+            refine_detail_rounds: 0,
+            ..MapParams::default()
+        };
+        let mut m = truth.clone();
+        refine(
+            &Engine::Cpu,
+            &mut m,
+            &mut views,
+            &cam,
+            &raster,
+            &p,
+            150,
+            |_, _| {},
+        )
+        .unwrap();
+        let err = (views[1].c2w.translation.vector - at(0.1).translation.vector).norm();
+        println!("keyframe 1: 10 mm -> {:.2} mm", 1000.0 * err);
+        assert!(err < 0.004, "{:.2} mm", 1000.0 * err);
+        assert_eq!(views[0].c2w, at(-0.1), "keyframe 0 holds the gauge");
     }
 
     #[test]
@@ -802,6 +897,8 @@ mod tests {
         coarse.gaussians.sh.fill(0.0);
         let p = MapParams {
             detail_flatten: 0.1,
+            detail_scale: 0.5,
+            detail_error: 0.04,
             ..MapParams::default()
         };
         let render = |m: &GaussianMap| {
@@ -851,8 +948,18 @@ mod tests {
                 refine_detail_rounds: rounds,
                 ..p.clone()
             };
-            let kfs = std::slice::from_ref(&kf);
-            let r = refine(&Engine::Cpu, &mut m, kfs, &cam, &raster, &q, 40, |_, _| {}).unwrap();
+            let mut kfs = vec![kf.clone()];
+            let r = refine(
+                &Engine::Cpu,
+                &mut m,
+                &mut kfs,
+                &cam,
+                &raster,
+                &q,
+                40,
+                |_, _| {},
+            )
+            .unwrap();
             (
                 loss::l1_rgb(&render(&m).rgb, &kf.rgb, None).0,
                 r.detail_added,

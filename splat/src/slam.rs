@@ -753,16 +753,32 @@ impl Slam {
         progress: impl FnMut(usize, f64),
     ) -> Result<map::RefineReport, SlamError> {
         let iterations = self.refine_steps();
+        let before: Vec<Pose> = self.keyframes.iter().map(|k| k.c2w).collect();
         let r = map::refine(
             engine,
             &mut self.map,
-            &self.keyframes,
+            &mut self.keyframes,
             &self.cam,
             &self.raster,
             &self.config.map,
             iterations,
             progress,
         )?;
+        // Keyframe poses refined with the map carry their frames along.
+        if self.config.map.refine_pose_lr.iter().any(|lr| *lr > 0.0) {
+            let mut moved = 0.0f64;
+            for (k, b) in self.keyframes.iter_mut().zip(&before) {
+                k.c2w = track::renormalized(&k.c2w);
+                moved = moved.max((k.c2w.translation.vector - b.translation.vector).norm());
+            }
+            for (f, (a, rel)) in self.attach.iter().enumerate() {
+                self.poses[f] = track::renormalized(&(self.keyframes[*a].c2w * rel));
+            }
+            self.backend_log.push(format!(
+                "final refinement: keyframe poses refined, moved up to {:.3} mm",
+                1000.0 * moved
+            ));
+        }
         self.backend_log.push(format!(
             "final refinement: {iterations} steps over {} keyframes, loss {:.5} -> {:.5}, {} detail Gaussians added, {} pruned, {} Gaussians",
             self.keyframes.len(),
