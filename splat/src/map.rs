@@ -353,7 +353,10 @@ pub fn densify_detail(
                     let dx = back(u + 1, v, zr) - back(u - 1, v, zl);
                     let dy = back(u, v + 1, zd) - back(u, v - 1, zu);
                     let n = rot * dx.cross(&dy);
-                    if let Some(r) = UnitQuaternion::rotation_between(&Vector3::z(), &n) {
+                    // The normal's sign does not matter; nalgebra finds no rotation onto −z.
+                    if let Some(r) = UnitQuaternion::rotation_between(&Vector3::z(), &n)
+                        .or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &-n))
+                    {
                         scales[2] = (s * f64::from(p.detail_flatten)).ln() as f32;
                         q = [r.w as f32, r.i as f32, r.j as f32, r.k as f32];
                     }
@@ -525,6 +528,15 @@ pub fn optimize_window(
 /// a window; this pass lets every view pull on the whole map. `progress(step, loss)` follows
 /// it.
 ///
+/// - With `refine_pose_lr` non-zero, each keyframe's pose takes an Adam step (its own state) on
+///   the same backward pass's pose gradient: photometric bundle adjustment, keyframe 0 fixed
+///   for the gauge. The poses are composed without renormalising; [`crate::slam::Slam::refine`]
+///   renormalises them and moves every frame with its keyframe.
+/// - At the starts of epochs 1, 3, … (`refine_detail_rounds` of them) every keyframe in turn is
+///   rendered and [`densify_detail`]ed, each seeing the previous ones' additions. The new
+///   Gaussians' Adam moments start at zero under the shared step count, so their first steps
+///   are larger than the rate (up to about 6× for the first tens of steps), as in 3DGS.
+///
 /// Measured on room0 (300×170, 200 frames, 40 keyframes, 16.5k Gaussians, EAA): PSNR 29.14 →
 /// 30.68 dB with 10 steps per keyframe at constant rates, 30.98 dB with the decay to 0.1, and
 /// 30.39 dB with 25 steps per keyframe at constant rates (the late steps only add noise). A
@@ -580,10 +592,7 @@ pub fn refine(
             // The backward pass's ∂L/∂ξ is for T_cw ← exp(ξ) T_cw.
             pose_adam[k].lr = [lr_t * f, lr_r * f];
             let xi = pose_adam[k].step(&d_pose);
-            let step = Pose::from_parts(
-                nalgebra::Translation3::new(xi[0], xi[1], xi[2]),
-                UnitQuaternion::from_scaled_axis(Vector3::new(xi[3], xi[4], xi[5])),
-            );
+            let step = crate::track::left_step(&nalgebra::Vector6::from(xi));
             keyframes[k].c2w = (step * keyframes[k].c2w.inverse()).inverse();
         }
         if it == 0 {

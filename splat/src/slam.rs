@@ -19,7 +19,8 @@
 //!    old keyframe). A verified loop triggers SA-PGO on the keyframe graph (Fiedler check,
 //!    spectral weights); the corrected keyframe poses move their anchored Gaussians and the
 //!    frames attached to them;
-//! 5. when the sequence ends, [`Slam::refine`] optimises the map over all keyframes.
+//! 5. when the sequence ends, [`Slam::refine`] optimises the map over all keyframes, with
+//!    detail densification and (by default) the keyframe poses, which carry their frames.
 //!
 //! Determinism: the rasterizer's reductions have a fixed order and nothing here is random, so one
 //! machine gives identical results run after run, and a run resumed from a checkpoint
@@ -744,7 +745,9 @@ impl Slam {
     }
 
     /// The final map refinement ([`map::refine`], `map.refine_per_keyframe` steps per
-    /// keyframe) on the map as it stands. Callers that checkpoint save the state before it, so
+    /// keyframe) on the map as it stands; with `map.refine_pose_lr` non-zero it refines the
+    /// keyframe poses too and moves every frame with its keyframe (the trajectory changes).
+    /// Callers that checkpoint save the state before it, so
     /// that a resumed run that goes on with more frames continues from the unrefined map, as an
     /// uninterrupted run does.
     pub fn refine(
