@@ -197,6 +197,15 @@ fn median(mut v: Vec<f32>) -> f32 {
     *x
 }
 
+/// The camera-frame point of pixel (u, v) at z-depth `z`.
+fn unproject(cam: &Camera, u: usize, v: usize, z: f64) -> Vector3<f64> {
+    Vector3::new(
+        (u as f64 - cam.cx) / cam.fx * z,
+        (v as f64 - cam.cy) / cam.fy * z,
+        z,
+    )
+}
+
 /// Adds Gaussians where the map misses the keyframe (see the module notes); returns how many.
 pub fn densify(
     map: &mut GaussianMap,
@@ -236,12 +245,7 @@ pub fn densify(
             continue;
         }
         let z = f64::from(kf.depth[i]);
-        let pc = Vector3::new(
-            (u as f64 - cam.cx) / cam.fx * z,
-            (v as f64 - cam.cy) / cam.fy * z,
-            z,
-        );
-        let pw = kf.c2w * Point3::from(pc);
+        let pw = kf.c2w * Point3::from(unproject(cam, u, v, z));
         let s = (z / cam.fx.min(cam.fy) * stride as f64 * f64::from(p.init_scale)).ln() as f32;
         map.gaussians.push(
             [pw.x as f32, pw.y as f32, pw.z as f32],
@@ -291,13 +295,7 @@ pub fn densify_detail(
         let z = kf.depth[v * w + u];
         (z.is_finite() && z > 0.0).then_some(f64::from(z))
     };
-    let back = |u: usize, v: usize, z: f64| {
-        Vector3::new(
-            (u as f64 - cam.cx) / cam.fx * z,
-            (v as f64 - cam.cy) / cam.fy * z,
-            z,
-        )
-    };
+    let back = |u: usize, v: usize, z: f64| unproject(cam, u, v, z);
     // Pixels some Gaussian centre already lands on, near the measured surface.
     let w2c = kf.c2w.inverse();
     let mut taken = vec![false; np];
@@ -421,12 +419,7 @@ pub fn overlap(a_c2w: &Pose, a_depth: &[f32], b: &Keyframe, cam: &Camera) -> f64
                 continue;
             }
             n += 1;
-            let pc = Vector3::new(
-                (u as f64 - cam.cx) / cam.fx * z,
-                (v as f64 - cam.cy) / cam.fy * z,
-                z,
-            );
-            let q = b_w2c * (a_c2w * Point3::from(pc));
+            let q = b_w2c * (a_c2w * Point3::from(unproject(cam, u, v, z)));
             if q.z <= 0.0 {
                 continue;
             }
@@ -730,13 +723,15 @@ mod tests {
         }
     }
 
-    #[test]
-    fn refinement_lowers_the_loss_and_repeats_exactly() {
-        let cam = camera();
-        let raster = RasterParams::default();
-        let truth = wall(9, 0.0);
-        let views: Vec<Keyframe> = [-0.1f64, 0.1]
-            .iter()
+    /// Keyframes of `truth` rendered from cameras at x = `xs` (identity rotation), with the
+    /// rendered expected depth as their measurement.
+    fn views_along_x(
+        truth: &GaussianMap,
+        xs: &[f64],
+        cam: &Camera,
+        raster: &RasterParams,
+    ) -> Vec<Keyframe> {
+        xs.iter()
             .enumerate()
             .map(|(k, &x)| {
                 let c2w = Pose::from_parts(
@@ -744,7 +739,7 @@ mod tests {
                     UnitQuaternion::identity(),
                 );
                 let out = Engine::Cpu
-                    .render(&truth.gaussians, &camera_at(&cam, &c2w), &raster)
+                    .render(&truth.gaussians, &camera_at(cam, &c2w), raster)
                     .unwrap();
                 let depth = (0..out.alpha.len())
                     .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
@@ -756,7 +751,15 @@ mod tests {
                     depth,
                 }
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn refinement_lowers_the_loss_and_repeats_exactly() {
+        let cam = camera();
+        let raster = RasterParams::default();
+        let truth = wall(9, 0.0);
+        let views = views_along_x(&truth, &[-0.1, 0.1], &cam, &raster);
         let p = MapParams {
             refine_pose_lr: [0.0; 2],
             ..MapParams::default()
@@ -830,24 +833,7 @@ mod tests {
                 UnitQuaternion::identity(),
             )
         };
-        let mut views: Vec<Keyframe> = [-0.1f64, 0.1, 0.0]
-            .iter()
-            .enumerate()
-            .map(|(k, &x)| {
-                let out = Engine::Cpu
-                    .render(&truth.gaussians, &camera_at(&cam, &at(x)), &raster)
-                    .unwrap();
-                let depth = (0..out.alpha.len())
-                    .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
-                    .collect();
-                Keyframe {
-                    frame: k,
-                    c2w: at(x),
-                    rgb: out.rgb,
-                    depth,
-                }
-            })
-            .collect();
+        let mut views = views_along_x(&truth, &[-0.1, 0.1, 0.0], &cam, &raster);
         // Keyframe 1 estimated 1 cm off; the map is the truth.
         views[1].c2w = at(0.11);
         let p = MapParams {
