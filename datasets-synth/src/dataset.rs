@@ -55,6 +55,9 @@ pub struct SynthConfig {
     /// Walk the path out and back, so the second half revisits the first half's places in
     /// reverse (a loop-closure sequence).
     pub revisit: bool,
+    /// Degraded-vision segments ([`crate::degrade`]): colour and depth spoiled over frame
+    /// ranges, the radio channel untouched; written to `degraded.json`.
+    pub degrade: Vec<crate::degrade::Degradation>,
 }
 
 impl Default for SynthConfig {
@@ -68,6 +71,7 @@ impl Default for SynthConfig {
             fps: 30.0,
             radio: Some(RadioConfig::default()),
             revisit: false,
+            degrade: Vec::new(),
         }
     }
 }
@@ -211,6 +215,24 @@ pub fn validate(cfg: &SynthConfig) -> Result<(), SynthError> {
     }
     if let Some(radio) = &cfg.radio {
         crate::radio::validate_config(radio)?;
+    }
+    for d in &cfg.degrade {
+        d.validate().map_err(|message| SynthError::Invalid {
+            what: "degradation",
+            message,
+        })?;
+        if d.last >= cfg.frames {
+            return invalid(
+                "degradation",
+                format!(
+                    "{} segment {}-{} ends past the last frame {}",
+                    d.kind.name(),
+                    d.first,
+                    d.last,
+                    cfg.frames - 1
+                ),
+            );
+        }
     }
     Ok(())
 }
@@ -370,13 +392,29 @@ fn write_all(
         None => None,
     };
 
+    if !cfg.degrade.is_empty() {
+        write_json(
+            &root.join("degraded.json"),
+            &crate::degrade::file_of(&cfg.degrade),
+        )?;
+    }
     let ropts = RenderOptions {
         spp: cfg.spp,
         seed: cfg.seed,
         jitter: true,
     };
+    let flat = cfg
+        .degrade
+        .iter()
+        .any(|d| d.kind == crate::degrade::DegradationKind::Textureless)
+        .then(|| crate::degrade::textureless(scene));
     for (i, pose) in poses.iter().enumerate() {
-        let view = render(scene, k, pose, &ropts);
+        let shown = match &flat {
+            Some(f) if crate::degrade::is_textureless(&cfg.degrade, i) => f,
+            _ => scene,
+        };
+        let mut view = render(shown, k, pose, &ropts);
+        crate::degrade::apply(&cfg.degrade, i, cfg.seed, &mut view.rgb, &mut view.depth);
         write_frame(root, i, &view)?;
         if !progress(i + 1, poses.len()) {
             return Err(SynthError::Cancelled(i + 1));

@@ -11,6 +11,7 @@
 
 pub mod camera;
 pub mod dataset;
+pub mod degrade;
 pub mod files;
 pub mod presets;
 pub mod radio;

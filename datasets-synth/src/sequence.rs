@@ -533,6 +533,35 @@ impl Sequence {
         Ok(Some(d))
     }
 
+    /// The degraded-vision segments of a synthetic sequence (`degraded.json`; empty when the
+    /// file is absent: a clean sequence).
+    pub fn degradations(&self) -> Result<Vec<crate::degrade::Degradation>, SequenceError> {
+        let path = self.root.join("degraded.json");
+        if !path.is_file() {
+            return Ok(Vec::new());
+        }
+        let text = read_text(&path)?;
+        let file: crate::degrade::DegradedFile = serde_json::from_str(&text)
+            .map_err(|e| FileError::format(&path, Some(e.line()), e.to_string()))?;
+        if file.format != crate::degrade::DEGRADED_FORMAT {
+            return Err(FileError::format(
+                &path,
+                None,
+                format!(
+                    "format {:?}, expected {:?}",
+                    file.format,
+                    crate::degrade::DEGRADED_FORMAT
+                ),
+            )
+            .into());
+        }
+        for d in &file.segments {
+            d.validate()
+                .map_err(|m| FileError::format(&path, None, m))?;
+        }
+        Ok(file.segments)
+    }
+
     /// The analytic scene of a synthetic sequence (`scene.json`).
     pub fn scene(&self) -> Result<Option<Scene>, SequenceError> {
         let path = self.root.join("scene.json");

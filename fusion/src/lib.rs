@@ -5,5 +5,9 @@
 //! The only crate that knows about all the others: it turns files into the plain arrays the
 //! algorithm crates take, and their results back into files.
 
+pub mod align;
 pub mod eval;
+pub mod fused;
+pub mod fused_run;
+pub mod planes;
 pub mod radio_run;

@@ -41,6 +41,10 @@ enum Command {
     /// RGB-D Gaussian-splatting SLAM over a sequence (tracking, mapping, SA-PGO back end),
     /// writing a run directory that `mipslam eval` scores.
     Slam(Box<cli::slam::SlamArgs>),
+    /// Visual and radio SLAM coupled: the map alignment, the tracker's orientation and
+    /// odometry into the radio filter, radio factors on the visual pose graph; both maps in
+    /// the radio world frame.
+    Fuse(Box<cli::fuse::FuseArgs>),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
     Bench(cli::bench::BenchArgs),
 }
@@ -59,6 +63,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(a) => cli::bench::run(a),
         Command::Radio(a) => cli::radio::run(*a),
         Command::Slam(a) => cli::slam::run(*a),
+        Command::Fuse(a) => cli::fuse::run(*a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -159,6 +159,7 @@ pub fn run_filter(
                 dt: f.timestamp - last_t,
                 orientation: Some(DMat3::from_quat(q)),
                 measurements: &f.measurements,
+                displacement: None,
             })
             .map_err(|e| anyhow::anyhow!("frame {}: {e}", f.frame))?;
         step_ms.push(t0.elapsed().as_secs_f64() * 1e3);

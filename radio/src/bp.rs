@@ -201,6 +201,20 @@ pub struct StepInput<'a> {
     pub orientation: Option<DMat3>,
     /// Measurements of all PAs; [`Measurement::pa`] indexes the filter's PAs.
     pub measurements: &'a [Measurement],
+    /// Odometry (e.g. the visual tracker's): the agent's displacement since the previous step
+    /// in the filter's frame. With it the prediction moves each particle by the displacement
+    /// plus N(0, σ²) per axis and sets its velocity to displacement / dt; without it, the
+    /// constant-velocity model.
+    pub displacement: Option<Displacement>,
+}
+
+/// An odometry displacement with its uncertainty.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Displacement {
+    /// Displacement, metres.
+    pub delta: DVec3,
+    /// Standard deviation per axis, metres.
+    pub std: f64,
 }
 
 /// Why a step was refused.
@@ -541,9 +555,32 @@ impl BpSlam {
         let n = self.params.particles;
         let dt = input.dt;
         let p = self.params.clone();
-        // 1. Agent prediction.
+        // 1. Agent prediction: by the odometry when given, else by constant velocity.
+        if let Some(d) = input.displacement {
+            if !(d.delta.is_finite() && d.std.is_finite() && d.std >= 0.0) {
+                return Err(BpError::Params(format!(
+                    "displacement {:?} with std {}",
+                    d.delta, d.std
+                )));
+            }
+        }
         let qa = p.driving_noise_std;
-        for i in 0..n {
+        if let Some(d) = input.displacement {
+            let flat = if self.dim == 3 { 1.0 } else { 0.0 };
+            let delta = DVec3::new(d.delta.x, d.delta.y, d.delta.z * flat);
+            for i in 0..n {
+                let e = DVec3::new(
+                    self.rng.normal(),
+                    self.rng.normal(),
+                    self.rng.normal() * flat,
+                ) * d.std;
+                self.pos[i] += delta + e;
+                if dt > 0.0 {
+                    self.vel[i] = (delta + e) / dt;
+                }
+            }
+        }
+        for i in (0..n).filter(|_| input.displacement.is_none()) {
             let a = DVec3::new(
                 self.rng.normal(),
                 self.rng.normal(),

@@ -20,5 +20,7 @@ pub mod mpc;
 pub mod rng;
 pub mod scenario;
 
-pub use bp::{AgentPrior, BpError, BpParams, BpSlam, StepInput, StepReport, VaEstimate};
+pub use bp::{
+    AgentPrior, BpError, BpParams, BpSlam, Displacement, StepInput, StepReport, VaEstimate,
+};
 pub use measurement::{Anchor, Aoa, Frame, Measurement, MeasurementError, Measurements};

@@ -349,6 +349,7 @@ pub fn run(
             dt: scenario.dt,
             orientation: None,
             measurements: &scenario.measurements[k],
+            displacement: None,
         })?;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         errors.push(DVec3::from(rep.position).distance(scenario.trajectory[k]));

@@ -68,6 +68,7 @@ fn an_empty_step_is_a_missed_detection() {
                 dt: 1.0,
                 orientation: None,
                 measurements: meas,
+                displacement: None,
             })
             .unwrap();
         assert!(rep.position.iter().all(|v| v.is_finite()), "step {k}");
@@ -105,6 +106,7 @@ fn bad_step_input_is_refused() {
             dt: 1.0,
             orientation: None,
             measurements: &[m(3, 1.0)],
+            displacement: None,
         })
         .unwrap_err();
     assert!(e.to_string().contains("unknown PA index 3"), "{e}");
@@ -113,6 +115,7 @@ fn bad_step_input_is_refused() {
             dt: 1.0,
             orientation: None,
             measurements: &[m(0, f64::NAN)],
+            displacement: None,
         })
         .unwrap_err();
     assert!(e.to_string().contains("distance NaN"), "{e}");

@@ -69,6 +69,8 @@ pub struct BackendParams {
     pub loop_sigma: [f64; 2],
     /// Fiedler-value threshold τ of the connectivity check.
     pub tau: f64,
+    /// Huber threshold of the external position priors, in standard deviations.
+    pub prior_huber: f64,
 }
 
 impl Default for BackendParams {
@@ -85,6 +87,7 @@ impl Default for BackendParams {
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
             tau: 1e-3,
+            prior_huber: 3.0,
         }
     }
 }
@@ -103,6 +106,11 @@ pub struct SlamConfig {
     pub init_stride: u32,
     /// Frames with less valid depth than this fraction are neither tracked nor mapped.
     pub min_valid_depth: f64,
+    /// A tracked frame whose final cost per used pixel exceeds this is poor: not made a
+    /// keyframe (its pose is suspect, mapping it would spoil the map).
+    pub poor_track_cost: f64,
+    /// ... as is one that used less than this fraction of the image.
+    pub poor_track_valid: f64,
     /// Tracking.
     pub track: TrackParams,
     /// Mapping.
@@ -119,6 +127,8 @@ impl Default for SlamConfig {
             keyframe_min_overlap: 0.7,
             init_stride: 2,
             min_valid_depth: 0.05,
+            poor_track_cost: 2.0,
+            poor_track_valid: 0.2,
             track: TrackParams::default(),
             map: MapParams::default(),
             backend: BackendParams::default(),
@@ -191,6 +201,25 @@ pub struct FrameLog {
     pub mapping: Option<map::MapReport>,
     /// Fallbacks and back-end decisions.
     pub notes: Vec<String>,
+    /// Whether tracking produced the pose (false: the pose was held or predicted).
+    #[serde(default)]
+    pub tracked: bool,
+    /// Tracked, but with a final cost per used pixel above `poor_track_cost` or less than
+    /// `poor_track_valid` of the image used: the pose is suspect and the frame is not mapped.
+    #[serde(default)]
+    pub poor: bool,
+}
+
+/// An external position fix on a keyframe (e.g. from the radio filter through the map
+/// alignment), in the SLAM frame: a unary factor of the pose graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyframePrior {
+    /// Keyframe index.
+    pub keyframe: usize,
+    /// Position, metres (SLAM frame).
+    pub position: [f64; 3],
+    /// Covariance, row-major 3×3, metres².
+    pub covariance: [f64; 9],
 }
 
 /// A pose-graph edge kept across back-end runs (keyframe indices).
@@ -252,6 +281,8 @@ pub struct Slam {
     /// Camera-to-world pose given to the first frame (identity: the SLAM frame is the first
     /// camera's).
     pub origin: Pose,
+    /// External position fixes on keyframes (unary factors of the pose graph).
+    pub priors: Vec<KeyframePrior>,
 }
 
 /// Everything of a [`Slam`] but the keyframe images (re-read from the sequence on resume) and
@@ -280,6 +311,9 @@ pub struct Checkpoint {
     pub backend_log: Vec<String>,
     /// Origin.
     pub origin: [f64; 7],
+    /// External position fixes.
+    #[serde(default)]
+    pub priors: Vec<KeyframePrior>,
 }
 
 const CHECKPOINT_FORMAT: &str = "mipslam-slam-checkpoint-1";
@@ -316,6 +350,7 @@ impl Slam {
             log: Vec::new(),
             backend_log: Vec::new(),
             origin: Pose::identity(),
+            priors: Vec::new(),
         })
     }
 
@@ -363,6 +398,8 @@ impl Slam {
             gaussians: 0,
             mapping: None,
             notes: Vec::new(),
+            tracked: false,
+            poor: false,
         };
         let obs_ok = valid_depth >= self.config.min_valid_depth;
         if self.poses.is_empty() {
@@ -377,6 +414,7 @@ impl Slam {
             self.attach.push((0, Pose::identity()));
             self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
             log.gaussians = self.map.gaussians.len();
+            log.tracked = true;
             self.log.push(log);
             return Ok(self.log.last().expect("just pushed"));
         }
@@ -410,6 +448,16 @@ impl Slam {
                     log.track_valid = r.valid_fraction;
                     log.converged = r.converged;
                     tracked = true;
+                    if r.final_cost_used > self.config.poor_track_cost
+                        || r.valid_fraction < self.config.poor_track_valid
+                    {
+                        log.poor = true;
+                        log.notes.push(format!(
+                            "poor tracking (cost per used pixel {:.2}, {:.0}% of the image used): not mapped",
+                            r.final_cost_used,
+                            100.0 * r.valid_fraction
+                        ));
+                    }
                 }
                 Err(TrackError::Render(e)) => return Err(e.into()),
                 Err(e) => {
@@ -434,8 +482,9 @@ impl Slam {
             track::renormalized(&(self.keyframes[last_kf].c2w.inverse() * pose)),
         ));
 
+        log.tracked = tracked;
         // Keyframe decision.
-        if tracked {
+        if tracked && !log.poor {
             let since = frame.saturating_sub(self.keyframes[last_kf].frame);
             let mut is_kf = since >= self.config.keyframe_every;
             if !is_kf && self.config.keyframe_min_overlap > 0.0 {
@@ -655,7 +704,20 @@ impl Slam {
         if !closed {
             return Ok(());
         }
-        // SA-PGO on the keyframe graph.
+        self.optimise(engine, j, log, &poses)
+    }
+
+    /// SA-PGO on the keyframe graph (odometry and loop edges, and the external position fixes
+    /// as unary factors, which the connectivity check counts as edges to a ground node); the
+    /// corrected keyframe poses move their Gaussians and frames.
+    fn optimise(
+        &mut self,
+        engine: &Engine,
+        j: usize,
+        log: &mut FrameLog,
+        poses: &[Pose],
+    ) -> Result<(), SlamError> {
+        let b = self.config.backend.clone();
         let mut graph = PoseGraph::new();
         for (k, p) in poses.iter().enumerate() {
             graph
@@ -683,6 +745,17 @@ impl Slam {
                 )
                 .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
         }
+        for p in self.priors.iter().filter(|p| p.keyframe < poses.len()) {
+            let c = nalgebra::Matrix3::from_row_slice(&p.covariance);
+            graph
+                .add_position_prior(
+                    p.keyframe,
+                    nalgebra::Vector3::from_row_slice(&p.position),
+                    c,
+                    Robust::Huber(b.prior_huber),
+                )
+                .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
+        }
         let params = SaPgoParams {
             tau: b.tau,
             ..Default::default()
@@ -690,7 +763,7 @@ impl Slam {
         let mut extra: Vec<(usize, usize, Pose)> = Vec::new();
         let mut verify = |i: usize, k: usize, _g: &PoseGraph| -> Option<(Pose, Matrix6<f64>)> {
             let (old, new) = (i.min(k), i.max(k));
-            match self.verify_loop(engine, old, new, &poses) {
+            match self.verify_loop(engine, old, new, poses) {
                 Ok((Some(z), _)) => {
                     extra.push((old, new, z));
                     Some((
@@ -714,6 +787,14 @@ impl Slam {
         for l in &report.log {
             self.backend_log.push(format!("keyframe {j}: {l}"));
         }
+        if let Some(l0) = report.lambda_without_priors {
+            let msg = format!(
+                "keyframe {j}: lambda2 without the {} position priors {l0:.6e}, with them {:.6e}",
+                graph.position_priors.len(),
+                report.lambda_before
+            );
+            self.backend_log.push(msg);
+        }
         log.notes.push(format!(
             "SA-PGO: lambda2 {:.3e} -> {:.3e} (tau {:.1e}), {}",
             report.lambda_before,
@@ -729,7 +810,7 @@ impl Slam {
             return Ok(());
         }
         let new: Vec<Pose> = graph.vertices.iter().map(|v| v.pose).collect();
-        map::apply_corrections(&mut self.map, &poses, &new);
+        map::apply_corrections(&mut self.map, poses, &new);
         for (k, p) in self.keyframes.iter_mut().zip(&new) {
             k.c2w = track::renormalized(p);
         }
@@ -737,6 +818,85 @@ impl Slam {
             self.poses[f] = track::renormalized(&(new[*a] * rel));
         }
         Ok(())
+    }
+
+    /// Sets (or replaces) the external position fix of keyframe `keyframe` (SLAM frame).
+    pub fn set_keyframe_prior(
+        &mut self,
+        keyframe: usize,
+        position: [f64; 3],
+        covariance: [f64; 9],
+    ) -> Result<(), SlamError> {
+        if keyframe >= self.keyframes.len() {
+            return Err(SlamError::Config(format!(
+                "position prior on keyframe {keyframe}, only {} keyframes",
+                self.keyframes.len()
+            )));
+        }
+        let c = nalgebra::Matrix3::from_row_slice(&covariance);
+        if !position.iter().chain(&covariance).all(|v| v.is_finite()) || c.cholesky().is_none() {
+            return Err(SlamError::Config(format!(
+                "position prior on keyframe {keyframe}: not finite or covariance not positive definite"
+            )));
+        }
+        let prior = KeyframePrior {
+            keyframe,
+            position,
+            covariance,
+        };
+        match self.priors.iter_mut().find(|p| p.keyframe == keyframe) {
+            Some(p) => *p = prior,
+            None => self.priors.push(prior),
+        }
+        Ok(())
+    }
+
+    /// Optimises the keyframe graph with the external position fixes now (SA-PGO: the
+    /// connectivity check counts the fixes as edges to a ground node), moving the Gaussians
+    /// and frames with their keyframes; the decisions go to the back-end log and `log`.
+    pub fn optimise_with_priors(
+        &mut self,
+        engine: &Engine,
+        log: &mut FrameLog,
+    ) -> Result<(), SlamError> {
+        if self.keyframes.len() < 2 || self.priors.is_empty() {
+            return Ok(());
+        }
+        let j = self.keyframes.len() - 1;
+        let poses: Vec<Pose> = self.keyframes.iter().map(|k| k.c2w).collect();
+        let t0 = Instant::now();
+        self.optimise(engine, j, log, &poses)?;
+        log.backend_ms += t0.elapsed().as_secs_f64() * 1e3;
+        Ok(())
+    }
+
+    /// Holds the last processed frame at `position` (SLAM frame) with `rotation` (x, y, z, w;
+    /// None keeps its rotation): what
+    /// a frame whose tracking was lost or poor gets from an outside fix instead of a frozen or
+    /// extrapolated pose. Keyframes are not moved this way (returns false): their Gaussians
+    /// were placed from that pose; the pose graph moves them.
+    pub fn hold_last_frame(&mut self, position: [f64; 3], rotation: Option<[f64; 4]>) -> bool {
+        let Some(f) = self.poses.len().checked_sub(1) else {
+            return false;
+        };
+        if self.log.last().is_some_and(|l| l.keyframe) || !position.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let mut p = self.poses[f];
+        p.translation.vector = nalgebra::Vector3::from_row_slice(&position);
+        if let Some([x, y, z, w]) = rotation {
+            let q = Quaternion::new(w, x, y, z);
+            if q.norm() > 0.5 && [x, y, z, w].iter().all(|v| v.is_finite()) {
+                p.rotation = UnitQuaternion::new_normalize(q);
+            }
+        }
+        self.poses[f] = p;
+        let a = self.attach[f].0;
+        self.attach[f] = (
+            a,
+            track::renormalized(&(self.keyframes[a].c2w.inverse() * p)),
+        );
+        true
     }
 
     /// Steps of the final refinement: `map.refine_per_keyframe` per keyframe.
@@ -816,6 +976,7 @@ impl Slam {
             log: self.log.clone(),
             backend_log: self.backend_log.clone(),
             origin: pose_to_array(&self.origin),
+            priors: self.priors.clone(),
         }
     }
 
@@ -874,6 +1035,7 @@ impl Slam {
         s.log = c.log;
         s.backend_log = c.backend_log;
         s.origin = pose_from_array(&c.origin);
+        s.priors = c.priors;
         Ok(s)
     }
 }

@@ -49,6 +49,12 @@ pub struct SpectralParams {
     pub theta0: f64,
     /// Coherence assumed while a keyframe has no signature yet (warm-up).
     pub neutral_coherence: f64,
+    /// Weight of the edge that a unary position prior puts between its vertex and the ground
+    /// node of the Laplacian, for a prior of standard deviation 0 (it falls as
+    /// w / (1 + σ²/σ₀²), σ² the mean variance per axis).
+    pub prior_weight: f64,
+    /// σ₀ of that fall-off, metres.
+    pub prior_sigma: f64,
 }
 
 impl Default for SpectralParams {
@@ -64,6 +70,8 @@ impl Default for SpectralParams {
             d0: 1.0,
             theta0: 0.5,
             neutral_coherence: 1.0,
+            prior_weight: 0.5,
+            prior_sigma: 0.05,
         }
     }
 }
@@ -485,8 +493,10 @@ impl Default for SaPgoParams {
 /// What the connectivity check decided.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConnectivityReport {
-    /// λ₂ of the graph as given.
+    /// λ₂ of the graph as given (its position priors counted through the ground node).
     pub lambda_before: f64,
+    /// λ₂ of the same graph without its unary position priors (None: it has none).
+    pub lambda_without_priors: Option<f64>,
     /// λ₂ after the added edges.
     pub lambda_after: f64,
     /// Edges added (vertex indices, weight S_ij).
@@ -505,7 +515,15 @@ pub struct ConnectivityReport {
 /// measured relative pose Tᵢ⁻¹Tⱼ and its information, or None to refuse.
 pub type Verifier<'a> = dyn FnMut(usize, usize, &PoseGraph) -> Option<(Pose, Matrix6<f64>)> + 'a;
 
-fn weighted(graph: &PoseGraph, params: &SpectralParams) -> (WeightedGraph, Vec<f64>) {
+/// The weighted graph of the relative factors; with `with_priors`, one more vertex (the ground
+/// node, index n) joined to every vertex that carries unary position priors, so that the
+/// Fiedler value counts the anchoring that the priors give. The weights returned are the
+/// relative factors' only.
+fn weighted(
+    graph: &PoseGraph,
+    params: &SpectralParams,
+    with_priors: bool,
+) -> (WeightedGraph, Vec<f64>) {
     let poses: Vec<Pose> = graph.vertices.iter().map(|v| v.pose).collect();
     let sig = signatures(&poses, params);
     let weights: Vec<f64> = graph
@@ -513,16 +531,29 @@ fn weighted(graph: &PoseGraph, params: &SpectralParams) -> (WeightedGraph, Vec<f
         .iter()
         .map(|e| edge_weight(&sig, &poses, e.from, e.to, params).max(1e-12))
         .collect();
-    let edges = graph
+    let mut edges: Vec<(usize, usize, f64)> = graph
         .edges
         .iter()
         .zip(&weights)
         .filter(|(e, _)| e.from != e.to)
         .map(|(e, w)| (e.from, e.to, *w))
         .collect();
+    let n = graph.vertices.len();
+    let grounded = with_priors && !graph.position_priors.is_empty();
+    if grounded {
+        for p in &graph.position_priors {
+            let var = p
+                .information
+                .try_inverse()
+                .map_or(f64::INFINITY, |c| c.trace() / 3.0);
+            let s0 = params.prior_sigma * params.prior_sigma;
+            let w = params.prior_weight / (1.0 + var / s0);
+            edges.push((p.vertex, n, w.max(1e-12)));
+        }
+    }
     (
         WeightedGraph {
-            n: graph.vertices.len(),
+            n: n + usize::from(grounded),
             edges,
         },
         weights,
@@ -535,9 +566,16 @@ pub fn check_connectivity(
     params: &SaPgoParams,
     verify: &mut Verifier<'_>,
 ) -> Result<ConnectivityReport, SpectralError> {
-    let (wg, _) = weighted(graph, &params.spectral);
+    let (wg, _) = weighted(graph, &params.spectral, true);
     let mut f = fiedler(&wg)?;
     let lambda_before = f.value;
+    let lambda_without_priors = if graph.position_priors.is_empty() {
+        None
+    } else {
+        let (bare, _) = weighted(graph, &params.spectral, false);
+        Some(fiedler(&bare)?.value)
+    };
+    let nv = graph.vertices.len();
     let mut log = vec![format!(
         "lambda2 = {:.6e} ({}, {} vertices, {} edges), tau = {:.1e}",
         f.value,
@@ -557,9 +595,9 @@ pub fn check_connectivity(
         // The Fiedler cut: the sign of the Fiedler vector.
         let side: Vec<bool> = f.vector.iter().map(|v| *v >= 0.0).collect();
         let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
-        for a in (0..wg.n).filter(|&a| side[a]) {
+        for a in (0..nv).filter(|&a| side[a]) {
             let pa = graph.vertices[a].pose.translation.vector;
-            for b in (0..wg.n).filter(|&b| !side[b]) {
+            for b in (0..nv).filter(|&b| !side[b]) {
                 let key = (a.min(b), a.max(b));
                 if connected.contains(&key) || rejected.contains(&key) {
                     continue;
@@ -608,7 +646,7 @@ pub fn check_connectivity(
                 break;
             }
         }
-        let (wg_new, _) = weighted(graph, &params.spectral);
+        let (wg_new, _) = weighted(graph, &params.spectral, true);
         f = fiedler(&wg_new)?;
         log.push(format!(
             "lambda2 = {:.6e} after {} added edges",
@@ -616,7 +654,7 @@ pub fn check_connectivity(
             added.len()
         ));
     }
-    let (_, weights) = weighted(graph, &params.spectral);
+    let (_, weights) = weighted(graph, &params.spectral, true);
     let n_old = graph.edges.len() - added.len();
     for (k, a) in added.iter_mut().enumerate() {
         a.2 = weights[n_old + k];
@@ -635,6 +673,7 @@ pub fn check_connectivity(
     });
     Ok(ConnectivityReport {
         lambda_before,
+        lambda_without_priors,
         lambda_after: f.value,
         added,
         rejected,

@@ -197,9 +197,60 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             );
         }
     }
+    // A fused run's trajectories side by side, and every trajectory over the degraded
+    // segments of the sequence.
+    let mut scores = if run.is_dir() {
+        eval::segments::score_run(&seq, &run, opts.max_diff)?
+    } else {
+        Vec::new()
+    };
+    let segments = seq.degradations()?;
+    if scores.is_empty() && !segments.is_empty() {
+        if let Some(gt) = seq.poses() {
+            let gt: Vec<_> = gt.iter().map(eval::to_pose).collect();
+            let est = eval::read_estimate(&run)?;
+            if est.timestamped {
+                let e: Vec<_> = est
+                    .trajectory
+                    .stamps
+                    .iter()
+                    .copied()
+                    .zip(est.trajectory.poses.iter().copied())
+                    .collect();
+                scores.push(eval::segments::score(
+                    "estimate",
+                    &est.path,
+                    &e,
+                    &seq,
+                    &gt,
+                    opts.align,
+                    &segments,
+                    opts.max_diff,
+                )?);
+            }
+        }
+    }
+    if !scores.is_empty() {
+        let table = eval::segments::table(&scores);
+        println!("{table}");
+        files::write_atomic(
+            &out_dir.join("trajectories.json"),
+            serde_json::to_string_pretty(&serde_json::json!({
+                "protocol": "ATE RMSE of positions per trajectory; the alignment (none or SE(3) Umeyama) is computed over all associated frames, then the errors are split by the degraded segments of degraded.json",
+                "scores": scores,
+            }))?
+            .as_bytes(),
+        )?;
+        files::write_atomic(&out_dir.join("trajectories.md"), table.as_bytes())?;
+    }
     println!(
-        "eval: wrote {} (metrics.json, metrics.csv, plots/) in {:.1} s",
+        "eval: wrote {} (metrics.json, metrics.csv, plots/{}) in {:.1} s",
         out_dir.display(),
+        if scores.is_empty() {
+            ""
+        } else {
+            ", trajectories.json, trajectories.md"
+        },
         m.seconds
     );
     Ok(())

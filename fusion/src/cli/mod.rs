@@ -4,6 +4,7 @@ pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod fit;
+pub mod fuse;
 pub mod gpu;
 pub mod pgo;
 pub mod radio;

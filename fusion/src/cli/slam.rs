@@ -95,7 +95,7 @@ fn load_config(a: &SlamArgs) -> anyhow::Result<SlamConfig> {
     Ok(c)
 }
 
-fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
+pub(crate) fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(v)?;
     files::write_atomic(path, text.as_bytes())?;
     Ok(())
@@ -107,7 +107,7 @@ fn row_major(p: &Pose) -> [f64; 16] {
 }
 
 /// Writes the trajectory files, the map, the logs and the timings.
-fn write_outputs(
+pub(crate) fn write_outputs(
     dir: &Path,
     seq: &Sequence,
     s: &Slam,

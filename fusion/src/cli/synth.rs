@@ -46,6 +46,12 @@ pub struct SynthArgs {
     /// SA-PGO back end).
     #[arg(long)]
     revisit: bool,
+    /// Degrade vision over a frame range, radio untouched (repeatable):
+    /// KIND:FIRST-LAST[:VALUE] with KIND lights-off (dark, noisy colour; VALUE the gain, default
+    /// 0.03), textureless (plain materials) or depth-dropout (VALUE the fraction lost, default
+    /// 1). Written to degraded.json.
+    #[arg(long, value_name = "KIND:FIRST-LAST[:VALUE]", value_parser = datasets_synth::degrade::Degradation::parse)]
+    degrade: Vec<datasets_synth::degrade::Degradation>,
     #[command(flatten)]
     radio: RadioArgs,
 }
@@ -226,6 +232,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         fps: args.fps,
         radio,
         revisit: args.revisit,
+        degrade: args.degrade,
     };
     synthesize_with_progress(&cfg, &out, args.force).map(|_| ())
 }

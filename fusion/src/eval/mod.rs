@@ -4,6 +4,7 @@
 
 pub mod image;
 pub mod plot;
+pub mod segments;
 pub mod trajectory;
 
 use anyhow::{Context, bail};

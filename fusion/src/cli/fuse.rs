@@ -1,0 +1,379 @@
+//! `mipslam fuse`: the visual SLAM and the radio MP-SLAM coupled ([`fusion::fused`]). Writes
+//! the run directory of `mipslam slam` with everything in the radio world frame (`map.ply`,
+//! `traj_est*.txt`) plus `traj_fused_tum.txt`, `traj_visual_tum.txt` (visual frame),
+//! `traj_radio_tum.txt`, `alignment.json`, `fused_map.json`, `fusion.log`,
+//! `radio_metrics.json` and `measurements.json`.
+
+use anyhow::{Context, bail};
+use clap::Args;
+use datasets_synth::radio::RadioDataset;
+use datasets_synth::{Sequence, files};
+use fusion::align::Plane;
+use fusion::eval::{camera_at, to_pose};
+use fusion::fused::{FuseConfig, Fusion};
+use fusion::fused_run::{FusedSummary, Truth, to_world, write_fused_files};
+use fusion::radio_run::{extracted_measurements, true_vas};
+use nalgebra::Vector3;
+use radio::BpParams;
+use serde::Deserialize;
+use splat::engine::Engine;
+use splat::lie::Pose;
+use splat::slam::{Slam, SlamConfig};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `mipslam fuse`.
+#[derive(Debug, Args)]
+pub struct FuseArgs {
+    /// A synthetic sequence with its radio channel (`mipslam synth`, radio on by default).
+    #[arg(required_unless_present = "print_config")]
+    pub seq: Option<PathBuf>,
+    /// Run directory to write (created).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Anti-aliasing mode: eaa, mip or point (overrides the config file).
+    #[arg(long)]
+    pub aa: Option<String>,
+    /// Process only the first N frames.
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Configuration (JSON object with optional sections "slam" (splat::slam::SlamConfig),
+    /// "fusion" (fusion::fused::FuseConfig) and "radio" (radio::BpParams over
+    /// BpParams::indoor_3d); `--print-config` prints them all).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// No radio factors on the pose graph and no holding of lost frames by the radio (the
+    /// ablation: the radio half still runs, on the tracker's orientation).
+    #[arg(long)]
+    pub no_radio_factors: bool,
+    /// Feed the radio filter the true orientation plus noise instead of the tracker's (the
+    /// ablation).
+    #[arg(long)]
+    pub no_visual_orientation: bool,
+    /// Particles of the radio filter (overrides the config).
+    #[arg(long)]
+    pub particles: Option<usize>,
+    /// Rasterizer: gpu (the WGSL kernels through wgpu) or cpu (the f64 reference; slow).
+    #[arg(long, default_value = "gpu")]
+    pub renderer: String,
+    /// Extractor false-alarm probability per frame and base station.
+    #[arg(long, default_value_t = 1e-3)]
+    pub pfa: f64,
+    /// True VAs visible in fewer frames are not counted in the map metrics.
+    #[arg(long, default_value_t = 30)]
+    pub min_visible: usize,
+    /// Print the default configuration as JSON and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// No progress bar (log lines instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileConfig {
+    #[serde(default)]
+    slam: Option<serde_json::Value>,
+    #[serde(default)]
+    fusion: Option<FuseConfig>,
+    #[serde(default)]
+    radio: Option<serde_json::Value>,
+}
+
+fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
+    let file: FileConfig = match &a.config {
+        Some(p) => serde_json::from_str(&files::read_text(p)?)
+            .with_context(|| format!("{}: bad configuration", p.display()))?,
+        None => FileConfig::default(),
+    };
+    let mut slam: SlamConfig = match file.slam {
+        Some(v) => serde_json::from_value(v).context("config section \"slam\"")?,
+        None => SlamConfig::default(),
+    };
+    if let Some(aa) = &a.aa {
+        slam.aa = aa.clone();
+    }
+    slam.raster().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut fuse = file.fusion.unwrap_or_default();
+    if a.no_radio_factors {
+        fuse.radio_factors = false;
+    }
+    if a.no_visual_orientation {
+        fuse.visual_orientation = false;
+    }
+    let mut radio = match file.radio {
+        Some(serde_json::Value::Object(user)) => {
+            let mut merged = serde_json::to_value(BpParams::indoor_3d())?;
+            let m = merged
+                .as_object_mut()
+                .expect("a struct serialises to an object");
+            for (k, v) in user {
+                if !m.contains_key(&k) {
+                    bail!("config section \"radio\": unknown parameter {k:?}");
+                }
+                m.insert(k, v);
+            }
+            serde_json::from_value(merged).context("config section \"radio\"")?
+        }
+        Some(_) => bail!("config section \"radio\" must be an object"),
+        None => BpParams::indoor_3d(),
+    };
+    if let Some(n) = a.particles {
+        radio.particles = n;
+    }
+    Ok((slam, fuse, radio))
+}
+
+/// What the run did, for the demo's summary.
+#[derive(Debug, Clone)]
+pub struct FuseSummary {
+    /// The fused maps' summary.
+    pub fused: FusedSummary,
+    /// Frames processed.
+    pub frames: usize,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// Runs `mipslam fuse`; returns the summary.
+pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
+    let seq_path = a.seq.clone().context("the sequence folder is required")?;
+    let Some(dir) = a.out.clone() else {
+        bail!("--out RUN is required");
+    };
+    let seq = Sequence::open(&seq_path)?;
+    if seq.is_empty() {
+        bail!("{}: no frames", seq_path.display());
+    }
+    let gt = seq.poses().with_context(|| {
+        format!(
+            "{}: the fused run needs the sequence's start position (ground-truth poses)",
+            seq_path.display()
+        )
+    })?;
+    let ds = RadioDataset::read(&seq_path).with_context(|| {
+        format!(
+            "{}: no readable radio/ folder (synthesise the sequence with radio, the default of `mipslam synth`)",
+            seq_path.display()
+        )
+    })?;
+    let (slam_cfg, fuse_cfg, params) = configs(a)?;
+    let n = a
+        .frames
+        .unwrap_or(seq.len())
+        .min(seq.len())
+        .min(ds.frames.len());
+    if n < fuse_cfg.boot_frames {
+        bail!(
+            "{n} frames: the fused run needs at least boot_frames = {} frames",
+            fuse_cfg.boot_frames
+        );
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let t0 = Instant::now();
+    let mp = radio::mpc::MpcParams {
+        pfa: a.pfa,
+        ..Default::default()
+    };
+    let meas = extracted_measurements(&ds, &gt, &mp, Some(n))?;
+    meas.write(&dir.join("measurements.json"))?;
+    eprintln!(
+        "fuse: {} radio frames extracted in {:.1} s ({:.1} components per frame)",
+        meas.frames.len(),
+        t0.elapsed().as_secs_f64(),
+        meas.frames
+            .iter()
+            .map(|f| f.measurements.len())
+            .sum::<usize>() as f64
+            / meas.frames.len().max(1) as f64
+    );
+    let k = seq.intrinsics;
+    let cam = camera_at(&k, &Pose::identity());
+    let slam = Slam::new(slam_cfg.clone(), cam).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let start = gt[0].w_axis.truncate();
+    let truth_rot: Vec<nalgebra::UnitQuaternion<f64>> =
+        gt.iter().map(|m| to_pose(m).rotation).collect();
+    let mut fz = Fusion::new(
+        fuse_cfg.clone(),
+        slam,
+        params.clone(),
+        &meas,
+        Vector3::new(start.x, start.y, start.z),
+        Some(truth_rot),
+    )?;
+    super::slam::write_json(
+        &dir.join("config.json"),
+        &serde_json::json!({
+            "sequence": seq_path,
+            "renderer": a.renderer,
+            "slam": slam_cfg,
+            "fusion": fuse_cfg,
+            "radio": params,
+            "start_position": [start.x, start.y, start.z],
+            "start_position_source": "the sequence's first ground-truth position (the radio filter's start prior; the only use of ground truth in the fused run besides --no-visual-orientation's true orientation)",
+        }),
+    )?;
+    let ctx;
+    let raster;
+    let engine = match a.renderer.as_str() {
+        "gpu" => {
+            ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+                .context("GPU context for SLAM (--renderer cpu avoids it)")?;
+            raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
+            Engine::Gpu {
+                ctx: &ctx,
+                raster: &raster,
+            }
+        }
+        "cpu" => Engine::Cpu,
+        other => bail!("--renderer {other}: expected gpu or cpu"),
+    };
+    let bar = if a.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        super::progress_bar(n as u64, "fuse")
+    };
+    let mut logged = 0;
+    for f in 0..n {
+        let fr = seq
+            .frame(f)
+            .with_context(|| format!("{}: frame {f}", seq_path.display()))?;
+        fz.process(&engine, f, &fr.rgb, &fr.depth)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", seq_path.display()))?;
+        let err = fz.fixes.get(f).copied().flatten().map(|x| {
+            (Vector3::from(x.position)
+                - Vector3::new(gt[f].w_axis.x, gt[f].w_axis.y, gt[f].w_axis.z))
+            .norm()
+        });
+        let msg = format!(
+            "fuse frame {f}: {} Gaussians, radio error {}",
+            fz.slam.map.gaussians.len(),
+            err.map_or("-".into(), |e| format!("{:.1} cm", 100.0 * e))
+        );
+        if a.quiet {
+            if fz.slam.log.last().is_some_and(|l| l.keyframe) {
+                eprintln!("{msg}");
+            }
+        } else {
+            bar.set_message(msg);
+            bar.inc(1);
+        }
+        for line in &fz.log[logged..] {
+            bar.suspend(|| eprintln!("{line}"));
+        }
+        logged = fz.log.len();
+    }
+    bar.finish_and_clear();
+    let steps = fz.slam.refine_steps();
+    let tr = Instant::now();
+    if steps > 0 {
+        let bar = if a.quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            super::progress_bar(steps as u64, "refine")
+        };
+        fz.slam
+            .refine(&engine, |i, l| {
+                bar.set_message(format!("final refinement, loss {l:.4}"));
+                bar.set_position(i as u64);
+            })
+            .map_err(|e| anyhow::anyhow!("final refinement: {e}"))?;
+        bar.finish_and_clear();
+    }
+    let refine_seconds = tr.elapsed().as_secs_f64();
+    fz.finish()?;
+    for line in &fz.log[logged..] {
+        eprintln!("{line}");
+    }
+    let a_t = fz
+        .alignment
+        .as_ref()
+        .context("no alignment was estimated")?
+        .transform;
+    let world = to_world(&fz.slam, &a_t);
+    let seconds = t0.elapsed().as_secs_f64();
+    super::slam::write_outputs(&dir, &seq, &world, seconds, refine_seconds)?;
+    let truth = Truth {
+        poses: Some(gt.iter().map(to_pose).collect()),
+        vas: true_vas(&ds, a.min_visible),
+        walls: match seq.scene()? {
+            Some(s) => s
+                .surfaces
+                .iter()
+                .map(|w| {
+                    (
+                        w.name.clone(),
+                        Plane {
+                            normal: Vector3::from(w.normal).normalize(),
+                            offset: w.offset / Vector3::from(w.normal).norm(),
+                        },
+                    )
+                })
+                .collect(),
+            None => Vec::new(),
+        },
+        min_visible: a.min_visible,
+        ospa: (1.0, 2.0),
+    };
+    let stamps: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
+    let fused = write_fused_files(&dir, &stamps, &fz, &truth)?;
+    print_summary(&fused);
+    Ok(FuseSummary {
+        fused,
+        frames: n,
+        seconds,
+    })
+}
+
+fn print_summary(s: &FusedSummary) {
+    if let Some((r, t)) = s.alignment_error {
+        println!("fuse: alignment error vs truth {r:.3} deg, {t:.2} cm");
+    }
+    if let Some(r) = s.radio_rmse {
+        println!("fuse: radio agent RMSE {:.2} cm", 100.0 * r);
+    }
+    if let (Some(a), Some(b)) = (s.ospa_radio, s.ospa_fused) {
+        println!("fuse: VA map OSPA radio {a:.3} m, fused {b:.3} m");
+    }
+    for w in &s.walls {
+        println!(
+            "fuse: wall {:<8} map plane {} | radio VA plane {}",
+            w.wall,
+            w.map_plane
+                .map_or("-".into(), |(_, a, o)| format!("{a:.2} deg {o:.2} cm")),
+            w.radio_va_plane
+                .map_or("-".into(), |(a, o, _)| format!("{a:.2} deg {o:.2} cm"))
+        );
+    }
+    println!(
+        "fuse: {} frames held by the radio; overhead {:.1} ms per frame (radio step), {:.1} ms per keyframe (alignment, plane fit, factors) vs visual {:.0} ms per frame",
+        s.held, s.overhead_ms[0], s.overhead_ms[1], s.overhead_ms[2]
+    );
+}
+
+/// Runs `mipslam fuse`.
+pub fn run(a: FuseArgs) -> anyhow::Result<()> {
+    if a.print_config {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "slam": SlamConfig::default(),
+                "fusion": FuseConfig::default(),
+                "radio": BpParams::indoor_3d(),
+            }))?
+        );
+        return Ok(());
+    }
+    let r = fuse(&a)?;
+    let dir: &Path = a.out.as_deref().unwrap_or(Path::new("."));
+    println!(
+        "fuse: {} frames in {:.1} s; wrote {}; evaluate with `mipslam eval {} {}`",
+        r.frames,
+        r.seconds,
+        dir.display(),
+        a.seq.clone().unwrap_or_default().display(),
+        dir.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,1030 @@
+//! The coupled pipeline: the visual SLAM ([`splat::slam`]) and the radio MP-SLAM filter
+//! ([`radio::BpSlam`]) run frame by frame and exchange numbers both ways through the map
+//! alignment ([`crate::align`]).
+//!
+//! Per frame t:
+//! 1. the visual SLAM tracks (and maps) the frame in its own frame (the first camera's);
+//! 2. the radio filter steps with the tracker's orientation mapped into the world,
+//!    R_wc = R_wv·R_vc(t) (its uncertainty added to the filter's angle floor), and the visual
+//!    odometry increment R_wv·(c_v(t) − c_v(t−1)) as its motion input (constant velocity where
+//!    the tracker had no good pose);
+//! 3. a frame whose tracking was lost or poor is held at the radio position (mapped into the
+//!    visual frame) instead of a frozen pose, so the next frame's tracking starts where the
+//!    camera is;
+//! 4. at every keyframe the alignment is re-estimated from everything seen so far and, with
+//!    radio factors on, every keyframe with a radio fix gets it as a unary position factor of
+//!    the pose graph; SA-PGO's Fiedler check counts those factors as edges to a ground node
+//!    (backend.log prints λ₂ with and without them), and the corrections move the anchored
+//!    Gaussians as loop closures do.
+//!
+//! Bootstrapping the world orientation. With one base station the radio measurements cannot
+//! fix the world's rotation about that station: rotating the agent, the VAs and the input
+//! orientation together about the PA leaves every range and every body-frame angle unchanged.
+//! What fixes it is the known start position (the centre of the filter's start prior; the
+//! alignment treats it as surveyed, σ `start_std`) together with the base station located in
+//! the visual frame, and the world's up (z) matched to the up of the Gaussian map (the normal of
+//! its largest horizontal plane; the first camera's −y when the map has none yet). So the
+//! filter is held back for the first `boot_frames` frames: the line-of-sight path (the
+//! shortest component of each frame, with its angle of arrival rotated by the tracker's
+//! orientation) locates the base station in the visual frame, the first alignment is solved
+//! from (start, PA, up), and the filter then catches up over the frames it skipped. Later
+//! alignments add the time-synchronised radio positions (weights from the particle
+//! covariances) and the VA ↔ wall-plane correspondences.
+
+use crate::align::{
+    self, AlignOptions, Alignment, DirectionPair, PairKind, Plane, PlanePair, PointPair,
+};
+use crate::planes::{self, FittedPlane, PlaneFitParams, RadioVa, RefineParams, RefinedVa};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+use radio::measurement::{Measurements, aoa_direction};
+use radio::{AgentPrior, BpParams, BpSlam, Displacement, StepInput, VaEstimate};
+use serde::{Deserialize, Serialize};
+use splat::engine::Engine;
+use splat::lie::Pose;
+use splat::slam::Slam;
+use std::time::Instant;
+
+/// Fusion parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FuseConfig {
+    /// Radio positions become unary factors on the keyframes, and lost or poor frames are
+    /// held at the radio position (false: the `--no-radio-factors` ablation).
+    pub radio_factors: bool,
+    /// The radio filter takes the tracker's orientation through the alignment (false: the
+    /// ground-truth orientation plus `orientation_noise_deg`, the `--no-visual-orientation`
+    /// ablation and the radio-only baseline's input).
+    pub visual_orientation: bool,
+    /// Frames used to locate the base station before the first alignment.
+    pub boot_frames: usize,
+    /// Standard deviation of the known start position, metres.
+    pub start_std: f64,
+    /// Standard deviation of the up direction from a map plane, degrees (added to the fit's).
+    pub up_std_deg: f64,
+    /// ... and of the first camera's −y when the map has no horizontal plane yet.
+    pub upright_std_deg: f64,
+    /// A map plane is horizontal when its normal lies within this of the current up, degrees.
+    pub horizontal_deg: f64,
+    /// Standard deviation per axis of the visual odometry increment given to the filter, m.
+    pub odometry_std: f64,
+    /// Standard deviation of the tracker's orientation, degrees (added to the alignment's).
+    pub orientation_std_deg: f64,
+    /// With `visual_orientation` false: noise on the true orientation, degrees.
+    pub orientation_noise_deg: f64,
+    /// Radius of the filter's uniform start prior around the start position, metres.
+    pub prior_radius: f64,
+    /// Covariance scale of the radio factors (1: the particle covariance as it is).
+    pub factor_scale: f64,
+    /// Floor of a radio factor's standard deviation per axis, metres.
+    pub factor_min_std: f64,
+    /// Radio fixes whose standard deviation (root of the mean variance) exceeds this are not
+    /// used (neither as factors nor in the alignment), metres.
+    pub max_fix_std: f64,
+    /// Frames skipped at the start for the radio factors and the alignment's trajectory
+    /// pairs (the filter is converging).
+    pub settle_frames: usize,
+    /// Plane fit of the Gaussian map.
+    pub plane_threshold: f64,
+    /// Smallest share of the map's Gaussians on a plane.
+    pub plane_min_fraction: f64,
+    /// Largest angle between a VA's plane and a map plane to pair them, degrees.
+    pub va_plane_angle_deg: f64,
+    /// Largest offset difference to pair them, metres.
+    pub va_plane_offset: f64,
+    /// VA refinement gate, metres.
+    pub va_gate: f64,
+    /// Also hold frames whose tracking was poor (tracked, but with a high cost) at the radio
+    /// position. Off by default: in the dark the tracker still follows the depth (room0
+    /// 160×91, 30 dark frames: visual ATE 0.39 cm), far better than a radio fix.
+    pub hold_poor: bool,
+    /// The world frame's x and y axes run along the room's walls (a building frame, as floor
+    /// plans and surveyed base-station coordinates usually are): the largest vertical map plane
+    /// then fixes the world yaw, snapped to the nearest axis within `wall_snap_deg`. Off, the
+    /// yaw rests on the start position and the base station alone (with one base station 1 m
+    /// from the start, as in room0, that is good to about 0.6°).
+    pub wall_axes: bool,
+    /// Largest yaw correction the wall snap may make, degrees.
+    pub wall_snap_deg: f64,
+    /// Seed of the plane fit and of the orientation noise.
+    pub seed: u64,
+}
+
+impl Default for FuseConfig {
+    fn default() -> Self {
+        Self {
+            radio_factors: true,
+            visual_orientation: true,
+            boot_frames: 10,
+            start_std: 0.01,
+            up_std_deg: 0.1,
+            upright_std_deg: 5.0,
+            horizontal_deg: 20.0,
+            odometry_std: 0.003,
+            orientation_std_deg: 0.2,
+            orientation_noise_deg: 0.5,
+            prior_radius: 0.3,
+            factor_scale: 1.0,
+            factor_min_std: 0.01,
+            max_fix_std: 0.1,
+            settle_frames: 10,
+            plane_threshold: 0.015,
+            plane_min_fraction: 0.03,
+            va_plane_angle_deg: 5.0,
+            va_plane_offset: 0.15,
+            va_gate: 0.5,
+            hold_poor: false,
+            wall_axes: true,
+            wall_snap_deg: 10.0,
+            seed: 1,
+        }
+    }
+}
+
+/// A radio position fix of one frame (world frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RadioFix {
+    /// Position, metres.
+    pub position: [f64; 3],
+    /// Covariance, row-major, metres².
+    pub covariance: [f64; 9],
+}
+
+impl RadioFix {
+    fn std(&self) -> f64 {
+        ((self.covariance[0] + self.covariance[4] + self.covariance[8]) / 3.0)
+            .max(0.0)
+            .sqrt()
+    }
+}
+
+/// Timings of the fusion's own work (beside the visual pipeline's).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FusionTimings {
+    /// Radio filter steps, milliseconds each.
+    pub radio_step_ms: Vec<f64>,
+    /// Alignment re-estimations (plane fit included), milliseconds each.
+    pub align_ms: Vec<f64>,
+    /// Plane fits, milliseconds each.
+    pub plane_fit_ms: Vec<f64>,
+    /// Radio-factor pose-graph optimisations, milliseconds each.
+    pub factor_ms: Vec<f64>,
+    /// Visual pipeline per frame (tracking, mapping, back end), milliseconds each.
+    pub visual_ms: Vec<f64>,
+}
+
+/// The state of a fused run.
+#[derive(Debug)]
+pub struct Fusion<'m> {
+    /// Configuration.
+    pub config: FuseConfig,
+    /// The visual SLAM.
+    pub slam: Slam,
+    filter: Option<BpSlam>,
+    params: BpParams,
+    meas: &'m Measurements,
+    pas: Vec<Vector3<f64>>,
+    start: Vector3<f64>,
+    truth_rotations: Option<Vec<nalgebra::UnitQuaternion<f64>>>,
+    /// Current T_world←visual.
+    pub alignment: Option<Alignment>,
+    /// The alignment after each re-estimation: (frame, transform).
+    pub alignment_history: Vec<(usize, Alignment)>,
+    /// Radio fix of every frame filtered so far (None before the filter starts).
+    pub fixes: Vec<Option<RadioFix>>,
+    /// Orientation given to the filter per filtered frame.
+    pub orientations: Vec<[f64; 4]>,
+    /// Frames filtered so far.
+    filtered: usize,
+    /// Base-station locations in the visual frame from line-of-sight paths, per PA.
+    los: Vec<Vec<Vector3<f64>>>,
+    /// The base stations located in the visual frame at each alignment: (frame, per PA the
+    /// location and the frames it rests on).
+    pub bs_visual: Vec<(usize, Vec<Option<([f64; 3], usize)>>)>,
+    /// The map's planes at the last fit (visual frame).
+    pub planes: Vec<FittedPlane>,
+    /// Detected VAs after each filtered frame (for the map metrics over time).
+    pub detected_over_time: Vec<Vec<VaEstimate>>,
+    /// Frames held at the radio position.
+    pub held: Vec<usize>,
+    /// Decisions, one line each (fusion.log).
+    pub log: Vec<String>,
+    /// Timings.
+    pub timings: FusionTimings,
+    rng: radio::rng::Rng,
+}
+
+/// Why the fused pipeline stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum FuseError {
+    /// Visual SLAM failed.
+    #[error("visual SLAM, frame {frame}: {message}")]
+    Slam {
+        /// Frame.
+        frame: usize,
+        /// What happened.
+        message: String,
+    },
+    /// The radio filter failed.
+    #[error("radio filter, frame {frame}: {message}")]
+    Radio {
+        /// Frame.
+        frame: usize,
+        /// What happened.
+        message: String,
+    },
+    /// Bad input.
+    #[error("{0}")]
+    Input(String),
+}
+
+fn to_v(v: glam::DVec3) -> Vector3<f64> {
+    Vector3::new(v.x, v.y, v.z)
+}
+
+fn mat3(c: &[f64; 9]) -> Matrix3<f64> {
+    Matrix3::from_row_slice(c)
+}
+
+fn row9(m: &Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|k| m[(k / 3, k % 3)])
+}
+
+/// Robust location of points: the coordinate-wise median, then the mean of the points within
+/// three median absolute deviations (at least 2 cm) of it; with its covariance (spread / n).
+pub fn robust_mean(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Matrix3<f64>, usize)> {
+    if pts.is_empty() {
+        return None;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let m = Vector3::new(
+        median(pts.iter().map(|p| p.x).collect()),
+        median(pts.iter().map(|p| p.y).collect()),
+        median(pts.iter().map(|p| p.z).collect()),
+    );
+    let mad = median(pts.iter().map(|p| (p - m).norm()).collect()).max(0.02);
+    let keep: Vec<&Vector3<f64>> = pts
+        .iter()
+        .filter(|p| (*p - m).norm() <= 3.0 * mad)
+        .collect();
+    let n = keep.len().max(1) as f64;
+    let mean = keep.iter().copied().sum::<Vector3<f64>>() / n;
+    let mut c = Matrix3::zeros();
+    for p in &keep {
+        let d = *p - mean;
+        c += d * d.transpose();
+    }
+    let c = c / (n - 1.0).max(1.0) / n + Matrix3::identity() * 1e-6;
+    Some((mean, c, keep.len()))
+}
+
+impl<'m> Fusion<'m> {
+    /// A fused run over `meas` (one measurement frame per sequence frame, the PAs known),
+    /// starting at the known start position `start` (world frame). `truth_rotations` (true
+    /// camera rotations per frame) is needed only with `visual_orientation` false.
+    pub fn new(
+        config: FuseConfig,
+        slam: Slam,
+        params: BpParams,
+        meas: &'m Measurements,
+        start: Vector3<f64>,
+        truth_rotations: Option<Vec<nalgebra::UnitQuaternion<f64>>>,
+    ) -> Result<Self, FuseError> {
+        if meas.dimension != 3 {
+            return Err(FuseError::Input(format!(
+                "the fused pipeline takes 3D radio measurements, these are {}D",
+                meas.dimension
+            )));
+        }
+        if !config.visual_orientation && truth_rotations.is_none() {
+            return Err(FuseError::Input(
+                "visual_orientation off needs the true orientations".into(),
+            ));
+        }
+        if config.boot_frames == 0 {
+            return Err(FuseError::Input("boot_frames must be at least 1".into()));
+        }
+        let pas = meas.anchors.iter().map(|a| to_v(a.position)).collect();
+        let n_pa = meas.anchors.len();
+        let seed = config.seed;
+        Ok(Self {
+            config,
+            slam,
+            filter: None,
+            params,
+            meas,
+            pas,
+            start,
+            truth_rotations,
+            alignment: None,
+            alignment_history: Vec::new(),
+            fixes: Vec::new(),
+            orientations: Vec::new(),
+            filtered: 0,
+            los: vec![Vec::new(); n_pa],
+            bs_visual: Vec::new(),
+            planes: Vec::new(),
+            detected_over_time: Vec::new(),
+            held: Vec::new(),
+            log: Vec::new(),
+            timings: FusionTimings::default(),
+            rng: radio::rng::Rng::new(seed, 0xF05E),
+        })
+    }
+
+    /// The physical anchors (world frame).
+    pub fn pas(&self) -> &[Vector3<f64>] {
+        &self.pas
+    }
+
+    /// The radio filter, once started.
+    pub fn filter(&self) -> Option<&BpSlam> {
+        self.filter.as_ref()
+    }
+
+    /// Processes sequence frame `frame` (frames must come in order from 0).
+    pub fn process(
+        &mut self,
+        engine: &Engine,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+    ) -> Result<(), FuseError> {
+        if frame != self.slam.poses.len() {
+            return Err(FuseError::Input(format!(
+                "frame {frame} out of order (expected {})",
+                self.slam.poses.len()
+            )));
+        }
+        if frame >= self.meas.frames.len() {
+            return Err(FuseError::Input(format!(
+                "frame {frame} has no radio measurements ({} frames)",
+                self.meas.frames.len()
+            )));
+        }
+        let t0 = Instant::now();
+        let slam_err = |e: splat::slam::SlamError| FuseError::Slam {
+            frame,
+            message: e.to_string(),
+        };
+        let log = self
+            .slam
+            .process(engine, frame, rgb, depth)
+            .map_err(slam_err)?
+            .clone();
+        self.timings
+            .visual_ms
+            .push(t0.elapsed().as_secs_f64() * 1e3);
+        let good = log.tracked && !log.poor;
+        if good {
+            self.collect_los(frame);
+        }
+        // Start the filter: after the bootstrap alignment, or at once with true orientations.
+        if self.filter.is_none() {
+            if self.config.visual_orientation {
+                if frame + 1 >= self.config.boot_frames {
+                    self.realign(frame)?;
+                }
+            } else {
+                self.start_filter()?;
+            }
+        }
+        // Catch up (and step) the filter to this frame.
+        if self.filter.is_some() {
+            while self.filtered <= frame {
+                self.radio_step(self.filtered)?;
+            }
+        }
+        // A lost (or, with hold_poor, poor) frame is held by the radio: its position, and the
+        // rotation that the frame's angles of arrival give against the PA and the VAs.
+        let hold = !log.tracked || (log.poor && self.config.hold_poor);
+        if hold && self.config.radio_factors {
+            self.hold_by_radio(frame, log.tracked);
+        }
+        if log.keyframe && self.filter.is_some() && frame + 1 > self.config.boot_frames {
+            self.realign(frame)?;
+            if self.config.radio_factors {
+                self.update_factors(engine, frame)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn hold_by_radio(&mut self, frame: usize, tracked: bool) {
+        let (Some(a), Some(Some(fix))) = (&self.alignment, self.fixes.get(frame)) else {
+            return;
+        };
+        if fix.std() > self.config.max_fix_std {
+            return;
+        }
+        let a = a.transform;
+        let pw = Vector3::from(fix.position);
+        let p = a.inverse() * Point3::from(pw);
+        let rot = self.radio_rotation(frame, &pw).map(|r_wc| {
+            let q = a.rotation.inverse() * r_wc;
+            [q.i, q.j, q.k, q.w]
+        });
+        if self.slam.hold_last_frame([p.x, p.y, p.z], rot) {
+            self.held.push(frame);
+            self.log.push(format!(
+                "frame {frame}: tracking {}; held at the radio position ({:.1} cm std), rotation {}",
+                if tracked { "poor" } else { "lost" },
+                100.0 * fix.std(),
+                if rot.is_some() {
+                    "from the angles of arrival"
+                } else {
+                    "kept (too few paths)"
+                }
+            ));
+        }
+    }
+
+    /// The camera rotation (body → world) from frame `frame`'s angles of arrival: each
+    /// component is matched to the PA or detected VA whose distance from `p` best explains its
+    /// range, and Wahba's problem is solved over the directions.
+    pub fn radio_rotation(
+        &self,
+        frame: usize,
+        p: &Vector3<f64>,
+    ) -> Option<nalgebra::UnitQuaternion<f64>> {
+        let f = self.filter.as_ref()?;
+        let vas = f.detected();
+        let mut pairs = Vec::new();
+        for m in &self.meas.frames[frame].measurements {
+            let Some(aoa) = m.aoa else { continue };
+            let mut cands: Vec<Vector3<f64>> = vec![self.pas[m.pa]];
+            cands.extend(
+                vas.iter()
+                    .filter(|v| v.pa == m.pa)
+                    .map(|v| Vector3::from(v.position)),
+            );
+            let best = cands
+                .iter()
+                .map(|c| ((c - p).norm() - m.distance, c))
+                .min_by(|x, y| x.0.abs().total_cmp(&y.0.abs()));
+            if let Some((e, c)) = best {
+                let tol = 3.0 * m.var_distance.sqrt() + 0.05;
+                if e.abs() <= tol {
+                    let u = to_v(aoa_direction(aoa.az, aoa.el));
+                    let w = 1.0 / (aoa.var_az + aoa.var_el + 1e-6);
+                    pairs.push((u, (c - p).normalize(), w));
+                }
+            }
+        }
+        align::wahba(&pairs)
+    }
+
+    /// The LOS path of each PA in this frame (its shortest component with an angle) locates
+    /// the PA in the visual frame: a_v = c_v + d·R_vc·u.
+    fn collect_los(&mut self, frame: usize) {
+        let pose = self.slam.poses[frame];
+        for (j, list) in self.los.iter_mut().enumerate() {
+            let los = self.meas.frames[frame]
+                .measurements
+                .iter()
+                .filter(|m| m.pa == j && m.aoa.is_some())
+                .min_by(|a, b| a.distance.total_cmp(&b.distance));
+            if let Some(m) = los {
+                let a = m.aoa.expect("filtered");
+                let u = to_v(aoa_direction(a.az, a.el));
+                list.push(pose.translation.vector + pose.rotation * u * m.distance);
+            }
+        }
+    }
+
+    fn start_filter(&mut self) -> Result<(), FuseError> {
+        let s = self.start;
+        let prior = AgentPrior {
+            position: glam::DVec3::new(s.x, s.y, s.z),
+            position_radius: self.config.prior_radius,
+            velocity: glam::DVec3::ZERO,
+            velocity_radius: 0.1,
+        };
+        let mut params = self.params.clone();
+        // The orientation input's uncertainty goes into the angle floor.
+        let o = if self.config.visual_orientation {
+            let rot = self
+                .alignment
+                .as_ref()
+                .map(|a| a.rotation_covariance().trace().max(0.0).sqrt())
+                .unwrap_or(0.0);
+            rot.hypot(self.config.orientation_std_deg.to_radians())
+        } else {
+            self.config.orientation_noise_deg.to_radians()
+        };
+        params.angle_std_floor = params.angle_std_floor.hypot(o);
+        let pas: Vec<glam::DVec3> = self
+            .pas
+            .iter()
+            .map(|p| glam::DVec3::new(p.x, p.y, p.z))
+            .collect();
+        let f = BpSlam::new(params, 3, &pas, prior).map_err(|e| FuseError::Radio {
+            frame: 0,
+            message: e.to_string(),
+        })?;
+        self.log.push(format!(
+            "radio filter started ({} particles, angle floor {:.3} deg)",
+            f.params().particles,
+            f.params().angle_std_floor.to_degrees()
+        ));
+        self.filter = Some(f);
+        Ok(())
+    }
+
+    fn radio_step(&mut self, k: usize) -> Result<(), FuseError> {
+        let mf = &self.meas.frames[k];
+        let dt = if k == 0 {
+            0.0
+        } else {
+            mf.timestamp - self.meas.frames[k - 1].timestamp
+        };
+        let good = |i: usize| self.slam.log.get(i).is_some_and(|l| l.tracked && !l.poor);
+        // A frame the tracker lost has no orientation to give: the filter takes its ranges only.
+        let lost =
+            self.config.visual_orientation && self.slam.log.get(k).is_some_and(|l| !l.tracked);
+        let (orientation, displacement) = match &self.alignment {
+            Some(a) => {
+                let r = a.transform.rotation;
+                let disp = (k > 0 && good(k) && good(k - 1)).then(|| {
+                    let d = r
+                        * (self.slam.poses[k].translation.vector
+                            - self.slam.poses[k - 1].translation.vector);
+                    Displacement {
+                        delta: glam::DVec3::new(d.x, d.y, d.z),
+                        std: self.config.odometry_std,
+                    }
+                });
+                let q = if self.config.visual_orientation {
+                    r * self.slam.poses[k].rotation
+                } else {
+                    self.noisy_truth(k)
+                };
+                (q, disp)
+            }
+            None => (self.noisy_truth(k), None),
+        };
+        let m = orientation.to_rotation_matrix();
+        let m = m.matrix();
+        let rot = glam::DMat3::from_cols_array(&[
+            m[(0, 0)],
+            m[(1, 0)],
+            m[(2, 0)],
+            m[(0, 1)],
+            m[(1, 1)],
+            m[(2, 1)],
+            m[(0, 2)],
+            m[(1, 2)],
+            m[(2, 2)],
+        ]);
+        let ranges: Vec<radio::Measurement>;
+        let measurements = if lost {
+            ranges = mf
+                .measurements
+                .iter()
+                .map(|m| radio::Measurement { aoa: None, ..*m })
+                .collect();
+            &ranges[..]
+        } else {
+            &mf.measurements[..]
+        };
+        let filter = self.filter.as_mut().expect("started");
+        let t0 = Instant::now();
+        let rep = filter
+            .step(&StepInput {
+                dt,
+                orientation: (!lost).then_some(rot),
+                measurements,
+                displacement,
+            })
+            .map_err(|e| FuseError::Radio {
+                frame: k,
+                message: e.to_string(),
+            })?;
+        self.timings
+            .radio_step_ms
+            .push(t0.elapsed().as_secs_f64() * 1e3);
+        let fix = RadioFix {
+            position: rep.position,
+            covariance: rep.covariance,
+        };
+        if self.fixes.len() <= k {
+            self.fixes.resize(k + 1, None);
+        }
+        self.fixes[k] = Some(fix);
+        let q = orientation.quaternion();
+        self.orientations.push([q.i, q.j, q.k, q.w]);
+        self.detected_over_time.push(filter.detected());
+        self.filtered = k + 1;
+        Ok(())
+    }
+
+    fn noisy_truth(&mut self, k: usize) -> nalgebra::UnitQuaternion<f64> {
+        let q = self
+            .truth_rotations
+            .as_ref()
+            .and_then(|t| t.get(k).copied())
+            .unwrap_or_else(nalgebra::UnitQuaternion::identity);
+        let s = self.config.orientation_noise_deg.to_radians();
+        let v = Vector3::new(self.rng.normal(), self.rng.normal(), self.rng.normal()) * s;
+        nalgebra::UnitQuaternion::from_scaled_axis(v) * q
+    }
+
+    /// Visual-frame up: the normal of the largest map plane within `horizontal_deg` of the
+    /// current up guess, with its standard deviation (radians).
+    fn map_up(&self, guess: &Vector3<f64>) -> Option<(Vector3<f64>, f64)> {
+        let lim = self.config.horizontal_deg.to_radians().cos();
+        self.planes
+            .iter()
+            .filter(|p| Vector3::from(p.normal).dot(guess).abs() >= lim)
+            .max_by_key(|p| p.inliers)
+            .map(|p| {
+                let n = Vector3::from(p.normal);
+                let n = if n.dot(guess) < 0.0 { -n } else { n };
+                (n, p.normal_std.hypot(self.config.up_std_deg.to_radians()))
+            })
+    }
+
+    /// The largest vertical map plane's normal paired with the world axis (±x or ±y) nearest
+    /// its image under `t`, when that is within `wall_snap_deg` of yaw; with the yaw change.
+    fn wall_direction(
+        &self,
+        t: &Isometry3<f64>,
+        up_v: &Vector3<f64>,
+    ) -> Option<(DirectionPair, f64)> {
+        let vertical = 5f64.to_radians().sin();
+        let wall = self
+            .planes
+            .iter()
+            .filter(|p| Vector3::from(p.normal).dot(up_v).abs() <= vertical)
+            .max_by_key(|p| p.inliers)?;
+        let nv = Vector3::from(wall.normal);
+        let nw = t.rotation * nv;
+        let yaw = nw.y.atan2(nw.x);
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let snap = (yaw / quarter).round() * quarter;
+        let change = snap - yaw;
+        if change.abs() > self.config.wall_snap_deg.to_radians() {
+            return None;
+        }
+        let h = (nw.x * nw.x + nw.y * nw.y).sqrt();
+        let world = Vector3::new(snap.cos() * h, snap.sin() * h, nw.z).normalize();
+        Some((
+            DirectionPair {
+                visual: nv,
+                world,
+                std: wall.normal_std.hypot(self.config.up_std_deg.to_radians()),
+            },
+            change.to_degrees(),
+        ))
+    }
+
+    /// Fits the map's planes (visual frame).
+    pub fn fit_map_planes(&mut self) {
+        let t0 = Instant::now();
+        let g = &self.slam.map.gaussians;
+        let pts: Vec<Vector3<f64>> = (0..g.len())
+            .filter(|&i| 1.0 / (1.0 + (-f64::from(g.opacity_logits[i])).exp()) >= 0.5)
+            .map(|i| {
+                let m = g.means[i];
+                Vector3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]))
+            })
+            .collect();
+        self.planes = planes::fit_planes(
+            &pts,
+            &PlaneFitParams {
+                threshold: self.config.plane_threshold,
+                min_fraction: self.config.plane_min_fraction,
+                seed: self.config.seed,
+                ..Default::default()
+            },
+        );
+        self.timings
+            .plane_fit_ms
+            .push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+
+    /// The VA ↔ map-plane pairs under the alignment `a`: each detected VA's bisector plane
+    /// (world) paired with the map plane (mapped to the world) nearest in angle and offset.
+    pub fn va_plane_pairs(&self, a: &Isometry3<f64>) -> Vec<PlanePair> {
+        let Some(f) = &self.filter else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        for v in f.detected() {
+            let pa = self.pas[v.pa];
+            let p = Vector3::from(v.position);
+            let Some(vp) = planes::plane_of_va(&pa, &p) else {
+                continue;
+            };
+            let dist = (p - pa).norm();
+            let c = mat3(&v.covariance);
+            let sv = (c.trace() / 3.0).max(1e-8).sqrt();
+            let best = self
+                .planes
+                .iter()
+                .map(|fp| fp.plane())
+                .map(|pl| (pl, pl.transformed(a)))
+                .filter(|(_, w)| w.angle_to(&vp) <= self.config.va_plane_angle_deg.to_radians())
+                .map(|(pl, w)| {
+                    let w = if w.normal.dot(&vp.normal) < 0.0 {
+                        w.flipped()
+                    } else {
+                        w
+                    };
+                    ((w.offset - vp.offset).abs(), pl)
+                })
+                .filter(|(d, _)| *d <= self.config.va_plane_offset)
+                .min_by(|x, y| x.0.total_cmp(&y.0));
+            if let Some((_, pl)) = best {
+                out.push(PlanePair {
+                    visual: pl,
+                    world: vp,
+                    normal_std: (sv / dist.max(0.1)).max(1e-3),
+                    offset_std: (0.5 * sv).max(1e-3),
+                });
+            }
+        }
+        out
+    }
+
+    /// Re-estimates the alignment from everything so far (the first call bootstraps it and
+    /// starts the filter).
+    fn realign(&mut self, frame: usize) -> Result<(), FuseError> {
+        let t0 = Instant::now();
+        self.fit_map_planes();
+        let c = &self.config;
+        let mut points = Vec::new();
+        // The start: the visual origin of frame 0 is the known start position.
+        points.push(PointPair {
+            visual: self.slam.poses[0].translation.vector,
+            world: self.start,
+            covariance: Matrix3::identity() * c.start_std * c.start_std,
+            label: PairKind::Start,
+        });
+        // The base stations located from line-of-sight paths.
+        let mut located = Vec::new();
+        for (j, list) in self.los.iter().enumerate() {
+            let loc = robust_mean(list);
+            located.push(loc.map(|(m, _, n)| ([m.x, m.y, m.z], n)));
+            if let Some((m, cov, n)) = loc {
+                if n >= 3 {
+                    // The spread of a per-frame location is dominated by the angle error; a
+                    // floor of 5 mm keeps a short burst from claiming too much.
+                    let cov = cov + Matrix3::identity() * 2.5e-5;
+                    let w_cov = match &self.alignment {
+                        Some(a) => {
+                            let r = a.transform.rotation.to_rotation_matrix().into_inner();
+                            r * cov * r.transpose()
+                        }
+                        None => cov,
+                    };
+                    points.push(PointPair {
+                        visual: m,
+                        world: self.pas[j],
+                        covariance: w_cov,
+                        label: PairKind::BaseStation,
+                    });
+                }
+            }
+        }
+        self.bs_visual.push((frame, located));
+        // Time-synchronised positions.
+        for (k, fix) in self.fixes.iter().enumerate() {
+            let Some(fix) = fix else { continue };
+            let good = self.slam.log.get(k).is_some_and(|l| l.tracked && !l.poor);
+            if k < c.settle_frames || !good || fix.std() > c.max_fix_std {
+                continue;
+            }
+            points.push(PointPair {
+                visual: self.slam.poses[k].translation.vector,
+                world: Vector3::from(fix.position),
+                covariance: mat3(&fix.covariance) + Matrix3::identity() * 1e-6,
+                label: PairKind::Trajectory,
+            });
+        }
+        // Up.
+        let up_guess = match &self.alignment {
+            Some(a) => a.transform.rotation.inverse() * Vector3::z(),
+            None => self.slam.poses[0].rotation * Vector3::new(0.0, -1.0, 0.0),
+        };
+        let (up, up_std, from_map) = match self.map_up(&up_guess) {
+            Some((n, s)) => (n, s, true),
+            None => (up_guess, c.upright_std_deg.to_radians(), false),
+        };
+        let mut dirs = vec![DirectionPair {
+            visual: up,
+            world: Vector3::z(),
+            std: up_std,
+        }];
+        let plane_pairs = match &self.alignment {
+            Some(a) => self.va_plane_pairs(&a.transform),
+            None => Vec::new(),
+        };
+        // With the tracker's orientation in the filter, the radio positions and VAs inherit the
+        // current alignment's rotation (with one PA, rotating everything about it changes no
+        // measurement): they cannot inform the rotation, only the translation. The rotation
+        // then comes from the start, the base station(s) and up alone.
+        let opts = AlignOptions::default();
+        let solve = |dirs: &[DirectionPair]| {
+            if c.visual_orientation {
+                let anchors: Vec<PointPair> = points
+                    .iter()
+                    .filter(|p| p.label != PairKind::Trajectory)
+                    .copied()
+                    .collect();
+                align::estimate(&anchors, &[], dirs, &opts)
+                    .and_then(|r| align::refine_translation(&r, &points, &plane_pairs, &opts))
+            } else {
+                align::estimate(&points, &plane_pairs, dirs, &opts)
+            }
+        };
+        let mut est = solve(&dirs);
+        let mut snapped = None;
+        if c.wall_axes {
+            if let Ok(first) = &est {
+                if let Some(d) = self.wall_direction(&first.transform, &up) {
+                    snapped = Some(d.1);
+                    dirs.push(d.0);
+                    est = solve(&dirs);
+                }
+            }
+        }
+        self.timings.align_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        match est {
+            Ok(a) => {
+                let (st, sr) = a.std();
+                let counts = |k: PairKind| {
+                    points
+                        .iter()
+                        .zip(&a.inliers)
+                        .filter(|(p, i)| p.label == k && **i)
+                        .count()
+                };
+                self.log.push(format!(
+                    "frame {frame}: alignment from {} trajectory pairs, {} base station(s), start, up from {} ({:.2} deg), {}, {}/{} VA-plane pairs: std {:.2} mm / {:.3} deg, reduced chi2 {:.2}",
+                    counts(PairKind::Trajectory),
+                    counts(PairKind::BaseStation),
+                    if from_map { "a map plane" } else { "the first camera" },
+                    up_std.to_degrees(),
+                    match snapped {
+                        Some(y) => format!("yaw from the wall axes ({y:+.2} deg)"),
+                        None => "no wall axis".into(),
+                    },
+                    a.plane_inliers,
+                    plane_pairs.len(),
+                    1e3 * (st[0] * st[0] + st[1] * st[1] + st[2] * st[2]).sqrt(),
+                    (sr[0] * sr[0] + sr[1] * sr[1] + sr[2] * sr[2]).sqrt().to_degrees(),
+                    a.reduced_chi2
+                ));
+                let first = self.alignment.is_none();
+                self.alignment = Some(a.clone());
+                self.alignment_history.push((frame, a));
+                if first && self.filter.is_none() {
+                    self.start_filter()?;
+                }
+                Ok(())
+            }
+            Err(e) => {
+                self.log
+                    .push(format!("frame {frame}: no alignment yet ({e})"));
+                Ok(())
+            }
+        }
+    }
+
+    /// Puts the radio fix of every keyframe (mapped into the visual frame) on the pose graph
+    /// and optimises it.
+    fn update_factors(&mut self, engine: &Engine, frame: usize) -> Result<(), FuseError> {
+        let Some(a) = self.alignment.clone() else {
+            return Ok(());
+        };
+        let t0 = Instant::now();
+        let inv = a.transform.inverse();
+        let rinv = inv.rotation.to_rotation_matrix();
+        let c = &self.config;
+        let mut set = 0;
+        for (k, kf) in self.slam.keyframes.clone().iter().enumerate() {
+            let Some(Some(fix)) = self.fixes.get(kf.frame) else {
+                continue;
+            };
+            if kf.frame < c.settle_frames || k == 0 || fix.std() > c.max_fix_std {
+                continue;
+            }
+            let pw = Vector3::from(fix.position);
+            let pv = inv * Point3::from(pw);
+            // Covariance in the world: the radio's (scaled) plus the alignment's at that point;
+            // rotated into the visual frame.
+            let cw = mat3(&fix.covariance) * c.factor_scale
+                + a.point_covariance(&pv.coords)
+                + Matrix3::identity() * c.factor_min_std * c.factor_min_std;
+            let cv = rinv.matrix() * cw * rinv.matrix().transpose();
+            self.slam
+                .set_keyframe_prior(k, [pv.x, pv.y, pv.z], row9(&cv))
+                .map_err(|e| FuseError::Slam {
+                    frame,
+                    message: e.to_string(),
+                })?;
+            set += 1;
+        }
+        if set > 0 {
+            let mut log = self
+                .slam
+                .log
+                .last()
+                .cloned()
+                .expect("a frame was processed");
+            self.slam
+                .optimise_with_priors(engine, &mut log)
+                .map_err(|e| FuseError::Slam {
+                    frame,
+                    message: e.to_string(),
+                })?;
+            for n in log
+                .notes
+                .iter()
+                .skip(self.slam.log.last().map_or(0, |l| l.notes.len()))
+            {
+                self.log.push(format!("frame {frame}: {n}"));
+            }
+            *self.slam.log.last_mut().expect("a frame was processed") = log;
+        }
+        self.timings
+            .factor_ms
+            .push(t0.elapsed().as_secs_f64() * 1e3);
+        Ok(())
+    }
+
+    /// The final alignment (after the map refinement): re-estimated once more over the final
+    /// map and trajectory.
+    pub fn finish(&mut self) -> Result<(), FuseError> {
+        let last = self.slam.poses.len().saturating_sub(1);
+        if self.filter.is_some() {
+            self.realign(last)?;
+        }
+        Ok(())
+    }
+
+    /// The fused trajectory in the world frame (every processed frame).
+    pub fn world_poses(&self) -> Option<Vec<Pose>> {
+        let a = self.alignment.as_ref()?;
+        Some(self.slam.poses.iter().map(|p| a.transform * p).collect())
+    }
+
+    /// The VA map refined against the map's planes (world frame).
+    pub fn refined_vas(&self) -> Vec<RefinedVa> {
+        let (Some(f), Some(a)) = (&self.filter, &self.alignment) else {
+            return Vec::new();
+        };
+        let world_planes: Vec<Plane> = self
+            .planes
+            .iter()
+            .map(|p| p.plane().transformed(&a.transform))
+            .collect();
+        let vas: Vec<RadioVa> = f
+            .detected()
+            .iter()
+            .map(|v| RadioVa {
+                pa: v.pa,
+                id: v.id,
+                existence: v.existence,
+                position: Vector3::from(v.position),
+                covariance: v.covariance,
+            })
+            .collect();
+        planes::refine_vas(
+            &vas,
+            &self.pas,
+            &world_planes,
+            &RefineParams {
+                gate: self.config.va_gate,
+                ..Default::default()
+            },
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robust_mean_ignores_outliers() {
+        let mut pts: Vec<Vector3<f64>> = (0..20)
+            .map(|i| {
+                Vector3::new(
+                    1.0 + 0.001 * (i % 5) as f64,
+                    2.0,
+                    3.0 - 0.001 * (i % 3) as f64,
+                )
+            })
+            .collect();
+        pts.push(Vector3::new(5.0, 5.0, 5.0));
+        pts.push(Vector3::new(-4.0, 2.0, 3.0));
+        let (m, c, n) = robust_mean(&pts).expect("points");
+        assert_eq!(n, 20);
+        assert!((m - Vector3::new(1.002, 2.0, 2.999)).norm() < 1e-3, "{m}");
+        assert!(c.trace() < 1e-4);
+    }
+}

@@ -1,0 +1,420 @@
+//! Planes of the two maps and their correspondence.
+//!
+//! - The Gaussian map's planes: sequential RANSAC over the Gaussian means (opaque ones only),
+//!   each hypothesis from three points, scored by the inliers within `threshold`; the winner
+//!   is refitted by least squares (the smallest principal axis of its inliers), its inliers
+//!   are removed, and the search repeats until no plane keeps `min_inliers`. Deterministic
+//!   (seeded).
+//! - A virtual anchor's plane: a first-order VA v of the physical anchor a is a's mirror image
+//!   in a wall, so the wall is the perpendicular bisector of a and v: normal (v − a)/‖v − a‖
+//!   through (a + v)/2 ([`plane_of_va`]); a second-order VA is a's image in two walls in turn.
+//! - VA refinement ([`refine_vas`]): each detected VA is matched to the nearest mirror image of
+//!   its PA in one visual plane (first order) or in two in turn (second order); within the gate
+//!   it moves to that image, with the plane fit's uncertainty.
+
+use crate::align::Plane;
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use serde::Serialize;
+
+/// Options of the plane fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneFitParams {
+    /// Inlier distance, metres.
+    pub threshold: f64,
+    /// Fewest inliers of a plane, as a fraction of the points.
+    pub min_fraction: f64,
+    /// Planes at most.
+    pub max_planes: usize,
+    /// RANSAC hypotheses per plane.
+    pub hypotheses: usize,
+    /// Points used to score hypotheses at most (an even subsample).
+    pub score_sample: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for PlaneFitParams {
+    fn default() -> Self {
+        Self {
+            threshold: 0.01,
+            min_fraction: 0.03,
+            max_planes: 8,
+            hypotheses: 400,
+            score_sample: 6000,
+            seed: 1,
+        }
+    }
+}
+
+/// A plane fitted to the map.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FittedPlane {
+    /// Unit normal.
+    pub normal: [f64; 3],
+    /// Offset: normal · x = offset.
+    pub offset: f64,
+    /// Inlier points.
+    pub inliers: usize,
+    /// RMS distance of the inliers, metres.
+    pub rms: f64,
+    /// Centroid of the inliers.
+    pub centroid: [f64; 3],
+    /// Standard deviation of the normal (radians) and the offset (metres) of the least-squares
+    /// fit, from the inliers' spread.
+    pub normal_std: f64,
+    /// See `normal_std`.
+    pub offset_std: f64,
+}
+
+impl FittedPlane {
+    /// As a [`Plane`].
+    pub fn plane(&self) -> Plane {
+        Plane {
+            normal: Vector3::from(self.normal),
+            offset: self.offset,
+        }
+    }
+}
+
+fn lcg(state: &mut u64) -> u64 {
+    *state = state
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    *state >> 33
+}
+
+/// Least-squares plane of `pts`: (plane, rms, centroid, normal std, offset std).
+fn refit(pts: &[Vector3<f64>]) -> Option<(Plane, f64, Vector3<f64>, f64, f64)> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let c = pts.iter().sum::<Vector3<f64>>() / n;
+    let mut m = Matrix3::zeros();
+    for p in pts {
+        let d = p - c;
+        m += d * d.transpose();
+    }
+    let e = SymmetricEigen::new(m / n);
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|a, b| e.eigenvalues[*a].total_cmp(&e.eigenvalues[*b]));
+    let normal = e.eigenvectors.column(idx[0]).into_owned().normalize();
+    let l0 = e.eigenvalues[idx[0]].max(0.0);
+    let l1 = e.eigenvalues[idx[1]].max(1e-12);
+    let rms = l0.sqrt();
+    // The normal's uncertainty: residual spread over the in-plane extent, per √n.
+    let normal_std = (l0 / l1).sqrt() / n.sqrt();
+    let offset_std = rms / n.sqrt();
+    Some((Plane::through(c, normal), rms, c, normal_std, offset_std))
+}
+
+/// Fits planes to `points` (sequential RANSAC, see the module documentation), largest first.
+pub fn fit_planes(points: &[Vector3<f64>], params: &PlaneFitParams) -> Vec<FittedPlane> {
+    let mut remaining: Vec<Vector3<f64>> = points.to_vec();
+    let min_inliers = ((params.min_fraction * points.len() as f64).ceil() as usize).max(30);
+    let mut out = Vec::new();
+    let mut state = params.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    while out.len() < params.max_planes && remaining.len() >= min_inliers {
+        let step = (remaining.len() / params.score_sample.max(1)).max(1);
+        let sample: Vec<&Vector3<f64>> = remaining.iter().step_by(step).collect();
+        let need = (min_inliers / step).max(3);
+        let mut best: Option<(usize, Plane)> = None;
+        for _ in 0..params.hypotheses {
+            let k = remaining.len() as u64;
+            let a = remaining[(lcg(&mut state) % k) as usize];
+            let b = remaining[(lcg(&mut state) % k) as usize];
+            let c = remaining[(lcg(&mut state) % k) as usize];
+            let n = (b - a).cross(&(c - a));
+            if n.norm() < 1e-6 {
+                continue;
+            }
+            let pl = Plane::through(a, n);
+            let score = sample
+                .iter()
+                .filter(|p| pl.distance(p).abs() < params.threshold)
+                .count();
+            if best.as_ref().is_none_or(|(s, _)| score > *s) {
+                best = Some((score, pl));
+            }
+        }
+        let Some((score, mut pl)) = best else { break };
+        if score < need {
+            break;
+        }
+        // Two refits on the full set: inliers of the hypothesis, then of the refitted plane.
+        let mut fit = None;
+        for _ in 0..2 {
+            let inl: Vec<Vector3<f64>> = remaining
+                .iter()
+                .filter(|p| pl.distance(p).abs() < params.threshold)
+                .copied()
+                .collect();
+            match refit(&inl) {
+                Some(f) => {
+                    pl = f.0;
+                    fit = Some((f, inl.len()));
+                }
+                None => break,
+            }
+        }
+        let Some(((plane, rms, c, ns, os), count)) = fit else {
+            break;
+        };
+        if count < min_inliers {
+            break;
+        }
+        remaining.retain(|p| plane.distance(p).abs() >= params.threshold);
+        out.push(FittedPlane {
+            normal: plane.normal.into(),
+            offset: plane.offset,
+            inliers: count,
+            rms,
+            centroid: c.into(),
+            normal_std: ns,
+            offset_std: os,
+        });
+    }
+    out
+}
+
+/// The wall plane that a first-order VA `va` of the physical anchor `pa` mirrors in: the
+/// perpendicular bisector of pa and va, its normal pointing from pa towards va (out of the
+/// room).
+pub fn plane_of_va(pa: &Vector3<f64>, va: &Vector3<f64>) -> Option<Plane> {
+    let d = va - pa;
+    (d.norm() > 1e-9).then(|| Plane::through(0.5 * (pa + va), d))
+}
+
+/// One refined VA.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RefinedVa {
+    /// Physical anchor.
+    pub pa: usize,
+    /// Id in the radio filter.
+    pub id: u64,
+    /// Existence probability.
+    pub existence: f64,
+    /// The radio filter's estimate.
+    pub radio_position: [f64; 3],
+    /// The radio filter's covariance (row-major 3×3).
+    pub radio_covariance: [f64; 9],
+    /// The fused position: the mirror image in the matched plane(s), or the radio estimate.
+    pub position: [f64; 3],
+    /// Reflection order of the match (1 or 2), None when unmatched.
+    pub order: Option<usize>,
+    /// Indices of the matched planes (in reflection order: a → planes[0] → planes[1]).
+    pub planes: Vec<usize>,
+    /// Distance between the radio estimate and the mirror image, metres.
+    pub correction: f64,
+}
+
+/// Options of [`refine_vas`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineParams {
+    /// Largest distance from the radio estimate to a mirror image, metres.
+    pub gate: f64,
+    /// ... also at most this many standard deviations of the radio estimate (the root of the
+    /// covariance's largest eigenvalue).
+    pub gate_sigma: f64,
+    /// Consider second-order images.
+    pub second_order: bool,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        Self {
+            gate: 0.5,
+            gate_sigma: 6.0,
+            second_order: true,
+        }
+    }
+}
+
+/// A VA of the radio map as the refinement takes it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RadioVa {
+    /// Physical anchor index.
+    pub pa: usize,
+    /// Filter id.
+    pub id: u64,
+    /// Existence.
+    pub existence: f64,
+    /// Position, world frame.
+    pub position: Vector3<f64>,
+    /// Covariance, row-major.
+    pub covariance: [f64; 9],
+}
+
+/// Refines each VA against the mirror images of its PA in the planes (all in the world frame).
+pub fn refine_vas(
+    vas: &[RadioVa],
+    pas: &[Vector3<f64>],
+    planes: &[Plane],
+    params: &RefineParams,
+) -> Vec<RefinedVa> {
+    vas.iter()
+        .map(|v| {
+            let a = pas[v.pa];
+            let mut cands: Vec<(Vector3<f64>, Vec<usize>)> = Vec::new();
+            for (i, p) in planes.iter().enumerate() {
+                // The PA must see the plane's front: a mirror in a plane behind which the PA
+                // stands is no reflection path of the room.
+                let m1 = p.mirror(&a);
+                cands.push((m1, vec![i]));
+                if params.second_order {
+                    for (j, q) in planes.iter().enumerate() {
+                        if j != i && p.angle_to(q) > 10f64.to_radians() {
+                            cands.push((q.mirror(&m1), vec![i, j]));
+                        }
+                    }
+                }
+            }
+            let cov = Matrix3::from_row_slice(&v.covariance);
+            let sigma = SymmetricEigen::new(cov).eigenvalues.max().max(0.0).sqrt();
+            let gate = params.gate.min(params.gate_sigma * sigma.max(0.05));
+            let best = cands
+                .iter()
+                .map(|(m, idx)| ((m - v.position).norm(), m, idx))
+                .filter(|(d, _, _)| *d <= gate)
+                .min_by(|x, y| x.0.total_cmp(&y.0).then(x.2.len().cmp(&y.2.len())));
+            match best {
+                Some((d, m, idx)) => RefinedVa {
+                    pa: v.pa,
+                    id: v.id,
+                    existence: v.existence,
+                    radio_position: v.position.into(),
+                    radio_covariance: v.covariance,
+                    position: (*m).into(),
+                    order: Some(idx.len()),
+                    planes: idx.clone(),
+                    correction: d,
+                },
+                None => RefinedVa {
+                    pa: v.pa,
+                    id: v.id,
+                    existence: v.existence,
+                    radio_position: v.position.into(),
+                    radio_covariance: v.covariance,
+                    position: v.position.into(),
+                    order: None,
+                    planes: Vec::new(),
+                    correction: 0.0,
+                },
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn va_plane_against_hand_computed_mirrors() {
+        // PA at (1, 2, 2.5) in a room whose wall x = 4 mirrors it to (7, 2, 2.5), and whose
+        // floor z = 0 mirrors it to (1, 2, -2.5).
+        let pa = Vector3::new(1.0, 2.0, 2.5);
+        let wall = plane_of_va(&pa, &Vector3::new(7.0, 2.0, 2.5)).expect("plane");
+        assert_eq!(wall.normal, Vector3::new(1.0, 0.0, 0.0));
+        assert_eq!(wall.offset, 4.0);
+        let floor = plane_of_va(&pa, &Vector3::new(1.0, 2.0, -2.5)).expect("plane");
+        assert_eq!(floor.normal, Vector3::new(0.0, 0.0, -1.0));
+        assert_eq!(floor.offset, 0.0);
+        // A slanted wall through (0, 0, 0) with normal (1, 1, 0)/√2: the mirror of (1, 2, 2.5)
+        // is (-2, -1, 2.5).
+        let slant = Plane::through(Vector3::zeros(), Vector3::new(1.0, 1.0, 0.0));
+        let m = slant.mirror(&pa);
+        assert!((m - Vector3::new(-2.0, -1.0, 2.5)).norm() < 1e-12);
+        let back = plane_of_va(&pa, &m).expect("plane");
+        assert!(back.angle_to(&slant) < 1e-12 && back.distance(&Vector3::zeros()).abs() < 1e-12);
+        // Second order: the wall image in the floor is (7, 2, -2.5).
+        assert_eq!(
+            floor.mirror(&wall.mirror(&pa)),
+            Vector3::new(7.0, 2.0, -2.5)
+        );
+        assert!(plane_of_va(&pa, &pa).is_none());
+    }
+
+    fn box_points() -> Vec<Vector3<f64>> {
+        // A floor z = 0 (4×3 m), a wall y = 3 and a wall x = 4 (2.5 m high), a small box on
+        // the floor, with ±3 mm of deterministic noise.
+        let mut pts = Vec::new();
+        let mut k = 0u64;
+        let mut jit = || {
+            k += 1;
+            let x = ((k as f64) * 12.9898).sin() * 43758.5453;
+            (x - x.floor() - 0.5) * 0.006
+        };
+        for i in 0..80 {
+            for j in 0..60 {
+                let (u, v) = (i as f64 / 20.0, j as f64 / 20.0);
+                pts.push(Vector3::new(u, v, jit()));
+                if j < 50 {
+                    pts.push(Vector3::new(u, 3.0 + jit(), v * 0.83));
+                }
+                if i < 60 {
+                    pts.push(Vector3::new(4.0 + jit(), v, u / 24.0));
+                }
+            }
+        }
+        for i in 0..20 {
+            for j in 0..20 {
+                pts.push(Vector3::new(
+                    1.0 + i as f64 * 0.02,
+                    1.0 + j as f64 * 0.02,
+                    0.45 + jit(),
+                ));
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn ransac_finds_the_floor_and_walls() {
+        let planes = fit_planes(&box_points(), &PlaneFitParams::default());
+        assert!(planes.len() >= 3, "{planes:?}");
+        let expect = [
+            (Vector3::new(0.0, 0.0, 1.0), 0.0),
+            (Vector3::new(0.0, 1.0, 0.0), 3.0),
+            (Vector3::new(1.0, 0.0, 0.0), 4.0),
+        ];
+        for (n, d) in expect {
+            let truth = Plane {
+                normal: n,
+                offset: d,
+            };
+            let hit = planes.iter().map(|p| p.plane()).find(|p| {
+                p.angle_to(&truth) < 0.5f64.to_radians() && (p.distance(&(n * d)).abs()) < 0.003
+            });
+            assert!(hit.is_some(), "no plane near {n:?} {d}: {planes:?}");
+        }
+    }
+
+    #[test]
+    fn refinement_snaps_vas_to_plane_mirrors() {
+        let pa = Vector3::new(1.0, 1.0, 2.0);
+        let planes = [
+            Plane::through(Vector3::new(4.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0)),
+            Plane::through(Vector3::zeros(), Vector3::new(0.0, 0.0, 1.0)),
+        ];
+        let va = |p: Vector3<f64>, id| RadioVa {
+            pa: 0,
+            id,
+            existence: 0.9,
+            position: p,
+            covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.01],
+        };
+        let vas = [
+            va(Vector3::new(7.2, 0.9, 2.1), 1), // first order in x = 4: (7, 1, 2)
+            va(Vector3::new(6.9, 1.1, -2.2), 2), // second order: (7, 1, -2)
+            va(Vector3::new(-3.0, 5.0, 1.0), 3), // nothing near: kept
+        ];
+        let r = refine_vas(&vas, &[pa], &planes, &RefineParams::default());
+        assert_eq!(r[0].order, Some(1));
+        assert!((Vector3::from(r[0].position) - Vector3::new(7.0, 1.0, 2.0)).norm() < 1e-12);
+        assert_eq!(r[1].order, Some(2));
+        assert!((Vector3::from(r[1].position) - Vector3::new(7.0, 1.0, -2.0)).norm() < 1e-12);
+        assert_eq!(r[2].order, None);
+        assert_eq!(r[2].position, [-3.0, 5.0, 1.0]);
+    }
+}
