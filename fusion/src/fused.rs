@@ -80,6 +80,13 @@ pub struct FuseConfig {
     /// Radio fixes whose standard deviation (root of the mean variance) exceeds this are not
     /// used (neither as factors nor in the alignment), metres.
     pub max_fix_std: f64,
+    /// Floor of the standard deviation per axis of a radio position in the alignment, metres
+    /// (the particle covariance is far below the filter's real error: room0 160×91, 2.4 cm
+    /// RMSE against 2–3 mm reported).
+    pub trajectory_std: f64,
+    /// Radio position errors are correlated over many frames (a slowly varying bias): the
+    /// trajectory pairs weigh together as this many independent ones.
+    pub trajectory_effective: f64,
     /// Frames skipped at the start for the radio factors and the alignment's trajectory
     /// pairs (the filter is converging).
     pub settle_frames: usize,
@@ -124,9 +131,11 @@ impl Default for FuseConfig {
             orientation_noise_deg: 0.5,
             prior_radius: 0.3,
             factor_scale: 1.0,
-            factor_min_std: 0.01,
+            factor_min_std: 0.03,
             max_fix_std: 0.1,
             settle_frames: 10,
+            trajectory_std: 0.03,
+            trajectory_effective: 5.0,
             plane_threshold: 0.015,
             plane_min_fraction: 0.03,
             va_plane_angle_deg: 5.0,
@@ -139,6 +148,9 @@ impl Default for FuseConfig {
         }
     }
 }
+
+/// A base station located in the visual frame: position and the frames it rests on.
+pub type Located = ([f64; 3], usize);
 
 /// A radio position fix of one frame (world frame).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -199,7 +211,7 @@ pub struct Fusion<'m> {
     los: Vec<Vec<Vector3<f64>>>,
     /// The base stations located in the visual frame at each alignment: (frame, per PA the
     /// location and the frames it rests on).
-    pub bs_visual: Vec<(usize, Vec<Option<([f64; 3], usize)>>)>,
+    pub bs_visual: Vec<(usize, Vec<Option<Located>>)>,
     /// The map's planes at the last fit (visual frame).
     pub planes: Vec<FittedPlane>,
     /// Detected VAs after each filtered frame (for the map metrics over time).
@@ -768,39 +780,53 @@ impl<'m> Fusion<'m> {
         for (j, list) in self.los.iter().enumerate() {
             let loc = robust_mean(list);
             located.push(loc.map(|(m, _, n)| ([m.x, m.y, m.z], n)));
-            if let Some((m, cov, n)) = loc {
-                if n >= 3 {
-                    // The spread of a per-frame location is dominated by the angle error; a
-                    // floor of 5 mm keeps a short burst from claiming too much.
-                    let cov = cov + Matrix3::identity() * 2.5e-5;
-                    let w_cov = match &self.alignment {
-                        Some(a) => {
-                            let r = a.transform.rotation.to_rotation_matrix().into_inner();
-                            r * cov * r.transpose()
-                        }
-                        None => cov,
-                    };
-                    points.push(PointPair {
-                        visual: m,
-                        world: self.pas[j],
-                        covariance: w_cov,
-                        label: PairKind::BaseStation,
-                    });
-                }
+            if let Some((m, cov, n)) = loc
+                && n >= 3
+            {
+                // The spread of a per-frame location is dominated by the angle error; a
+                // floor of 5 mm keeps a short burst from claiming too much.
+                let cov = cov + Matrix3::identity() * 2.5e-5;
+                let w_cov = match &self.alignment {
+                    Some(a) => {
+                        let r = a.transform.rotation.to_rotation_matrix().into_inner();
+                        r * cov * r.transpose()
+                    }
+                    None => cov,
+                };
+                points.push(PointPair {
+                    visual: m,
+                    world: self.pas[j],
+                    covariance: w_cov,
+                    label: PairKind::BaseStation,
+                });
             }
         }
         self.bs_visual.push((frame, located));
         // Time-synchronised positions.
-        for (k, fix) in self.fixes.iter().enumerate() {
-            let Some(fix) = fix else { continue };
-            let good = self.slam.log.get(k).is_some_and(|l| l.tracked && !l.poor);
-            if k < c.settle_frames || !good || fix.std() > c.max_fix_std {
-                continue;
-            }
+        let usable: Vec<(usize, RadioFix)> = self
+            .fixes
+            .iter()
+            .enumerate()
+            .filter_map(|(k, f)| f.map(|f| (k, f)))
+            .filter(|(k, f)| {
+                *k >= c.settle_frames
+                    && f.std() <= c.max_fix_std
+                    && self.slam.log.get(*k).is_some_and(|l| l.tracked && !l.poor)
+            })
+            .collect();
+        let inflate = (usable.len() as f64 / c.trajectory_effective.max(1.0)).max(1.0);
+        for (k, fix) in &usable {
+            let cov = mat3(&fix.covariance);
+            let floor = c.trajectory_std * c.trajectory_std;
+            let cov = if cov.trace() / 3.0 < floor {
+                Matrix3::identity() * floor
+            } else {
+                cov
+            };
             points.push(PointPair {
-                visual: self.slam.poses[k].translation.vector,
+                visual: self.slam.poses[*k].translation.vector,
                 world: Vector3::from(fix.position),
-                covariance: mat3(&fix.covariance) + Matrix3::identity() * 1e-6,
+                covariance: cov * inflate,
                 label: PairKind::Trajectory,
             });
         }
@@ -842,14 +868,13 @@ impl<'m> Fusion<'m> {
         };
         let mut est = solve(&dirs);
         let mut snapped = None;
-        if c.wall_axes {
-            if let Ok(first) = &est {
-                if let Some(d) = self.wall_direction(&first.transform, &up) {
-                    snapped = Some(d.1);
-                    dirs.push(d.0);
-                    est = solve(&dirs);
-                }
-            }
+        if c.wall_axes
+            && let Ok(first) = &est
+            && let Some(d) = self.wall_direction(&first.transform, &up)
+        {
+            snapped = Some(d.1);
+            dirs.push(d.0);
+            est = solve(&dirs);
         }
         self.timings.align_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         match est {

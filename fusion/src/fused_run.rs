@@ -194,6 +194,7 @@ pub fn write_fused_files(
         .and_then(|g| g.first())
         .map(|g0| g0 * slam.origin.inverse());
     let err = truth_t.map(|tt| a.error_to(&tt));
+
     let (sd_t, sd_r) = a.std();
     let cov: Vec<Vec<f64>> = (0..6)
         .map(|i| (0..6).map(|j| a.covariance[(i, j)]).collect())

@@ -556,13 +556,13 @@ impl BpSlam {
         let dt = input.dt;
         let p = self.params.clone();
         // 1. Agent prediction: by the odometry when given, else by constant velocity.
-        if let Some(d) = input.displacement {
-            if !(d.delta.is_finite() && d.std.is_finite() && d.std >= 0.0) {
-                return Err(BpError::Params(format!(
-                    "displacement {:?} with std {}",
-                    d.delta, d.std
-                )));
-            }
+        if let Some(d) = input.displacement
+            && !(d.delta.is_finite() && d.std.is_finite() && d.std >= 0.0)
+        {
+            return Err(BpError::Params(format!(
+                "displacement {:?} with std {}",
+                d.delta, d.std
+            )));
         }
         let qa = p.driving_noise_std;
         if let Some(d) = input.displacement {

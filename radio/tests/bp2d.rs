@@ -143,3 +143,57 @@ fn reference_scenario_side_by_side() {
     let found: usize = r.detected.iter().sum();
     assert!(found >= 8, "detected {found} of 9 VAs");
 }
+
+#[test]
+fn odometry_displacement_drives_the_prediction() {
+    // No measurements: the prediction alone moves the agent. With a displacement input it
+    // moves by the displacement (the velocity prior is zero); without, it stays put.
+    let make = || {
+        radio::BpSlam::new(
+            BpParams {
+                particles: 2000,
+                ..BpParams::default()
+            },
+            3,
+            &[glam::DVec3::ZERO],
+            radio::AgentPrior {
+                position: glam::DVec3::new(1.0, 1.0, 1.0),
+                position_radius: 0.01,
+                velocity: glam::DVec3::ZERO,
+                velocity_radius: 0.001,
+            },
+        )
+        .unwrap()
+    };
+    let step = |f: &mut radio::BpSlam, d: Option<radio::Displacement>| {
+        f.step(&radio::StepInput {
+            dt: 0.1,
+            orientation: None,
+            measurements: &[],
+            displacement: d,
+        })
+    };
+    let (mut with, mut without) = (make(), make());
+    let d = radio::Displacement {
+        delta: glam::DVec3::new(0.05, -0.02, 0.01),
+        std: 0.001,
+    };
+    for _ in 0..10 {
+        step(&mut with, Some(d)).unwrap();
+        step(&mut without, None).unwrap();
+    }
+    let moved = with.position() - glam::DVec3::new(1.0, 1.0, 1.0);
+    assert!(
+        moved.distance(d.delta * 10.0) < 0.005,
+        "moved {moved:?}, expected {:?}",
+        d.delta * 10.0
+    );
+    assert!(without.position().distance(glam::DVec3::new(1.0, 1.0, 1.0)) < 0.01);
+    // A non-finite displacement is refused.
+    let bad = radio::Displacement {
+        delta: glam::DVec3::new(f64::NAN, 0.0, 0.0),
+        std: 0.001,
+    };
+    let e = step(&mut with, Some(bad)).unwrap_err();
+    assert!(e.to_string().contains("displacement"), "{e}");
+}

@@ -106,9 +106,13 @@ pub struct SlamConfig {
     pub init_stride: u32,
     /// Frames with less valid depth than this fraction are neither tracked nor mapped.
     pub min_valid_depth: f64,
-    /// A tracked frame whose final cost per used pixel exceeds this is poor: not made a
-    /// keyframe (its pose is suspect, mapping it would spoil the map).
-    pub poor_track_cost: f64,
+    /// A tracked frame whose final cost per used pixel exceeds this many times the median of
+    /// the last ten good frames' (and at least `poor_track_min`) is poor: not made a keyframe
+    /// (its pose is suspect, mapping it would spoil the map). Dark frames (room0 160×91) cost
+    /// 39 against about 1.
+    pub poor_track_factor: f64,
+    /// See `poor_track_factor`.
+    pub poor_track_min: f64,
     /// ... as is one that used less than this fraction of the image.
     pub poor_track_valid: f64,
     /// Tracking.
@@ -127,7 +131,8 @@ impl Default for SlamConfig {
             keyframe_min_overlap: 0.7,
             init_stride: 2,
             min_valid_depth: 0.05,
-            poor_track_cost: 2.0,
+            poor_track_factor: 4.0,
+            poor_track_min: 1.0,
             poor_track_valid: 0.2,
             track: TrackParams::default(),
             map: MapParams::default(),
@@ -204,10 +209,14 @@ pub struct FrameLog {
     /// Whether tracking produced the pose (false: the pose was held or predicted).
     #[serde(default)]
     pub tracked: bool,
-    /// Tracked, but with a final cost per used pixel above `poor_track_cost` or less than
-    /// `poor_track_valid` of the image used: the pose is suspect and the frame is not mapped.
+    /// Tracked, but with a final cost per used pixel far above the recent frames' (see
+    /// `poor_track_factor`) or less than `poor_track_valid` of the image used: the pose is
+    /// suspect and the frame is not mapped.
     #[serde(default)]
     pub poor: bool,
+    /// Mean robust cost per used pixel at the final pose (tracked frames).
+    #[serde(default)]
+    pub track_cost_used: f64,
 }
 
 /// An external position fix on a keyframe (e.g. from the radio filter through the map
@@ -400,6 +409,7 @@ impl Slam {
             notes: Vec::new(),
             tracked: false,
             poor: false,
+            track_cost_used: 0.0,
         };
         let obs_ok = valid_depth >= self.config.min_valid_depth;
         if self.poses.is_empty() {
@@ -448,13 +458,26 @@ impl Slam {
                     log.track_valid = r.valid_fraction;
                     log.converged = r.converged;
                     tracked = true;
-                    if r.final_cost_used > self.config.poor_track_cost
-                        || r.valid_fraction < self.config.poor_track_valid
+                    log.track_cost_used = r.final_cost_used;
+                    let mut recent: Vec<f64> = self
+                        .log
+                        .iter()
+                        .rev()
+                        .filter(|l| l.tracked && !l.poor && l.track_cost_used > 0.0)
+                        .take(10)
+                        .map(|l| l.track_cost_used)
+                        .collect();
+                    recent.sort_by(f64::total_cmp);
+                    let limit = recent.get(recent.len() / 2).map_or(f64::INFINITY, |m| {
+                        (m * self.config.poor_track_factor).max(self.config.poor_track_min)
+                    });
+                    if r.final_cost_used > limit || r.valid_fraction < self.config.poor_track_valid
                     {
                         log.poor = true;
                         log.notes.push(format!(
-                            "poor tracking (cost per used pixel {:.2}, {:.0}% of the image used): not mapped",
+                            "poor tracking (cost per used pixel {:.2}, limit {:.2}; {:.0}% of the image used): not mapped",
                             r.final_cost_used,
+                            limit,
                             100.0 * r.valid_fraction
                         ));
                     }

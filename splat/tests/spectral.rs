@@ -311,3 +311,50 @@ fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
     assert!(lm.is_none() && !report.passed && report.added.is_empty());
     assert_eq!(none, graph);
 }
+
+#[test]
+fn position_priors_count_as_edges_to_a_ground_node() {
+    // The two rooms' weak link keeps λ₂ below τ; position priors on keyframes of both rooms
+    // (a radio fix in each) join them through the ground node: λ₂ rises (3.5×) above τ without any
+    // added edge, the report gives λ₂ without them, and the optimisation runs.
+    let (graph, gt) = two_rooms();
+    let params = SaPgoParams {
+        tau: 5e-3,
+        ..Default::default()
+    };
+    let mut bare = graph.clone();
+    let r0 = spectral::check_connectivity(&mut bare, &params, &mut |_, _, _| None).unwrap();
+    assert!(r0.lambda_without_priors.is_none());
+    assert!(!r0.passed);
+    let mut anchored = graph.clone();
+    for v in (0..100).step_by(10) {
+        let p = gt[v].translation.vector;
+        anchored
+            .add_position_prior(
+                v,
+                p,
+                nalgebra::Matrix3::identity() * 0.03f64.powi(2),
+                Robust::None,
+            )
+            .unwrap();
+    }
+    let (lm, r1) = spectral::sa_pgo(
+        &mut anchored,
+        &params,
+        &LmParams::default(),
+        &mut |_, _, _| None,
+    )
+    .unwrap();
+    let without = r1.lambda_without_priors.expect("priors present");
+    assert!((without - r0.lambda_before).abs() < 1e-9 * r0.lambda_before.max(1e-12));
+    assert!(
+        r1.lambda_before > 2.0 * without && r1.passed && r1.added.is_empty(),
+        "lambda2 with priors {:.3e}, without {without:.3e}",
+        r1.lambda_before
+    );
+    assert!(lm.is_some());
+    // The fixes pull the biased second room back: better than the graph alone.
+    let mut plain = graph.clone();
+    pgo::optimize(&mut plain, &LmParams::default()).unwrap();
+    assert!(rmse(&anchored, &gt) < 0.5 * rmse(&plain, &gt));
+}

@@ -2,8 +2,9 @@
 //! (RGB-D and radio channel), reads it back through the dataset reader and checks the stored
 //! depth against the analytic scene, runs the GPU check, runs the visual SLAM (tracking, mapping,
 //! back end on the WGSL rasterizer), evaluates it (ATE, PSNR, SSIM at the training resolution
-//! and half of it), runs radio MP-SLAM on the sequence's channel, and prints a summary table and
-//! where the files are.
+//! and half of it), runs radio MP-SLAM on the sequence's channel, runs the two coupled
+//! (`mipslam fuse`), and prints the summary tables (visual only, radio only, fused) and where
+//! the files are.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -122,6 +123,67 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             m_radio.skip
         );
     }
+    // The two halves coupled: the fused pipeline on the same sequence.
+    let fuse_out = sibling(&args.out, "fuse");
+    let fa = super::fuse::FuseArgs {
+        seq: Some(args.out.clone()),
+        out: Some(fuse_out.clone()),
+        aa: Some(args.aa.clone()),
+        frames: None,
+        config: None,
+        no_radio_factors: false,
+        no_visual_orientation: false,
+        particles: None,
+        renderer: "gpu".into(),
+        pfa: 1e-3,
+        min_visible: 30,
+        print_config: false,
+        quiet: false,
+    };
+    let fr = super::fuse::fuse(&fa)?;
+    let scores = fusion::eval::segments::score_run(&seq, &fuse_out, 0.02)?;
+    let pick = |name: &str, align: fusion::eval::trajectory::Alignment| {
+        scores
+            .iter()
+            .find(|s| s.name == name && s.align == align)
+            .map(|s| s.all.rmse)
+    };
+    use fusion::eval::trajectory::Alignment as Al;
+    let fused_se3 = pick("fused", Al::Se3).context("no fused trajectory score")?;
+    let fused_none = pick("fused", Al::None).context("no fused trajectory score")?;
+    println!();
+    println!(
+        "| {} frames of room0 at {}x{} | ATE, SE(3)-aligned | ATE in the radio world frame, no alignment | map |",
+        seq.len(),
+        k.width,
+        k.height
+    );
+    println!("|---|---|---|---|");
+    println!(
+        "| visual only (`{}`) | {:.2} cm | - (own frame) | {} Gaussians |",
+        slam_out.display(),
+        100.0 * m.ate.rmse,
+        sr.gaussians
+    );
+    println!(
+        "| radio only (`{}`) | - | {:.2} cm | {} VAs, OSPA {:.3} m |",
+        radio_out.display(),
+        100.0 * m_radio.agent_rmse,
+        m_radio.detected,
+        m_radio.ospa
+    );
+    println!(
+        "| fused (`{}`) | {:.2} cm | {:.2} cm | alignment error {} ; VA OSPA {} |",
+        fuse_out.display(),
+        100.0 * fused_se3,
+        100.0 * fused_none,
+        fr.fused
+            .alignment_error
+            .map_or("-".into(), |(r, t)| format!("{r:.2} deg / {t:.2} cm")),
+        fr.fused
+            .ospa_fused
+            .map_or("-".into(), |o| format!("{o:.3} m"))
+    );
     println!();
     println!(
         "| {} frames of room0 at {}x{} | value |",
@@ -156,10 +218,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
     println!();
     println!(
-        "demo: dataset in {}, SLAM run (traj_est.txt, map.ply, metrics.json, plots/) in {}, radio run in {}",
+        "demo: dataset in {}, SLAM run (traj_est.txt, map.ply, metrics.json, plots/) in {}, radio run in {}, fused run (traj_fused_tum.txt, alignment.json, fused_map.json) in {}",
         args.out.display(),
         slam_out.display(),
-        radio_out.display()
+        radio_out.display(),
+        fuse_out.display()
     );
     if m.ate.rmse > 0.03 || r1.psnr < 20.0 {
         bail!(

@@ -205,29 +205,29 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Vec::new()
     };
     let segments = seq.degradations()?;
-    if scores.is_empty() && !segments.is_empty() {
-        if let Some(gt) = seq.poses() {
-            let gt: Vec<_> = gt.iter().map(eval::to_pose).collect();
-            let est = eval::read_estimate(&run)?;
-            if est.timestamped {
-                let e: Vec<_> = est
-                    .trajectory
-                    .stamps
-                    .iter()
-                    .copied()
-                    .zip(est.trajectory.poses.iter().copied())
-                    .collect();
-                scores.push(eval::segments::score(
-                    "estimate",
-                    &est.path,
-                    &e,
-                    &seq,
-                    &gt,
-                    opts.align,
-                    &segments,
-                    opts.max_diff,
-                )?);
-            }
+    if scores.is_empty()
+        && !segments.is_empty()
+        && let Some(gt) = seq.poses()
+    {
+        let gt: Vec<_> = gt.iter().map(eval::to_pose).collect();
+        let est = eval::read_estimate(&run)?;
+        if est.timestamped {
+            let e: Vec<_> = est
+                .trajectory
+                .stamps
+                .iter()
+                .copied()
+                .zip(est.trajectory.poses.iter().copied())
+                .collect();
+            let truth = eval::segments::GroundTruth {
+                seq: &seq,
+                poses: &gt,
+                segments: &segments,
+                max_diff: opts.max_diff,
+            };
+            scores.push(eval::segments::score(
+                "estimate", &est.path, &e, &truth, opts.align,
+            )?);
         }
     }
     if !scores.is_empty() {

@@ -328,7 +328,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
 
 fn print_summary(s: &FusedSummary) {
     if let Some((r, t)) = s.alignment_error {
-        println!("fuse: alignment error vs truth {r:.3} deg, {t:.2} cm");
+        println!("fuse: alignment error vs the first true camera pose {r:.3} deg, {t:.2} cm");
     }
     if let Some(r) = s.radio_rmse {
         println!("fuse: radio agent RMSE {:.2} cm", 100.0 * r);

@@ -27,17 +27,33 @@ pub struct TrajectoryScore {
     pub clean: Option<Stats>,
 }
 
+/// What a trajectory is scored against.
+#[derive(Debug, Clone, Copy)]
+pub struct GroundTruth<'a> {
+    /// The sequence (timestamps, frame indices).
+    pub seq: &'a Sequence,
+    /// Its ground-truth poses, one per frame.
+    pub poses: &'a [Pose],
+    /// Its degraded segments.
+    pub segments: &'a [Degradation],
+    /// Timestamp association tolerance, seconds.
+    pub max_diff: f64,
+}
+
 /// Scores `est` (timestamped poses) against the sequence's ground truth.
 pub fn score(
     name: &str,
     file: &Path,
     est: &[(f64, Pose)],
-    seq: &Sequence,
-    gt: &[Pose],
+    truth: &GroundTruth,
     align: Alignment,
-    segments: &[Degradation],
-    max_diff: f64,
 ) -> anyhow::Result<TrajectoryScore> {
+    let GroundTruth {
+        seq,
+        poses: gt,
+        segments,
+        max_diff,
+    } = *truth;
     let es: Vec<f64> = est.iter().map(|e| e.0).collect();
     let gs: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
     let pairs = associate_by_time(&es, &gs, max_diff)
@@ -105,8 +121,14 @@ pub fn score_run(
             .iter()
             .map(|(t, m)| (*t, super::to_pose(m)))
             .collect();
+        let truth = GroundTruth {
+            seq,
+            poses: &gt,
+            segments: &segments,
+            max_diff,
+        };
         for a in aligns {
-            out.push(score(name, &path, &est, seq, &gt, *a, &segments, max_diff)?);
+            out.push(score(name, &path, &est, &truth, *a)?);
         }
     }
     Ok(out)

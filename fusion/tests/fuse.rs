@@ -1,0 +1,174 @@
+//! `mipslam fuse` end to end on a tiny degraded sequence (36 frames at 120×68, vision blind over
+//! frames 14–25: lights off and no depth, the radio channel untouched): the fused trajectory
+//! must beat the visual-only one by a margin that a broken coupling would miss, in both frames
+//! (SE(3)-aligned, and in the radio world frame without alignment), the ablation without radio
+//! factors must lose that gain, and the run directory holds the fused files.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+
+mod common;
+use common::{mipslam, text};
+
+fn synth(dir: &Path) {
+    let o = mipslam(&[
+        "synth",
+        "--preset",
+        "room0",
+        "--frames",
+        "36",
+        "--scale",
+        "0.1",
+        "--spp",
+        "2",
+        "--degrade",
+        "lights-off:14-25",
+        "--degrade",
+        "depth-dropout:14-25",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+/// Fewer mapping steps and no final refinement: the trajectory is what is tested.
+const CONFIG: &str =
+    r#"{"map": {"iterations": 10, "first_iterations": 40, "refine_per_keyframe": 0}}"#;
+
+fn ate(run: &Path, name: &str, align: &str) -> f64 {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("trajectories.json")).unwrap())
+            .unwrap();
+    let s = v["scores"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == name && s["align"] == align)
+        .unwrap_or_else(|| panic!("no {name}/{align} in {v}"));
+    s["all"]["rmse"].as_f64().unwrap()
+}
+
+#[test]
+fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq);
+    let cfg = tmp.path().join("config.json");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let slam_cfg = tmp.path().join("slam.json");
+    std::fs::write(
+        &slam_cfg,
+        r#"{"map": {"iterations": 10, "first_iterations": 40, "refine_per_keyframe": 0}}"#,
+    )
+    .unwrap();
+    let fuse_cfg = tmp.path().join("fuse.json");
+    std::fs::write(
+        &fuse_cfg,
+        format!(r#"{{"slam": {CONFIG}, "radio": {{"particles": 1000}}}}"#),
+    )
+    .unwrap();
+
+    // Visual only.
+    let vis = tmp.path().join("visual");
+    let o = mipslam(&[
+        "slam",
+        seq.to_str().unwrap(),
+        "--out",
+        vis.to_str().unwrap(),
+        "--quiet",
+        "--config",
+        slam_cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = mipslam(&[
+        "eval",
+        seq.to_str().unwrap(),
+        vis.to_str().unwrap(),
+        "--trajectory-only",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let visual = ate(&vis, "estimate", "se3");
+
+    // Fused, and the ablation without radio factors.
+    let mut fused = Vec::new();
+    for (name, extra) in [("fused", None), ("nofactors", Some("--no-radio-factors"))] {
+        let run = tmp.path().join(name);
+        let mut args = vec![
+            "fuse",
+            seq.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--quiet",
+            "--config",
+            fuse_cfg.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        let o = mipslam(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        let o = mipslam(&[
+            "eval",
+            seq.to_str().unwrap(),
+            run.to_str().unwrap(),
+            "--trajectory-only",
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        let out = text(&o);
+        assert!(out.contains("| fused | none |"), "{out}");
+        fused.push((
+            run.clone(),
+            ate(&run, "fused", "se3"),
+            ate(&run, "fused", "none"),
+            ate(&run, "radio", "none"),
+        ));
+    }
+    let (run, f_se3, f_none, radio) = fused[0].clone();
+    let (_, nf_se3, _, _) = fused[1].clone();
+    eprintln!(
+        "visual {visual:.4} m, fused {f_se3:.4} m (no alignment {f_none:.4} m), radio {radio:.4} m, without factors {nf_se3:.4} m"
+    );
+    // The blind frames drift far in the visual-only run; the radio holds them.
+    assert!(
+        visual > 0.02,
+        "visual-only ATE {visual} m: the blind segment did not hurt"
+    );
+    assert!(f_se3 < 0.5 * visual, "fused {f_se3} m vs visual {visual} m");
+    assert!(f_se3 < radio, "fused {f_se3} m vs radio {radio} m");
+    assert!(f_none < 0.06, "fused without alignment {f_none} m");
+    assert!(
+        nf_se3 > 2.0 * f_se3,
+        "without radio factors {nf_se3} m vs fused {f_se3} m: the factors did nothing"
+    );
+
+    // The run directory.
+    for f in [
+        "traj_fused_tum.txt",
+        "traj_visual_tum.txt",
+        "traj_radio_tum.txt",
+        "traj_est_tum.txt",
+        "map.ply",
+        "alignment.json",
+        "fused_map.json",
+        "fusion.log",
+        "backend.log",
+        "radio_metrics.json",
+    ] {
+        assert!(run.join(f).is_file(), "missing {f}");
+    }
+    let a: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("alignment.json")).unwrap())
+            .unwrap();
+    assert_eq!(a["transform"].as_array().unwrap().len(), 16);
+    assert_eq!(a["covariance"].as_array().unwrap().len(), 6);
+    let rot = a["error_vs_truth"]["rotation_deg"].as_f64().unwrap();
+    let tr = a["error_vs_truth"]["translation_cm"].as_f64().unwrap();
+    assert!(rot < 3.0 && tr < 5.0, "alignment error {rot} deg, {tr} cm");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("fused_map.json")).unwrap())
+            .unwrap();
+    assert!(!m["planes"].as_array().unwrap().is_empty(), "no planes");
+    assert!(!m["vas"].as_array().unwrap().is_empty(), "no VAs");
+    let log = std::fs::read_to_string(run.join("fusion.log")).unwrap();
+    assert!(log.contains("held at the radio position"), "{log}");
+    let backend = std::fs::read_to_string(run.join("backend.log")).unwrap();
+    assert!(backend.contains("position priors"), "{backend}");
+}
