@@ -173,3 +173,55 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
     let backend = std::fs::read_to_string(run.join("backend.log")).unwrap();
     assert!(backend.contains("position priors"), "{backend}");
 }
+
+#[test]
+fn fuse_reports_missing_radio_and_bad_config_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    let o = mipslam(&[
+        "synth",
+        "--frames",
+        "12",
+        "--scale",
+        "0.05",
+        "--spp",
+        "1",
+        "--no-radio",
+        "--out",
+        seq.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = tmp.path().join("run");
+    let o = mipslam(&[
+        "fuse",
+        seq.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("no readable radio/ folder"),
+        "{}",
+        text(&o)
+    );
+    // An unknown key of the fusion section names itself.
+    let cfg = tmp.path().join("bad.json");
+    std::fs::write(&cfg, r#"{"fusion": {"boot_frame": 3}}"#).unwrap();
+    let o = mipslam(&[
+        "fuse",
+        seq.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("boot_frame"), "{}", text(&o));
+    // --print-config lists the three sections.
+    let o = mipslam(&["fuse", "--print-config"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in ["slam", "fusion", "radio"] {
+        assert!(v.get(k).is_some(), "no {k} section");
+    }
+}

@@ -16,7 +16,6 @@ use fusion::radio_run::{extracted_measurements, true_vas};
 use nalgebra::Vector3;
 use radio::BpParams;
 use serde::Deserialize;
-use splat::engine::Engine;
 use splat::lie::Pose;
 use splat::slam::{Slam, SlamConfig};
 use std::path::{Path, PathBuf};
@@ -142,6 +141,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     let Some(dir) = a.out.clone() else {
         bail!("--out RUN is required");
     };
+    let (slam_cfg, fuse_cfg, params) = configs(a)?;
     let seq = Sequence::open(&seq_path)?;
     if seq.is_empty() {
         bail!("{}: no frames", seq_path.display());
@@ -158,7 +158,6 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
             seq_path.display()
         )
     })?;
-    let (slam_cfg, fuse_cfg, params) = configs(a)?;
     let n = a
         .frames
         .unwrap_or(seq.len())
@@ -214,21 +213,8 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
             "start_position_source": "the sequence's first ground-truth position (the radio filter's start prior; the only use of ground truth in the fused run besides --no-visual-orientation's true orientation)",
         }),
     )?;
-    let ctx;
-    let raster;
-    let engine = match a.renderer.as_str() {
-        "gpu" => {
-            ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
-                .context("GPU context for SLAM (--renderer cpu avoids it)")?;
-            raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
-            Engine::Gpu {
-                ctx: &ctx,
-                raster: &raster,
-            }
-        }
-        "cpu" => Engine::Cpu,
-        other => bail!("--renderer {other}: expected gpu or cpu"),
-    };
+    let parts = super::renderer(&a.renderer)?;
+    let engine = super::engine(&parts);
     let bar = if a.quiet {
         indicatif::ProgressBar::hidden()
     } else {

@@ -26,6 +26,34 @@ pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {
     Ok(datasets_synth::camera::from_row_major(&arr))
 }
 
+/// What a `--renderer` choice needs alive while an [`splat::engine::Engine`] borrows it: the GPU
+/// context and rasterizer for `gpu`, nothing for `cpu` (the f64 reference).
+pub type RendererParts = Option<(splat::gpu::GpuContext, splat::raster::gpu::GpuRasterizer)>;
+
+/// The parts of `--renderer NAME` (`gpu` or `cpu`).
+pub fn renderer(name: &str) -> anyhow::Result<RendererParts> {
+    match name {
+        "gpu" => {
+            let ctx =
+                splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu).map_err(|e| {
+                    anyhow::anyhow!("GPU context for SLAM (--renderer cpu avoids it): {e}")
+                })?;
+            let raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
+            Ok(Some((ctx, raster)))
+        }
+        "cpu" => Ok(None),
+        other => anyhow::bail!("--renderer {other}: expected gpu or cpu"),
+    }
+}
+
+/// The engine over the parts.
+pub fn engine(parts: &RendererParts) -> splat::engine::Engine<'_> {
+    match parts {
+        Some((ctx, raster)) => splat::engine::Engine::Gpu { ctx, raster },
+        None => splat::engine::Engine::Cpu,
+    }
+}
+
 /// A progress bar for `total` steps of `what`, on standard error.
 pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);

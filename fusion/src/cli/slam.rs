@@ -10,7 +10,6 @@ use anyhow::{Context, bail};
 use clap::Args;
 use datasets_synth::{Sequence, files};
 use fusion::eval::{camera_at, to_pose};
-use splat::engine::Engine;
 use splat::lie::Pose;
 use splat::slam::{Checkpoint, Slam, SlamConfig};
 use std::path::{Path, PathBuf};
@@ -278,21 +277,8 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     )?;
     let n = a.frames.unwrap_or(seq.len()).min(seq.len());
     let start_frame = s.poses.len();
-    let ctx;
-    let raster;
-    let engine = match a.renderer.as_str() {
-        "gpu" => {
-            ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
-                .context("GPU context for SLAM (--renderer cpu avoids it)")?;
-            raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
-            Engine::Gpu {
-                ctx: &ctx,
-                raster: &raster,
-            }
-        }
-        "cpu" => Engine::Cpu,
-        other => bail!("--renderer {other}: expected gpu or cpu"),
-    };
+    let parts = super::renderer(&a.renderer)?;
+    let engine = super::engine(&parts);
     let bar = if a.quiet {
         indicatif::ProgressBar::hidden()
     } else {
