@@ -75,7 +75,10 @@ pub struct FuseConfig {
     pub prior_radius: f64,
     /// Covariance scale of the radio factors (1: the particle covariance as it is).
     pub factor_scale: f64,
-    /// Floor of a radio factor's standard deviation per axis, metres.
+    /// Floor of a radio factor's standard deviation per axis, metres. The radio's error is a
+    /// slowly varying bias of a few cm (plus the alignment's), so factors as tight as the
+    /// particle covariance bend a visual trajectory that is better than that: room0 160×91
+    /// clean, ATE 0.218 cm at a 3 cm floor, 0.147 cm at 10 cm (visual only 0.152 cm).
     pub factor_min_std: f64,
     /// Radio fixes whose standard deviation (root of the mean variance) exceeds this are not
     /// used (neither as factors nor in the alignment), metres.
@@ -131,7 +134,7 @@ impl Default for FuseConfig {
             orientation_noise_deg: 0.5,
             prior_radius: 0.3,
             factor_scale: 1.0,
-            factor_min_std: 0.03,
+            factor_min_std: 0.1,
             max_fix_std: 0.1,
             settle_frames: 10,
             trajectory_std: 0.03,
