@@ -933,11 +933,13 @@ impl<'m> Fusion<'m> {
         let rinv = inv.rotation.to_rotation_matrix();
         let c = &self.config;
         let mut set = 0;
-        for (k, kf) in self.slam.keyframes.clone().iter().enumerate() {
-            let Some(Some(fix)) = self.fixes.get(kf.frame) else {
+        // The keyframes' frame indices only: cloning the keyframes would copy their images.
+        let frames: Vec<usize> = self.slam.keyframes.iter().map(|kf| kf.frame).collect();
+        for (k, &frame_k) in frames.iter().enumerate() {
+            let Some(Some(fix)) = self.fixes.get(frame_k) else {
                 continue;
             };
-            if kf.frame < c.settle_frames || k == 0 || fix.std() > c.max_fix_std {
+            if frame_k < c.settle_frames || k == 0 || fix.std() > c.max_fix_std {
                 continue;
             }
             let pw = Vector3::from(fix.position);

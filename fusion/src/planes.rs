@@ -257,8 +257,6 @@ pub fn refine_vas(
             let a = pas[v.pa];
             let mut cands: Vec<(Vector3<f64>, Vec<usize>)> = Vec::new();
             for (i, p) in planes.iter().enumerate() {
-                // The PA must see the plane's front: a mirror in a plane behind which the PA
-                // stands is no reflection path of the room.
                 let m1 = p.mirror(&a);
                 cands.push((m1, vec![i]));
                 if params.second_order {

@@ -114,8 +114,7 @@ pub(crate) fn write_outputs(
     refine_seconds: f64,
 ) -> anyhow::Result<()> {
     let mut rep = String::new();
-    let mut tum = String::from("# mipslam slam estimate: timestamp tx ty tz qx qy qz qw (c2w)\n");
-    for (p, &f) in s.poses.iter().zip(&s.frame_ids) {
+    for p in &s.poses {
         let v = row_major(p);
         rep.push_str(
             &v.iter()
@@ -124,13 +123,13 @@ pub(crate) fn write_outputs(
                 .join(" "),
         );
         rep.push('\n');
-        let t = p.translation.vector;
-        let q = p.rotation.quaternion();
-        tum.push_str(&format!(
-            "{:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
-            seq.frames[f].timestamp, t.x, t.y, t.z, q.i, q.j, q.k, q.w
-        ));
     }
+    let stamps: Vec<f64> = s
+        .frame_ids
+        .iter()
+        .map(|&f| seq.frames[f].timestamp)
+        .collect();
+    let tum = fusion::fused_run::tum_text("mipslam slam estimate", &stamps, &s.poses);
     files::write_atomic(&dir.join("traj_est.txt"), rep.as_bytes())?;
     files::write_atomic(&dir.join("traj_est_tum.txt"), tum.as_bytes())?;
     files::write_atomic(&dir.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
