@@ -7,7 +7,10 @@
 
 pub mod align;
 pub mod eval;
+pub mod export;
 pub mod fused;
 pub mod fused_run;
+pub mod glb;
 pub mod planes;
 pub mod radio_run;
+pub mod viewer;

@@ -23,7 +23,7 @@ enum Command {
     Demo(cli::demo::DemoArgs),
     /// Show the GPU adapter mipslam would use and run a compute kernel on it.
     Gpu(cli::gpu::GpuArgs),
-    /// Render a 3DGS map (PLY) at one camera: rgb.png and float EXR of RGB, depth and alpha.
+    /// Render a 3DGS map (PLY or KHR_gaussian_splatting .glb) at one camera: rgb.png and float EXR of RGB, depth and alpha.
     Render(cli::render::RenderArgs),
     /// Evaluate a run against a dataset: ATE/RPE, PSNR/SSIM/depth at several scales, plots, or
     /// score two images (`eval images A B`).
@@ -45,6 +45,11 @@ enum Command {
     /// odometry into the radio filter, radio factors on the visual pose graph; both maps in
     /// the radio world frame.
     Fuse(Box<cli::fuse::FuseArgs>),
+    /// Export a run's map as glTF 2.0 binary (KHR_gaussian_splatting) with its trajectories,
+    /// keyframe cameras, anchors and walls, or as INRIA PLY.
+    Export(cli::export::ExportArgs),
+    /// Serve a browser viewer of a run's exported map on 127.0.0.1.
+    View(cli::view::ViewArgs),
     /// Benchmarks that print figures with the problem size and a same-run baseline.
     Bench(cli::bench::BenchArgs),
 }
@@ -60,6 +65,8 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => cli::eval::run(*a),
         Command::Compare(a) => cli::eval::compare(a),
         Command::Render(a) => cli::render::run(a),
+        Command::Export(a) => cli::export::run(a),
+        Command::View(a) => cli::view::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Radio(a) => cli::radio::run(*a),
         Command::Slam(a) => cli::slam::run(*a),

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod export;
 pub mod fit;
 pub mod fuse;
 pub mod gpu;
@@ -11,6 +12,7 @@ pub mod radio;
 pub mod render;
 pub mod slam;
 pub mod synth;
+pub mod view;
 
 /// Parses 16 whitespace- or comma-separated numbers (row-major 4×4 c2w).
 pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {

@@ -1,4 +1,4 @@
-//! `mipslam render`: render a 3DGS map (INRIA PLY) at one camera into PNG and float EXR images.
+//! `mipslam render`: render a 3DGS map (INRIA PLY or KHR_gaussian_splatting .glb) at one camera into PNG and float EXR images.
 //! Renders with the WGSL rasterizer (lavapipe or a GPU) by default, or with the f64 CPU
 //! reference (`--renderer cpu`), the oracle the WGSL path is tested against.
 
@@ -13,7 +13,7 @@ use std::time::Instant;
 /// Arguments of `mipslam render`.
 #[derive(Debug, Args)]
 pub struct RenderArgs {
-    /// The map: an INRIA 3DGS PLY file.
+    /// The map: an INRIA 3DGS PLY file or a KHR_gaussian_splatting .glb.
     map: PathBuf,
     /// Image width, pixels.
     #[arg(long)]
@@ -59,10 +59,15 @@ pub fn world_to_camera(c2w: &glam::DMat4) -> anyhow::Result<Pose> {
     Ok(Pose::from_parts(t, nalgebra::UnitQuaternion::from_rotation_matrix(&rot)).inverse())
 }
 
-/// Reads a PLY map with an error naming the file.
+/// Reads a map, INRIA PLY or KHR_gaussian_splatting .glb (told apart by their magic bytes), with
+/// an error naming the file.
 pub fn read_map(path: &Path) -> anyhow::Result<splat::gaussians::Gaussians> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))
+    if bytes.starts_with(b"glTF") {
+        fusion::glb::read::read(&bytes).with_context(|| format!("parsing {}", path.display()))
+    } else {
+        splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))
+    }
 }
 
 /// Runs `mipslam render`.

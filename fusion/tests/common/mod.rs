@@ -18,3 +18,17 @@ pub fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     )
 }
+
+/// The Node.js helpers' folder `tests/web`, with its npm packages installed (CI runs
+/// `npm ci --prefix fusion/tests/web`; see .ci/run). Fails, never skips, when they are missing.
+#[allow(dead_code)]
+pub fn web_dir() -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/web");
+    assert!(
+        dir.join("node_modules/gltf-validator").is_dir()
+            && dir.join("node_modules/playwright-core").is_dir(),
+        "the web tests need Node.js and their npm packages: `npm ci --prefix {}` (and `apt-get install chromium` for the browser test)",
+        dir.display()
+    );
+    dir
+}
