@@ -392,58 +392,37 @@ fn write_run(
     Ok(())
 }
 
-/// Top view (x right, y up): walls (grey), true trajectory (black), estimate (red), true VAs
-/// (black crosses), detected VAs (red crosses), base stations (blue squares).
+/// Top view (x right, y up) with a legend: walls (grey), true trajectory (black), estimate
+/// (red), true VAs (black crosses), detected VAs (red crosses), base stations (blue squares).
 fn top_view(
     ds: &RadioDataset,
     filter: &fusion::radio_run::FilterRun,
     poses: &[DMat4],
     truth: &[fusion::radio_run::TrueVa],
 ) -> Vec<u8> {
-    use fusion::eval::plot;
-    let mut series: Vec<plot::Series> = Vec::new();
+    use fusion::eval::plot::{self, Mark, Series};
+    let mut series: Vec<Series> = Vec::new();
     for s in &ds.surfaces {
         if s.normal[2].abs() > 0.5 {
             continue;
         }
-        let c: Vec<(f64, f64)> = s.corners.iter().map(|c| (c[0], c[1])).collect();
-        series.push((c, [150, 150, 150]));
-    }
-    let cross = |p: [f64; 3], r: f64, c: [u8; 3], out: &mut Vec<plot::Series>| {
-        out.push((vec![(p[0] - r, p[1] - r), (p[0] + r, p[1] + r)], c));
-        out.push((vec![(p[0] - r, p[1] + r), (p[0] + r, p[1] - r)], c));
-    };
-    for t in truth {
-        cross(t.position, 0.25, plot::COLORS[0], &mut series);
-    }
-    if let Some(d) = filter.detected_over_time.last() {
-        for v in d {
-            cross(v.position, 0.18, plot::COLORS[1], &mut series);
+        let mut c: Vec<(f64, f64)> = s.corners.iter().map(|c| (c[0], c[1])).collect();
+        if let Some(&first) = c.first() {
+            c.push(first);
         }
-    }
-    for b in &ds.config.base_stations {
-        let p = b.position;
-        let r = 0.2;
-        series.push((
-            vec![
-                (p[0] - r, p[1] - r),
-                (p[0] + r, p[1] - r),
-                (p[0] + r, p[1] + r),
-                (p[0] - r, p[1] + r),
-                (p[0] - r, p[1] - r),
-            ],
-            plot::COLORS[2],
-        ));
+        series.push(Series::line("walls", c, [150, 150, 150]));
     }
     let n = filter.reports.len();
-    series.push((
+    series.push(Series::line(
+        "true trajectory",
         poses[..n]
             .iter()
             .map(|p| (p.w_axis.x, p.w_axis.y))
             .collect(),
         plot::COLORS[0],
     ));
-    series.push((
+    series.push(Series::line(
+        "radio estimate",
         filter
             .reports
             .iter()
@@ -451,5 +430,43 @@ fn top_view(
             .collect(),
         plot::COLORS[1],
     ));
-    plot::png(&plot::lines(&series, 900, 900, true))
+    series.push(Series {
+        label: Some("true VAs".into()),
+        points: truth
+            .iter()
+            .map(|t| (t.position[0], t.position[1]))
+            .collect(),
+        color: plot::COLORS[0],
+        mark: Mark::Cross,
+    });
+    if let Some(d) = filter.detected_over_time.last() {
+        series.push(Series {
+            label: Some("detected VAs".into()),
+            points: d.iter().map(|v| (v.position[0], v.position[1])).collect(),
+            color: plot::COLORS[1],
+            mark: Mark::Cross,
+        });
+    }
+    series.push(Series {
+        label: Some("base stations".into()),
+        points: ds
+            .config
+            .base_stations
+            .iter()
+            .map(|b| (b.position[0], b.position[1]))
+            .collect(),
+        color: plot::COLORS[2],
+        mark: Mark::Square,
+    });
+    plot::png(&plot::chart(
+        &plot::Chart {
+            title: "Radio SLAM, top view: trajectory and virtual anchors",
+            x_label: "x [m]",
+            y_label: "y [m]",
+            equal_aspect: true,
+        },
+        &series,
+        900,
+        900,
+    ))
 }

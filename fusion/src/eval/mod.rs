@@ -382,7 +382,7 @@ pub fn evaluate(
                     depth_l1_cm: image::depth_l1_cm(&depth, &gt_depth).0,
                 });
                 if grid_rows.len() < 3 {
-                    grid_rows.push((gt_rgb, out.rgb));
+                    grid_rows.push((format!("frame {gi}"), gt_rgb, out.rgb));
                 }
             }
             let mean = |f: &dyn Fn(&FrameMetrics) -> f64| {
@@ -395,7 +395,15 @@ pub fn evaluate(
             };
             plots.push((
                 format!("renders_scale{s}.png"),
-                plot::png(&plot::comparison_grid(&grid_rows, k.width, k.height)),
+                plot::png(&plot::comparison_grid(
+                    &format!(
+                        "Renders at scale {s} ({}x{} px, {:?}) against ground truth",
+                        k.width, k.height, opts.aa
+                    ),
+                    &grid_rows,
+                    k.width,
+                    k.height,
+                )),
             ));
             rendering.push(ScaleMetrics {
                 scale: s,
@@ -424,11 +432,19 @@ pub fn evaluate(
         .collect();
     plots.push((
         "trajectory_top.png".into(),
-        plot::png(&plot::lines(
-            &[(top_gt, plot::COLORS[0]), (top_est, plot::COLORS[1])],
-            640,
-            640,
-            true,
+        plot::png(&plot::chart(
+            &plot::Chart {
+                title: "Trajectory, top view (estimate after alignment)",
+                x_label: "x [m]",
+                y_label: "y [m]",
+                equal_aspect: true,
+            },
+            &[
+                plot::Series::line("ground truth", top_gt, plot::COLORS[0]),
+                plot::Series::line("estimate", top_est, plot::COLORS[1]),
+            ],
+            700,
+            700,
         )),
     ));
     let ate_t: Vec<(f64, f64)> = pairs
@@ -438,7 +454,17 @@ pub fn evaluate(
         .collect();
     plots.push((
         "ate.png".into(),
-        plot::png(&plot::lines(&[(ate_t, plot::COLORS[1])], 800, 300, false)),
+        plot::png(&plot::chart(
+            &plot::Chart {
+                title: "Absolute trajectory error over time",
+                x_label: "time [s]",
+                y_label: "position error [m]",
+                equal_aspect: false,
+            },
+            &[plot::Series::line("ATE per frame", ate_t, plot::COLORS[1])],
+            900,
+            360,
+        )),
     ));
 
     let protocol = serde_json::json!({
