@@ -242,7 +242,7 @@ fn fixture_bin() -> Vec<u8> {
 /// A GLB container around `json` and `bin`, assembled by hand (spec §4.4).
 fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
     let mut j = json.as_bytes().to_vec();
-    while j.len() % 4 != 0 {
+    while !j.len().is_multiple_of(4) {
         j.push(b' ');
     }
     let total = 12 + 8 + j.len() + 8 + bin.len();
