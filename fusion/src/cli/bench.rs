@@ -24,6 +24,19 @@ enum BenchWhat {
     /// 2D BP-SLAM on the reference implementation's own scenario and measurements, beside the
     /// reference's published figures and our filter in the reference's algorithmic mode.
     Radio(RadioBench),
+    /// The .glb writer and reader on a synthetic room of N Gaussians, beside the PLY writer.
+    Export(ExportBench),
+}
+
+#[derive(Debug, Args)]
+struct ExportBench {
+    /// Gaussian counts.
+    #[arg(long, value_delimiter = ',', default_value = "100000")]
+    gaussians: Vec<usize>,
+    /// Also write the largest map here (with one keyframe camera inside the room), e.g. for
+    /// timing `mipslam view` on it.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -85,7 +98,138 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Pgo(b) => bench_pgo(&b),
         BenchWhat::Raster(b) => bench_raster(&b),
         BenchWhat::Radio(b) => bench_radio(&b),
+        BenchWhat::Export(b) => bench_export(&b),
     }
+}
+
+/// `n` flat Gaussians on the walls, floor and ceiling of a 6 × 5 × 2.7 m room, facing inwards,
+/// with colours varying over each face.
+fn room_of_gaussians(n: usize) -> splat::gaussians::Gaussians {
+    let mut g = splat::gaussians::Gaussians::default();
+    let dims = [6.0f64, 5.0, 2.7];
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for i in 0..n {
+        let face = i % 6;
+        let (axis, high) = (face / 2, face % 2 == 1);
+        let mut p = [
+            uniform() * dims[0],
+            uniform() * dims[1],
+            uniform() * dims[2],
+        ];
+        p[axis] = if high { dims[axis] } else { 0.0 };
+        // The disc's thin axis (local z) along the face normal.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let q = match axis {
+            0 => [h, 0.0, h, 0.0],
+            1 => [h, h, 0.0, 0.0],
+            _ => [1.0, 0.0, 0.0, 0.0],
+        };
+        let c = [
+            0.3 + 0.5 * (p[0] / dims[0]),
+            0.3 + 0.5 * (p[1] / dims[1]),
+            0.3 + 0.5 * (p[2] / dims[2]) * uniform(),
+        ];
+        let s = (0.04 * (uniform() + 0.5)).ln() as f32;
+        g.push(
+            p.map(|x| x as f32),
+            [s, s, (0.004f32).ln()],
+            q.map(|x| x as f32),
+            2.0,
+            c.map(|x| x as f32),
+        );
+    }
+    g
+}
+
+fn bench_export(b: &ExportBench) -> anyhow::Result<()> {
+    use fusion::glb::{SourceFrame, read, write};
+    println!(
+        "| Gaussians | .glb write | bytes/Gaussian | .glb read | PLY write (baseline) | PLY bytes/Gaussian |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let mut last = None;
+    for &n in &b.gaussians {
+        let g = room_of_gaussians(n);
+        let c2w = glam::DMat4::from_cols_array(&[
+            0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 2.5, 1.4, 1.0,
+        ]);
+        let scene = write::MapScene {
+            gaussians: g.clone(),
+            frame: SourceFrame::ZUpWorld,
+            polylines: Vec::new(),
+            cameras: vec![write::KeyframeCamera {
+                name: "keyframe/000000".into(),
+                frame: 0,
+                c2w,
+                intrinsics: datasets_synth::camera::Intrinsics {
+                    width: 300,
+                    height: 170,
+                    fx: 150.0,
+                    fy: 150.0,
+                    cx: 149.5,
+                    cy: 84.5,
+                },
+            }],
+            markers: Vec::new(),
+            walls: Vec::new(),
+            extras: serde_json::Map::new(),
+        };
+        let median = |f: &mut dyn FnMut() -> f64| {
+            let mut t: Vec<f64> = (0..3).map(|_| f()).collect();
+            t.sort_by(f64::total_cmp);
+            t[1]
+        };
+        let mut bytes = Vec::new();
+        let tw = median(&mut || {
+            let s = Instant::now();
+            bytes = write::write(&scene).unwrap_or_default();
+            s.elapsed().as_secs_f64()
+        });
+        if bytes.is_empty() {
+            bail!("the .glb writer failed on the synthetic room");
+        }
+        let tr = median(&mut || {
+            let s = Instant::now();
+            let ok = read::read(&bytes).is_ok();
+            if ok {
+                s.elapsed().as_secs_f64()
+            } else {
+                f64::NAN
+            }
+        });
+        let mut ply = Vec::new();
+        let tp = median(&mut || {
+            let s = Instant::now();
+            ply = splat::ply::write(&g);
+            s.elapsed().as_secs_f64()
+        });
+        println!(
+            "| {n} | {:.3} s | {:.1} | {:.3} s | {:.3} s | {:.1} |",
+            tw,
+            bytes.len() as f64 / n as f64,
+            tr,
+            tp,
+            ply.len() as f64 / n as f64
+        );
+        last = Some(bytes);
+    }
+    println!(
+        "(.glb at SH degree 0, float attributes: POSITION 12 + ROTATION 16 + SCALE 12 + OPACITY 4 + SH0 12 + COLOR_0 16 bytes, plus the JSON)"
+    );
+    if let (Some(path), Some(bytes)) = (&b.out, last) {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        datasets_synth::files::write_atomic(path, &bytes)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {

@@ -30,7 +30,7 @@ pub struct ExportArgs {
     pub sequence: Option<PathBuf>,
 }
 
-/// Runs `mipslam export`; returns the number of Gaussians written.
+/// Runs `mipslam export`.
 pub fn run(a: ExportArgs) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&a.min_opacity) {
         bail!(
@@ -60,6 +60,9 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         }
         other => bail!("--format {other}: expected glb or ply"),
     };
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     files::write_atomic(&a.out, &bytes)?;
     for note in &rs.notes {
         eprintln!("note: {note}");
