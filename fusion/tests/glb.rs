@@ -11,61 +11,20 @@ use splat::gaussians::Gaussians;
 use splat::raster::{AntiAliasing, Camera, RasterParams};
 
 mod common;
-use common::{mipslam, text, web_dir};
+use common::{mipslam, random_map, text, web_dir};
 
-/// A deterministic pseudo-random stream (xorshift64*).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, lo: f64, hi: f64) -> f32 {
-        (lo + (hi - lo) * self.next()) as f32
-    }
-}
-
-/// `n` anisotropic, randomly rotated Gaussians in front of the identity camera (z 1–3 m).
-fn random_map(n: usize, seed: u64) -> Gaussians {
-    let mut r = Rng(seed);
-    let mut g = Gaussians::default();
-    for _ in 0..n {
-        let z = r.range(1.0, 3.0);
-        g.push(
-            [
-                r.range(-1.0, 1.0) * z * 0.6,
-                r.range(-1.0, 1.0) * z * 0.4,
-                z,
-            ],
-            [
-                r.range(-4.5, -2.5),
-                r.range(-4.5, -2.5),
-                r.range(-5.5, -3.5),
-            ],
-            [
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-            ],
-            r.range(-1.0, 4.0),
-            [r.range(0.0, 1.0), r.range(0.0, 1.0), r.range(0.0, 1.0)],
-        );
-    }
-    g
-}
+/// The test camera's intrinsics.
+const K: datasets_synth::camera::Intrinsics = datasets_synth::camera::Intrinsics {
+    width: 64,
+    height: 48,
+    fx: 60.0,
+    fy: 60.0,
+    cx: 31.5,
+    cy: 23.5,
+};
 
 fn scene_of(g: Gaussians, frame: SourceFrame) -> MapScene {
-    let k = datasets_synth::camera::Intrinsics {
-        width: 64,
-        height: 48,
-        fx: 60.0,
-        fy: 60.0,
-        cx: 31.5,
-        cy: 23.5,
-    };
+    let k = K;
     MapScene {
         gaussians: g,
         frame,
@@ -109,15 +68,7 @@ fn scene_of(g: Gaussians, frame: SourceFrame) -> MapScene {
 }
 
 fn camera() -> Camera {
-    Camera {
-        width: 64,
-        height: 48,
-        fx: 60.0,
-        fy: 60.0,
-        cx: 31.5,
-        cy: 23.5,
-        world_to_camera: splat::lie::Pose::identity(),
-    }
+    fusion::eval::camera_at(&K, &splat::lie::Pose::identity())
 }
 
 #[test]

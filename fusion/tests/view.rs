@@ -8,7 +8,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
 mod common;
-use common::{mipslam, text, web_dir};
+use common::{mipslam, random_map, text, web_dir};
 
 /// 8-bit sRGB pixels of a PNG.
 fn rgb8(path: &std::path::Path) -> (u32, u32, Vec<u8>) {
@@ -27,18 +27,6 @@ fn psnr(a: &[u8], b: &[u8]) -> f64 {
         .sum::<f64>()
         / a.len() as f64;
     10.0 * (1.0 / mse).log10()
-}
-
-/// A deterministic pseudo-random stream (xorshift64*).
-struct Rng(u64);
-impl Rng {
-    fn range(&mut self, lo: f64, hi: f64) -> f32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let u = (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64;
-        (lo + (hi - lo) * u) as f32
-    }
 }
 
 #[test]
@@ -64,31 +52,7 @@ fn the_viewer_in_chromium_matches_our_rasterizer_and_orbits() {
         .unwrap()
         .intrinsics;
     // A map of 3000 anisotropic, randomly rotated Gaussians in front of the first camera.
-    let mut r = Rng(99);
-    let mut g = splat::gaussians::Gaussians::default();
-    for _ in 0..3000 {
-        let z = r.range(1.0, 3.0);
-        g.push(
-            [
-                r.range(-1.0, 1.0) * z * 0.8,
-                r.range(-1.0, 1.0) * z * 0.5,
-                z,
-            ],
-            [
-                r.range(-4.0, -2.3),
-                r.range(-4.0, -2.3),
-                r.range(-5.0, -3.0),
-            ],
-            [
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-                r.range(-1.0, 1.0),
-            ],
-            r.range(-1.0, 4.0),
-            [r.range(0.0, 1.0), r.range(0.0, 1.0), r.range(0.0, 1.0)],
-        );
-    }
+    let g = random_map(3000, 99);
     let run = tmp.path().join("run");
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("map.ply"), splat::ply::write(&g)).unwrap();

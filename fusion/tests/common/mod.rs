@@ -32,3 +32,51 @@ pub fn web_dir() -> std::path::PathBuf {
     );
     dir
 }
+
+/// A deterministic pseudo-random stream (xorshift64*).
+#[allow(dead_code)]
+pub struct Rng(pub u64);
+
+#[allow(dead_code)]
+impl Rng {
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f32 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let u = (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64;
+        (lo + (hi - lo) * u) as f32
+    }
+}
+
+/// `n` anisotropic, randomly rotated Gaussians (scales 1–10 cm, some flat) in front of the
+/// identity camera, 1–3 m away, inside a 90°×60° view.
+#[allow(dead_code)]
+pub fn random_map(n: usize, seed: u64) -> splat::gaussians::Gaussians {
+    let mut r = Rng(seed);
+    let mut g = splat::gaussians::Gaussians::default();
+    for _ in 0..n {
+        let z = r.range(1.0, 3.0);
+        g.push(
+            [
+                r.range(-1.0, 1.0) * z * 0.8,
+                r.range(-1.0, 1.0) * z * 0.5,
+                z,
+            ],
+            [
+                r.range(-4.5, -2.3),
+                r.range(-4.5, -2.3),
+                r.range(-5.5, -3.0),
+            ],
+            [
+                r.range(-1.0, 1.0),
+                r.range(-1.0, 1.0),
+                r.range(-1.0, 1.0),
+                r.range(-1.0, 1.0),
+            ],
+            r.range(-1.0, 4.0),
+            [r.range(0.0, 1.0), r.range(0.0, 1.0), r.range(0.0, 1.0)],
+        );
+    }
+    g
+}
