@@ -198,7 +198,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
     for r in &m.rendering {
         println!(
-            "| PSNR / SSIM / depth L1 at {}x{} (every 5th frame) | {:.2} dB / {:.3} / {:.2} cm |",
+            "| PSNR / SSIM (8-bit sRGB) / depth L1 at {}x{} (every 5th frame) | {:.2} dB / {:.3} / {:.2} cm |",
             r.width, r.height, r.psnr, r.ssim, r.depth_l1_cm
         );
     }

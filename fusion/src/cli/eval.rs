@@ -94,6 +94,22 @@ fn read_image(path: &Path) -> anyhow::Result<(u32, u32, Vec<[f32; 3]>)> {
     Ok(files::read_rgb(path)?)
 }
 
+/// The 8-bit sRGB codes of an image as stored: a PNG's own bytes (8-bit RGB; 16-bit PNGs are
+/// rounded to 8 bits), an EXR's linear floats encoded as an 8-bit sRGB file would hold them.
+fn stored_image(path: &Path, linear: &[[f32; 3]]) -> anyhow::Result<Vec<[u8; 3]>> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    if ext == "exr" {
+        return Ok(metrics::stored(linear));
+    }
+    let img = image::open(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .to_rgb8();
+    Ok(img.pixels().map(|p| p.0).collect())
+}
+
 fn images(a: ImagesArgs) -> anyhow::Result<()> {
     let (wa, ha, ia) = read_image(&a.a)?;
     let (wb, hb, ib) = read_image(&a.b)?;
@@ -121,11 +137,19 @@ fn images(a: ImagesArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let psnr = metrics::psnr(&ia, &ib, None);
-    let ssim = metrics::ssim(&ia, &ib, wa as usize, ha as usize).map_err(anyhow::Error::msg)?;
-    let mut out = serde_json::json!({"a": a.a, "b": a.b, "width": wa, "height": ha, "psnr": psnr, "ssim": ssim});
+    let (sa, sb) = (stored_image(&a.a, &ia)?, stored_image(&a.b, &ib)?);
+    let (w, h) = (wa as usize, ha as usize);
+    let psnr = metrics::psnr8(&sa, &sb, None);
+    let ssim = metrics::ssim8(&sa, &sb, w, h).map_err(anyhow::Error::msg)?;
+    let mut out = serde_json::json!({
+        "a": a.a, "b": a.b, "width": wa, "height": ha,
+        "psnr": psnr, "ssim": ssim,
+        "psnr_linear": metrics::psnr(&ia, &ib, None),
+        "ssim_linear": metrics::ssim(&ia, &ib, w, h).map_err(anyhow::Error::msg)?,
+        "convention": metrics::CONVENTION,
+    });
     if let Some(m) = &mask {
-        out["psnr_masked"] = serde_json::json!(metrics::psnr(&ia, &ib, Some(m)));
+        out["psnr_masked"] = serde_json::json!(metrics::psnr8(&sa, &sb, Some(m)));
     }
     println!("{out}");
     Ok(())
@@ -189,11 +213,24 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         opts.rpe_delta
     );
     if !m.rendering.is_empty() {
-        println!("  scale  size       PSNR   PSNR(mask)  SSIM    depth L1 (cm)");
+        println!(
+            "  PSNR and SSIM on the 8-bit sRGB images as stored (the field's convention); linear light beside"
+        );
+        println!(
+            "  scale  size       PSNR   PSNR(mask)  SSIM    depth L1 (cm)  PSNR lin  SSIM lin"
+        );
         for s in &m.rendering {
             println!(
-                "  {:<5}  {:>4}x{:<4}  {:>6.2}  {:>6.2}      {:.4}  {:.3}",
-                s.scale, s.width, s.height, s.psnr, s.psnr_masked, s.ssim, s.depth_l1_cm
+                "  {:<5}  {:>4}x{:<4}  {:>6.2}  {:>6.2}      {:.4}  {:<13.3}  {:>8.2}  {:.4}",
+                s.scale,
+                s.width,
+                s.height,
+                s.psnr,
+                s.psnr_masked,
+                s.ssim,
+                s.depth_l1_cm,
+                s.psnr_linear,
+                s.ssim_linear
             );
         }
     }

@@ -6,7 +6,11 @@
 use anyhow::{Context, bail};
 use clap::Args;
 use datasets_synth::{Intrinsics, RenderOptions, Scene, trajectory};
-use fusion::eval::{camera_at, image::psnr, to_pose};
+use fusion::eval::{
+    camera_at,
+    image::{psnr, psnr8, stored},
+    to_pose,
+};
 use splat::gaussians::Gaussians;
 use splat::gpu::{AdapterPreference, GpuContext};
 use splat::lie::Pose;
@@ -206,13 +210,13 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
         let mut sum = 0.0;
         for (p, gt) in poses.iter().zip(&gts) {
             let out = r.render(&ctx, g, &camera_at(&k, p), &params)?;
-            sum += psnr(&out.rgb, gt, None);
+            sum += psnr8(&stored(&out.rgb), &stored(gt), None);
         }
         Ok(sum / poses.len() as f64)
     };
     let psnr_before = mean_psnr(&g)?;
     println!(
-        "fit: {} Gaussians, {} views {}x{}, {aa:?}; start PSNR {psnr_before:.2} dB",
+        "fit: {} Gaussians, {} views {}x{}, {aa:?}; start PSNR {psnr_before:.2} dB (8-bit sRGB)",
         g.len(),
         poses.len(),
         k.width,
@@ -247,7 +251,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
         running += psnr(&out.rgb, gts[v], None);
         if (it + 1) % a.every.max(1) == 0 {
             println!(
-                "fit: step {:>5}  PSNR {:.2} dB (mean of the last {} steps)  {:.0} ms/step",
+                "fit: step {:>5}  PSNR {:.2} dB linear light (mean of the last {} steps)  {:.0} ms/step",
                 it + 1,
                 running / a.every.max(1) as f64,
                 a.every,
@@ -259,7 +263,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
     let seconds_per_step = start.elapsed().as_secs_f64() / a.iterations.max(1) as f64;
     let psnr_after = mean_psnr(&g)?;
     println!(
-        "fit: mean PSNR over the {} views {psnr_before:.2} -> {psnr_after:.2} dB in {} steps ({:.0} ms/step)",
+        "fit: mean PSNR (8-bit sRGB) over the {} views {psnr_before:.2} -> {psnr_after:.2} dB in {} steps ({:.0} ms/step)",
         poses.len(),
         a.iterations,
         1e3 * seconds_per_step

@@ -133,12 +133,16 @@ pub struct EvalOptions {
 pub struct FrameMetrics {
     /// Ground-truth frame index.
     pub frame: usize,
-    /// PSNR over all pixels, dB.
+    /// PSNR over all pixels, dB (stored 8-bit sRGB, the field's convention).
     pub psnr: f64,
-    /// PSNR over pixels with valid ground-truth depth, dB.
+    /// PSNR over pixels with valid ground-truth depth, dB (stored 8-bit sRGB).
     pub psnr_masked: f64,
-    /// SSIM.
+    /// SSIM (stored 8-bit sRGB).
     pub ssim: f64,
+    /// PSNR on linear-light floats, dB.
+    pub psnr_linear: f64,
+    /// SSIM on linear-light floats.
+    pub ssim_linear: f64,
     /// Depth L1 over valid pixels, cm.
     pub depth_l1_cm: f64,
 }
@@ -152,12 +156,16 @@ pub struct ScaleMetrics {
     pub width: u32,
     /// Render height.
     pub height: u32,
-    /// Mean PSNR, dB.
+    /// Mean PSNR, dB (stored 8-bit sRGB, the field's convention).
     pub psnr: f64,
-    /// Mean masked PSNR, dB.
+    /// Mean masked PSNR, dB (stored 8-bit sRGB).
     pub psnr_masked: f64,
-    /// Mean SSIM.
+    /// Mean SSIM (stored 8-bit sRGB).
     pub ssim: f64,
+    /// Mean PSNR on linear-light floats, dB.
+    pub psnr_linear: f64,
+    /// Mean SSIM on linear-light floats.
+    pub ssim_linear: f64,
     /// Mean depth L1, cm.
     pub depth_l1_cm: f64,
     /// Per frame.
@@ -372,13 +380,15 @@ pub fn evaluate(
                     })
                     .collect();
                 let mask: Vec<bool> = gt_depth.iter().map(|d| *d > 0.0).collect();
-                let ssim = image::ssim(&out.rgb, &gt_rgb, k.width as usize, k.height as usize)
-                    .unwrap_or(f64::NAN);
+                let (w, h) = (k.width as usize, k.height as usize);
+                let (est8, gt8) = (image::stored(&out.rgb), image::stored(&gt_rgb));
                 frames.push(FrameMetrics {
                     frame: gi,
-                    psnr: image::psnr(&out.rgb, &gt_rgb, None),
-                    psnr_masked: image::psnr(&out.rgb, &gt_rgb, Some(&mask)),
-                    ssim,
+                    psnr: image::psnr8(&est8, &gt8, None),
+                    psnr_masked: image::psnr8(&est8, &gt8, Some(&mask)),
+                    ssim: image::ssim8(&est8, &gt8, w, h).unwrap_or(f64::NAN),
+                    psnr_linear: image::psnr(&out.rgb, &gt_rgb, None),
+                    ssim_linear: image::ssim(&out.rgb, &gt_rgb, w, h).unwrap_or(f64::NAN),
                     depth_l1_cm: image::depth_l1_cm(&depth, &gt_depth).0,
                 });
                 if grid_rows.len() < 3 {
@@ -412,6 +422,8 @@ pub fn evaluate(
                 psnr: mean(&|f| f.psnr),
                 psnr_masked: mean(&|f| f.psnr_masked),
                 ssim: mean(&|f| f.ssim),
+                psnr_linear: mean(&|f| f.psnr_linear),
+                ssim_linear: mean(&|f| f.ssim_linear),
                 depth_l1_cm: mean(&|f| f.depth_l1_cm),
                 frames,
             });
@@ -482,8 +494,9 @@ pub fn evaluate(
         "renderer": if opts.gpu { "splat WGSL rasterizer (f32), black background" } else { "splat CPU reference rasterizer (f64), black background" },
         "ground_truth_images": "datasets-synth ray casting re-rendered at each scale at the ground-truth pose (scene.json), stratified jittered supersampling",
         "ground_truth_spp": spp_text(opts.spp),
-        "psnr": "10 log10(1/MSE) on linear RGB in [0,1]; psnr_masked keeps pixels with valid ground-truth depth",
-        "ssim": "Wang et al. 2004, 11x11 Gaussian window sigma 1.5, K1 0.01, K2 0.03, L 1, valid window positions, mean over positions and RGB channels (linear RGB)",
+        "image_convention": image::CONVENTION,
+        "psnr": "10 log10(1/MSE) over all pixels and RGB channels of the stored 8-bit sRGB images scaled to [0,1] (scikit-image's peak_signal_noise_ratio with data_range 1); psnr_masked keeps pixels with valid ground-truth depth; psnr_linear on linear-light floats",
+        "ssim": "Wang et al. 2004, 11x11 Gaussian window sigma 1.5, K1 0.01, K2 0.03, L 1, valid window positions, mean over positions and RGB channels, on the stored 8-bit sRGB images scaled to [0,1]; ssim_linear on linear-light floats",
         "depth": "L1 of expected depth (alpha-normalised, times the alignment scale) vs ground-truth z-depth over pixels with ground-truth depth > 0, cm",
         "intrinsics_at_scale": "w = round(W s), h = round(H s), f = F s, c = (C + 0.5) s - 0.5",
     });
@@ -517,7 +530,7 @@ fn per_frame_csv(m: &Metrics, pairs: &[(usize, usize)], errors: &[f64], stamps: 
     let mut head = String::from("frame,timestamp,ate_m");
     for s in &m.rendering {
         head += &format!(
-            ",psnr_s{0},psnr_masked_s{0},ssim_s{0},depth_l1_cm_s{0}",
+            ",psnr_s{0},psnr_masked_s{0},ssim_s{0},depth_l1_cm_s{0},psnr_linear_s{0},ssim_linear_s{0}",
             s.scale
         );
     }
@@ -528,11 +541,11 @@ fn per_frame_csv(m: &Metrics, pairs: &[(usize, usize)], errors: &[f64], stamps: 
             match s.frames.iter().find(|f| f.frame == g) {
                 Some(f) => {
                     out += &format!(
-                        ",{:.4},{:.4},{:.5},{:.4}",
-                        f.psnr, f.psnr_masked, f.ssim, f.depth_l1_cm
+                        ",{:.4},{:.4},{:.5},{:.4},{:.4},{:.5}",
+                        f.psnr, f.psnr_masked, f.ssim, f.depth_l1_cm, f.psnr_linear, f.ssim_linear
                     )
                 }
-                None => out += ",,,,",
+                None => out += ",,,,,,",
             }
         }
         out.push('\n');
