@@ -9,6 +9,10 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "mipslam", version, about, long_about = None)]
 struct Args {
+    /// GPU adapter for the WGSL rasterizer: auto (a discrete GPU, then an integrated one, then
+    /// lavapipe), cpu (lavapipe only), or part of an adapter's name (`mipslam gpu` lists them).
+    #[arg(long, global = true, env = "MIPSLAM_ADAPTER", default_value = "auto")]
+    adapter: splat::gpu::AdapterChoice,
     #[command(subcommand)]
     command: Command,
 }
@@ -56,6 +60,7 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
+    splat::gpu::set_process_choice(args.adapter.clone());
     let result = match args.command {
         Command::Synth(a) => cli::synth::run(*a),
         Command::Demo(a) => cli::demo::run(a),

@@ -432,3 +432,21 @@ fn radio_runs_on_a_synthetic_sequence_and_reports_bad_measurements() {
     assert!(!o.status.success());
     assert!(text(&o).contains("radio/"), "{}", text(&o));
 }
+
+#[test]
+fn gpu_lists_adapters_and_refuses_an_unknown_name() {
+    let o = mipslam(&["gpu", "--n", "1000"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("adapter(s) on Vulkan") && text(&o).contains("--adapter cpu uses"),
+        "{}",
+        text(&o)
+    );
+    let o = mipslam(&["--adapter", "no-such-adapter", "gpu", "--n", "10"]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("no-such-adapter") && text(&o).contains("adapters found"),
+        "{}",
+        text(&o)
+    );
+}

@@ -197,6 +197,7 @@ fn tum_files_keep_the_standard_format() {
 
 fn mipslam(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mipslam"))
+        .env("MIPSLAM_ADAPTER", "cpu")
         .args(args)
         .output()
         .unwrap()

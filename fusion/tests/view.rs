@@ -64,6 +64,7 @@ fn the_viewer_in_chromium_matches_our_rasterizer_and_orbits() {
     std::fs::write(run.join("keyframes.txt"), "0\n1\n").unwrap();
 
     let mut server = Command::new(env!("CARGO_BIN_EXE_mipslam"))
+        .env("MIPSLAM_ADAPTER", "cpu")
         .args([
             "view",
             run.to_str().unwrap(),

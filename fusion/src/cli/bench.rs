@@ -380,7 +380,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
     use splat::raster::{AntiAliasing, Camera, RasterParams, cpu, gpu::GpuRasterizer};
-    let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)?;
+    let ctx = splat::gpu::GpuContext::for_process()?;
     let r = GpuRasterizer::new(&ctx);
     println!(
         "bench raster on {} (GPU path) and the f64 CPU reference (rayon off, one thread)",

@@ -67,7 +67,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         k.height,
         worst * 1e3
     );
-    match splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu) {
+    match splat::gpu::GpuContext::for_process() {
         Ok(ctx) => {
             let (ms, ok) = super::gpu::check(&ctx, 1 << 20)?;
             if !ok {

@@ -12,7 +12,7 @@ use fusion::eval::{
     to_pose,
 };
 use splat::gaussians::Gaussians;
-use splat::gpu::{AdapterPreference, GpuContext};
+use splat::gpu::GpuContext;
 use splat::lie::Pose;
 use splat::optim::{GaussianAdam, LearningRates, PoseAdam};
 use splat::raster::gpu::GpuRasterizer;
@@ -200,7 +200,7 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         g = splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))?;
     }
-    let ctx = GpuContext::new(AdapterPreference::Cpu).context("GPU context for fitting")?;
+    let ctx = GpuContext::for_process().context("GPU context for fitting")?;
     let r = GpuRasterizer::new(&ctx);
     let params = RasterParams {
         aa,

@@ -2,12 +2,12 @@
 
 use anyhow::{Context, bail};
 use clap::Args;
-use splat::gpu::{AdapterPreference, GpuContext, PrefixSum};
+use splat::gpu::{AdapterChoice, GpuContext, PrefixSum};
 
 /// Arguments of `mipslam gpu`.
 #[derive(Debug, Args)]
 pub struct GpuArgs {
-    /// Use the fastest adapter instead of the CPU one (lavapipe).
+    /// The same as `--adapter auto` (kept for old scripts).
     #[arg(long)]
     fastest: bool,
     /// Elements in the test prefix sum.
@@ -15,20 +15,25 @@ pub struct GpuArgs {
     n: u32,
 }
 
-/// Runs `mipslam gpu`.
+/// Runs `mipslam gpu`: lists every adapter, then checks a kernel on the chosen one.
 pub fn run(args: GpuArgs) -> anyhow::Result<()> {
-    let pref = if args.fastest {
-        AdapterPreference::Fastest
+    let adapters = splat::gpu::list_adapters();
+    println!("gpu: {} adapter(s) on Vulkan:", adapters.len());
+    for (name, driver, _) in &adapters {
+        println!("  {name}  driver {driver}");
+    }
+    let choice = if args.fastest {
+        AdapterChoice::Auto
     } else {
-        AdapterPreference::Cpu
+        splat::gpu::process_choice()
     };
-    let ctx = GpuContext::new(pref).context("creating the GPU context")?;
+    let ctx = GpuContext::from_choice(&choice).context("creating the GPU context")?;
     let (ms, ok) = check(&ctx, args.n)?;
     if !ok {
         bail!("prefix sum on {} disagrees with the CPU", ctx.describe());
     }
     println!(
-        "gpu: {} (driver {} {}), max storage binding {} MiB; prefix sum of {} u32 matches the CPU in {:.1} ms",
+        "gpu: --adapter {choice} uses {} (driver {} {}), max storage binding {} MiB; prefix sum of {} u32 matches the CPU in {:.1} ms",
         ctx.describe(),
         ctx.info.driver,
         ctx.info.driver_info,

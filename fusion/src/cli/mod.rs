@@ -36,10 +36,9 @@ pub type RendererParts = Option<(splat::gpu::GpuContext, splat::raster::gpu::Gpu
 pub fn renderer(name: &str) -> anyhow::Result<RendererParts> {
     match name {
         "gpu" => {
-            let ctx =
-                splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu).map_err(|e| {
-                    anyhow::anyhow!("GPU context for SLAM (--renderer cpu avoids it): {e}")
-                })?;
+            let ctx = splat::gpu::GpuContext::for_process().map_err(|e| {
+                anyhow::anyhow!("GPU context for SLAM (--renderer cpu avoids it): {e}")
+            })?;
             let raster = splat::raster::gpu::GpuRasterizer::new(&ctx);
             Ok(Some((ctx, raster)))
         }

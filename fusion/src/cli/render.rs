@@ -91,7 +91,7 @@ pub fn run(a: RenderArgs) -> anyhow::Result<()> {
     let (out, which) = match a.renderer.as_str() {
         "cpu" => (cpu::render(&g, &cam, &params)?, "CPU reference".to_string()),
         "gpu" => {
-            let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+            let ctx = splat::gpu::GpuContext::for_process()
                 .context("GPU context for rendering (--renderer cpu avoids it)")?;
             let r = splat::raster::gpu::GpuRasterizer::new(&ctx);
             (

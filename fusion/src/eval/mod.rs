@@ -320,7 +320,7 @@ pub fn evaluate(
             splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))?;
         let scene = seq.scene()?;
         let gpu = if opts.gpu {
-            let ctx = splat::gpu::GpuContext::new(splat::gpu::AdapterPreference::Cpu)
+            let ctx = splat::gpu::GpuContext::for_process()
                 .context("GPU context for the map renders (--renderer cpu avoids it)")?;
             let r = splat::raster::gpu::GpuRasterizer::new(&ctx);
             Some((ctx, r))

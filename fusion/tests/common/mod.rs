@@ -6,6 +6,8 @@ use std::process::{Command, Output};
 pub fn mipslam(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mipslam"))
         .args(args)
+        // Tests keep the CPU adapter (lavapipe), whatever GPU the machine has.
+        .env("MIPSLAM_ADAPTER", "cpu")
         .output()
         .expect("run mipslam")
 }

@@ -74,6 +74,72 @@ pub enum AdapterPreference {
     Fastest,
 }
 
+/// Which adapter a program run uses: `auto` (a discrete GPU, then an integrated one, then
+/// anything, lavapipe last), `cpu` (lavapipe only), or the first adapter whose name contains
+/// the given text (case-insensitive).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum AdapterChoice {
+    /// The fastest adapter present.
+    #[default]
+    Auto,
+    /// The CPU adapter only.
+    Cpu,
+    /// By name.
+    Name(String),
+}
+
+impl std::str::FromStr for AdapterChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "" => Err("--adapter: expected auto, cpu or part of an adapter's name".into()),
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            name => Ok(Self::Name(name.to_owned())),
+        }
+    }
+}
+
+impl std::fmt::Display for AdapterChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Auto => f.write_str("auto"),
+            Self::Cpu => f.write_str("cpu"),
+            Self::Name(n) => f.write_str(n),
+        }
+    }
+}
+
+static PROCESS_CHOICE: OnceLock<AdapterChoice> = OnceLock::new();
+
+/// Sets the adapter choice of this process (the program's `--adapter`); the first call wins.
+pub fn set_process_choice(choice: AdapterChoice) {
+    let _ = PROCESS_CHOICE.set(choice);
+}
+
+/// The adapter choice of this process: what [`set_process_choice`] set, else `auto`.
+pub fn process_choice() -> AdapterChoice {
+    PROCESS_CHOICE.get().cloned().unwrap_or_default()
+}
+
+/// Every adapter wgpu sees on the Vulkan backend: (description, driver, device type).
+pub fn list_adapters() -> Vec<(String, String, wgpu::DeviceType)> {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = wgpu::Backends::VULKAN;
+    let instance = wgpu::Instance::new(desc.with_env());
+    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(|a| {
+            let i = a.get_info();
+            (
+                describe(&i),
+                format!("{} {}", i.driver, i.driver_info),
+                i.device_type,
+            )
+        })
+        .collect()
+}
+
 /// A wgpu device and queue with the facts about them that the kernels need.
 #[derive(Debug)]
 pub struct GpuContext {
@@ -94,6 +160,22 @@ fn describe(info: &wgpu::AdapterInfo) -> String {
 }
 
 impl GpuContext {
+    /// Creates a device on the adapter `choice` names.
+    pub fn from_choice(choice: &AdapterChoice) -> Result<Self, GpuError> {
+        match choice {
+            AdapterChoice::Auto => Self::with_adapter_name(AdapterPreference::Fastest, None),
+            AdapterChoice::Cpu => Self::with_adapter_name(AdapterPreference::Cpu, None),
+            AdapterChoice::Name(n) => {
+                Self::with_adapter_name(AdapterPreference::Fastest, Some(n.clone()))
+            }
+        }
+    }
+
+    /// Creates a device on this process's adapter choice ([`process_choice`]).
+    pub fn for_process() -> Result<Self, GpuError> {
+        Self::from_choice(&process_choice())
+    }
+
     /// Creates a device on the adapter chosen by `WGPU_ADAPTER_NAME` or `pref`.
     pub fn new(pref: AdapterPreference) -> Result<Self, GpuError> {
         Self::with_adapter_name(pref, std::env::var("WGPU_ADAPTER_NAME").ok())
@@ -140,7 +222,7 @@ impl GpuContext {
                 .map(|(_, a)| a)
         };
         let wanted = match (&by_name, pref) {
-            (Some(n), _) => format!("WGPU_ADAPTER_NAME={n}"),
+            (Some(n), _) => format!("an adapter named like {n:?}"),
             (None, AdapterPreference::Cpu) => "a CPU adapter".to_owned(),
             (None, AdapterPreference::Fastest) => "any adapter".to_owned(),
         };
