@@ -266,11 +266,20 @@ fn read_cam_params(path: &Path) -> Result<(Intrinsics, f64, Option<f64>), Sequen
             value.get("fps").and_then(serde_json::Value::as_f64),
         ));
     }
+    // The flat form: our own extra fields may be absent in a folder another tool wrote (depth
+    // scale: Replica's 6553.5; frame rate: unknown).
+    let mut value = value;
+    let fps_given = value.get("fps").is_some();
+    if let Some(o) = value.as_object_mut() {
+        o.entry("depth_scale")
+            .or_insert(serde_json::Value::from(REPLICA_DEPTH_SCALE));
+        o.entry("fps").or_insert(serde_json::Value::from(0.0));
+    }
     let cam: CamParams =
         serde_json::from_value(value).map_err(|e| FileError::format(path, None, e.to_string()))?;
     let k = cam.intrinsics();
     k.validate().map_err(|m| FileError::format(path, None, m))?;
-    Ok((k, cam.depth_scale, Some(cam.fps)))
+    Ok((k, cam.depth_scale, fps_given.then_some(cam.fps)))
 }
 
 impl Sequence {

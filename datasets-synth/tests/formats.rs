@@ -292,3 +292,26 @@ fn replica_layout_with_parent_cam_params_loads() {
     assert_eq!(seq.frame(1).unwrap().width, 120);
     assert!(seq.depth_exr(0).unwrap().is_none());
 }
+
+#[test]
+fn flat_cam_params_without_our_extra_fields_read_with_defaults() {
+    // A Replica folder whose cam_params.json has only the intrinsics: depth scale 6553.5
+    // (Replica's), frame rate unknown.
+    let tmp = tempfile::tempdir().unwrap();
+    let seq_dir = tmp.path().join("room0");
+    let cfg = SynthConfig {
+        frames: 2,
+        ..small()
+    };
+    write(&cfg, &seq_dir).unwrap();
+    std::fs::write(
+        seq_dir.join("cam_params.json"),
+        r#"{"w": 120, "h": 68, "fx": 60.0, "fy": 60.0, "cx": 59.5, "cy": 33.5}"#,
+    )
+    .unwrap();
+    let seq = Sequence::open(&seq_dir).unwrap();
+    assert_eq!(seq.intrinsics, Intrinsics::replica_scaled(0.1));
+    assert_eq!(seq.depth_scale, 6553.5);
+    assert_eq!(seq.fps, None);
+    assert_eq!(seq.frame(1).unwrap().width, 120);
+}
