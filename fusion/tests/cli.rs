@@ -450,3 +450,65 @@ fn gpu_lists_adapters_and_refuses_an_unknown_name() {
         text(&o)
     );
 }
+
+#[test]
+fn pgo_reads_files_as_public_collections_have_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.g2o");
+    let out_s = out.to_str().unwrap();
+    let q = "0 0 0.7071067811865476 0.7071067811865476"; // 90 degrees about z
+    let good = "100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 400";
+    let indefinite = "100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 -7";
+    // A square, every vertex at the identity (no initial values), one indefinite information.
+    let mut text = String::new();
+    for i in 0..4 {
+        text += &format!("VERTEX_SE3:QUAT {i} 0 0 0 0 0 0 1\n");
+    }
+    for i in 0..4 {
+        let info = if i == 2 { indefinite } else { good };
+        text += &format!("EDGE_SE3:QUAT {i} {} 1 0 0 {q} {info}\n", (i + 1) % 4);
+    }
+    let input = tmp.path().join("square.g2o");
+    std::fs::write(&input, &text).unwrap();
+    let o = mipslam(&["pgo", input.to_str().unwrap(), "--out", out_s]);
+    assert!(o.status.success(), "{}", text_of(&o));
+    let t = text_of(&o);
+    assert!(t.contains("lines 7") && t.contains("nearest SPD"), "{t}");
+    assert!(t.contains("same pose") && t.contains("init chordal"), "{t}");
+    let result = std::fs::read_to_string(&out).unwrap();
+    let v2 = result
+        .lines()
+        .find(|l| l.starts_with("VERTEX_SE3:QUAT 2 "))
+        .unwrap();
+    let xy: Vec<f64> = v2
+        .split_whitespace()
+        .skip(2)
+        .take(2)
+        .map(|s| s.parse().unwrap())
+        .collect();
+    assert!(
+        (xy[0] - 1.0).abs() < 1e-6 && (xy[1] - 1.0).abs() < 1e-6,
+        "{v2}"
+    );
+    let o = mipslam(&["pgo", input.to_str().unwrap(), "--out", out_s, "--strict"]);
+    assert!(
+        !o.status.success() && text_of(&o).contains("line 7"),
+        "{}",
+        text_of(&o)
+    );
+    // SE(2), written back as SE(2).
+    let se2 = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0.9 0.2 1.4\nEDGE_SE2 0 1 1 0 1.5707963267948966 100 0 0 100 0 1000\n";
+    let input2 = tmp.path().join("planar.g2o");
+    std::fs::write(&input2, se2).unwrap();
+    let o = mipslam(&["pgo", input2.to_str().unwrap(), "--out", out_s]);
+    assert!(
+        o.status.success() && text_of(&o).contains("SE(2)") && text_of(&o).contains("LogMap"),
+        "{}",
+        text_of(&o)
+    );
+    let result = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        result.starts_with("VERTEX_SE2 0 ") && result.contains("VERTEX_SE2 1 1e0 "),
+        "{result}"
+    );
+}

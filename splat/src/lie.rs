@@ -59,6 +59,38 @@ pub fn d_vector_mqt(e: &Pose) -> Matrix6<f64> {
     d
 }
 
+/// The log-map vector of a pose: [t, Log(R)], the error GTSAM's between factors apply a g2o
+/// file's information to (its χ² at GTSAM's solution is twice GTSAM's reported error).
+pub fn to_vector_log(t: &Pose) -> Vector6<f64> {
+    let v = t.translation.vector;
+    let w = t.rotation.scaled_axis();
+    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+}
+
+/// The inverse right Jacobian of SO(3) at θ: d Log(R exp(φ^)) / dφ at φ = 0.
+pub fn right_jacobian_inverse(theta: &Vector3<f64>) -> Matrix3<f64> {
+    let a = theta.norm();
+    let k = skew(theta);
+    let c = if a < 1e-5 {
+        // Series of 1/θ² − (1 + cos θ) / (2 θ sin θ).
+        1.0 / 12.0 + a * a / 720.0
+    } else {
+        1.0 / (a * a) - (1.0 + a.cos()) / (2.0 * a * a.sin())
+    };
+    Matrix3::identity() + k * 0.5 + k * k * c
+}
+
+/// The derivative of [`to_vector_log`] of E · (exp(φ^), ρ) with respect to [ρ, φ] at zero:
+/// [[R_E, 0], [0, J_r⁻¹(Log R_E)]].
+pub fn d_vector_log(e: &Pose) -> Matrix6<f64> {
+    let mut d = Matrix6::zeros();
+    d.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&e.rotation.to_rotation_matrix().into_inner());
+    d.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&right_jacobian_inverse(&e.rotation.scaled_axis()));
+    d
+}
+
 /// Rotation angle of a pose, radians.
 pub fn angle(t: &Pose) -> f64 {
     t.rotation.angle()
@@ -92,6 +124,33 @@ mod tests {
                     num[r],
                     d[(r, k)]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn log_derivative_matches_finite_differences() {
+        for a in [
+            [0.3, -0.2, 0.5, 0.4, -0.7, 0.2],
+            [0.1, 0.0, -0.3, 2.5, 0.9, -1.1],
+            [0.0, 0.2, 0.1, 1e-7, -2e-7, 0.0],
+        ] {
+            let e = pose(a);
+            let d = d_vector_log(&e);
+            let h = 1e-6;
+            for k in 0..6 {
+                let mut dp = Vector6::zeros();
+                dp[k] = h;
+                let num = (to_vector_log(&retract(&e, &dp)) - to_vector_log(&retract(&e, &(-dp))))
+                    / (2.0 * h);
+                for r in 0..6 {
+                    assert!(
+                        (num[r] - d[(r, k)]).abs() < 1e-7,
+                        "{a:?} ({r},{k}): {} vs {}",
+                        num[r],
+                        d[(r, k)]
+                    );
+                }
             }
         }
     }

@@ -1,7 +1,10 @@
 //! Pose-graph optimisation: a noisy 600-pose SE(3) loop with loop closures converges to within
 //! the noise of the truth with a χ² near its expectation and a cost that never rises; position
 //! priors with full covariance pull a graph into place; g2o write → read is the identity and
-//! malformed lines are reported with their number.
+//! malformed lines are reported with their number. Files as public collections have them: a
+//! non-SPD information block (repaired with a warning, refused under strict), a missing odometry
+//! edge (two components, each anchored), an all-identity start (LM stalls; chordal and odometry
+//! initialisation rescue it), SE(2) files and duplicate edges.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::needless_range_loop)]
 
@@ -310,7 +313,12 @@ FIX 0
             "line 2",
             "unknown vertex 7",
         ),
-        ("VERTEX_SE2 0 0 0 0\n", "line 1", "unsupported"),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE3 1 0 0 0\n",
+            "line 2",
+            "unsupported",
+        ),
+        ("VERTEX_SE2 0 0 0\n", "line 1", "needs 3 numbers"),
         (
             "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n",
             "line 1",
@@ -338,4 +346,188 @@ fn benchmark_files_parse_and_improve() {
         r.initial_chi2, r.final_chi2, r.iterations
     );
     assert!(r.final_chi2 < 1.3 && r.final_chi2 > 1.2, "{}", r.final_chi2);
+}
+
+/// A g2o text of `poses` with odometry edges (and the loop edge last → first when `close`),
+/// each with information diag(100, 100, 100, 400, 400, 400); vertices at `start` (or the truth).
+fn g2o_text(poses: &[Pose], close: bool, start: Option<Pose>, skip_edge: Option<usize>) -> String {
+    let mut out = String::new();
+    let push = |out: &mut String, p: &Pose| {
+        let t = p.translation.vector;
+        let q = p.rotation.quaternion();
+        out.push_str(&format!(
+            "{} {} {} {} {} {} {}",
+            t.x, t.y, t.z, q.i, q.j, q.k, q.w
+        ));
+    };
+    for (i, p) in poses.iter().enumerate() {
+        out.push_str(&format!("VERTEX_SE3:QUAT {i} "));
+        push(&mut out, &start.unwrap_or(*p));
+        out.push('\n');
+    }
+    let n = poses.len();
+    let mut pairs: Vec<(usize, usize)> = (0..n - 1).map(|i| (i, i + 1)).collect();
+    if close {
+        pairs.push((n - 1, 0));
+    }
+    for (k, (i, j)) in pairs.into_iter().enumerate() {
+        if Some(k) == skip_edge {
+            continue;
+        }
+        out.push_str(&format!("EDGE_SE3:QUAT {i} {j} "));
+        push(&mut out, &(poses[i].inverse() * poses[j]));
+        out.push_str(" 100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 400\n");
+    }
+    out
+}
+
+/// 24 poses around a 4 m circle, turning a full revolution (rotations far from the identity).
+fn circle(n: usize) -> Vec<Pose> {
+    (0..n)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / n as f64;
+            Pose::from_parts(
+                Translation3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.2 * a.sin()),
+                UnitQuaternion::from_euler_angles(
+                    0.2 * a.cos(),
+                    0.1,
+                    a + std::f64::consts::FRAC_PI_2,
+                ),
+            )
+        })
+        .collect()
+}
+
+fn max_position_error(g: &PoseGraph, truth: &[Pose]) -> f64 {
+    // Both are anchored at vertex 0's pose.
+    let a = truth[0] * g.vertices[0].pose.inverse();
+    g.vertices
+        .iter()
+        .zip(truth)
+        .map(|(v, t)| ((a * v.pose).translation.vector - t.translation.vector).norm())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_non_spd_information_block_is_repaired_with_a_warning_or_refused_when_strict() {
+    let truth = circle(12);
+    let text = g2o_text(&truth, true, None, None);
+    // Line 15 is the third edge: make its information indefinite (one negative eigenvalue).
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    assert!(lines[14].starts_with("EDGE_SE3:QUAT 2 3"));
+    lines[14] = lines[14].replace(" 400 0 0 400 0 400", " 400 0 0 400 0 -5");
+    let bad = lines.join("\n");
+    let (mut g, report) = g2o::read_with(&bad, &g2o::ReadOptions::default()).unwrap();
+    assert_eq!(report.repaired, vec![15]);
+    assert_eq!(report.warnings.len(), 1);
+    assert!(
+        report.warnings[0].contains("lines 15") && report.warnings[0].contains("nearest SPD"),
+        "{:?}",
+        report.warnings
+    );
+    let e = &g.edges[2].information;
+    assert!(e.symmetric_eigen().eigenvalues.min() > 0.0);
+    // Noise-free measurements from the truth: the optimum is the truth (χ² 0).
+    let r = pgo::optimize(&mut g, &LmParams::default()).unwrap();
+    assert!(r.final_chi2 < 1e-12, "{r:?}");
+    let strict = g2o::ReadOptions {
+        strict: true,
+        ..Default::default()
+    };
+    let e = g2o::read_with(&bad, &strict).unwrap_err();
+    assert_eq!(e.line, 15);
+    assert!(e.to_string().contains("--strict"), "{e}");
+}
+
+#[test]
+fn missing_odometry_edges_leave_components_that_are_each_anchored() {
+    let truth = circle(12);
+    // Without edge 5 (5 → 6) and without the loop closure: two chains.
+    let text = g2o_text(&truth, false, None, Some(5));
+    let mut g = g2o::read(&text, Robust::None).unwrap();
+    // Perturb every vertex so the optimiser has work in both components.
+    for (k, v) in g.vertices.iter_mut().enumerate() {
+        let d = Vector6::new(0.05, -0.03, 0.02, 0.02, -0.01, 0.03) * ((k % 3) as f64 - 1.0);
+        v.pose = retract(&v.pose, &d);
+    }
+    assert_eq!(pgo::init::components(&g).len(), 2);
+    let r = pgo::optimize(&mut g, &LmParams::default()).unwrap();
+    assert_eq!(r.components, 2);
+    assert_eq!(r.gauge_held.len(), 2, "{r:?}");
+    assert!(r.final_chi2 < 1e-10, "{r:?}");
+}
+
+#[test]
+fn an_all_identity_start_is_rescued_by_chordal_and_odometry_initialisation() {
+    let truth = circle(24);
+    let text = g2o_text(&truth, true, Some(Pose::identity()), None);
+    let g0 = g2o::read(&text, Robust::None).unwrap();
+    assert!(pgo::init::all_same_pose(&g0));
+    let mut from_file = g0.clone();
+    let file = pgo::optimize(&mut from_file, &LmParams::default()).unwrap();
+    let mut chordal = g0.clone();
+    pgo::init::init_chordal(&mut chordal).unwrap();
+    // Noise-free: the chordal estimate is already the truth (up to the anchor), before any LM.
+    assert!(
+        max_position_error(&chordal, &truth) < 1e-6,
+        "{}",
+        max_position_error(&chordal, &truth)
+    );
+    let r = pgo::optimize(&mut chordal, &LmParams::default()).unwrap();
+    assert!(r.final_chi2 < 1e-12 && max_position_error(&chordal, &truth) < 1e-6);
+    // LM from the all-identity start stalls far from the truth: the initialisation rescues it.
+    assert!(
+        file.final_chi2 > 1.0 && max_position_error(&from_file, &truth) > 1.0,
+        "{file:?}"
+    );
+    let mut odo = g0.clone();
+    pgo::init::init_odometry(&mut odo);
+    let r2 = pgo::optimize(&mut odo, &LmParams::default()).unwrap();
+    assert!(r2.final_chi2 < 1e-12, "{r2:?}");
+    println!(
+        "identity start: LM from the file {} iterations, chi2 {:.3e} (max position error {:.3} m); chordal {} iterations; odometry {} iterations",
+        file.iterations,
+        file.final_chi2,
+        max_position_error(&from_file, &truth),
+        r.iterations,
+        r2.iterations
+    );
+}
+
+#[test]
+fn se2_files_read_optimise_and_write_back_as_se2() {
+    // A square of 4 poses with a loop closure; vertex 2 perturbed.
+    let text = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 1.5707963267948966\nVERTEX_SE2 2 1.2 0.9 3.0\nVERTEX_SE2 3 0 1 -1.5707963267948966\n\
+EDGE_SE2 0 1 1 0 1.5707963267948966 100 0 0 100 0 1000\n\
+EDGE_SE2 1 2 1 0 1.5707963267948966 100 0 0 100 0 1000\n\
+EDGE_SE2 2 3 1 0 1.5707963267948966 100 0 0 100 0 1000\n\
+EDGE_SE2 3 0 1 0 1.5707963267948966 100 0 0 100 0 1000\n\
+EDGE_SE2 3 0 1 0 1.5707963267948966 100 0 0 100 0 1000\n";
+    let (mut g, report) = g2o::read_with(text, &g2o::ReadOptions::default()).unwrap();
+    assert!(report.planar);
+    assert_eq!(report.duplicates, vec![9], "the repeated 3 → 0 edge");
+    let r = pgo::optimize(
+        &mut g,
+        &LmParams {
+            objective: pgo::Objective::LogMap,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(r.final_chi2 < 1e-10, "{r:?}");
+    let p2 = g.vertices[2].pose;
+    assert!(
+        (p2.translation.vector - Vector3::new(1.0, 1.0, 0.0)).norm() < 1e-6,
+        "{p2:?}"
+    );
+    assert!((p2.rotation.euler_angles().2.abs() - std::f64::consts::PI).abs() < 1e-6);
+    let out = g2o::write_se2(&g);
+    assert!(out.starts_with("VERTEX_SE2 0 ") && out.contains("EDGE_SE2 3 0 "));
+    let (back, rep) = g2o::read_with(&out, &g2o::ReadOptions::default()).unwrap();
+    assert!(rep.planar && back.vertices.len() == 4 && back.edges.len() == 5);
+    assert!((back.vertices[2].pose.translation.vector - p2.translation.vector).norm() < 1e-12);
+    // Mixed dimensions are refused, naming the line.
+    let mixed = format!("{text}VERTEX_SE3:QUAT 9 0 0 0 0 0 0 1\n");
+    let e = g2o::read(&mixed, Robust::None).unwrap_err();
+    assert!(e.to_string().contains("mixes"), "{e}");
 }

@@ -87,6 +87,10 @@ struct PgoBench {
     /// Folder with the g2o files (sphere2500.g2o, parking-garage.g2o).
     #[arg(long, default_value = "../shared/datasets/g2o")]
     dir: PathBuf,
+    /// GTSAM's results on the same files, from `python3 splat/benches/gtsam_pgo.py DIR OUT`
+    /// (OUT/gtsam.json and OUT/gtsam_*.g2o), printed beside ours in both objectives.
+    #[arg(long)]
+    gtsam: Option<PathBuf>,
     /// Vertices of the synthetic graph for the Fiedler benchmark.
     #[arg(long, default_value_t = 10_000)]
     fiedler_vertices: usize,
@@ -234,6 +238,26 @@ fn bench_export(b: &ExportBench) -> anyhow::Result<()> {
 
 fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
     let files = ["sphere2500.g2o", "parking-garage.g2o"];
+    let gtsam_json: Option<serde_json::Value> = match &b.gtsam {
+        Some(dir) => {
+            let p = dir.join("gtsam.json");
+            let text = std::fs::read_to_string(&p).with_context(|| {
+                format!(
+                    "reading {} (run splat/benches/gtsam_pgo.py first)",
+                    p.display()
+                )
+            })?;
+            Some(serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?)
+        }
+        None => None,
+    };
+    println!(
+        "Objectives: g2o = chi2 of [t, q_xyz] (g2o's, what the files mean); logmap = chi2 of [t, Log R] (GTSAM's; its reported error is half of it). Both under the file's information."
+    );
+    println!(
+        "| file | solver | minimises | iterations | seconds | chi2 g2o | chi2 logmap | stop |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
     for name in files {
         let path = b.dir.join(name);
         if !path.is_file() {
@@ -243,9 +267,24 @@ fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
             );
         }
         let graph = super::pgo::read_graph(&path, Robust::None)?;
-        let (v, e) = (graph.vertices.len(), graph.edges.len());
-        let mut g = graph.clone();
-        let r = pgo::optimize(&mut g, &LmParams::default())?;
+        for objective in [pgo::Objective::G2o, pgo::Objective::LogMap] {
+            let mut g = graph.clone();
+            let r = pgo::optimize(
+                &mut g,
+                &LmParams {
+                    objective,
+                    ..Default::default()
+                },
+            )?;
+            println!(
+                "| {name} | mipslam LM | {objective:?} | {} | {:.3} | {:.4} | {:.4} | {} |",
+                r.iterations,
+                r.seconds,
+                g.chi2(),
+                g.chi2_with(pgo::Objective::LogMap),
+                r.stop
+            );
+        }
         // Baseline in the same run: the same solver redoing the symbolic analysis every iteration.
         let mut g2 = graph.clone();
         let cold = pgo::optimize(
@@ -256,11 +295,27 @@ fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
             },
         )?;
         println!(
-            "bench pgo {name}: {v} vertices, {e} edges: {}; baseline without symbolic reuse {:.3} s ({:.2}x)",
-            super::pgo::report_line(&r),
+            "| {name} | mipslam LM, symbolic analysis every iteration (baseline) | G2o | {} | {:.3} | {:.4} | {:.4} | {} |",
+            cold.iterations,
             cold.seconds,
-            cold.seconds / r.seconds.max(1e-12)
+            g2.chi2(),
+            g2.chi2_with(pgo::Objective::LogMap),
+            cold.stop
         );
+        if let (Some(dir), Some(j)) = (&b.gtsam, &gtsam_json) {
+            let sol = dir.join(format!("gtsam_{name}"));
+            let gs = super::pgo::read_graph(&sol, Robust::None)?;
+            let e = &j[name];
+            // GTSAM writes the solution's vertices with the input's edges: same objectives.
+            println!(
+                "| {name} | GTSAM {} LM (same machine, same run) | LogMap | {} | {:.3} | {:.4} | {:.4} | relative/absolute error decrease 1e-5 |",
+                j["gtsam_version"].as_str().unwrap_or("?"),
+                e["iterations"],
+                e["seconds_median_of_3"].as_f64().unwrap_or(f64::NAN),
+                gs.chi2(),
+                gs.chi2_with(pgo::Objective::LogMap),
+            );
+        }
     }
     // Fiedler value of a large pose-graph-like graph: a random walk with odometry links to the
     // next 3 keyframes and loop closures between nearby revisits.

@@ -1,5 +1,8 @@
-//! `mipslam pgo`: optimise a g2o SE(3) pose graph (optionally with the spectral connectivity
-//! check of SA-PGO) and write the result as g2o.
+//! `mipslam pgo`: optimise a g2o pose graph (SE(3) or SE(2); optionally with the spectral
+//! connectivity check of SA-PGO) and write the result as g2o in the same dimension. Files from
+//! public collections are read as g2o and GTSAM read them (non-SPD information repaired with a
+//! warning, duplicate edges kept, several components each anchored), and a file without initial
+//! values gets an odometry or chordal initialisation.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -9,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// Arguments of `mipslam pgo`.
 #[derive(Debug, Args)]
 pub struct PgoArgs {
-    /// Input pose graph (g2o, VERTEX_SE3:QUAT / EDGE_SE3:QUAT).
+    /// Input pose graph (g2o: VERTEX_SE3:QUAT / EDGE_SE3:QUAT, or VERTEX_SE2 / EDGE_SE2).
     input: PathBuf,
     /// Where to write the optimised graph (g2o).
     #[arg(long)]
@@ -20,6 +23,20 @@ pub struct PgoArgs {
     /// Iteration limit of Levenberg–Marquardt.
     #[arg(long, default_value_t = 100)]
     max_iterations: usize,
+    /// Rotation error minimised: g2o (the quaternion vector, what SE(3) g2o files mean), logmap
+    /// (the rotation vector, as GTSAM applies the file's information; what SE(2) files mean), or
+    /// auto (g2o for SE(3) files, logmap for SE(2)).
+    #[arg(long, default_value = "auto")]
+    objective: String,
+    /// Initial values: file (the file's own), odometry (poses composed along a spanning tree of
+    /// the edges), chordal (rotations first, then translations, by linear least squares), or
+    /// auto (the file's, unless all its poses are the same: then chordal).
+    #[arg(long, default_value = "auto")]
+    init: String,
+    /// Refuse information matrices that are not positive definite (default: repair them to the
+    /// nearest SPD matrix, with a warning naming the lines).
+    #[arg(long)]
+    strict: bool,
     /// Run the spectral connectivity check (SA-PGO) first and weight edges by spectral confidence.
     #[arg(long)]
     spectral: bool,
@@ -55,14 +72,79 @@ pub fn read_graph(path: &Path, robust: Robust) -> anyhow::Result<pgo::PoseGraph>
     g2o::read(&text, robust).with_context(|| format!("parsing {}", path.display()))
 }
 
+/// Reads a g2o file with options, printing its warnings (each naming the file).
+pub fn read_graph_with(
+    path: &Path,
+    opts: &g2o::ReadOptions,
+) -> anyhow::Result<(pgo::PoseGraph, g2o::ReadReport)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let (g, report) =
+        g2o::read_with(&text, opts).with_context(|| format!("parsing {}", path.display()))?;
+    for w in &report.warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok((g, report))
+}
+
 /// Runs `mipslam pgo`.
 pub fn run(args: PgoArgs) -> anyhow::Result<()> {
     let robust = parse_robust(&args.robust)?;
-    let mut graph = read_graph(&args.input, robust)?;
+    let (mut graph, read) = read_graph_with(
+        &args.input,
+        &g2o::ReadOptions {
+            robust,
+            strict: args.strict,
+        },
+    )?;
+    let objective = match args.objective.as_str() {
+        "auto" if read.planar => pgo::Objective::LogMap,
+        "auto" => pgo::Objective::G2o,
+        o => o.parse().map_err(anyhow::Error::msg)?,
+    };
+    let same = pgo::init::all_same_pose(&graph);
+    let init = match args.init.as_str() {
+        "auto" if same => {
+            eprintln!(
+                "warning: {}: all {} vertices start at the same pose (no initial values): chordal initialisation (--init file keeps them)",
+                args.input.display(),
+                graph.vertices.len()
+            );
+            "chordal"
+        }
+        "auto" => "file",
+        other => other,
+    };
+    match init {
+        "file" => {}
+        "odometry" => pgo::init::init_odometry(&mut graph),
+        "chordal" => pgo::init::init_chordal(&mut graph).context("chordal initialisation")?,
+        other => bail!("--init {other}: expected auto, file, odometry or chordal"),
+    }
+    let comps = pgo::init::components(&graph);
+    if comps.len() > 1 {
+        eprintln!(
+            "warning: {}: the edges form {} disconnected components (missing odometry edges?), of {} vertices; each is anchored at its first vertex",
+            args.input.display(),
+            comps.len(),
+            comps
+                .iter()
+                .map(|c| c.len().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     let params = LmParams {
         max_iterations: args.max_iterations,
+        objective,
         ..Default::default()
     };
+    println!(
+        "pgo: {} vertices, {} edges ({}), init {init}, minimising the {objective:?} objective",
+        graph.vertices.len(),
+        graph.edges.len(),
+        if read.planar { "SE(2)" } else { "SE(3)" }
+    );
     if args.spectral {
         let sp = splat::spectral::SaPgoParams {
             tau: args.tau,
@@ -85,7 +167,12 @@ pub fn run(args: PgoArgs) -> anyhow::Result<()> {
         let r = pgo::optimize(&mut graph, &params)?;
         print_report(&r);
     }
-    datasets_synth::files::write_atomic(&args.out, g2o::write(&graph).as_bytes())?;
+    let text = if read.planar {
+        g2o::write_se2(&graph)
+    } else {
+        g2o::write(&graph)
+    };
+    datasets_synth::files::write_atomic(&args.out, text.as_bytes())?;
     println!("pgo: wrote {}", args.out.display());
     Ok(())
 }
@@ -98,9 +185,18 @@ pub fn print_report(r: &pgo::LmReport) {
 /// The LM summary: problem size, iterations, time, χ² and why it stopped.
 pub fn report_line(r: &pgo::LmReport) -> String {
     format!(
-        "{} unknowns, {} nonzeros; {} iterations ({} accepted) in {:.3} s ({:.1} ms/iter); chi2 {:.6e} -> {:.6e}; stop: {}",
+        "{} unknowns, {} nonzeros, gauge held at vertex {}; {} iterations ({} accepted) in {:.3} s ({:.1} ms/iter); chi2 {:.6e} -> {:.6e}; stop: {}",
         r.unknowns,
         r.nonzeros,
+        if r.gauge_held.is_empty() {
+            "none (fixed vertices or priors anchor it)".to_string()
+        } else {
+            r.gauge_held
+                .iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        },
         r.iterations,
         r.accepted,
         r.seconds,

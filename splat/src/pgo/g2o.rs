@@ -1,11 +1,23 @@
-//! g2o's text format for SE(3) pose graphs: `VERTEX_SE3:QUAT id x y z qx qy qz qw`,
-//! `EDGE_SE3:QUAT i j x y z qx qy qz qw` followed by the 21 upper-triangular entries of the 6×6
-//! information matrix (row-major, [translation, rotation] order), and `FIX id`. Quaternions are
-//! normalised on read; errors name the line.
+//! g2o's text format for pose graphs.
+//!
+//! SE(3): `VERTEX_SE3:QUAT id x y z qx qy qz qw`, `EDGE_SE3:QUAT i j x y z qx qy qz qw` followed by
+//! the 21 upper-triangular entries of the 6×6 information matrix (row-major, [translation,
+//! rotation] order). SE(2): `VERTEX_SE2 id x y θ`, `EDGE_SE2 i j dx dy dθ` followed by the 6
+//! upper-triangular entries of the 3×3 information of [x, y, θ]; a planar graph is held in the
+//! plane by information on z, roll and pitch as strong as its strongest entry, and written back
+//! as SE(2). `FIX id` holds vertices. Quaternions are normalised on read; errors name the line.
+//!
+//! Files from public collections are read as g2o and GTSAM read them: an information matrix that
+//! is not positive definite is repaired to the nearest SPD matrix (eigenvalues clamped to 1e-9 of
+//! the largest) with one warning naming the lines, or refused under `strict`; duplicate edges are
+//! kept as separate measurements, with a warning.
 
 use super::{PgoError, PoseGraph, Robust};
 use crate::lie::Pose;
-use nalgebra::{Matrix6, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{
+    Matrix3, Matrix6, Quaternion, SymmetricEigen, Translation3, UnitQuaternion, Vector3,
+};
+use std::collections::HashSet;
 use std::fmt::Write as _;
 
 /// A g2o parse error with its 1-based line number.
@@ -16,6 +28,59 @@ pub struct G2oError {
     pub line: usize,
     /// What was wrong.
     pub message: String,
+}
+
+/// How to read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReadOptions {
+    /// Robust kernel of every edge.
+    pub robust: Robust,
+    /// Refuse information matrices that are not positive definite instead of repairing them.
+    pub strict: bool,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self {
+            robust: Robust::None,
+            strict: false,
+        }
+    }
+}
+
+/// What reading found besides the graph.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReadReport {
+    /// The file was SE(2) (`VERTEX_SE2`/`EDGE_SE2`).
+    pub planar: bool,
+    /// Lines whose information matrix was repaired to the nearest SPD matrix.
+    pub repaired: Vec<usize>,
+    /// Lines of edges that repeat an earlier edge's vertex pair.
+    pub duplicates: Vec<usize>,
+    /// One sentence per kind of problem, for the user.
+    pub warnings: Vec<String>,
+}
+
+fn lines_text(lines: &[usize]) -> String {
+    let shown: Vec<String> = lines.iter().take(10).map(usize::to_string).collect();
+    if lines.len() > 10 {
+        format!("{} and {} more", shown.join(", "), lines.len() - 10)
+    } else {
+        shown.join(", ")
+    }
+}
+
+/// The nearest symmetric positive-definite matrix to the symmetric part of `m` (Frobenius):
+/// eigenvalues clamped to 1e-9 of the largest; None when no eigenvalue is positive.
+pub fn nearest_spd(m: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+    let sym = (m + m.transpose()) * 0.5;
+    let e = SymmetricEigen::new(sym);
+    let top = e.eigenvalues.max();
+    if !(top > 0.0 && top.is_finite()) {
+        return None;
+    }
+    let clamped = e.eigenvalues.map(|l| l.max(1e-9 * top));
+    Some(e.eigenvectors * Matrix6::from_diagonal(&clamped) * e.eigenvectors.transpose())
 }
 
 fn err(line: usize, message: impl Into<String>) -> G2oError {
@@ -64,11 +129,64 @@ fn id(line: usize, s: &str) -> Result<usize, G2oError> {
         .map_err(|_| err(line, format!("`{s}` is not a vertex id")))
 }
 
-/// Parses a g2o SE(3) file. Edges get the given robust kernel.
+/// Parses a g2o file (SE(3) or SE(2)) with default options (repairing, no warnings
+/// returned). Edges get the given robust kernel.
 pub fn read(text: &str, robust: Robust) -> Result<PoseGraph, G2oError> {
+    read_with(
+        text,
+        &ReadOptions {
+            robust,
+            strict: false,
+        },
+    )
+    .map(|(g, _)| g)
+}
+
+fn info_upper<const N: usize>(v: &[f64]) -> nalgebra::SMatrix<f64, N, N> {
+    let mut info = nalgebra::SMatrix::<f64, N, N>::zeros();
+    let mut k = 0;
+    for r in 0..N {
+        for c in r..N {
+            info[(r, c)] = v[k];
+            info[(c, r)] = v[k];
+            k += 1;
+        }
+    }
+    info
+}
+
+fn planar_pose(x: f64, y: f64, theta: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::new(x, y, 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
+    )
+}
+
+/// The 6×6 information of a planar edge: [x, y, θ] from the file; z, roll and pitch held with
+/// the strongest of its entries.
+fn planar_information(i3: &Matrix3<f64>) -> Matrix6<f64> {
+    let hold = i3.abs().max().max(1.0);
+    let mut m = Matrix6::zeros();
+    // Our order is [tx, ty, tz, rx, ry, rz]; the file's [x, y, θ] map to indices 0, 1, 5.
+    let map = [0usize, 1, 5];
+    for r in 0..3 {
+        for c in 0..3 {
+            m[(map[r], map[c])] = i3[(r, c)];
+        }
+    }
+    for k in [2usize, 3, 4] {
+        m[(k, k)] = hold;
+    }
+    m
+}
+
+/// Parses a g2o file (SE(3) or SE(2)); returns the graph and what was repaired or noticed.
+pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadReport), G2oError> {
     let mut graph = PoseGraph::new();
+    let mut report = ReadReport::default();
     let mut edges = Vec::new();
     let mut fixed = Vec::new();
+    let (mut se3, mut se2) = (None::<usize>, None::<usize>);
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let parts: Vec<&str> = raw.split_whitespace().collect();
@@ -79,31 +197,40 @@ pub fn read(text: &str, robust: Robust) -> Result<PoseGraph, G2oError> {
             continue;
         }
         match tag {
-            "VERTEX_SE3:QUAT" => {
+            "VERTEX_SE3:QUAT" | "VERTEX_SE2" => {
                 let Some((&vid, rest)) = rest.split_first() else {
-                    return Err(err(line, "VERTEX_SE3:QUAT without an id"));
+                    return Err(err(line, format!("{tag} without an id")));
                 };
-                let v = numbers(line, rest, 7, "VERTEX_SE3:QUAT")?;
+                let pose = if tag == "VERTEX_SE2" {
+                    se2.get_or_insert(line);
+                    let v = numbers(line, rest, 3, tag)?;
+                    planar_pose(v[0], v[1], v[2])
+                } else {
+                    se3.get_or_insert(line);
+                    let v = numbers(line, rest, 7, tag)?;
+                    pose_from(line, &v)?
+                };
                 graph
-                    .add_vertex(id(line, vid)?, pose_from(line, &v)?)
+                    .add_vertex(id(line, vid)?, pose)
                     .map_err(|e| err(line, e.to_string()))?;
             }
-            "EDGE_SE3:QUAT" => {
+            "EDGE_SE3:QUAT" | "EDGE_SE2" => {
                 if rest.len() < 2 {
-                    return Err(err(line, "EDGE_SE3:QUAT without vertex ids"));
+                    return Err(err(line, format!("{tag} without vertex ids")));
                 }
                 let (a, b) = (id(line, rest[0])?, id(line, rest[1])?);
-                let v = numbers(line, &rest[2..], 28, "EDGE_SE3:QUAT")?;
-                let z = pose_from(line, &v)?;
-                let mut info = Matrix6::zeros();
-                let mut k = 7;
-                for r in 0..6 {
-                    for c in r..6 {
-                        info[(r, c)] = v[k];
-                        info[(c, r)] = v[k];
-                        k += 1;
-                    }
-                }
+                let (z, info) = if tag == "EDGE_SE2" {
+                    se2.get_or_insert(line);
+                    let v = numbers(line, &rest[2..], 9, tag)?;
+                    (
+                        planar_pose(v[0], v[1], v[2]),
+                        planar_information(&info_upper::<3>(&v[3..])),
+                    )
+                } else {
+                    se3.get_or_insert(line);
+                    let v = numbers(line, &rest[2..], 28, tag)?;
+                    (pose_from(line, &v)?, info_upper::<6>(&v[7..]))
+                };
                 edges.push((line, a, b, z, info));
             }
             "FIX" => {
@@ -114,20 +241,46 @@ pub fn read(text: &str, robust: Robust) -> Result<PoseGraph, G2oError> {
             other => {
                 return Err(err(
                     line,
-                    format!("unsupported record `{other}` (only SE(3) graphs are read)"),
+                    format!("unsupported record `{other}` (SE(3) and SE(2) pose graphs are read)"),
                 ));
             }
         }
     }
-    for (line, a, b, z, info) in edges {
+    if let (Some(a), Some(b)) = (se3, se2) {
+        return Err(err(
+            a.max(b),
+            format!("the file mixes SE(3) records (line {a}) and SE(2) records (line {b})"),
+        ));
+    }
+    report.planar = se2.is_some();
+    let mut seen = HashSet::new();
+    for (line, a, b, z, mut info) in edges {
         let ia = graph
             .index_of(a)
             .ok_or_else(|| err(line, format!("edge to unknown vertex {a}")))?;
         let ib = graph
             .index_of(b)
             .ok_or_else(|| err(line, format!("edge to unknown vertex {b}")))?;
+        if !super::is_spd(&info) {
+            if opts.strict {
+                return Err(err(
+                    line,
+                    "information matrix is not symmetric positive definite (--strict refuses it)",
+                ));
+            }
+            info = nearest_spd(&info).ok_or_else(|| {
+                err(
+                    line,
+                    "information matrix has no positive eigenvalue; nothing to repair",
+                )
+            })?;
+            report.repaired.push(line);
+        }
+        if !seen.insert((ia.min(ib), ia.max(ib))) {
+            report.duplicates.push(line);
+        }
         graph
-            .add_edge(ia, ib, z, info, robust)
+            .add_edge(ia, ib, z, info, opts.robust)
             .map_err(|e: PgoError| err(line, e.to_string()))?;
     }
     for (line, f) in fixed {
@@ -136,7 +289,21 @@ pub fn read(text: &str, robust: Robust) -> Result<PoseGraph, G2oError> {
             .ok_or_else(|| err(line, format!("FIX of unknown vertex {f}")))?;
         graph.vertices[i].fixed = true;
     }
-    Ok(graph)
+    if !report.repaired.is_empty() {
+        report.warnings.push(format!(
+            "{} information matrices were not positive definite (lines {}): repaired to the nearest SPD matrix by eigenvalue clamping (--strict refuses them)",
+            report.repaired.len(),
+            lines_text(&report.repaired)
+        ));
+    }
+    if !report.duplicates.is_empty() {
+        report.warnings.push(format!(
+            "{} edges repeat an earlier edge's vertex pair (lines {}): kept as separate measurements",
+            report.duplicates.len(),
+            lines_text(&report.duplicates)
+        ));
+    }
+    Ok((graph, report))
 }
 
 fn push_pose(out: &mut String, p: &Pose) {
@@ -147,6 +314,38 @@ fn push_pose(out: &mut String, p: &Pose) {
         "{:e} {:e} {:e} {:e} {:e} {:e} {:e}",
         t.x, t.y, t.z, q.i, q.j, q.k, q.w
     );
+}
+
+/// Writes a planar graph as SE(2): x, y and the yaw of each pose; [x, y, θ] information.
+pub fn write_se2(graph: &PoseGraph) -> String {
+    let mut out = String::new();
+    let planar = |p: &Pose| {
+        let (_, _, yaw) = p.rotation.euler_angles();
+        (p.translation.vector.x, p.translation.vector.y, yaw)
+    };
+    for v in &graph.vertices {
+        let (x, y, t) = planar(&v.pose);
+        let _ = writeln!(out, "VERTEX_SE2 {} {x:e} {y:e} {t:e}", v.id);
+    }
+    let map = [0usize, 1, 5];
+    for e in &graph.edges {
+        let (x, y, t) = planar(&e.measurement);
+        let _ = write!(
+            out,
+            "EDGE_SE2 {} {} {x:e} {y:e} {t:e}",
+            graph.vertices[e.from].id, graph.vertices[e.to].id
+        );
+        for r in 0..3 {
+            for c in r..3 {
+                let _ = write!(out, " {:e}", e.information[(map[r], map[c])]);
+            }
+        }
+        out.push('\n');
+    }
+    for v in graph.vertices.iter().filter(|v| v.fixed) {
+        let _ = writeln!(out, "FIX {}", v.id);
+    }
+    out
 }
 
 /// Writes a graph in g2o format (shortest round-trip number formatting: read ∘ write = id).

@@ -11,8 +11,9 @@
 //! fixed, or by unary priors, or else by holding the first vertex.
 
 pub mod g2o;
+pub mod init;
 
-use crate::lie::{Pose, adjoint, d_vector_mqt, to_vector_mqt};
+use crate::lie::{Pose, adjoint, d_vector_log, d_vector_mqt, to_vector_log, to_vector_mqt};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -49,6 +50,47 @@ impl Robust {
                 let c2 = c * c;
                 (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
             }
+        }
+    }
+}
+
+/// Which rotation error the optimiser minimises (the information matrix is the file's either
+/// way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Objective {
+    /// g2o's: the quaternion vector q_xyz of the error (sin(θ/2) n). What g2o files mean and what
+    /// [`PoseGraph::chi2`] reports.
+    #[default]
+    G2o,
+    /// GTSAM's: the rotation vector Log(R) = θ n under the file's information (GTSAM's reported
+    /// error is half this χ²). Rotation errors weigh about 4× g2o's (θ vs sin(θ/2)).
+    LogMap,
+}
+
+impl Objective {
+    /// The residual vector of an error pose and its derivative for right perturbations.
+    fn residual(self, e: &Pose) -> (Vector6<f64>, Matrix6<f64>) {
+        match self {
+            Objective::G2o => (to_vector_mqt(e), d_vector_mqt(e)),
+            Objective::LogMap => (to_vector_log(e), d_vector_log(e)),
+        }
+    }
+
+    fn vector(self, e: &Pose) -> Vector6<f64> {
+        match self {
+            Objective::G2o => to_vector_mqt(e),
+            Objective::LogMap => to_vector_log(e),
+        }
+    }
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "g2o" => Ok(Self::G2o),
+            "logmap" => Ok(Self::LogMap),
+            o => Err(format!("objective {o}: expected g2o or logmap")),
         }
     }
 }
@@ -139,7 +181,7 @@ pub struct PoseGraph {
     index: HashMap<usize, usize>,
 }
 
-fn is_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+pub(crate) fn is_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
     m.iter().all(|x| x.is_finite())
         && (m - m.transpose()).abs().max() <= 1e-9 * m.abs().max().max(1.0)
         && m.cholesky().is_some()
@@ -274,21 +316,33 @@ impl PoseGraph {
 
     /// χ² = Σ rᵀ Ω r over all factors (no robust kernel), as g2o reports it.
     pub fn chi2(&self) -> f64 {
-        self.cost_terms().map(|(s, _)| s).sum()
+        self.chi2_with(Objective::G2o)
+    }
+
+    /// χ² in `objective`'s rotation error.
+    pub fn chi2_with(&self, objective: Objective) -> f64 {
+        self.cost_terms(objective).map(|(s, _)| s).sum()
     }
 
     /// Robust cost Σ ρ(rᵀ Ω r).
     pub fn robust_cost(&self) -> f64 {
-        self.cost_terms().map(|(s, k)| k.eval(s).0).sum()
+        self.robust_cost_with(Objective::G2o)
     }
 
-    fn cost_terms(&self) -> impl Iterator<Item = (f64, Robust)> + '_ {
-        let edges = self.edges.iter().map(|e| {
-            let r = self.edge_error(e);
+    /// Robust cost in `objective`'s rotation error.
+    pub fn robust_cost_with(&self, objective: Objective) -> f64 {
+        self.cost_terms(objective).map(|(s, k)| k.eval(s).0).sum()
+    }
+
+    fn cost_terms(&self, objective: Objective) -> impl Iterator<Item = (f64, Robust)> + '_ {
+        let edges = self.edges.iter().map(move |e| {
+            let ti = &self.vertices[e.from].pose;
+            let tj = &self.vertices[e.to].pose;
+            let r = objective.vector(&(e.measurement.inverse() * ti.inverse() * tj));
             ((r.transpose() * e.information * r)[0], e.robust)
         });
-        let poses = self.pose_priors.iter().map(|p| {
-            let r = to_vector_mqt(&(p.pose.inverse() * self.vertices[p.vertex].pose));
+        let poses = self.pose_priors.iter().map(move |p| {
+            let r = objective.vector(&(p.pose.inverse() * self.vertices[p.vertex].pose));
             ((r.transpose() * p.information * r)[0], p.robust)
         });
         let positions = self.position_priors.iter().map(|p| {
@@ -304,7 +358,8 @@ impl PoseGraph {
 pub struct LmParams {
     /// Iteration limit (accepted or rejected steps).
     pub max_iterations: usize,
-    /// Stop when an accepted step lowers the cost by less than this fraction.
+    /// Stop when an accepted step lowers the cost by less than this fraction (1e-5: GTSAM's
+    /// default relative error tolerance).
     pub relative_decrease: f64,
     /// Stop when the step is smaller than this (max-norm of the tangent update).
     pub step_tolerance: f64,
@@ -313,16 +368,19 @@ pub struct LmParams {
     /// Reuse the symbolic Cholesky analysis across iterations (false only as a benchmark
     /// baseline).
     pub reuse_symbolic: bool,
+    /// The rotation error minimised.
+    pub objective: Objective,
 }
 
 impl Default for LmParams {
     fn default() -> Self {
         Self {
             max_iterations: 100,
-            relative_decrease: 1e-10,
+            relative_decrease: 1e-5,
             step_tolerance: 1e-10,
             initial_damping: 1e-5,
             reuse_symbolic: true,
+            objective: Objective::G2o,
         }
     }
 }
@@ -354,6 +412,11 @@ pub struct LmReport {
     pub nonzeros: usize,
     /// Whether the first vertex was held to fix the gauge.
     pub gauge_fixed_first: bool,
+    /// Connected components of the edges (a graph with missing odometry edges has several).
+    pub components: usize,
+    /// Ids of the vertices held to fix the gauge: one per component that nothing else anchors
+    /// (no fixed vertex, no pose prior, fewer than 3 position priors).
+    pub gauge_held: Vec<usize>,
 }
 
 /// The sparsity structure of the normal equations, analysed once.
@@ -371,11 +434,11 @@ struct System {
 }
 
 impl System {
-    fn new(graph: &PoseGraph, gauge_first: bool) -> Result<Self, PgoError> {
+    fn new(graph: &PoseGraph, held: &[bool]) -> Result<Self, PgoError> {
         let mut var = Vec::with_capacity(graph.vertices.len());
         let mut nb = 0;
         for (i, v) in graph.vertices.iter().enumerate() {
-            if v.fixed || (gauge_first && i == 0) {
+            if v.fixed || held[i] {
                 var.push(None);
             } else {
                 var.push(Some(nb));
@@ -456,7 +519,13 @@ impl System {
 }
 
 /// Linearisation: normal matrix values (upper, CSC order) and gradient.
-fn linearize(graph: &PoseGraph, sys: &System, values: &mut [f64], g: &mut [f64]) {
+fn linearize(
+    graph: &PoseGraph,
+    sys: &System,
+    values: &mut [f64],
+    g: &mut [f64],
+    objective: Objective,
+) {
     values.iter_mut().for_each(|v| *v = 0.0);
     g.iter_mut().for_each(|v| *v = 0.0);
     let mut add_grad = |blk: usize, v: &Vector6<f64>| {
@@ -473,10 +542,9 @@ fn linearize(graph: &PoseGraph, sys: &System, values: &mut [f64], g: &mut [f64])
         let ti = &graph.vertices[e.from].pose;
         let tj = &graph.vertices[e.to].pose;
         let err = e.measurement.inverse() * ti.inverse() * tj;
-        let r = to_vector_mqt(&err);
+        let (r, d) = objective.residual(&err);
         let s = (r.transpose() * e.information * r)[0];
         let (_, w) = e.robust.eval(s);
-        let d = d_vector_mqt(&err);
         let jj = d;
         let ji = -d * adjoint(&(tj.inverse() * ti));
         let om = e.information * w;
@@ -497,10 +565,9 @@ fn linearize(graph: &PoseGraph, sys: &System, values: &mut [f64], g: &mut [f64])
     for p in &graph.pose_priors {
         if let Some(a) = sys.var[p.vertex] {
             let err = p.pose.inverse() * graph.vertices[p.vertex].pose;
-            let r = to_vector_mqt(&err);
+            let (r, j) = objective.residual(&err);
             let s = (r.transpose() * p.information * r)[0];
             let w = p.robust.eval(s).1;
-            let j = d_vector_mqt(&err);
             let om = p.information * w;
             blocks.push((a, a, j.transpose() * om * j));
             add_grad(a, &(j.transpose() * om * r));
@@ -529,13 +596,41 @@ fn linearize(graph: &PoseGraph, sys: &System, values: &mut [f64], g: &mut [f64])
 /// Optimises the graph in place with Levenberg–Marquardt.
 pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, PgoError> {
     let start = Instant::now();
-    let gauge_first = !graph.vertices.iter().any(|v| v.fixed)
-        && graph.pose_priors.is_empty()
-        && graph.position_priors.len() < 3;
-    let sys = System::new(graph, gauge_first)?;
+    let comps = init::components(graph);
+    let mut held = vec![false; graph.vertices.len()];
+    {
+        let mut comp_of = vec![0usize; graph.vertices.len()];
+        for (k, c) in comps.iter().enumerate() {
+            for &v in c {
+                comp_of[v] = k;
+            }
+        }
+        let mut anchored = vec![false; comps.len()];
+        let mut positions = vec![0usize; comps.len()];
+        for (i, v) in graph.vertices.iter().enumerate() {
+            anchored[comp_of[i]] |= v.fixed;
+        }
+        for p in &graph.pose_priors {
+            anchored[comp_of[p.vertex]] = true;
+        }
+        for p in &graph.position_priors {
+            positions[comp_of[p.vertex]] += 1;
+        }
+        for (k, c) in comps.iter().enumerate() {
+            if !anchored[k] && positions[k] < 3 {
+                held[c[0]] = true;
+            }
+        }
+    }
+    let gauge_first = held.first().copied().unwrap_or(false);
+    let gauge_held: Vec<usize> = (0..held.len())
+        .filter(|&i| held[i])
+        .map(|i| graph.vertices[i].id)
+        .collect();
+    let sys = System::new(graph, &held)?;
     let mut values = vec![0.0; sys.row_idx.len()];
     let mut g = vec![0.0; sys.n];
-    let initial_cost = graph.robust_cost();
+    let initial_cost = graph.robust_cost_with(params.objective);
     let initial_chi2 = graph.chi2();
     let mut report = LmReport {
         iterations: 0,
@@ -550,6 +645,8 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
         unknowns: sys.n,
         nonzeros: sys.row_idx.len(),
         gauge_fixed_first: gauge_first,
+        components: comps.len(),
+        gauge_held,
     };
     if sys.n == 0 {
         report.stop = "nothing to optimise".into();
@@ -563,7 +660,7 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
     while report.iterations < params.max_iterations {
         report.iterations += 1;
         if relinearize {
-            linearize(graph, &sys, &mut values, &mut g);
+            linearize(graph, &sys, &mut values, &mut g, params.objective);
             for (j, d) in diag.iter_mut().enumerate() {
                 *d = values[sys.diag_index(j)];
             }
@@ -621,7 +718,7 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
                 v.pose = crate::lie::retract(&v.pose, &d);
             }
         }
-        let new_cost = graph.robust_cost();
+        let new_cost = graph.robust_cost_with(params.objective);
         // The model's cost is ½ Σ ρ; compare like with like.
         let actual = 0.5 * (cost - new_cost);
         let rho = if predicted > 0.0 {
