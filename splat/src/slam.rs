@@ -67,7 +67,8 @@ pub struct BackendParams {
     pub odometry_sigma: [f64; 2],
     /// Loop edge standard deviations: translation (m), rotation (degrees).
     pub loop_sigma: [f64; 2],
-    /// Fiedler-value threshold τ of the connectivity check.
+    /// Threshold τ of the connectivity check on κ = λ₂ / λ₂(chain of the same size) (1: as
+    /// connected as an evenly trusted odometry chain).
     pub tau: f64,
     /// Huber threshold of the external position priors, in standard deviations.
     pub prior_huber: f64,
@@ -86,7 +87,7 @@ impl Default for BackendParams {
             verify_max_cost: 4.0,
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
-            tau: 1e-3,
+            tau: 0.8,
             prior_huber: 3.0,
         }
     }
@@ -819,9 +820,11 @@ impl Slam {
             self.backend_log.push(msg);
         }
         log.notes.push(format!(
-            "SA-PGO: lambda2 {:.3e} -> {:.3e} (tau {:.1e}), {}",
+            "SA-PGO: lambda2 {:.3e} -> {:.3e}, kappa {:.3} -> {:.3} (tau {}), {}",
             report.lambda_before,
             report.lambda_after,
+            report.lambda_before / report.reference,
+            report.lambda_after / report.reference,
             b.tau,
             if report.passed {
                 "optimised"

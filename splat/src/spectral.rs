@@ -12,9 +12,14 @@
 //!   self-adjoint eigensolver) for small graphs and shift-invert Lanczos on L + σI (faer sparse
 //!   Cholesky, full reorthogonalisation, explicit restarts, the null vector D^{1/2}1 deflated) for
 //!   large ones;
-//! - the **connectivity check**: optimise only when λ₂ ≥ τ; below it, propose edges across the
-//!   Fiedler cut (nearest vertex pairs first) to a verifier supplied by the front end, add those it
-//!   confirms, until λ₂ ≥ τ or no candidate is left, logging every decision.
+//! - the **connectivity check**: optimise only when the *relative* connectivity
+//!   κ = λ₂ / λ₂(Pₙ) ≥ τ, where λ₂(Pₙ) = 1 − cos(π/(n − 1)) is the normalised-Laplacian Fiedler
+//!   value of an evenly weighted chain of the same n vertices (an odometry chain with every link
+//!   fully trusted has κ = 1 at any size; a loop raises κ towards 4; a link whose confidence
+//!   collapses lowers it). An absolute τ on λ₂ would mean a different thing at every graph size
+//!   (λ₂ of a chain falls as 1/n²). Below τ, propose edges across the Fiedler cut (nearest vertex
+//!   pairs first) to a verifier supplied by the front end, add those it confirms, until κ ≥ τ or
+//!   no candidate is left, logging every decision.
 
 use crate::lie::Pose;
 use crate::pgo::{LmParams, LmReport, PgoError, PoseGraph, Robust, optimize};
@@ -460,10 +465,20 @@ pub fn fiedler(g: &WeightedGraph) -> Result<Fiedler, SpectralError> {
     }
 }
 
+/// λ₂ of the normalised Laplacian of an evenly weighted path of `n` vertices, 1 − cos(π/(n−1)):
+/// the scale that makes the connectivity threshold mean the same at every graph size.
+pub fn path_fiedler(n: usize) -> f64 {
+    if n < 2 {
+        return 1.0;
+    }
+    1.0 - (std::f64::consts::PI / (n as f64 - 1.0)).cos()
+}
+
 /// Parameters of the connectivity check and SA-PGO.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SaPgoParams {
-    /// Threshold on λ₂.
+    /// Threshold on the relative connectivity κ = λ₂ / λ₂(Pₙ) (1: as connected as an evenly
+    /// trusted chain of the same size).
     pub tau: f64,
     /// Signature and weight parameters.
     pub spectral: SpectralParams,
@@ -480,7 +495,7 @@ pub struct SaPgoParams {
 impl Default for SaPgoParams {
     fn default() -> Self {
         Self {
-            tau: 1e-3,
+            tau: 0.8,
             spectral: SpectralParams::default(),
             max_added: 50,
             candidates_per_round: 3,
@@ -505,7 +520,9 @@ pub struct ConnectivityReport {
     pub rejected: Vec<(usize, usize)>,
     /// Final weight S_ij of every edge of the graph (same order as `graph.edges`).
     pub weights: Vec<f64>,
-    /// Whether λ₂ ≥ τ at the end.
+    /// λ₂(Pₙ) of the weighted graph's size: κ = λ₂ / this.
+    pub reference: f64,
+    /// Whether κ = λ₂ / λ₂(Pₙ) ≥ τ at the end.
     pub passed: bool,
     /// One line per decision.
     pub log: Vec<String>,
@@ -576,12 +593,15 @@ pub fn check_connectivity(
         Some(fiedler(&bare)?.value)
     };
     let nv = graph.vertices.len();
+    let reference = path_fiedler(wg.n);
     let mut log = vec![format!(
-        "lambda2 = {:.6e} ({}, {} vertices, {} edges), tau = {:.1e}",
+        "lambda2 = {:.6e} ({}, {} vertices, {} edges): kappa = lambda2 / lambda2(chain of {}) = {:.3}, tau = {}",
         f.value,
         f.method,
         wg.n,
         wg.edges.len(),
+        wg.n,
+        f.value / reference,
         params.tau
     )];
     let mut added = Vec::new();
@@ -591,7 +611,7 @@ pub fn check_connectivity(
         .iter()
         .map(|e| (e.from.min(e.to), e.from.max(e.to)))
         .collect();
-    while f.value < params.tau && added.len() < params.max_added {
+    while f.value < params.tau * reference && added.len() < params.max_added {
         // The Fiedler cut: the sign of the Fiedler vector.
         let side: Vec<bool> = f.vector.iter().map(|v| *v >= 0.0).collect();
         let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
@@ -649,8 +669,9 @@ pub fn check_connectivity(
         let (wg_new, _) = weighted(graph, &params.spectral, true);
         f = fiedler(&wg_new)?;
         log.push(format!(
-            "lambda2 = {:.6e} after {} added edges",
+            "lambda2 = {:.6e} (kappa {:.3}) after {} added edges",
             f.value,
+            f.value / reference,
             added.len()
         ));
     }
@@ -659,16 +680,17 @@ pub fn check_connectivity(
     for (k, a) in added.iter_mut().enumerate() {
         a.2 = weights[n_old + k];
     }
-    let passed = f.value >= params.tau;
+    let kappa = f.value / reference;
+    let passed = kappa >= params.tau;
     log.push(if passed {
         format!(
-            "connectivity check passed: lambda2 {:.6e} >= tau {:.1e}",
-            f.value, params.tau
+            "connectivity check passed: kappa {kappa:.3} >= tau {} (lambda2 {:.6e})",
+            params.tau, f.value
         )
     } else {
         format!(
-            "connectivity check failed: lambda2 {:.6e} < tau {:.1e}",
-            f.value, params.tau
+            "connectivity check failed: kappa {kappa:.3} < tau {} (lambda2 {:.6e})",
+            params.tau, f.value
         )
     });
     Ok(ConnectivityReport {
@@ -678,6 +700,7 @@ pub fn check_connectivity(
         added,
         rejected,
         weights,
+        reference,
         passed,
         log,
     })

@@ -244,28 +244,53 @@ fn rmse(g: &PoseGraph, gt: &[Pose]) -> f64 {
         .sqrt()
 }
 
-#[test]
-fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
-    let (graph, gt) = two_rooms();
-    let mut plain = graph.clone();
-    pgo::optimize(&mut plain, &LmParams::default()).unwrap();
-    let plain_err = rmse(&plain, &gt);
+/// Plain PGO's own loop search under the same verifier and budget: the `budget` closest pairs
+/// of the estimate that no edge joins yet, each offered to the verifier; the accepted ones added.
+fn plain_loop_search(
+    g: &mut PoseGraph,
+    budget: usize,
+    verify: &mut dyn FnMut(usize, usize) -> Option<(Pose, Matrix6<f64>)>,
+) -> usize {
+    let n = g.vertices.len();
+    let joined: std::collections::HashSet<(usize, usize)> = g
+        .edges
+        .iter()
+        .map(|e| (e.from.min(e.to), e.from.max(e.to)))
+        .collect();
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            if !joined.contains(&(a, b)) {
+                let d = (g.vertices[a].pose.translation.vector
+                    - g.vertices[b].pose.translation.vector)
+                    .norm();
+                pairs.push((d, a, b));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut added = 0;
+    for &(_, a, b) in pairs.iter().take(budget) {
+        if let Some((z, info)) = verify(a, b) {
+            g.add_edge(a, b, z, info, Robust::None).unwrap();
+            added += 1;
+        }
+    }
+    added
+}
 
-    let params = SaPgoParams {
-        tau: 5e-3,
-        ..Default::default()
-    };
-    let mut sa = graph.clone();
+#[test]
+fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo_on_the_same_budget() {
+    let (graph, gt) = two_rooms();
     let mut info = Matrix6::zeros();
     for k in 0..3 {
         info[(k, k)] = 1e4;
         info[(k + 3, k + 3)] = 4e4;
     }
-    // The front end's check: accept a candidate when the two keyframes truly overlap (within
-    // 2.5 m), measuring their relative pose with a little noise, as a depth alignment would.
-    let mut calls = 0;
-    let mut verify = |i: usize, j: usize, _: &PoseGraph| {
-        calls += 1;
+    // The front end's check, the same for both: accept a candidate when the two keyframes truly
+    // overlap (within 2.5 m), measuring their relative pose with a little noise, as a depth
+    // alignment would.
+    let measure = |i: usize, j: usize| {
         let rel = gt[i].inverse() * gt[j];
         (rel.translation.vector.norm() < 2.5).then(|| {
             (
@@ -277,13 +302,39 @@ fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
             )
         })
     };
+    // κ = λ₂ / λ₂(chain of 100): the rings of three-neighbour links put the two-room graph at
+    // about 5; τ = 8 asks for more than the one (biased) link between the rooms.
+    let params = SaPgoParams {
+        tau: 8.0,
+        ..Default::default()
+    };
+    let mut sa = graph.clone();
+    let mut calls = 0;
+    let mut verify = |i: usize, j: usize, _: &PoseGraph| {
+        calls += 1;
+        measure(i, j)
+    };
     let (lm, report) =
         spectral::sa_pgo(&mut sa, &params, &LmParams::default(), &mut verify).unwrap();
     let sa_err = rmse(&sa, &gt);
+
+    // Plain PGO with the same verifier and the same number of verifier calls.
+    let mut plain = graph.clone();
+    let plain_added = plain_loop_search(&mut plain, calls, &mut |a, b| measure(a, b));
+    pgo::optimize(&mut plain, &LmParams::default()).unwrap();
+    let plain_err = rmse(&plain, &gt);
+    // Plain PGO given exactly the edges SA-PGO added (the gain is where the edges go).
+    let mut same = graph.clone();
+    for e in &sa.edges[graph.edges.len()..] {
+        same.add_edge(e.from, e.to, e.measurement, e.information, Robust::None)
+            .unwrap();
+    }
+    pgo::optimize(&mut same, &LmParams::default()).unwrap();
+    let same_err = rmse(&same, &gt);
     println!(
-        "two rooms: lambda2 {:.3e} -> {:.3e} (tau {:.0e}), {} edges added, {} refused, {calls} verifier calls; rmse plain {plain_err:.3} m, SA-PGO {sa_err:.3} m",
-        report.lambda_before,
-        report.lambda_after,
+        "two rooms: kappa {:.2} -> {:.2} (tau {}), {} edges added, {} refused, {calls} verifier calls; rmse plain PGO with its own search on the same budget {plain_err:.3} m ({plain_added} edges), plain PGO with SA-PGO's edges {same_err:.3} m, SA-PGO {sa_err:.3} m",
+        report.lambda_before / report.reference,
+        report.lambda_after / report.reference,
         params.tau,
         report.added.len(),
         report.rejected.len()
@@ -291,14 +342,19 @@ fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
     for line in &report.log {
         println!("  {line}");
     }
-    assert!(report.lambda_before < params.tau);
+    assert!(report.lambda_before / report.reference < params.tau);
     assert!(!report.added.is_empty());
-    assert!(report.lambda_after >= params.tau && report.passed);
+    assert!(report.passed && report.lambda_after / report.reference >= params.tau);
     assert!(lm.is_some());
     assert_eq!(report.weights.len(), sa.edges.len());
     assert!(
         sa_err < 0.5 * plain_err,
-        "SA-PGO {sa_err} vs plain {plain_err}"
+        "SA-PGO {sa_err} vs plain PGO on the same budget {plain_err}"
+    );
+    // The confidence weighting costs nothing against the same edges at full weight.
+    assert!(
+        sa_err <= 1.1 * same_err,
+        "SA-PGO {sa_err} vs plain with its edges {same_err}"
     );
 
     // With a verifier that refuses everything the check fails and nothing is optimised.
@@ -313,13 +369,33 @@ fn sa_pgo_closes_a_weak_link_and_beats_plain_pgo() {
 }
 
 #[test]
+fn the_relative_threshold_means_the_same_at_every_size() {
+    // An evenly weighted chain has κ = 1 and a cycle κ → 4, at any size; an absolute λ₂ falls
+    // as 1/n².
+    for n in [10usize, 100, 1000] {
+        let chain = spectral::fiedler(&path(n)).unwrap().value / spectral::path_fiedler(n);
+        let ring = spectral::fiedler(&cycle(n)).unwrap().value / spectral::path_fiedler(n);
+        assert!((chain - 1.0).abs() < 1e-6, "{n}: {chain}");
+        assert!(ring > 3.0 && ring <= 4.0 + 1e-9, "{n}: {ring}");
+    }
+    // A chain of 100 with one link at 2 % confidence falls below the default τ = 0.8 (κ ≈ 0.47);
+    // at 50 % it stays above (κ ≈ 0.98).
+    for (w, below) in [(0.02, true), (0.5, false)] {
+        let mut weak = path(100);
+        weak.edges[50].2 = w;
+        let k = spectral::fiedler(&weak).unwrap().value / spectral::path_fiedler(100);
+        assert_eq!(k < SaPgoParams::default().tau, below, "{w}: {k}");
+    }
+}
+
+#[test]
 fn position_priors_count_as_edges_to_a_ground_node() {
     // The two rooms' weak link keeps λ₂ below τ; position priors on keyframes of both rooms
     // (a radio fix in each) join them through the ground node: λ₂ rises (3.5×) above τ without any
     // added edge, the report gives λ₂ without them, and the optimisation runs.
     let (graph, gt) = two_rooms();
     let params = SaPgoParams {
-        tau: 5e-3,
+        tau: 8.0,
         ..Default::default()
     };
     let mut bare = graph.clone();

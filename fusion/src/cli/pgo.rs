@@ -40,8 +40,9 @@ pub struct PgoArgs {
     /// Run the spectral connectivity check (SA-PGO) first and weight edges by spectral confidence.
     #[arg(long)]
     spectral: bool,
-    /// Fiedler-value threshold of the connectivity check.
-    #[arg(long, default_value_t = 1e-4)]
+    /// Threshold of the connectivity check on κ = λ₂ / λ₂(evenly weighted chain of the same
+    /// size): 1 is as connected as a fully trusted odometry chain, whatever the graph's size.
+    #[arg(long, default_value_t = 0.8)]
     tau: f64,
 }
 
@@ -159,8 +160,10 @@ pub fn run(args: PgoArgs) -> anyhow::Result<()> {
         match lm {
             Some(r) => print_report(&r),
             None => println!(
-                "sa-pgo: graph not optimised (lambda2 {:.3e} below tau {:.1e})",
-                conn.lambda_after, args.tau
+                "sa-pgo: graph not optimised (kappa {:.3} below tau {}; lambda2 {:.3e})",
+                conn.lambda_after / conn.reference,
+                args.tau,
+                conn.lambda_after
             ),
         }
     } else {
