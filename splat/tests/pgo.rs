@@ -531,3 +531,151 @@ EDGE_SE2 3 0 1 0 1.5707963267948966 100 0 0 100 0 1000\n";
     let e = g2o::read(&mixed, Robust::None).unwrap_err();
     assert!(e.to_string().contains("mixes"), "{e}");
 }
+
+/// A factor kind the graph's core does not know, added through the seam: a position fix p of
+/// vertex i measured in an unknown frame F (itself a vertex): r = R_Fᵀ (t_i − t_F) − p, as radio
+/// fixes in the base stations' frame are before the alignment is known.
+#[derive(Debug)]
+struct PositionInFrame {
+    vertex: usize,
+    frame: usize,
+    position: Vector3<f64>,
+    information: Matrix3<f64>,
+}
+
+impl pgo::factor::Factor for PositionInFrame {
+    fn vertices(&self) -> (usize, Option<usize>) {
+        (self.vertex, Some(self.frame))
+    }
+    fn linearize(&self, poses: &[Pose], _: pgo::Objective) -> pgo::factor::Linearized {
+        let (t, f) = (&poses[0], &poses[1]);
+        let rf = f.rotation.to_rotation_matrix().into_inner();
+        let local = rf.transpose() * (t.translation.vector - f.translation.vector);
+        let mut residual = Vector6::zeros();
+        residual
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&(local - self.position));
+        let mut ji = Matrix6::zeros();
+        ji.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(rf.transpose() * t.rotation.to_rotation_matrix().into_inner()));
+        let mut jf = Matrix6::zeros();
+        jf.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-Matrix3::identity()));
+        jf.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&splat::lie::skew(&local));
+        let mut information = Matrix6::zeros();
+        information
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&self.information);
+        pgo::factor::Linearized {
+            residual,
+            jacobians: [ji, jf],
+            information,
+        }
+    }
+}
+
+#[test]
+fn factor_jacobians_match_finite_differences() {
+    use pgo::factor::check_jacobians;
+    let a = Pose::from_parts(
+        Translation3::new(0.3, -1.0, 2.0),
+        UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+    );
+    let b = Pose::from_parts(
+        Translation3::new(1.2, 0.4, 1.5),
+        UnitQuaternion::from_euler_angles(-0.5, 0.4, 2.6),
+    );
+    let z = Pose::from_parts(
+        Translation3::new(0.8, 1.1, -0.4),
+        UnitQuaternion::from_euler_angles(0.2, 0.1, 1.3),
+    );
+    let mut g = PoseGraph::new();
+    g.add_vertex(0, a).unwrap();
+    g.add_vertex(1, b).unwrap();
+    g.add_edge(0, 1, z, Matrix6::identity(), Robust::None)
+        .unwrap();
+    g.add_pose_prior(0, b, Matrix6::identity(), Robust::None)
+        .unwrap();
+    g.add_position_prior(
+        1,
+        Vector3::new(1.0, 2.0, 3.0),
+        Matrix3::identity(),
+        Robust::None,
+    )
+    .unwrap();
+    g.add_factor(std::sync::Arc::new(PositionInFrame {
+        vertex: 0,
+        frame: 1,
+        position: Vector3::new(0.1, 0.2, 0.3),
+        information: Matrix3::identity(),
+    }))
+    .unwrap();
+    for objective in [pgo::Objective::G2o, pgo::Objective::LogMap] {
+        for f in g.factors() {
+            let (i, j) = f.vertices();
+            let mut poses = vec![g.vertices[i].pose];
+            if let Some(j) = j {
+                poses.push(g.vertices[j].pose);
+            }
+            let e = check_jacobians(f, &poses, objective, 1e-6);
+            assert!(e < 1e-6, "{f:?} {objective:?}: {e}");
+        }
+    }
+}
+
+#[test]
+fn a_new_factor_kind_joins_through_the_seam_and_recovers_an_unknown_frame() {
+    // Truth: 30 poses on a circle; the radio frame F is rotated 0.4 rad about z and shifted.
+    let truth = circle(30);
+    let f_true = Pose::from_parts(
+        Translation3::new(2.0, -1.0, 0.5),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4),
+    );
+    let mut rng = Rng(3);
+    let mut g = PoseGraph::new();
+    for (i, p) in truth.iter().enumerate() {
+        g.add_vertex(i, *p).unwrap();
+    }
+    // The frame vertex starts at the identity: 0.4 rad and 2.3 m off.
+    let frame = g.add_vertex(1000, Pose::identity()).unwrap();
+    let mut info = Matrix6::identity() * 1e4;
+    info.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&(Matrix3::identity() * 4e4));
+    for i in 0..truth.len() - 1 {
+        g.add_edge(
+            i,
+            i + 1,
+            truth[i].inverse() * truth[i + 1],
+            info,
+            Robust::None,
+        )
+        .unwrap();
+    }
+    // The trajectory's own gauge: its first pose is known.
+    g.add_pose_prior(0, truth[0], Matrix6::identity() * 1e6, Robust::None)
+        .unwrap();
+    for (i, p) in truth.iter().enumerate() {
+        let local = f_true.inverse() * nalgebra::Point3::from(p.translation.vector);
+        let noisy = local.coords + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
+        g.add_factor(std::sync::Arc::new(PositionInFrame {
+            vertex: i,
+            frame,
+            position: noisy,
+            information: Matrix3::identity() / (0.02 * 0.02),
+        }))
+        .unwrap();
+    }
+    let r = pgo::optimize(&mut g, &LmParams::default()).unwrap();
+    let f = g.vertices[frame].pose;
+    let dt = (f.translation.vector - f_true.translation.vector).norm();
+    let da = f.rotation.angle_to(&f_true.rotation);
+    // 30 fixes of 2 cm noise on a 4 m circle: a few centimetres and milliradians (from 2.3 m, 0.4 rad).
+    assert!(
+        dt < 0.05 && da < 0.015,
+        "frame off by {dt} m, {da} rad ({r:?})"
+    );
+    assert_eq!(g.extra.0.len(), 30);
+    // The writer keeps the graph's own factors only (the seam does not touch it).
+    assert!(!g2o::write(&g).contains("1000 0"));
+}

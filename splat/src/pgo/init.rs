@@ -17,7 +17,7 @@ use faer::{Mat, Side};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::collections::{HashMap, VecDeque};
 
-/// The connected components of the graph's edges (vertex indices, each list in index order;
+/// The connected components of the graph's two-vertex factors (vertex indices, each list in index order;
 /// components ordered by their first vertex).
 pub fn components(graph: &PoseGraph) -> Vec<Vec<usize>> {
     let n = graph.vertices.len();
@@ -29,10 +29,12 @@ pub fn components(graph: &PoseGraph) -> Vec<Vec<usize>> {
         }
         x
     }
-    for e in &graph.edges {
-        let (a, b) = (find(&mut parent, e.from), find(&mut parent, e.to));
-        if a != b {
-            parent[a.max(b)] = a.min(b);
+    for f in graph.factors() {
+        if let (x, Some(y)) = f.vertices() {
+            let (a, b) = (find(&mut parent, x), find(&mut parent, y));
+            if a != b {
+                parent[a.max(b)] = a.min(b);
+            }
         }
     }
     let mut by_root: HashMap<usize, usize> = HashMap::new();

@@ -4,16 +4,24 @@
 //! arrive through [`PoseGraph::add_position_prior`]). Robust kernels (Huber, Cauchy) act on the
 //! squared Mahalanobis error by iteratively reweighted least squares.
 //!
+//! Every factor reaches the solver through the [`factor::Factor`] trait (the three kinds above
+//! implement it; new kinds join with [`PoseGraph::add_factor`]).
+//!
 //! Solver: Levenberg–Marquardt on the manifold (right perturbations, [`crate::lie`]) with
 //! Marquardt's diagonal damping and Nielsen's damping update; the normal equations are solved by
 //! faer's sparse Cholesky whose symbolic analysis (AMD ordering, elimination tree) is done once
-//! per graph structure and reused for every iteration. The gauge is fixed by the vertices marked
-//! fixed, or by unary priors, or else by holding the first vertex.
+//! per graph structure and reused for every iteration. The gauge of each connected component is
+//! fixed by its vertices marked fixed, or by unary pose priors (or three position priors), or
+//! else by holding its first vertex.
 
+pub mod factor;
 pub mod g2o;
 pub mod init;
 
-use crate::lie::{Pose, adjoint, d_vector_log, d_vector_mqt, to_vector_log, to_vector_mqt};
+use factor::Factor;
+use std::sync::Arc;
+
+use crate::lie::{Pose, d_vector_log, d_vector_mqt, to_vector_log, to_vector_mqt};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -178,7 +186,20 @@ pub struct PoseGraph {
     pub pose_priors: Vec<PosePrior>,
     /// Unary position priors.
     pub position_priors: Vec<PositionPrior>,
+    /// Factors of other kinds, through the [`Factor`] seam.
+    pub extra: ExtraFactors,
     index: HashMap<usize, usize>,
+}
+
+/// Factors of kinds the graph's core does not know, shared (cloning a graph shares them).
+#[derive(Debug, Clone, Default)]
+pub struct ExtraFactors(pub Vec<Arc<dyn Factor>>);
+
+impl PartialEq for ExtraFactors {
+    /// The same factor objects in the same order.
+    fn eq(&self, other: &Self) -> bool {
+        self.0.len() == other.0.len() && self.0.iter().zip(&other.0).all(|(a, b)| Arc::ptr_eq(a, b))
+    }
 }
 
 pub(crate) fn is_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
@@ -307,6 +328,47 @@ impl PoseGraph {
         Ok(())
     }
 
+    /// Adds a factor of any kind (see [`factor`]); returns its index in `extra`.
+    pub fn add_factor(&mut self, f: Arc<dyn Factor>) -> Result<usize, PgoError> {
+        let (a, b) = f.vertices();
+        self.check_vertex(a)?;
+        if let Some(b) = b {
+            self.check_vertex(b)?;
+        }
+        let poses = self.poses_of(f.as_ref());
+        let l = f.linearize(&poses, Objective::G2o);
+        if !l
+            .information
+            .iter()
+            .chain(l.residual.iter())
+            .all(|x| x.is_finite())
+        {
+            return Err(PgoError::NonFinite(format!("factor on vertex {a}")));
+        }
+        self.extra.0.push(f);
+        Ok(self.extra.0.len() - 1)
+    }
+
+    /// Every factor: relative poses, pose priors, position priors, then the extra kinds.
+    pub fn factors(&self) -> impl Iterator<Item = &dyn Factor> + '_ {
+        self.edges
+            .iter()
+            .map(|f| f as &dyn Factor)
+            .chain(self.pose_priors.iter().map(|f| f as &dyn Factor))
+            .chain(self.position_priors.iter().map(|f| f as &dyn Factor))
+            .chain(self.extra.0.iter().map(|f| f.as_ref()))
+    }
+
+    /// The current poses of a factor's vertices.
+    fn poses_of(&self, f: &dyn Factor) -> Vec<Pose> {
+        let (a, b) = f.vertices();
+        let mut p = vec![self.vertices[a].pose];
+        if let Some(b) = b {
+            p.push(self.vertices[b].pose);
+        }
+        p
+    }
+
     /// The residual of edge `e` at the current estimate.
     pub fn edge_error(&self, e: &RelativeFactor) -> Vector6<f64> {
         let ti = &self.vertices[e.from].pose;
@@ -335,21 +397,10 @@ impl PoseGraph {
     }
 
     fn cost_terms(&self, objective: Objective) -> impl Iterator<Item = (f64, Robust)> + '_ {
-        let edges = self.edges.iter().map(move |e| {
-            let ti = &self.vertices[e.from].pose;
-            let tj = &self.vertices[e.to].pose;
-            let r = objective.vector(&(e.measurement.inverse() * ti.inverse() * tj));
-            ((r.transpose() * e.information * r)[0], e.robust)
-        });
-        let poses = self.pose_priors.iter().map(move |p| {
-            let r = objective.vector(&(p.pose.inverse() * self.vertices[p.vertex].pose));
-            ((r.transpose() * p.information * r)[0], p.robust)
-        });
-        let positions = self.position_priors.iter().map(|p| {
-            let r = self.vertices[p.vertex].pose.translation.vector - p.position;
-            ((r.transpose() * p.information * r)[0], p.robust)
-        });
-        edges.chain(poses).chain(positions)
+        self.factors().map(move |f| {
+            let (r, info) = f.residual(&self.poses_of(f), objective);
+            ((r.transpose() * info * r)[0], f.robust())
+        })
     }
 }
 
@@ -446,8 +497,9 @@ impl System {
             }
         }
         let mut rows: Vec<Vec<usize>> = vec![Vec::new(); nb];
-        for e in &graph.edges {
-            if let (Some(a), Some(b)) = (var[e.from], var[e.to])
+        for f in graph.factors() {
+            if let (a, Some(b)) = f.vertices()
+                && let (Some(a), Some(b)) = (var[a], var[b])
                 && a != b
             {
                 rows[a.max(b)].push(a.min(b));
@@ -534,58 +586,31 @@ fn linearize(
         }
     };
     let mut blocks: Vec<(usize, usize, Matrix6<f64>)> = Vec::new();
-    for e in &graph.edges {
-        let (vi, vj) = (sys.var[e.from], sys.var[e.to]);
-        if vi.is_none() && vj.is_none() {
+    for f in graph.factors() {
+        let (a, b) = f.vertices();
+        let va = sys.var[a];
+        let vb = b.and_then(|b| sys.var[b]);
+        if va.is_none() && vb.is_none() {
             continue;
         }
-        let ti = &graph.vertices[e.from].pose;
-        let tj = &graph.vertices[e.to].pose;
-        let err = e.measurement.inverse() * ti.inverse() * tj;
-        let (r, d) = objective.residual(&err);
-        let s = (r.transpose() * e.information * r)[0];
-        let (_, w) = e.robust.eval(s);
-        let jj = d;
-        let ji = -d * adjoint(&(tj.inverse() * ti));
-        let om = e.information * w;
-        if let Some(a) = vi {
-            blocks.push((a, a, ji.transpose() * om * ji));
-            add_grad(a, &(ji.transpose() * om * r));
+        let l = f.linearize(&graph.poses_of(f), objective);
+        let r = l.residual;
+        let s = (r.transpose() * l.information * r)[0];
+        let (_, w) = f.robust().eval(s);
+        let om = l.information * w;
+        let (ja, jb) = (&l.jacobians[0], &l.jacobians[1]);
+        if let Some(a) = va {
+            blocks.push((a, a, ja.transpose() * om * ja));
+            add_grad(a, &(ja.transpose() * om * r));
         }
-        if let Some(b) = vj {
-            blocks.push((b, b, jj.transpose() * om * jj));
-            add_grad(b, &(jj.transpose() * om * r));
+        if let Some(b) = vb {
+            blocks.push((b, b, jb.transpose() * om * jb));
+            add_grad(b, &(jb.transpose() * om * r));
         }
-        if let (Some(a), Some(b)) = (vi, vj)
+        if let (Some(a), Some(b)) = (va, vb)
             && a != b
         {
-            blocks.push((a, b, ji.transpose() * om * jj));
-        }
-    }
-    for p in &graph.pose_priors {
-        if let Some(a) = sys.var[p.vertex] {
-            let err = p.pose.inverse() * graph.vertices[p.vertex].pose;
-            let (r, j) = objective.residual(&err);
-            let s = (r.transpose() * p.information * r)[0];
-            let w = p.robust.eval(s).1;
-            let om = p.information * w;
-            blocks.push((a, a, j.transpose() * om * j));
-            add_grad(a, &(j.transpose() * om * r));
-        }
-    }
-    for p in &graph.position_priors {
-        if let Some(a) = sys.var[p.vertex] {
-            let t = &graph.vertices[p.vertex].pose;
-            let r = t.translation.vector - p.position;
-            let s = (r.transpose() * p.information * r)[0];
-            let w = p.robust.eval(s).1;
-            // d t / d[ρ, φ] = [R, 0].
-            let mut j = SMatrix::<f64, 3, 6>::zeros();
-            j.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&t.rotation.to_rotation_matrix().into_inner());
-            let om = p.information * w;
-            blocks.push((a, a, j.transpose() * om * j));
-            add_grad(a, &(j.transpose() * om * r));
+            blocks.push((a, b, ja.transpose() * om * jb));
         }
     }
     for (r, c, b) in &blocks {
@@ -610,8 +635,8 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
         for (i, v) in graph.vertices.iter().enumerate() {
             anchored[comp_of[i]] |= v.fixed;
         }
-        for p in &graph.pose_priors {
-            anchored[comp_of[p.vertex]] = true;
+        for f in graph.factors().filter(|f| f.anchors_gauge()) {
+            anchored[comp_of[f.vertices().0]] = true;
         }
         for p in &graph.position_priors {
             positions[comp_of[p.vertex]] += 1;
