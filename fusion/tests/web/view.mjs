@@ -44,7 +44,7 @@ try {
   const timing = await page.evaluate(n => {
     const v = window.viewer; v.free(960, 540); v.setKeyframe(-1); v.overlays = true;
     v.benchmark(2);
-    return { ms_per_frame: v.benchmark(n), w: v.w, h: v.h, frames: n };
+    return { ms_per_frame: v.benchmark(n), ms_per_frame_moving: v.benchmark(n, 2), w: v.w, h: v.h, frames: n };
   }, Number(frames));
   console.log(JSON.stringify({ ...info, timing, logs }));
 } finally {
