@@ -22,8 +22,8 @@ use factor::Factor;
 use std::sync::Arc;
 
 use crate::lie::{Pose, d_vector_log, d_vector_mqt, to_vector_log, to_vector_mqt};
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Mat, Side};
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
@@ -419,6 +419,10 @@ pub struct LmParams {
     /// Reuse the symbolic Cholesky analysis across iterations (false only as a benchmark
     /// baseline).
     pub reuse_symbolic: bool,
+    /// Let faer factorise on all threads (rayon). Off by default: on the 2-core machines here
+    /// the sequential supernodal factorisation was twice as fast on sphere2500 (37 vs 70 ms per
+    /// iteration), the parallel one pays its synchronisation on every small supernode.
+    pub parallel: bool,
     /// The rotation error minimised.
     pub objective: Objective,
 }
@@ -431,6 +435,7 @@ impl Default for LmParams {
             step_tolerance: 1e-10,
             initial_damping: 1e-5,
             reuse_symbolic: true,
+            parallel: false,
             objective: Objective::G2o,
         }
     }
@@ -481,7 +486,7 @@ struct System {
     slot: HashMap<(usize, usize), usize>,
     /// Number of off-diagonal blocks in each block column.
     offdiag: Vec<usize>,
-    symbolic: SymbolicLlt<usize>,
+    symbolic: SymbolicCholesky<usize>,
 }
 
 impl System {
@@ -529,8 +534,9 @@ impl System {
             }
         }
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx);
-        let symbolic = SymbolicLlt::try_new(sym, Side::Upper)
-            .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
+        let symbolic =
+            factorize_symbolic_cholesky(sym, Side::Upper, Default::default(), Default::default())
+                .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
         Ok(Self {
             var,
             n,
@@ -682,6 +688,18 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
     let mut nu = 2.0;
     let mut relinearize = true;
     let mut diag = vec![0.0; sys.n];
+    // The numeric factor and the scratch of factorisation and solve, allocated once.
+    let par = if params.parallel {
+        faer::get_global_parallelism()
+    } else {
+        faer::Par::Seq
+    };
+    let mut l_values: Vec<f64> = Vec::with_capacity(sys.symbolic.len_val());
+    let mut factor_mem = MemBuffer::new(
+        sys.symbolic
+            .factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+    );
+    let mut solve_mem = MemBuffer::new(sys.symbolic.solve_in_place_scratch::<f64>(1, par));
     while report.iterations < params.max_iterations {
         report.iterations += 1;
         if relinearize {
@@ -707,13 +725,30 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
         let sym =
             SymbolicSparseColMatRef::new_checked(sys.n, sys.n, &sys.col_ptr, None, &sys.row_idx);
         let mat = SparseColMatRef::new(sym, &damped);
+        let cold;
         let symbolic = if params.reuse_symbolic {
-            sys.symbolic.clone()
+            &sys.symbolic
         } else {
-            SymbolicLlt::try_new(sym, Side::Upper)
-                .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?
+            cold = factorize_symbolic_cholesky(
+                sym,
+                Side::Upper,
+                Default::default(),
+                Default::default(),
+            )
+            .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
+            &cold
         };
-        let llt = match Llt::try_new_with_symbolic(symbolic, mat, Side::Upper) {
+        l_values.resize(symbolic.len_val(), 0.0);
+        let factor = symbolic.factorize_numeric_llt::<f64>(
+            &mut l_values,
+            mat,
+            Side::Upper,
+            Default::default(),
+            par,
+            MemStack::new(&mut factor_mem),
+            Default::default(),
+        );
+        let llt = match factor {
             Ok(l) => l,
             Err(_) => {
                 lambda *= nu;
@@ -722,7 +757,12 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
             }
         };
         let mut delta = Mat::from_fn(sys.n, 1, |i, _| -g[i]);
-        llt.solve_in_place(delta.as_mut());
+        llt.solve_in_place_with_conj(
+            faer::Conj::No,
+            delta.as_mut(),
+            par,
+            MemStack::new(&mut solve_mem),
+        );
         let dx: Vec<f64> = (0..sys.n).map(|i| delta[(i, 0)]).collect();
         if !dx.iter().all(|x| x.is_finite()) {
             lambda *= nu;
