@@ -9,6 +9,7 @@ optimises with LevenbergMarquardtParams() defaults (relative and absolute error 
 and writes OUT/gtsam_<name>.g2o (the solution) and OUT/gtsam.json (optimiser seconds, reading
 excluded; iterations; GTSAM's error = half the chi2 of [t, Log R] under the file's information).
 """
+import importlib.metadata
 import json
 import os
 import sys
@@ -20,7 +21,7 @@ import gtsam
 def main():
     src, out = sys.argv[1], sys.argv[2]
     os.makedirs(out, exist_ok=True)
-    report = {"gtsam_version": getattr(gtsam, "__version__", "unknown")}
+    report = {"gtsam_version": importlib.metadata.version("gtsam")}
     for name in ["sphere2500.g2o", "parking-garage.g2o"]:
         graph, initial = gtsam.readG2o(os.path.join(src, name), True)
         graph.add(gtsam.PriorFactorPose3(0, initial.atPose3(0), gtsam.noiseModel.Diagonal.Variances([1e-6] * 6)))
