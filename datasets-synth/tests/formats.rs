@@ -29,6 +29,17 @@ fn write(cfg: &SynthConfig, out: &Path) -> Result<(), SynthError> {
     synthesize(cfg, out, false, &mut |_, _| true).map(|_| ())
 }
 
+/// A 2-frame sequence of `small()` in `root/room0`.
+fn two_frames(root: &Path) -> PathBuf {
+    let seq_dir = root.join("room0");
+    let cfg = SynthConfig {
+        frames: 2,
+        ..small()
+    };
+    write(&cfg, &seq_dir).unwrap();
+    seq_dir
+}
+
 fn all_files(root: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_owned()];
@@ -272,12 +283,7 @@ fn truncated_traj_and_missing_frames_are_named() {
 fn replica_layout_with_parent_cam_params_loads() {
     // NICE-SLAM's Replica: <root>/cam_params.json with a "camera" block, <root>/room0/results.
     let tmp = tempfile::tempdir().unwrap();
-    let seq_dir = tmp.path().join("room0");
-    let cfg = SynthConfig {
-        frames: 2,
-        ..small()
-    };
-    write(&cfg, &seq_dir).unwrap();
+    let seq_dir = two_frames(tmp.path());
     std::fs::remove_file(seq_dir.join("cam_params.json")).unwrap();
     std::fs::remove_dir_all(seq_dir.join("depth_exr")).unwrap();
     std::fs::write(
@@ -298,12 +304,7 @@ fn flat_cam_params_without_our_extra_fields_read_with_defaults() {
     // A Replica folder whose cam_params.json has only the intrinsics: depth scale 6553.5
     // (Replica's), frame rate unknown.
     let tmp = tempfile::tempdir().unwrap();
-    let seq_dir = tmp.path().join("room0");
-    let cfg = SynthConfig {
-        frames: 2,
-        ..small()
-    };
-    write(&cfg, &seq_dir).unwrap();
+    let seq_dir = two_frames(tmp.path());
     std::fs::write(
         seq_dir.join("cam_params.json"),
         r#"{"w": 120, "h": 68, "fx": 60.0, "fy": 60.0, "cx": 59.5, "cy": 33.5}"#,

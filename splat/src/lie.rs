@@ -107,20 +107,17 @@ mod tests {
         )
     }
 
-    #[test]
-    fn mqt_derivative_matches_finite_differences() {
-        let e = pose([0.3, -0.2, 0.5, 0.4, -0.7, 0.2]);
-        let d = d_vector_mqt(&e);
+    /// Central differences of `f` under right perturbations of `e` against the analytic `d`.
+    fn check(f: fn(&Pose) -> Vector6<f64>, d: &Matrix6<f64>, e: &Pose) {
         let h = 1e-6;
         for k in 0..6 {
             let mut dp = Vector6::zeros();
             dp[k] = h;
-            let num = (to_vector_mqt(&retract(&e, &dp)) - to_vector_mqt(&retract(&e, &(-dp))))
-                / (2.0 * h);
+            let num = (f(&retract(e, &dp)) - f(&retract(e, &(-dp)))) / (2.0 * h);
             for r in 0..6 {
                 assert!(
                     (num[r] - d[(r, k)]).abs() < 1e-7,
-                    "({r},{k}): {} vs {}",
+                    "{e:?} ({r},{k}): {} vs {}",
                     num[r],
                     d[(r, k)]
                 );
@@ -129,29 +126,21 @@ mod tests {
     }
 
     #[test]
+    fn mqt_derivative_matches_finite_differences() {
+        let e = pose([0.3, -0.2, 0.5, 0.4, -0.7, 0.2]);
+        check(to_vector_mqt, &d_vector_mqt(&e), &e);
+    }
+
+    #[test]
     fn log_derivative_matches_finite_differences() {
+        // A general rotation, one near π, one near the identity (the series branch).
         for a in [
             [0.3, -0.2, 0.5, 0.4, -0.7, 0.2],
             [0.1, 0.0, -0.3, 2.5, 0.9, -1.1],
             [0.0, 0.2, 0.1, 1e-7, -2e-7, 0.0],
         ] {
             let e = pose(a);
-            let d = d_vector_log(&e);
-            let h = 1e-6;
-            for k in 0..6 {
-                let mut dp = Vector6::zeros();
-                dp[k] = h;
-                let num = (to_vector_log(&retract(&e, &dp)) - to_vector_log(&retract(&e, &(-dp))))
-                    / (2.0 * h);
-                for r in 0..6 {
-                    assert!(
-                        (num[r] - d[(r, k)]).abs() < 1e-7,
-                        "{a:?} ({r},{k}): {} vs {}",
-                        num[r],
-                        d[(r, k)]
-                    );
-                }
-            }
+            check(to_vector_log, &d_vector_log(&e), &e);
         }
     }
 
