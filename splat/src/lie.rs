@@ -25,6 +25,26 @@ pub fn retract(t: &Pose, delta: &Vector6<f64>) -> Pose {
     t * step
 }
 
+/// The SE(3) exponential retraction T · Exp(δ), δ = [ρ, φ]: rotation exp(φ), translation
+/// J_l(φ) ρ (a screw motion). It agrees with [`retract`] to first order, so the same Jacobians
+/// hold; only large steps differ.
+pub fn retract_exp(t: &Pose, delta: &Vector6<f64>) -> Pose {
+    let rho = delta.fixed_rows::<3>(0).into_owned();
+    let phi = delta.fixed_rows::<3>(3).into_owned();
+    let a = phi.norm();
+    let k = skew(&phi);
+    let (b, c) = if a < 1e-5 {
+        (0.5 - a * a / 24.0, 1.0 / 6.0 - a * a / 120.0)
+    } else {
+        ((1.0 - a.cos()) / (a * a), (a - a.sin()) / (a * a * a))
+    };
+    let jl = Matrix3::identity() + k * b + k * k * c;
+    t * Pose::from_parts(
+        Translation3::from(jl * rho),
+        UnitQuaternion::from_scaled_axis(phi),
+    )
+}
+
 /// The adjoint of T = (R, t) acting on [ρ, φ]: T · exp(δ) · T⁻¹ = exp(Ad_T δ),
 /// Ad_T = [[R, [t]× R], [0, R]].
 pub fn adjoint(t: &Pose) -> Matrix6<f64> {
@@ -142,6 +162,21 @@ mod tests {
             let e = pose(a);
             check(to_vector_log, &d_vector_log(&e), &e);
         }
+    }
+
+    #[test]
+    fn exp_retraction_agrees_to_first_order_and_is_a_screw() {
+        let t = pose([1.0, 2.0, -0.5, 0.3, 0.2, -0.4]);
+        let small = Vector6::new(1e-4, -2e-4, 1e-4, 2e-4, 1e-4, -1e-4);
+        let (a, b) = (retract(&t, &small), retract_exp(&t, &small));
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-7);
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
+        // A quarter turn about z while moving 1 m along the body x: an arc of radius 2/π, ending
+        // at (2/π, 2/π, 0).
+        let d = Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, std::f64::consts::FRAC_PI_2);
+        let p = retract_exp(&Pose::identity(), &d).translation.vector;
+        let k = 2.0 / std::f64::consts::PI;
+        assert!((p - Vector3::new(k, k, 0.0)).norm() < 1e-12, "{p:?}");
     }
 
     #[test]

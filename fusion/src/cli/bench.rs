@@ -268,16 +268,23 @@ fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
         }
         let graph = super::pgo::read_graph(&path, Robust::None)?;
         for objective in [pgo::Objective::G2o, pgo::Objective::LogMap] {
-            let mut g = graph.clone();
-            let r = pgo::optimize(
-                &mut g,
-                &LmParams {
-                    objective,
-                    ..Default::default()
-                },
-            )?;
+            // Median of 3 runs, as the GTSAM script does (the machine's timing noise is ±30 %).
+            let mut runs = Vec::new();
+            for _ in 0..3 {
+                let mut g = graph.clone();
+                let r = pgo::optimize(
+                    &mut g,
+                    &LmParams {
+                        objective,
+                        ..Default::default()
+                    },
+                )?;
+                runs.push((r, g));
+            }
+            runs.sort_by(|a, b| a.0.seconds.total_cmp(&b.0.seconds));
+            let (r, g) = &runs[1];
             println!(
-                "| {name} | mipslam LM | {objective:?} | {} | {:.3} | {:.4} | {:.4} | {} |",
+                "| {name} | mipslam LM (median of 3) | {objective:?} | {} | {:.3} | {:.4} | {:.4} | {} |",
                 r.iterations,
                 r.seconds,
                 g.chi2(),
@@ -308,7 +315,7 @@ fn bench_pgo(b: &PgoBench) -> anyhow::Result<()> {
             let e = &j[name];
             // GTSAM writes the solution's vertices with the input's edges: same objectives.
             println!(
-                "| {name} | GTSAM {} LM (same machine, same run) | LogMap | {} | {:.3} | {:.4} | {:.4} | relative/absolute error decrease 1e-5 |",
+                "| {name} | GTSAM {} LM (median of 3, same machine, splat/benches/gtsam_pgo.py) | LogMap | {} | {:.3} | {:.4} | {:.4} | relative/absolute error decrease 1e-5 |",
                 j["gtsam_version"].as_str().unwrap_or("?"),
                 e["iterations"],
                 e["seconds_median_of_3"].as_f64().unwrap_or(f64::NAN),
