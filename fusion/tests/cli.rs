@@ -512,3 +512,104 @@ fn pgo_reads_files_as_public_collections_have_them() {
         "{result}"
     );
 }
+
+#[test]
+fn bad_numbers_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let out_s = out.to_str().unwrap();
+    let ply = tmp.path().join("m.ply");
+    std::fs::write(
+        &ply,
+        splat::ply::write(&{
+            let mut g = splat::gaussians::Gaussians::default();
+            g.push(
+                [0.0, 0.0, 2.0],
+                [-3.0; 3],
+                [1.0, 0.0, 0.0, 0.0],
+                2.0,
+                [0.5; 3],
+            );
+            g
+        }),
+    )
+    .unwrap();
+    let ply_s = ply.to_str().unwrap();
+    // A NaN in --c2w used to render an empty image.
+    let nan = "1 0 0 NaN 0 1 0 0 0 0 1 0 0 0 0 1";
+    let o = mipslam(&[
+        "render", ply_s, "--width", "8", "--height", "8", "--fx", "8", "--fy", "8", "--c2w", nan,
+        "--out", out_s,
+    ]);
+    assert!(
+        !o.status.success() && text_of(&o).contains("entry 4") && text_of(&o).contains("finite"),
+        "{}",
+        text_of(&o)
+    );
+    let id = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1";
+    let o = mipslam(&[
+        "render", ply_s, "--width", "0", "--height", "8", "--fx", "8", "--fy", "8", "--c2w", id,
+        "--out", out_s,
+    ]);
+    assert!(
+        !o.status.success() && text_of(&o).contains("positive"),
+        "{}",
+        text_of(&o)
+    );
+    assert!(!out.exists());
+    // Sizes whose pixel count overflows used to panic.
+    let o = mipslam(&[
+        "bench",
+        "raster",
+        "--gaussians",
+        "10",
+        "--sizes",
+        "70000x70000",
+        "--modes",
+        "point",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "a clean error, not a panic: {}",
+        text_of(&o)
+    );
+    assert!(text_of(&o).contains("70000x70000"), "{}", text_of(&o));
+    // A bad --renderer used to fail only after RUN and its config.json were written.
+    let seq = tmp.path().join("seq");
+    let o = mipslam(&[
+        "synth",
+        "--preset",
+        "room0",
+        "--frames",
+        "2",
+        "--scale",
+        "0.05",
+        "--spp",
+        "1",
+        "--out",
+        seq.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text_of(&o));
+    for cmd in ["slam", "fuse"] {
+        let run = tmp.path().join(format!("run-{cmd}"));
+        let o = mipslam(&[
+            cmd,
+            seq.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--renderer",
+            "bogus",
+        ]);
+        assert!(
+            !o.status.success() && text_of(&o).contains("--renderer bogus"),
+            "{cmd}: {}",
+            text_of(&o)
+        );
+        assert!(
+            !run.exists(),
+            "{cmd} created {} before refusing the renderer",
+            run.display()
+        );
+    }
+}

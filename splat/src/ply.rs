@@ -173,7 +173,9 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, PlyError> {
     let m = (degree as usize + 1).pow(2) - 1;
 
     let n = v.count;
-    let mut rows: Vec<Vec<f64>> = Vec::with_capacity(n);
+    // Every vertex takes at least one byte of the body: a header that claims more vertices than
+    // the file has bytes is found out below, without reserving memory for its claim first.
+    let mut rows: Vec<Vec<f64>> = Vec::with_capacity(n.min(bytes.len().saturating_sub(body)));
     match format.as_str() {
         "binary_little_endian" => {
             let stride: usize = v.props.iter().map(|(_, t)| t.size()).sum();

@@ -119,3 +119,26 @@ fn bad_files_are_refused_clearly() {
             .contains("not supported")
     );
 }
+
+#[test]
+fn a_header_claiming_more_vertices_than_the_file_holds_is_refused_without_reserving_them() {
+    // 10^15 vertices of 17 floats would be 68 PB: the reader must refuse from the file's size,
+    // not try to reserve the rows first.
+    let mut props = String::new();
+    for p in [
+        "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+        "rot_0", "rot_1", "rot_2", "rot_3",
+    ] {
+        props += &format!("property float {p}\n");
+    }
+    for format in ["binary_little_endian", "ascii"] {
+        let text = format!(
+            "ply\nformat {format} 1.0\nelement vertex 1000000000000000\n{props}end_header\n0 0 0 0 0 0 0 0 0 0 1 0 0 0\n"
+        );
+        let e = splat::ply::read(text.as_bytes()).unwrap_err().to_string();
+        assert!(
+            e.contains("file ends") || e.contains("overflow"),
+            "{format}: {e}"
+        );
+    }
+}

@@ -470,6 +470,12 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                 .split_once('x')
                 .and_then(|(a, c)| Some((a.parse::<u32>().ok()?, c.parse::<u32>().ok()?)))
                 .with_context(|| format!("--sizes: `{size}` is not WxH"))?;
+            // 16384 × 16384 is the largest image the rasterizer's buffers address.
+            if w == 0 || h == 0 || w.checked_mul(h).is_none_or(|p| p > 16384 * 16384) {
+                bail!(
+                    "--sizes: `{size}`: width and height must be positive and w·h at most 16384²"
+                );
+            }
             let s = f64::from(w) / 300.0;
             let cam = Camera {
                 width: w,

@@ -137,6 +137,8 @@ pub struct FuseSummary {
 
 /// Runs `mipslam fuse`; returns the summary.
 pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
+    // Refuse a bad --renderer before anything is created or written.
+    super::check_renderer(&a.renderer)?;
     let seq_path = a.seq.clone().context("the sequence folder is required")?;
     let Some(dir) = a.out.clone() else {
         bail!("--out RUN is required");

@@ -22,6 +22,13 @@ pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {
         .map(str::parse::<f64>)
         .collect();
     let values = values.map_err(|e| anyhow::anyhow!("--c2w: {e}"))?;
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        anyhow::bail!(
+            "--c2w: entry {} is {} (every entry must be finite)",
+            i + 1,
+            values[i]
+        );
+    }
     let arr: [f64; 16] = values.try_into().map_err(|v: Vec<f64>| {
         anyhow::anyhow!("--c2w needs 16 numbers (row-major 4x4), got {}", v.len())
     })?;
@@ -31,6 +38,14 @@ pub fn parse_c2w(text: &str) -> anyhow::Result<glam::DMat4> {
 /// What a `--renderer` choice needs alive while an [`splat::engine::Engine`] borrows it: the GPU
 /// context and rasterizer for `gpu`, nothing for `cpu` (the f64 reference).
 pub type RendererParts = Option<(splat::gpu::GpuContext, splat::raster::gpu::GpuRasterizer)>;
+
+/// Checks a `--renderer` value without creating anything.
+pub fn check_renderer(name: &str) -> anyhow::Result<()> {
+    match name {
+        "gpu" | "cpu" => Ok(()),
+        other => anyhow::bail!("--renderer {other}: expected gpu or cpu"),
+    }
+}
 
 /// The parts of `--renderer NAME` (`gpu` or `cpu`).
 pub fn renderer(name: &str) -> anyhow::Result<RendererParts> {

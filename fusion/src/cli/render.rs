@@ -73,6 +73,25 @@ pub fn read_map(path: &Path) -> anyhow::Result<splat::gaussians::Gaussians> {
 /// Runs `mipslam render`.
 pub fn run(a: RenderArgs) -> anyhow::Result<()> {
     let aa: AntiAliasing = a.aa.parse().map_err(anyhow::Error::msg)?;
+    if a.width == 0
+        || a.height == 0
+        || a.width
+            .checked_mul(a.height)
+            .is_none_or(|p| p > 16384 * 16384)
+    {
+        bail!(
+            "--width {} --height {}: both must be positive and width·height at most 16384²",
+            a.width,
+            a.height
+        );
+    }
+    if !(a.fx.is_finite() && a.fy.is_finite() && a.fx > 0.0 && a.fy > 0.0) {
+        bail!(
+            "--fx {} --fy {}: focal lengths must be positive and finite",
+            a.fx,
+            a.fy
+        );
+    }
     let g = read_map(&a.map)?;
     let cam = Camera {
         width: a.width,

@@ -213,6 +213,8 @@ fn write_checkpoint(dir: &Path, s: &Slam) -> anyhow::Result<()> {
 
 /// Runs SLAM; returns the summary.
 pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
+    // Refuse a bad --renderer before anything is created or written.
+    super::check_renderer(&a.renderer)?;
     let seq_path = a.seq.clone().context("the sequence folder is required")?;
     let seq = Sequence::open(&seq_path)?;
     if seq.is_empty() {
