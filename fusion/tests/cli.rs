@@ -577,20 +577,7 @@ fn bad_numbers_are_refused_before_any_work() {
     assert!(text_of(&o).contains("70000x70000"), "{}", text_of(&o));
     // A bad --renderer used to fail only after RUN and its config.json were written.
     let seq = tmp.path().join("seq");
-    let o = mipslam(&[
-        "synth",
-        "--preset",
-        "room0",
-        "--frames",
-        "2",
-        "--scale",
-        "0.05",
-        "--spp",
-        "1",
-        "--out",
-        seq.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text_of(&o));
+    common::tiny_sequence(&seq, "0.05");
     for cmd in ["slam", "fuse"] {
         let run = tmp.path().join(format!("run-{cmd}"));
         let o = mipslam(&[

@@ -8,7 +8,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
 mod common;
-use common::{mipslam, random_map, text, web_dir};
+use common::{random_map, text, web_dir};
 
 /// 8-bit sRGB pixels of a PNG.
 fn rgb8(path: &std::path::Path) -> (u32, u32, Vec<u8>) {
@@ -34,20 +34,7 @@ fn the_viewer_in_chromium_matches_our_rasterizer_and_orbits() {
     let web = web_dir();
     let tmp = tempfile::tempdir().unwrap();
     let seq = tmp.path().join("seq");
-    let o = mipslam(&[
-        "synth",
-        "--preset",
-        "room0",
-        "--frames",
-        "2",
-        "--scale",
-        "0.1",
-        "--spp",
-        "1",
-        "--out",
-        seq.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
+    common::tiny_sequence(&seq, "0.1");
     let k = datasets_synth::sequence::Sequence::open(&seq)
         .unwrap()
         .intrinsics;

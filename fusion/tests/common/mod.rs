@@ -82,3 +82,23 @@ pub fn random_map(n: usize, seed: u64) -> splat::gaussians::Gaussians {
     }
     g
 }
+
+/// Synthesises a 2-frame room0 sequence at `scale` (1×1 supersampling) into `dir`; fails the
+/// test when synth does.
+#[allow(dead_code)]
+pub fn tiny_sequence(dir: &std::path::Path, scale: &str) {
+    let o = mipslam(&[
+        "synth",
+        "--preset",
+        "room0",
+        "--frames",
+        "2",
+        "--scale",
+        scale,
+        "--spp",
+        "1",
+        "--out",
+        dir.to_str().expect("a UTF-8 path"),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
