@@ -24,7 +24,7 @@ enum BenchWhat {
     /// 2D BP-SLAM on the reference implementation's own scenario and measurements, beside the
     /// reference's published figures and our filter in the reference's algorithmic mode.
     Radio(RadioBench),
-    /// The .glb writer and reader on a synthetic room of N Gaussians, beside the PLY writer.
+    /// The .glb writer and reader on N Gaussians on room0's surfaces, beside the PLY writer.
     Export(ExportBench),
 }
 
@@ -106,51 +106,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     }
 }
 
-/// `n` flat Gaussians on the walls, floor and ceiling of a 6 × 5 × 2.7 m room, facing inwards,
-/// with colours varying over each face.
-fn room_of_gaussians(n: usize) -> splat::gaussians::Gaussians {
-    let mut g = splat::gaussians::Gaussians::default();
-    let dims = [6.0f64, 5.0, 2.7];
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    let mut uniform = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
-    for i in 0..n {
-        let face = i % 6;
-        let (axis, high) = (face / 2, face % 2 == 1);
-        let mut p = [
-            uniform() * dims[0],
-            uniform() * dims[1],
-            uniform() * dims[2],
-        ];
-        p[axis] = if high { dims[axis] } else { 0.0 };
-        // The disc's thin axis (local z) along the face normal.
-        let h = std::f64::consts::FRAC_1_SQRT_2;
-        let q = match axis {
-            0 => [h, 0.0, h, 0.0],
-            1 => [h, h, 0.0, 0.0],
-            _ => [1.0, 0.0, 0.0, 0.0],
-        };
-        let c = [
-            0.3 + 0.5 * (p[0] / dims[0]),
-            0.3 + 0.5 * (p[1] / dims[1]),
-            0.3 + 0.5 * (p[2] / dims[2]) * uniform(),
-        ];
-        let s = (0.04 * (uniform() + 0.5)).ln() as f32;
-        g.push(
-            p.map(|x| x as f32),
-            [s, s, (0.004f32).ln()],
-            q.map(|x| x as f32),
-            2.0,
-            c.map(|x| x as f32),
-        );
-    }
-    g
-}
-
 fn bench_export(b: &ExportBench) -> anyhow::Result<()> {
     use fusion::glb::{SourceFrame, read, write};
     println!(
@@ -159,10 +114,8 @@ fn bench_export(b: &ExportBench) -> anyhow::Result<()> {
     println!("|---|---|---|---|---|---|");
     let mut last = None;
     for &n in &b.gaussians {
-        let g = room_of_gaussians(n);
-        let c2w = glam::DMat4::from_cols_array(&[
-            0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 2.5, 1.4, 1.0,
-        ]);
+        // The raster benchmark's map: Gaussians on room0's surfaces seen from its first camera.
+        let (g, c2w) = room_gaussians(n)?;
         let scene = write::MapScene {
             gaussians: g.clone(),
             frame: SourceFrame::ZUpWorld,
@@ -171,14 +124,7 @@ fn bench_export(b: &ExportBench) -> anyhow::Result<()> {
                 name: "keyframe/000000".into(),
                 frame: 0,
                 c2w,
-                intrinsics: datasets_synth::camera::Intrinsics {
-                    width: 300,
-                    height: 170,
-                    fx: 150.0,
-                    fy: 150.0,
-                    cx: 149.5,
-                    cy: 84.5,
-                },
+                intrinsics: datasets_synth::Intrinsics::replica_scaled(0.25),
             }],
             markers: Vec::new(),
             walls: Vec::new(),

@@ -7,7 +7,7 @@ use super::{EXTENSION, OPACITY, ROTATION, SCALE, sh_attribute};
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use serde::Deserialize;
 use serde_json::Value;
-use splat::gaussians::{Gaussians, SH_C0};
+use splat::gaussians::Gaussians;
 use std::collections::BTreeMap;
 
 /// Why a .glb cannot be read as a Gaussian map.
@@ -573,9 +573,4 @@ fn transform(mut g: Gaussians, m: &DMat4, what: &str) -> Result<Gaussians, ReadE
         g.log_scales[i] = g.log_scales[i].map(|v| (f64::from(v) + ls) as f32);
     }
     Ok(g)
-}
-
-/// The colour of a degree-0 coefficient triple, as the extension defines it.
-pub fn sh0_color(c: [f64; 3]) -> [f64; 3] {
-    c.map(|x| x * SH_C0 + 0.5)
 }

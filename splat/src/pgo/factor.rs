@@ -82,6 +82,12 @@ impl Factor for PosePrior {
             information: self.information,
         }
     }
+    fn residual(&self, poses: &[Pose], objective: Objective) -> (Vector6<f64>, Matrix6<f64>) {
+        (
+            objective.vector(&(self.pose.inverse() * poses[0])),
+            self.information,
+        )
+    }
     fn robust(&self) -> Robust {
         self.robust
     }
@@ -113,6 +119,17 @@ impl Factor for PositionPrior {
             jacobians: [j, Matrix6::zeros()],
             information,
         }
+    }
+    fn residual(&self, poses: &[Pose], _: Objective) -> (Vector6<f64>, Matrix6<f64>) {
+        let mut residual = Vector6::zeros();
+        residual
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&(poses[0].translation.vector - self.position));
+        let mut information = Matrix6::zeros();
+        information
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&self.information);
+        (residual, information)
     }
     fn robust(&self) -> Robust {
         self.robust

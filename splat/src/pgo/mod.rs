@@ -372,9 +372,8 @@ impl PoseGraph {
 
     /// The residual of edge `e` at the current estimate.
     pub fn edge_error(&self, e: &RelativeFactor) -> Vector6<f64> {
-        let ti = &self.vertices[e.from].pose;
-        let tj = &self.vertices[e.to].pose;
-        to_vector_mqt(&(e.measurement.inverse() * ti.inverse() * tj))
+        let poses = [self.vertices[e.from].pose, self.vertices[e.to].pose];
+        e.residual(&poses, Objective::G2o).0
     }
 
     /// χ² = Σ rᵀ Ω r over all factors (no robust kernel), as g2o reports it.
