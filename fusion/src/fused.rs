@@ -101,6 +101,12 @@ pub struct FuseConfig {
     pub va_plane_angle_deg: f64,
     /// Largest offset difference to pair them, metres.
     pub va_plane_offset: f64,
+    /// Floor of a VA plane's offset standard deviation in a VA ↔ plane pair, metres. The
+    /// filter's VA covariance is far below its real error (room0 160×91: VA planes 0.1–3.7 cm
+    /// off the true walls, against a few mm claimed).
+    pub va_plane_offset_std: f64,
+    /// ... and of its normal, degrees.
+    pub va_plane_normal_std_deg: f64,
     /// VA refinement gate, metres.
     pub va_gate: f64,
     /// Also hold frames whose tracking was poor (tracked, but with a high cost) at the radio
@@ -115,6 +121,18 @@ pub struct FuseConfig {
     pub wall_axes: bool,
     /// Largest yaw correction the wall snap may make, degrees.
     pub wall_snap_deg: f64,
+    /// Growth of the visual pose error against the first camera per metre travelled (drift),
+    /// as a standard deviation: line-of-sight base-station locations and trajectory pairs
+    /// weigh less the further the camera has come. Measured at 160×91 over 100 frames
+    /// (0.8 m): room0 1.6 cm, room1 1.3 cm, office0 1.9 cm of position error.
+    pub visual_drift_rate: f64,
+    /// The up and wall directions come from planes fitted to the measured depth of the
+    /// keyframes within this path length of the start, metres: exact up to the keyframe poses,
+    /// whose drift is smallest there (the Gaussian means sit up to 2 cm off grazing surfaces
+    /// at 160×91, tilting a side wall's normal by 0.4°).
+    pub plane_window: f64,
+    /// Depth points of the direction planes at most.
+    pub depth_plane_points: usize,
     /// Seed of the plane fit and of the orientation noise.
     pub seed: u64,
 }
@@ -143,10 +161,15 @@ impl Default for FuseConfig {
             plane_min_fraction: 0.03,
             va_plane_angle_deg: 5.0,
             va_plane_offset: 0.15,
+            va_plane_offset_std: 0.02,
+            va_plane_normal_std_deg: 1.0,
             va_gate: 0.5,
             hold_poor: false,
             wall_axes: true,
             wall_snap_deg: 10.0,
+            visual_drift_rate: 0.02,
+            plane_window: 0.3,
+            depth_plane_points: 20_000,
             seed: 1,
         }
     }
@@ -210,13 +233,19 @@ pub struct Fusion<'m> {
     pub orientations: Vec<[f64; 4]>,
     /// Frames filtered so far.
     filtered: usize,
-    /// Base-station locations in the visual frame from line-of-sight paths, per PA.
-    los: Vec<Vec<Vector3<f64>>>,
+    /// Base-station locations in the visual frame from line-of-sight paths, per PA, with the
+    /// path length travelled at that frame.
+    los: Vec<Vec<(Vector3<f64>, f64)>>,
+    /// Path length travelled by the tracked camera up to each frame (visual frame), metres.
+    path: Vec<f64>,
     /// The base stations located in the visual frame at each alignment: (frame, per PA the
     /// location and the frames it rests on).
     pub bs_visual: Vec<(usize, Vec<Option<Located>>)>,
     /// The map's planes at the last fit (visual frame).
     pub planes: Vec<FittedPlane>,
+    /// Planes of the early keyframes' measured depth (visual frame): the up and wall
+    /// directions of the alignment.
+    pub depth_planes: Vec<FittedPlane>,
     /// Detected VAs after each filtered frame (for the map metrics over time).
     pub detected_over_time: Vec<Vec<VaEstimate>>,
     /// Frames held at the radio position.
@@ -267,6 +296,16 @@ fn row9(m: &Matrix3<f64>) -> [f64; 9] {
 /// Robust location of points: the coordinate-wise median, then the mean of the points within
 /// three median absolute deviations (at least 2 cm) of it; with its covariance (spread / n).
 pub fn robust_mean(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Matrix3<f64>, usize)> {
+    let weighted: Vec<(Vector3<f64>, f64)> = pts.iter().map(|p| (*p, 1.0)).collect();
+    weighted_robust_mean(&weighted)
+}
+
+/// [`robust_mean`] with a weight per point: the outliers go by the same median rule, the mean
+/// of the rest is weighted, and its covariance is the weighted spread over the effective
+/// number of points (Σw)²/Σw².
+pub fn weighted_robust_mean(
+    pts: &[(Vector3<f64>, f64)],
+) -> Option<(Vector3<f64>, Matrix3<f64>, usize)> {
     if pts.is_empty() {
         return None;
     }
@@ -275,23 +314,28 @@ pub fn robust_mean(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Matrix3<f64>, 
         v[v.len() / 2]
     };
     let m = Vector3::new(
-        median(pts.iter().map(|p| p.x).collect()),
-        median(pts.iter().map(|p| p.y).collect()),
-        median(pts.iter().map(|p| p.z).collect()),
+        median(pts.iter().map(|p| p.0.x).collect()),
+        median(pts.iter().map(|p| p.0.y).collect()),
+        median(pts.iter().map(|p| p.0.z).collect()),
     );
-    let mad = median(pts.iter().map(|p| (p - m).norm()).collect()).max(0.02);
-    let keep: Vec<&Vector3<f64>> = pts
+    let mad = median(pts.iter().map(|p| (p.0 - m).norm()).collect()).max(0.02);
+    let keep: Vec<&(Vector3<f64>, f64)> = pts
         .iter()
-        .filter(|p| (*p - m).norm() <= 3.0 * mad)
+        .filter(|p| (p.0 - m).norm() <= 3.0 * mad && p.1 > 0.0 && p.1.is_finite())
         .collect();
-    let n = keep.len().max(1) as f64;
-    let mean = keep.iter().copied().sum::<Vector3<f64>>() / n;
+    if keep.is_empty() {
+        return None;
+    }
+    let sw: f64 = keep.iter().map(|p| p.1).sum();
+    let sw2: f64 = keep.iter().map(|p| p.1 * p.1).sum();
+    let mean = keep.iter().map(|p| p.0 * p.1).sum::<Vector3<f64>>() / sw;
     let mut c = Matrix3::zeros();
     for p in &keep {
-        let d = *p - mean;
-        c += d * d.transpose();
+        let d = p.0 - mean;
+        c += d * d.transpose() * p.1;
     }
-    let c = c / (n - 1.0).max(1.0) / n + Matrix3::identity() * 1e-6;
+    let n_eff = sw * sw / sw2;
+    let c = c / sw * (n_eff / (n_eff - 1.0).max(1.0)) / n_eff + Matrix3::identity() * 1e-6;
     Some((mean, c, keep.len()))
 }
 
@@ -339,8 +383,10 @@ impl<'m> Fusion<'m> {
             orientations: Vec::new(),
             filtered: 0,
             los: vec![Vec::new(); n_pa],
+            path: Vec::new(),
             bs_visual: Vec::new(),
             planes: Vec::new(),
+            depth_planes: Vec::new(),
             detected_over_time: Vec::new(),
             held: Vec::new(),
             log: Vec::new(),
@@ -393,6 +439,14 @@ impl<'m> Fusion<'m> {
             .visual_ms
             .push(t0.elapsed().as_secs_f64() * 1e3);
         let good = log.tracked && !log.poor;
+        let step = match frame {
+            0 => 0.0,
+            _ => (self.slam.poses[frame].translation.vector
+                - self.slam.poses[frame - 1].translation.vector)
+                .norm(),
+        };
+        self.path
+            .push(self.path.last().copied().unwrap_or(0.0) + step);
         if good {
             self.collect_los(frame);
         }
@@ -504,7 +558,10 @@ impl<'m> Fusion<'m> {
             if let Some(m) = los {
                 let a = m.aoa.expect("filtered");
                 let u = to_v(aoa_direction(a.az, a.el));
-                list.push(pose.translation.vector + pose.rotation * u * m.distance);
+                list.push((
+                    pose.translation.vector + pose.rotation * u * m.distance,
+                    self.path[frame],
+                ));
             }
         }
     }
@@ -650,7 +707,7 @@ impl<'m> Fusion<'m> {
     /// current up guess, with its standard deviation (radians).
     fn map_up(&self, guess: &Vector3<f64>) -> Option<(Vector3<f64>, f64)> {
         let lim = self.config.horizontal_deg.to_radians().cos();
-        self.planes
+        self.depth_planes
             .iter()
             .filter(|p| Vector3::from(p.normal).dot(guess).abs() >= lim)
             .max_by_key(|p| p.inliers)
@@ -661,38 +718,88 @@ impl<'m> Fusion<'m> {
             })
     }
 
-    /// The largest vertical map plane's normal paired with the world axis (±x or ±y) nearest
-    /// its image under `t`, when that is within `wall_snap_deg` of yaw; with the yaw change.
-    fn wall_direction(
+    /// Every vertical depth plane with at least a tenth of the largest one's inliers, its
+    /// normal paired with the world axis (±x or ±y) nearest its image under `t`, when that is
+    /// within `wall_snap_deg` of yaw; with the mean yaw change.
+    fn wall_directions(
         &self,
         t: &Isometry3<f64>,
         up_v: &Vector3<f64>,
-    ) -> Option<(DirectionPair, f64)> {
+    ) -> Option<(Vec<DirectionPair>, f64)> {
         let vertical = 5f64.to_radians().sin();
-        let wall = self
-            .planes
+        let walls: Vec<&FittedPlane> = self
+            .depth_planes
             .iter()
             .filter(|p| Vector3::from(p.normal).dot(up_v).abs() <= vertical)
-            .max_by_key(|p| p.inliers)?;
-        let nv = Vector3::from(wall.normal);
-        let nw = t.rotation * nv;
-        let yaw = nw.y.atan2(nw.x);
+            .collect();
+        let largest = walls.iter().map(|p| p.inliers).max()?;
         let quarter = std::f64::consts::FRAC_PI_2;
-        let snap = (yaw / quarter).round() * quarter;
-        let change = snap - yaw;
-        if change.abs() > self.config.wall_snap_deg.to_radians() {
-            return None;
-        }
-        let h = (nw.x * nw.x + nw.y * nw.y).sqrt();
-        let world = Vector3::new(snap.cos() * h, snap.sin() * h, nw.z).normalize();
-        Some((
-            DirectionPair {
+        let mut pairs = Vec::new();
+        let mut changes = 0.0;
+        for wall in walls.iter().filter(|p| p.inliers * 10 >= largest) {
+            let nv = Vector3::from(wall.normal);
+            let nw = t.rotation * nv;
+            let yaw = nw.y.atan2(nw.x);
+            let snap = (yaw / quarter).round() * quarter;
+            let change = snap - yaw;
+            if change.abs() > self.config.wall_snap_deg.to_radians() {
+                continue;
+            }
+            let h = (nw.x * nw.x + nw.y * nw.y).sqrt();
+            pairs.push(DirectionPair {
                 visual: nv,
-                world,
+                world: Vector3::new(snap.cos() * h, snap.sin() * h, nw.z).normalize(),
                 std: wall.normal_std.hypot(self.config.up_std_deg.to_radians()),
+            });
+            changes += change.to_degrees();
+        }
+        let n = pairs.len() as f64;
+        (!pairs.is_empty()).then(|| (pairs, changes / n))
+    }
+
+    /// Fits planes to the measured depth of the keyframes within `plane_window` of the start
+    /// (visual frame, at the keyframes' current poses).
+    pub fn fit_depth_planes(&mut self) {
+        let cam = &self.slam.cam;
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let window = self.config.plane_window;
+        let kfs: Vec<&splat::map::Keyframe> = self
+            .slam
+            .keyframes
+            .iter()
+            .filter(|kf| self.path.get(kf.frame).is_some_and(|s| *s <= window))
+            .collect();
+        if kfs.is_empty() || w * h == 0 {
+            return;
+        }
+        let per = (self.config.depth_plane_points / kfs.len()).max(1);
+        let stride = ((w * h) as f64 / per as f64).sqrt().ceil().max(1.0) as usize;
+        let mut pts = Vec::new();
+        for kf in &kfs {
+            for v in (0..h).step_by(stride) {
+                for u in (0..w).step_by(stride) {
+                    let z = f64::from(kf.depth.get(v * w + u).copied().unwrap_or(0.0));
+                    if !(z.is_finite() && z > 0.0) {
+                        continue;
+                    }
+                    let pc = Point3::new(
+                        (u as f64 - cam.cx) / cam.fx * z,
+                        (v as f64 - cam.cy) / cam.fy * z,
+                        z,
+                    );
+                    pts.push((kf.c2w * pc).coords);
+                }
+            }
+        }
+        self.depth_planes = planes::fit_planes(
+            &pts,
+            &PlaneFitParams {
+                threshold: self.config.plane_threshold,
+                min_fraction: self.config.plane_min_fraction,
+                seed: self.config.seed,
+                ..Default::default()
             },
-            change.to_degrees(),
-        ))
+        );
     }
 
     /// Fits the map's planes (visual frame).
@@ -720,8 +827,8 @@ impl<'m> Fusion<'m> {
             .push(t0.elapsed().as_secs_f64() * 1e3);
     }
 
-    /// The VA ↔ map-plane pairs under the alignment `a`: each detected VA's bisector plane
-    /// (world) paired with the map plane (mapped to the world) nearest in angle and offset.
+    /// The VA ↔ plane pairs under the alignment `a`: each detected VA's bisector plane (world)
+    /// paired with the depth plane (mapped to the world) nearest in angle and offset.
     pub fn va_plane_pairs(&self, a: &Isometry3<f64>) -> Vec<PlanePair> {
         let Some(f) = &self.filter else {
             return Vec::new();
@@ -737,7 +844,7 @@ impl<'m> Fusion<'m> {
             let c = mat3(&v.covariance);
             let sv = (c.trace() / 3.0).max(1e-8).sqrt();
             let best = self
-                .planes
+                .depth_planes
                 .iter()
                 .map(|fp| fp.plane())
                 .map(|pl| (pl, pl.transformed(a)))
@@ -756,8 +863,9 @@ impl<'m> Fusion<'m> {
                 out.push(PlanePair {
                     visual: pl,
                     world: vp,
-                    normal_std: (sv / dist.max(0.1)).max(1e-3),
-                    offset_std: (0.5 * sv).max(1e-3),
+                    normal_std: (sv / dist.max(0.1))
+                        .max(self.config.va_plane_normal_std_deg.to_radians()),
+                    offset_std: (0.5 * sv).max(self.config.va_plane_offset_std),
                 });
             }
         }
@@ -769,6 +877,7 @@ impl<'m> Fusion<'m> {
     fn realign(&mut self, frame: usize) -> Result<(), FuseError> {
         let t0 = Instant::now();
         self.fit_map_planes();
+        self.fit_depth_planes();
         let c = &self.config;
         let mut points = Vec::new();
         // The start: the visual origin of frame 0 is the known start position.
@@ -780,8 +889,15 @@ impl<'m> Fusion<'m> {
         });
         // The base stations located from line-of-sight paths.
         let mut located = Vec::new();
+        // The visual frame is the first camera's: a pose's error against it grows with the path
+        // travelled (drift), so later line-of-sight locations weigh less.
+        let drift = |s: f64| (c.visual_drift_rate * s).powi(2);
         for (j, list) in self.los.iter().enumerate() {
-            let loc = robust_mean(list);
+            let weighted: Vec<(Vector3<f64>, f64)> = list
+                .iter()
+                .map(|(p, s)| (*p, 1.0 / (2.5e-5 + drift(*s))))
+                .collect();
+            let loc = weighted_robust_mean(&weighted);
             located.push(loc.map(|(m, _, n)| ([m.x, m.y, m.z], n)));
             if let Some((m, cov, n)) = loc
                 && n >= 3
@@ -825,7 +941,7 @@ impl<'m> Fusion<'m> {
                 Matrix3::identity() * floor
             } else {
                 cov
-            };
+            } + Matrix3::identity() * drift(self.path[*k]);
             points.push(PointPair {
                 visual: self.slam.poses[*k].translation.vector,
                 world: Vector3::from(fix.position),
@@ -838,6 +954,7 @@ impl<'m> Fusion<'m> {
             Some(a) => a.transform.rotation.inverse() * Vector3::z(),
             None => self.slam.poses[0].rotation * Vector3::new(0.0, -1.0, 0.0),
         };
+        // Up from the depth planes.
         let (up, up_std, from_map) = match self.map_up(&up_guess) {
             Some((n, s)) => (n, s, true),
             None => (up_guess, c.upright_std_deg.to_radians(), false),
@@ -873,10 +990,10 @@ impl<'m> Fusion<'m> {
         let mut snapped = None;
         if c.wall_axes
             && let Ok(first) = &est
-            && let Some(d) = self.wall_direction(&first.transform, &up)
+            && let Some(d) = self.wall_directions(&first.transform, &up)
         {
-            snapped = Some(d.1);
-            dirs.push(d.0);
+            snapped = Some((d.0.len(), d.1));
+            dirs.extend(d.0);
             est = solve(&dirs);
         }
         self.timings.align_ms.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -894,10 +1011,10 @@ impl<'m> Fusion<'m> {
                     "frame {frame}: alignment from {} trajectory pairs, {} base station(s), start, up from {} ({:.2} deg), {}, {}/{} VA-plane pairs: std {:.2} mm / {:.3} deg, reduced chi2 {:.2}",
                     counts(PairKind::Trajectory),
                     counts(PairKind::BaseStation),
-                    if from_map { "a map plane" } else { "the first camera" },
+                    if from_map { "a depth plane" } else { "the first camera" },
                     up_std.to_degrees(),
                     match snapped {
-                        Some(y) => format!("yaw from the wall axes ({y:+.2} deg)"),
+                        Some((n, y)) => format!("yaw from {n} wall(s) on the axes ({y:+.2} deg)"),
                         None => "no wall axis".into(),
                     },
                     a.plane_inliers,
@@ -1029,6 +1146,7 @@ impl<'m> Fusion<'m> {
             &world_planes,
             &RefineParams {
                 gate: self.config.va_gate,
+                inside: Some(self.start),
                 ..Default::default()
             },
         )

@@ -218,14 +218,19 @@ pub struct RefineParams {
     pub gate_sigma: f64,
     /// Consider second-order images.
     pub second_order: bool,
+    /// A point inside the room (e.g. the start position): a plane mirrors a PA only when the
+    /// PA lies on this point's side of it, at least 5 cm away (a wall the PA sits behind or
+    /// on makes no image). None: every plane.
+    pub inside: Option<Vector3<f64>>,
 }
 
 impl Default for RefineParams {
     fn default() -> Self {
         Self {
             gate: 0.5,
-            gate_sigma: 6.0,
+            gate_sigma: f64::INFINITY,
             second_order: true,
+            inside: None,
         }
     }
 }
@@ -255,13 +260,27 @@ pub fn refine_vas(
     vas.iter()
         .map(|v| {
             let a = pas[v.pa];
+            // A plane reflects a source on the room's side of it (and not on it).
+            let reflects = |p: &Plane, src: &Vector3<f64>| match params.inside {
+                Some(c) => {
+                    let d = p.distance(src);
+                    d.abs() >= 0.05 && d * p.distance(&c) > 0.0
+                }
+                None => true,
+            };
             let mut cands: Vec<(Vector3<f64>, Vec<usize>)> = Vec::new();
             for (i, p) in planes.iter().enumerate() {
+                if !reflects(p, &a) {
+                    continue;
+                }
                 let m1 = p.mirror(&a);
                 cands.push((m1, vec![i]));
                 if params.second_order {
                     for (j, q) in planes.iter().enumerate() {
-                        if j != i && p.angle_to(q) > 10f64.to_radians() {
+                        // The second wall sees the first image from the room's side: the
+                        // image lies behind the first wall, so the room point's side of the
+                        // second wall is what the image must be away from.
+                        if j != i && p.angle_to(q) > 10f64.to_radians() && reflects(q, &a) {
                             cands.push((q.mirror(&m1), vec![i, j]));
                         }
                     }
