@@ -1175,4 +1175,25 @@ mod tests {
         assert!((m - Vector3::new(1.002, 2.0, 2.999)).norm() < 1e-3, "{m}");
         assert!(c.trace() < 1e-4);
     }
+
+    #[test]
+    fn weights_pull_the_robust_mean_and_outliers_still_go() {
+        // Ten points at x = 0 of weight 9 and ten at x = 0.01 of weight 1: the mean sits at
+        // 0.001; an outlier of any weight is dropped.
+        let mut pts: Vec<(Vector3<f64>, f64)> = (0..10)
+            .map(|_| (Vector3::zeros(), 9.0))
+            .chain((0..10).map(|_| (Vector3::new(0.01, 0.0, 0.0), 1.0)))
+            .collect();
+        pts.push((Vector3::new(3.0, 0.0, 0.0), 1e6));
+        let (m, c, n) = weighted_robust_mean(&pts).expect("points");
+        assert_eq!(n, 20);
+        assert!((m.x - 0.001).abs() < 1e-12, "{m}");
+        assert!(c[(0, 0)] > 0.0 && c[(0, 0)] < 1e-5);
+        // Equal weights give the plain robust mean.
+        let plain: Vec<Vector3<f64>> = pts.iter().map(|p| p.0).collect();
+        let (m1, _, n1) = robust_mean(&plain).expect("points");
+        assert_eq!(n1, 20);
+        assert!((m1.x - 0.005).abs() < 1e-12);
+        assert!(weighted_robust_mean(&[]).is_none());
+    }
 }

@@ -434,4 +434,39 @@ mod tests {
         assert_eq!(r[2].order, None);
         assert_eq!(r[2].position, [-3.0, 5.0, 1.0]);
     }
+
+    #[test]
+    fn a_plane_behind_the_pa_makes_no_image() {
+        // A room 0 ≤ x ≤ 4 with the PA at x = 1 and a stray plane x = 1.5 (a table's face,
+        // say) between the PA and the room point x = 3: seen from there the PA lies behind it.
+        // The VA near the PA's image in the stray plane, (2, 1, 2), is a mirror only without
+        // the side check.
+        let pa = Vector3::new(1.0, 1.0, 2.0);
+        let planes = [
+            Plane::through(Vector3::new(1.5, 0.0, 0.0), Vector3::new(-1.0, 0.0, 0.0)),
+            Plane::through(Vector3::new(4.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0)),
+        ];
+        let vas = [RadioVa {
+            pa: 0,
+            id: 1,
+            existence: 0.9,
+            position: Vector3::new(2.05, 1.0, 2.0),
+            covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.01],
+        }];
+        let blind = refine_vas(&vas, &[pa], &planes, &RefineParams::default());
+        assert_eq!(blind[0].order, Some(1));
+        assert!((Vector3::from(blind[0].position) - Vector3::new(2.0, 1.0, 2.0)).norm() < 1e-12);
+        let sided = RefineParams {
+            inside: Some(Vector3::new(3.0, 1.0, 1.0)),
+            ..Default::default()
+        };
+        let r = refine_vas(&vas, &[pa], &planes, &sided);
+        assert_eq!(r[0].order, None, "{:?}", r[0]);
+        // The real wall still mirrors: a VA near (7, 1, 2) snaps to it.
+        let far = [RadioVa {
+            position: Vector3::new(7.1, 1.0, 2.0),
+            ..vas[0]
+        }];
+        assert_eq!(refine_vas(&far, &[pa], &planes, &sided)[0].order, Some(1));
+    }
 }
