@@ -22,14 +22,18 @@
 //! orientation together about the PA leaves every range and every body-frame angle unchanged.
 //! What fixes it is the known start position (the centre of the filter's start prior; the
 //! alignment treats it as surveyed, σ `start_std`) together with the base station located in
-//! the visual frame, and the world's up (z) matched to the up of the Gaussian map (the normal of
-//! its largest horizontal plane; the first camera's −y when the map has none yet). So the
-//! filter is held back for the first `boot_frames` frames: the line-of-sight path (the
-//! shortest component of each frame, with its angle of arrival rotated by the tracker's
-//! orientation) locates the base station in the visual frame, the first alignment is solved
-//! from (start, PA, up), and the filter then catches up over the frames it skipped. Later
-//! alignments add the time-synchronised radio positions (weights from the particle
-//! covariances) and the VA ↔ wall-plane correspondences.
+//! the visual frame, the world's up (z) matched to the up of the early keyframes' measured depth
+//! (the normal of its largest horizontal plane; the first camera's −y when there is none yet)
+//! and, with `wall_axes`, every vertical plane of that depth snapped to the nearest world axis.
+//! So the filter is held back for at least `boot_frames` frames, and until the alignment's
+//! rotation is known to `boot_rotation_std_deg`: the line-of-sight path (the shortest component
+//! of each frame, with its angle of arrival rotated by the tracker's orientation) locates the
+//! base station in the visual frame, the first alignment is solved from (start, PA, up, walls),
+//! and the filter then catches up over the frames it skipped. Later alignments add the
+//! time-synchronised radio positions (weights from the particle covariances) and the VA ↔
+//! wall-plane correspondences. The visual frame drifts from the first camera as the camera
+//! travels, so line-of-sight locations and radio positions weigh less the further it has come
+//! (`visual_drift_rate`).
 
 use crate::align::{
     self, AlignOptions, Alignment, DirectionPair, PairKind, Plane, PlanePair, PointPair,
@@ -57,6 +61,12 @@ pub struct FuseConfig {
     pub visual_orientation: bool,
     /// Frames used to locate the base station before the first alignment.
     pub boot_frames: usize,
+    /// The filter starts once the alignment's rotation standard deviation (root of the trace)
+    /// is at most this, degrees: its orientation input's uncertainty becomes the filter's
+    /// angle floor for good (office0 160×91: no floor or ceiling in view at frame 9, 11°).
+    pub boot_rotation_std_deg: f64,
+    /// ... or, whatever the alignment, after this many frames.
+    pub boot_max_frames: usize,
     /// Standard deviation of the known start position, metres.
     pub start_std: f64,
     /// Standard deviation of the up direction from a map plane, degrees (added to the fit's).
@@ -143,6 +153,8 @@ impl Default for FuseConfig {
             radio_factors: true,
             visual_orientation: true,
             boot_frames: 10,
+            boot_rotation_std_deg: 1.0,
+            boot_max_frames: 40,
             start_std: 0.01,
             up_std_deg: 0.1,
             upright_std_deg: 5.0,
@@ -1023,10 +1035,13 @@ impl<'m> Fusion<'m> {
                     (sr[0] * sr[0] + sr[1] * sr[1] + sr[2] * sr[2]).sqrt().to_degrees(),
                     a.reduced_chi2
                 ));
-                let first = self.alignment.is_none();
+                let rot_std = a.rotation_covariance().trace().max(0.0).sqrt();
                 self.alignment = Some(a.clone());
                 self.alignment_history.push((frame, a));
-                if first && self.filter.is_none() {
+                if self.filter.is_none()
+                    && (rot_std <= c.boot_rotation_std_deg.to_radians()
+                        || frame + 1 >= c.boot_max_frames)
+                {
                     self.start_filter()?;
                 }
                 Ok(())
