@@ -204,8 +204,25 @@ pub fn read_exr_channel(path: &Path, channel: &str) -> Result<(u32, u32, Vec<f32
                 format!("no channel `{channel}` (has {names:?})"),
             )
         })?;
+    // A subsampled channel holds fewer samples than pixels: every caller indexes by pixel.
     let values: Vec<f32> = ch.sample_data.values_as_f32().collect();
-    Ok((size.0 as u32, size.1 as u32, values))
+    let pixels = size.0.checked_mul(size.1);
+    if pixels != Some(values.len()) {
+        return Err(FileError::format(
+            path,
+            None,
+            format!(
+                "channel `{channel}` holds {} samples for {}×{} pixels (subsampled channels are not supported)",
+                values.len(),
+                size.0,
+                size.1
+            ),
+        ));
+    }
+    let (Ok(w), Ok(h)) = (u32::try_from(size.0), u32::try_from(size.1)) else {
+        return Err(FileError::format(path, None, "image too large"));
+    };
+    Ok((w, h, values))
 }
 
 /// Parses a text table of whitespace-separated numbers, skipping blank lines and `#` comments,

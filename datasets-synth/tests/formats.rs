@@ -316,3 +316,68 @@ fn flat_cam_params_without_our_extra_fields_read_with_defaults() {
     assert_eq!(seq.fps, None);
     assert_eq!(seq.frame(1).unwrap().width, 120);
 }
+
+/// A 4×2 scanline EXR written byte by byte from the OpenEXR file layout (magic, version 2,
+/// the required header attributes, one offset per line, uncompressed line chunks), with R at
+/// full resolution (8 samples) and G subsampled 2×2 (2 samples: only line 0 holds any, 2
+/// per line). The exr crate cannot write subsampled channels, hence the hand-made file.
+fn subsampled_exr() -> Vec<u8> {
+    fn attr(out: &mut Vec<u8>, name: &str, kind: &str, value: &[u8]) {
+        out.extend_from_slice(name.as_bytes());
+        out.push(0);
+        out.extend_from_slice(kind.as_bytes());
+        out.push(0);
+        out.extend_from_slice(&(value.len() as i32).to_le_bytes());
+        out.extend_from_slice(value);
+    }
+    let i32s = |v: &[i32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let mut out = vec![0x76, 0x2f, 0x31, 0x01, 2, 0, 0, 0];
+    // chlist, channels in alphabetical order: name, pixel type 2 (FLOAT), pLinear and three
+    // reserved bytes, x and y sampling; a null byte ends the list.
+    let mut ch = Vec::new();
+    for (name, sampling) in [("G", 2i32), ("R", 1)] {
+        ch.extend_from_slice(name.as_bytes());
+        ch.push(0);
+        ch.extend_from_slice(&2i32.to_le_bytes());
+        ch.extend_from_slice(&[0, 0, 0, 0]);
+        ch.extend_from_slice(&i32s(&[sampling, sampling]));
+    }
+    ch.push(0);
+    attr(&mut out, "channels", "chlist", &ch);
+    attr(&mut out, "compression", "compression", &[0]);
+    attr(&mut out, "dataWindow", "box2i", &i32s(&[0, 0, 3, 1]));
+    attr(&mut out, "displayWindow", "box2i", &i32s(&[0, 0, 3, 1]));
+    attr(&mut out, "lineOrder", "lineOrder", &[0]);
+    attr(&mut out, "pixelAspectRatio", "float", &1f32.to_le_bytes());
+    attr(&mut out, "screenWindowCenter", "v2f", &[0; 8]);
+    attr(&mut out, "screenWindowWidth", "float", &1f32.to_le_bytes());
+    out.push(0);
+    let floats = |n: usize, v: f32| (0..n).flat_map(|_| v.to_le_bytes()).collect::<Vec<u8>>();
+    // Line 0: G's 2 samples then R's 4; line 1: R's 4 only.
+    let lines = [[floats(2, 0.25), floats(4, 0.5)].concat(), floats(4, 0.5)];
+    let table_end = out.len() + 8 * lines.len();
+    let mut offset = table_end;
+    for l in &lines {
+        out.extend_from_slice(&(offset as u64).to_le_bytes());
+        offset += 8 + l.len();
+    }
+    for (y, l) in lines.iter().enumerate() {
+        out.extend_from_slice(&(y as i32).to_le_bytes());
+        out.extend_from_slice(&(l.len() as i32).to_le_bytes());
+        out.extend_from_slice(l);
+    }
+    out
+}
+
+#[test]
+fn a_subsampled_exr_channel_is_refused_by_name() {
+    // A reader that indexes G by pixel would run off its end. exr 1.73 refuses subsampled
+    // channels when reading (the error names the file); `read_exr_channel` also checks that
+    // a channel holds one sample per pixel, should a later exr read them.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sub.exr");
+    std::fs::write(&path, subsampled_exr()).unwrap();
+    let err = datasets_synth::files::read_exr_channel(&path, "G").unwrap_err();
+    let msg = err.to_string();
+    assert!(msg.contains("sub.exr"), "{msg}");
+}

@@ -86,6 +86,14 @@ fn read_image(path: &Path) -> anyhow::Result<(u32, u32, Vec<[f32; 3]>)> {
         if let Ok((w, h, r)) = files::read_exr_channel(path, "R") {
             let (_, _, g) = files::read_exr_channel(path, "G")?;
             let (_, _, b) = files::read_exr_channel(path, "B")?;
+            anyhow::ensure!(
+                g.len() == r.len() && b.len() == r.len(),
+                "{}: channels R, G, B hold {}, {}, {} samples",
+                path.display(),
+                r.len(),
+                g.len(),
+                b.len()
+            );
             return Ok((w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect()));
         }
         let (w, h, y) = files::read_exr_channel(path, "Y")?;
