@@ -58,7 +58,40 @@ enum Command {
     Bench(cli::bench::BenchArgs),
 }
 
+/// Without a usable `XDG_RUNTIME_DIR` (a headless machine, a container, CI), Mesa's Vulkan
+/// device-selection layer tries to reach a Wayland display while the loader starts and
+/// libwayland prints "error: XDG_RUNTIME_DIR is invalid or not set in the environment." to
+/// stderr, twice per adapter enumeration: harmless, but it reads as a failure. The layer only
+/// reorders GPUs, and mipslam picks its adapter itself (`--adapter`), so in that case the
+/// program re-executes itself (same process, same arguments) with the layer's documented off
+/// switch `NODEVICE_SELECT=1`. Setting the variable in-process would need `unsafe`, which the
+/// workspace forbids; an exec before anything started is the clean equivalent.
+#[cfg(unix)]
+fn quiet_vulkan_loader() {
+    use std::os::unix::process::CommandExt;
+    let runtime_ok = std::env::var_os("XDG_RUNTIME_DIR")
+        .is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if runtime_ok || std::env::var_os("NODEVICE_SELECT").is_some() {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    let mut args = std::env::args_os();
+    let arg0 = args.next();
+    let mut cmd = std::process::Command::new(exe);
+    if let Some(a0) = arg0 {
+        cmd.arg0(a0);
+    }
+    // exec only returns on failure: then carry on with the messages.
+    let _ = cmd.args(args).env("NODEVICE_SELECT", "1").exec();
+}
+
+#[cfg(not(unix))]
+fn quiet_vulkan_loader() {}
+
 fn main() -> std::process::ExitCode {
+    quiet_vulkan_loader();
     let args = Args::parse();
     splat::gpu::set_process_choice(args.adapter.clone());
     let result = match args.command {

@@ -600,3 +600,21 @@ fn bad_numbers_are_refused_before_any_work() {
         );
     }
 }
+
+#[test]
+fn no_loader_noise_without_a_runtime_dir() {
+    // Headless, without XDG_RUNTIME_DIR, Mesa's device-selection layer made libwayland print
+    // "error: XDG_RUNTIME_DIR is invalid or not set in the environment." at every adapter
+    // enumeration, which reads as a failure on a newcomer's first run.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_mipslam"))
+        .arg("gpu")
+        .env("MIPSLAM_ADAPTER", "cpu")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .expect("run mipslam");
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("prefix sum"), "{t}");
+    assert!(!t.contains("XDG_RUNTIME_DIR"), "{t}");
+}
