@@ -484,6 +484,63 @@ impl Sequence {
         self.frames.is_empty()
     }
 
+    /// A fingerprint of the sequence as a run sees it, 16 hex digits: the layout, the
+    /// intrinsics and depth scale, every frame's timestamp, file names, file sizes and
+    /// ground-truth pose, and the full bytes of the first and the last frame's colour and depth
+    /// files. A resumed run checks it, so that a changed or a different sequence is refused
+    /// rather than resumed. It reads two frames' files and stats the others (a 2000-frame
+    /// sequence costs a few milliseconds).
+    pub fn identity(&self) -> Result<String, SequenceError> {
+        use crate::rng::hash;
+        let text = |h: u64, s: &str| {
+            s.bytes()
+                .fold(hash(&[h, s.len() as u64]), |h, b| hash(&[h, u64::from(b)]))
+        };
+        let size = |p: &Path| -> Result<u64, SequenceError> {
+            std::fs::metadata(p)
+                .map(|m| m.len())
+                .map_err(|_| missing("frame file", p.to_owned()))
+        };
+        let k = &self.intrinsics;
+        let mut h = hash(&[
+            0x5E9_1D,
+            u64::from(k.width),
+            u64::from(k.height),
+            k.fx.to_bits(),
+            k.fy.to_bits(),
+            k.cx.to_bits(),
+            k.cy.to_bits(),
+            self.depth_scale.to_bits(),
+            self.frames.len() as u64,
+        ]);
+        h = text(h, &format!("{:?}", self.layout));
+        for f in &self.frames {
+            h = hash(&[h, f.index as u64, f.timestamp.to_bits()]);
+            for p in [&f.rgb, &f.depth] {
+                let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
+                h = text(h, name.as_deref().unwrap_or(""));
+                h = hash(&[h, size(p)?]);
+            }
+            if let Some(m) = f.c2w {
+                for v in m.to_cols_array() {
+                    h = hash(&[h, v.to_bits()]);
+                }
+            }
+        }
+        let ends = [self.frames.first(), self.frames.last()];
+        for f in ends.into_iter().flatten() {
+            for p in [&f.rgb, &f.depth] {
+                let bytes = std::fs::read(p).map_err(|_| missing("frame file", p.clone()))?;
+                for c in bytes.chunks(8) {
+                    let mut w = [0u8; 8];
+                    w[..c.len()].copy_from_slice(c);
+                    h = hash(&[h, u64::from_le_bytes(w)]);
+                }
+            }
+        }
+        Ok(format!("{h:016x}"))
+    }
+
     /// Ground-truth poses of every frame, when all are known.
     pub fn poses(&self) -> Option<Vec<DMat4>> {
         self.frames.iter().map(|f| f.c2w).collect()

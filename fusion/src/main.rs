@@ -69,8 +69,8 @@ enum Command {
 #[cfg(unix)]
 fn quiet_vulkan_loader() {
     use std::os::unix::process::CommandExt;
-    let runtime_ok = std::env::var_os("XDG_RUNTIME_DIR")
-        .is_some_and(|d| std::path::Path::new(&d).is_dir());
+    let runtime_ok =
+        std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
     if runtime_ok || std::env::var_os("NODEVICE_SELECT").is_some() {
         return;
     }

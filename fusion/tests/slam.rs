@@ -11,10 +11,16 @@ mod common;
 use common::{mipslam, text};
 
 fn synth(dir: &Path, frames: usize) {
+    synth_seed(dir, frames, 1);
+}
+
+fn synth_seed(dir: &Path, frames: usize, seed: u64) {
     let o = mipslam(&[
         "synth",
         "--preset",
         "room0",
+        "--seed",
+        &seed.to_string(),
         "--frames",
         &frames.to_string(),
         "--scale",
@@ -77,8 +83,9 @@ fn slam_tracks_and_maps_a_tiny_sequence_and_resumes_to_the_same_result() {
         "frames.jsonl",
         "timings.json",
         "backend.log",
-        "checkpoint/state.json",
-        "checkpoint/map.ply",
+        "checkpoint-000020/state.json",
+        "checkpoint-000020/map.ply",
+        "checkpoint-000020/manifest.json",
     ] {
         assert!(full.join(f).is_file(), "{f} missing");
     }
@@ -126,6 +133,72 @@ fn slam_tracks_and_maps_a_tiny_sequence_and_resumes_to_the_same_result() {
         a, b,
         "resumed trajectory differs from the uninterrupted one"
     );
+    // Only the newest checkpoint is left, and no partial folder.
+    let names: Vec<String> = std::fs::read_dir(&full)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("checkpoint"))
+        .collect();
+    assert_eq!(names, ["checkpoint-000020"], "{names:?}");
+}
+
+#[test]
+fn resume_refuses_what_would_silently_differ() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 8);
+    let run = tmp.path().join("run");
+    let o = slam(&seq, &run, &["--frames", "4"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(run.join("checkpoint-000004/manifest.json").is_file());
+    let resume = |extra: &[&str], seq: &Path| {
+        let mut args = vec![
+            "slam",
+            seq.to_str().unwrap(),
+            "--resume",
+            run.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        mipslam(&args)
+    };
+    let refused = |o: &Output, needle: &str| {
+        let t = text(o);
+        assert!(!o.status.success(), "accepted: {t}");
+        assert!(t.contains(needle), "no {needle:?} in: {t}");
+    };
+    // Another renderer, a flag the run did not have, fewer frames than the checkpoint.
+    refused(&resume(&["--renderer", "cpu"], &seq), "--renderer gpu");
+    refused(&resume(&["--no-backend"], &seq), "--no-backend");
+    refused(&resume(&["--start-from-gt"], &seq), "--start-from-gt");
+    refused(&resume(&["--frames", "3"], &seq), "already holds 4 frames");
+    // A different sequence (another seed) and the same one changed (one depth file touched).
+    let other = tmp.path().join("other");
+    synth_seed(&other, 8, 9);
+    refused(&resume(&[], &other), "different or a changed sequence");
+    let depth = std::fs::read_dir(seq.join("results"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("depth")
+        })
+        .max()
+        .unwrap();
+    let mut bytes = std::fs::read(&depth).unwrap();
+    let saved = bytes.clone();
+    bytes.push(0);
+    std::fs::write(&depth, &bytes).unwrap();
+    refused(&resume(&[], &seq), "different or a changed sequence");
+    std::fs::write(&depth, &saved).unwrap();
+    // A fresh run into the run directory is refused instead of continuing its checkpoint.
+    refused(&slam(&seq, &run, &[]), "--resume");
+    // Unchanged, it resumes.
+    let o = resume(&["--quiet"], &seq);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(run.join("checkpoint-000008/state.json").is_file());
+    assert!(!run.join("checkpoint-000004").exists());
 }
 
 #[test]

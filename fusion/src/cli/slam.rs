@@ -2,9 +2,17 @@
 //! directory of DESIGN.md: `traj_est.txt` (Replica layout), `traj_est_tum.txt`, `map.ply`
 //! (INRIA 3DGS, after the final refinement), `config.json` (the effective configuration),
 //! `frames.jsonl` (one log line per frame), `backend.log` (every λ₂ and loop decision),
-//! `timings.json`, and `checkpoint/` (state + map every `--checkpoint-every` frames and at the
-//! end, before the final refinement; `--resume RUN` continues from it to the same result as an
+//! `timings.json`, and `checkpoint-NNNNNN/` (every `--checkpoint-every` frames and at the end,
+//! before the final refinement; `--resume RUN` continues from it to the same result as an
 //! uninterrupted run).
+//!
+//! A checkpoint is one directory, `checkpoint-NNNNNN` for NNNNNN frames processed, holding
+//! `state.json`, `map.ply` and `manifest.json`. It is written under a temporary name and
+//! renamed into place in one step, and only then are older checkpoints removed: a kill at any
+//! moment leaves at least one complete checkpoint, never a state from one frame beside a map
+//! from another. The manifest names what the run was made from (the sequence's identity
+//! fingerprint, the renderer, `--no-backend`, `--start-from-gt`, the frames processed);
+//! `--resume` refuses any difference with a message saying which.
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -202,12 +210,152 @@ fn stage_times(s: &Slam) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     )
 }
 
-fn write_checkpoint(dir: &Path, s: &Slam) -> anyhow::Result<()> {
-    let cp = dir.join("checkpoint");
-    std::fs::create_dir_all(&cp).with_context(|| format!("creating {}", cp.display()))?;
-    // The map first: a state file always refers to a complete map (the anchors count checks it).
-    files::write_atomic(&cp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
-    write_json(&cp.join("state.json"), &s.checkpoint())?;
+const MANIFEST_FORMAT: &str = "mipslam-slam-manifest-1";
+const CHECKPOINT_PREFIX: &str = "checkpoint-";
+
+/// What a checkpoint was made from; `--resume` refuses any difference.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Format tag.
+    pub format: String,
+    /// The sequence folder as given.
+    pub sequence: PathBuf,
+    /// [`Sequence::identity`] of the sequence.
+    pub sequence_identity: String,
+    /// `--renderer`.
+    pub renderer: String,
+    /// `--no-backend`.
+    pub no_backend: bool,
+    /// `--start-from-gt`.
+    pub start_from_gt: bool,
+    /// Frames processed.
+    pub frames: usize,
+}
+
+/// The complete checkpoints of a run directory, oldest first: (frames, folder).
+fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
+    let mut out = Vec::new();
+    let entries = match std::fs::read_dir(run) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", run.display())),
+    };
+    for e in entries {
+        let e = e.with_context(|| format!("reading {}", run.display()))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(n) = name.strip_prefix(CHECKPOINT_PREFIX)
+            && !n.is_empty()
+            && n.bytes().all(|b| b.is_ascii_digit())
+            && let Ok(frames) = n.parse::<usize>()
+            && e.path().is_dir()
+        {
+            out.push((frames, e.path()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Writes the checkpoint of `s` (see the module notes).
+fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result<()> {
+    let frames = s.poses.len();
+    let name = format!("{CHECKPOINT_PREFIX}{frames:06}");
+    let dest = dir.join(&name);
+    let tmp = dir.join(format!(".{name}.partial-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    files::write_atomic(&tmp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
+    write_json(&tmp.join("state.json"), &s.checkpoint())?;
+    write_json(
+        &tmp.join("manifest.json"),
+        &Manifest {
+            frames,
+            ..manifest.clone()
+        },
+    )?;
+    if dest.exists() {
+        // The same frame count again (a resumed run that ends where its checkpoint stands):
+        // the checkpoint in place is complete and stays.
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+    } else {
+        std::fs::rename(&tmp, &dest)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), dest.display()))?;
+    }
+    // Older checkpoints and partial folders of killed runs go only now.
+    for (f, p) in checkpoints(dir)? {
+        if f != frames {
+            std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if n.starts_with(&format!(".{CHECKPOINT_PREFIX}")) && n.contains(".partial-") {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks that a checkpoint's manifest matches what `--resume` was given.
+fn check_manifest(
+    cp: &Path,
+    m: &Manifest,
+    a: &SlamArgs,
+    seq_path: &Path,
+    identity: &str,
+) -> anyhow::Result<()> {
+    let at = cp.join("manifest.json");
+    if m.format != MANIFEST_FORMAT {
+        bail!(
+            "{}: format {:?}, expected {MANIFEST_FORMAT:?}",
+            at.display(),
+            m.format
+        );
+    }
+    if m.sequence_identity != identity {
+        bail!(
+            "{}: the run was made from the sequence {} (identity {}); {} is a different or a changed sequence (identity {identity}): refusing to resume",
+            at.display(),
+            m.sequence.display(),
+            m.sequence_identity,
+            seq_path.display()
+        );
+    }
+    if m.renderer != a.renderer {
+        bail!(
+            "{}: the run used --renderer {}, this resume --renderer {}: the results would differ; resume with --renderer {}",
+            at.display(),
+            m.renderer,
+            a.renderer,
+            m.renderer
+        );
+    }
+    if a.no_backend && !m.no_backend {
+        bail!(
+            "{}: the run has its back end on; --no-backend cannot change that on resume",
+            at.display()
+        );
+    }
+    if a.start_from_gt && !m.start_from_gt {
+        bail!(
+            "{}: the run started at the identity; --start-from-gt cannot change that on resume",
+            at.display()
+        );
+    }
+    if let Some(n) = a.frames
+        && n < m.frames
+    {
+        bail!(
+            "{}: the checkpoint already holds {} frames; --frames {n} is below it",
+            at.display(),
+            m.frames
+        );
+    }
     Ok(())
 }
 
@@ -222,12 +370,35 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     }
     let k = seq.intrinsics;
     let cam = camera_at(&k, &Pose::identity());
+    let identity = seq
+        .identity()
+        .with_context(|| format!("{}: fingerprinting the sequence", seq_path.display()))?;
+    let mut manifest = Manifest {
+        format: MANIFEST_FORMAT.into(),
+        sequence: seq_path.clone(),
+        sequence_identity: identity.clone(),
+        renderer: a.renderer.clone(),
+        no_backend: a.no_backend,
+        start_from_gt: a.start_from_gt,
+        frames: 0,
+    };
     let (dir, mut s) = match &a.resume {
         Some(run) => {
             if a.config.is_some() || a.aa.is_some() {
                 bail!("--resume continues with the run's own configuration: drop --config/--aa");
             }
-            let cp = run.join("checkpoint");
+            let Some((_, cp)) = checkpoints(run)?.pop() else {
+                bail!(
+                    "{}: no checkpoint (checkpoint-NNNNNN/) to resume from",
+                    run.display()
+                );
+            };
+            let text = files::read_text(&cp.join("manifest.json"))?;
+            let m: Manifest = serde_json::from_str(&text)
+                .with_context(|| format!("{}: bad manifest", cp.join("manifest.json").display()))?;
+            check_manifest(&cp, &m, a, &seq_path, &identity)?;
+            manifest.no_backend = m.no_backend;
+            manifest.start_from_gt = m.start_from_gt;
             let text = files::read_text(&cp.join("state.json"))?;
             let c: Checkpoint = serde_json::from_str(&text)
                 .with_context(|| format!("{}: bad checkpoint", cp.join("state.json").display()))?;
@@ -247,6 +418,13 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             let Some(dir) = a.out.clone() else {
                 bail!("--out RUN is required (or --resume RUN)");
             };
+            if let Some((f, _)) = checkpoints(&dir)?.pop() {
+                bail!(
+                    "{}: holds a run with a checkpoint at {f} frames; continue it with `--resume {}` or write to another --out",
+                    dir.display(),
+                    dir.display()
+                );
+            }
             let config = load_config(a)?;
             let mut s = Slam::new(config, cam).map_err(|e| anyhow::anyhow!("{e}"))?;
             if a.start_from_gt {
@@ -273,6 +451,9 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
         &serde_json::json!({
             "sequence": seq_path,
             "renderer": a.renderer,
+            "sequence_identity": identity,
+            "no_backend": manifest.no_backend,
+            "start_from_gt": manifest.start_from_gt,
             "slam": s.config,
         }),
     )?;
@@ -314,13 +495,13 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             bar.suspend(|| eprintln!("frame {f}: {note}"));
         }
         if a.checkpoint_every > 0 && (f + 1) % a.checkpoint_every == 0 && f + 1 < n {
-            write_checkpoint(&dir, &s)?;
+            write_checkpoint(&dir, &s, &manifest)?;
         }
     }
     bar.finish_and_clear();
     // The checkpoint holds the unrefined state: a resumed run that goes on with more frames
     // continues from it exactly as an uninterrupted run would.
-    write_checkpoint(&dir, &s)?;
+    write_checkpoint(&dir, &s, &manifest)?;
     let steps = s.refine_steps();
     let tr = Instant::now();
     if steps > 0 {
