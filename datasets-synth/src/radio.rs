@@ -1220,7 +1220,19 @@ impl RadioDataset {
                 ));
             }
         }
-        let samples = header.frames * header.base_stations * header.antennas * header.subcarriers;
+        let samples = header
+            .frames
+            .checked_mul(header.base_stations)
+            .and_then(|v| v.checked_mul(header.antennas))
+            .and_then(|v| v.checked_mul(header.subcarriers))
+            .filter(|v| v.checked_mul(8).is_some())
+            .ok_or_else(|| {
+                FileError::format(
+                    &header_path,
+                    None,
+                    "frames x base_stations x antennas x subcarriers x 8 overflows",
+                )
+            })?;
         if header.bytes != samples as u64 * 8 {
             return Err(FileError::format(
                 &header_path,

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod export;
 pub mod fused;
 pub mod fused_run;
+pub mod fuzz;
 pub mod glb;
 pub mod planes;
 pub mod radio_run;

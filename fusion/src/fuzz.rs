@@ -1,0 +1,689 @@
+//! A structure-aware mutation fuzzer of every reader of the project's file formats.
+//!
+//! Each target starts from a valid input made here (a PLY of random Gaussians, a g2o graph, a
+//! TUM and a Replica trajectory, the files of a tiny synthetic sequence with its radio channel,
+//! a measurement file, an EXR, a .glb, a SLAM configuration and checkpoint) and feeds its
+//! reader mutants of it: bit flips, random bytes, inserted, deleted, duplicated and truncated
+//! ranges, and for binary formats 32-bit words overwritten with boundary values (0, 2³¹, 2³² −
+//! 1, NaN, ∞: the counts and sizes of headers); for text formats also numbers replaced by
+//! boundary values (NaN, ±∞, 1e308, 2⁶⁴, −1, denormals), lines deleted, duplicated and swapped.
+//!
+//! Every input must give `Ok` or an error. A panic, an input that takes longer than
+//! `max_input_ms`, or one after which the process's peak resident memory exceeds
+//! `max_rss_mib` is a failure; its input is saved under the output folder. Before each input
+//! runs it is written to `current.bin` there, so that an abort (which no handler can catch)
+//! leaves its reproducer behind.
+
+use radio::rng::Rng;
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A reader under test.
+pub struct Target {
+    /// Name (the format).
+    pub name: &'static str,
+    /// The valid input the mutants start from.
+    pub seed: Vec<u8>,
+    /// Text format (numbers and lines are mutated as such).
+    pub text: bool,
+    parse: Box<dyn Fn(&[u8]) -> Result<(), String>>,
+}
+
+impl std::fmt::Debug for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Target")
+            .field("name", &self.name)
+            .field("seed_bytes", &self.seed.len())
+            .field("text", &self.text)
+            .finish()
+    }
+}
+
+/// Options of [`run`].
+#[derive(Debug, Clone)]
+pub struct FuzzOptions {
+    /// Total time, seconds, shared evenly between the targets.
+    pub seconds: f64,
+    /// Seed of the mutations.
+    pub seed: u64,
+    /// Longest time one input may take, milliseconds.
+    pub max_input_ms: f64,
+    /// Largest peak resident memory of the process, MiB.
+    pub max_rss_mib: u64,
+    /// Only the targets whose name contains this.
+    pub only: Option<String>,
+    /// Where failing inputs (and `current.bin`) go.
+    pub out: PathBuf,
+}
+
+/// One failing input.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Failure {
+    /// `panic`, `slow` or `memory`.
+    pub kind: &'static str,
+    /// What happened.
+    pub message: String,
+    /// The input, saved.
+    pub input: PathBuf,
+}
+
+/// What one target went through.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TargetReport {
+    /// Target name.
+    pub target: String,
+    /// Inputs run.
+    pub inputs: u64,
+    /// Inputs the reader accepted.
+    pub accepted: u64,
+    /// Inputs it refused with an error.
+    pub refused: u64,
+    /// Slowest input, milliseconds.
+    pub slowest_ms: f64,
+    /// Failures (at most 10 kept).
+    pub failures: Vec<Failure>,
+    /// A few of the errors seen, for the reader to judge.
+    pub sample_errors: Vec<String>,
+}
+
+fn rss_peak_mib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024)
+}
+
+fn below(rng: &mut Rng, n: usize) -> usize {
+    if n == 0 {
+        0
+    } else {
+        (rng.next_u64() % n as u64) as usize
+    }
+}
+
+const TEXT_VALUES: [&str; 16] = [
+    "0",
+    "-1",
+    "1e308",
+    "-1e308",
+    "NaN",
+    "nan",
+    "inf",
+    "-inf",
+    "4294967296",
+    "18446744073709551616",
+    "99999999999999999999999",
+    "1e-320",
+    "2147483648",
+    "-0",
+    "3",
+    "\"\"",
+];
+
+const WORDS: [u32; 10] = [
+    0,
+    1,
+    0x7FFF_FFFF,
+    0x8000_0000,
+    0xFFFF_FFFF,
+    0x7FC0_0000,
+    0x7F80_0000,
+    0xFF80_0000,
+    0x0010_0000,
+    0x4000_0000,
+];
+
+/// Spans of number tokens in `t` (digits, signs, dots, exponents).
+fn numbers(t: &[u8]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < t.len() {
+        if t[i].is_ascii_digit() {
+            let mut a = i;
+            if a > 0 && t[a - 1] == b'-' {
+                a -= 1;
+            }
+            let mut b = i;
+            while b < t.len() && (t[b].is_ascii_digit() || matches!(t[b], b'.' | b'e' | b'E')) {
+                b += 1;
+            }
+            out.push((a, b));
+            i = b;
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
+/// One mutant of `seed`: one to four mutations (see the module notes).
+pub fn mutate(seed: &[u8], text: bool, rng: &mut Rng) -> Vec<u8> {
+    let mut v = seed.to_vec();
+    let n = 1 + below(rng, 4);
+    for _ in 0..n {
+        let ops = if text { 11 } else { 8 };
+        let len = v.len();
+        match below(rng, ops) {
+            0 if len > 0 => {
+                let i = below(rng, len);
+                v[i] ^= 1 << below(rng, 8);
+            }
+            1 if len > 0 => {
+                let i = below(rng, len);
+                v[i] = rng.next_u64() as u8;
+            }
+            2 => {
+                let i = below(rng, len + 1);
+                let k = 1 + below(rng, 16);
+                let bytes: Vec<u8> = (0..k).map(|_| rng.next_u64() as u8).collect();
+                v.splice(i..i, bytes);
+            }
+            3 if len > 0 => {
+                let i = below(rng, len);
+                let k = 1 + below(rng, (len - i).min(64));
+                v.drain(i..i + k);
+            }
+            4 if len > 0 => {
+                let i = below(rng, len);
+                let k = 1 + below(rng, (len - i).min(256));
+                let chunk = v[i..i + k].to_vec();
+                let j = below(rng, len + 1);
+                v.splice(j..j, chunk);
+            }
+            5 if len > 0 => v.truncate(below(rng, len)),
+            6 | 7 if !text && len >= 4 => {
+                let i = below(rng, len / 4) * 4;
+                let w = WORDS[below(rng, WORDS.len())];
+                v[i..i + 4].copy_from_slice(&w.to_le_bytes());
+            }
+            6..=8 if text => {
+                let spans = numbers(&v);
+                if !spans.is_empty() {
+                    let (a, b) = spans[below(rng, spans.len())];
+                    let r = TEXT_VALUES[below(rng, TEXT_VALUES.len())];
+                    v.splice(a..b, r.bytes());
+                }
+            }
+            9 | 10 if text => {
+                let lines: Vec<&[u8]> = v.split(|b| *b == b'\n').collect();
+                if lines.len() > 1 {
+                    let mut l: Vec<Vec<u8>> = lines.iter().map(|s| s.to_vec()).collect();
+                    let i = below(rng, l.len());
+                    match below(rng, 3) {
+                        0 => {
+                            l.remove(i);
+                        }
+                        1 => {
+                            let d = l[i].clone();
+                            l.insert(i, d);
+                        }
+                        _ => {
+                            let j = below(rng, l.len());
+                            l.swap(i, j);
+                        }
+                    }
+                    v = l.join(&b'\n');
+                }
+            }
+            _ => {}
+        }
+    }
+    v
+}
+
+fn file_target(
+    name: &'static str,
+    file: PathBuf,
+    text: bool,
+    read: impl Fn(&Path) -> Result<(), String> + 'static,
+) -> anyhow::Result<Target> {
+    let seed =
+        std::fs::read(&file).map_err(|e| anyhow::anyhow!("fuzz seed {}: {e}", file.display()))?;
+    let original = seed.clone();
+    Ok(Target {
+        name,
+        seed,
+        text,
+        parse: Box::new(move |bytes| {
+            std::fs::write(&file, bytes).map_err(|e| format!("writing the input: {e}"))?;
+            let r = read(&file);
+            // Put the valid file back for the next target that reads the same folder.
+            std::fs::write(&file, &original).map_err(|e| format!("restoring: {e}"))?;
+            r
+        }),
+    })
+}
+
+fn g2o_se3_text(n: usize) -> String {
+    let mut t = String::new();
+    for i in 0..n {
+        let a = i as f64 * 0.3;
+        t.push_str(&format!(
+            "VERTEX_SE3:QUAT {i} {:.4} {:.4} 0.1 0 0 {:.6} {:.6}\n",
+            a.cos() * 2.0,
+            a.sin() * 2.0,
+            (a / 2.0).sin(),
+            (a / 2.0).cos()
+        ));
+    }
+    let info = "100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 400";
+    for i in 0..n {
+        let j = (i + 1) % n;
+        t.push_str(&format!(
+            "EDGE_SE3:QUAT {i} {j} 0.6 0.05 0 0 0 0.149 0.989 {info}\n"
+        ));
+    }
+    t
+}
+
+fn g2o_se2_text(n: usize) -> String {
+    let mut t = String::new();
+    for i in 0..n {
+        t.push_str(&format!("VERTEX_SE2 {i} {:.3} 0 0\n", i as f64 * 0.5));
+    }
+    for i in 1..n {
+        t.push_str(&format!(
+            "EDGE_SE2 {} {i} 0.5 0 0 100 0 0 100 0 400\n",
+            i - 1
+        ));
+    }
+    t.push_str(&format!(
+        "EDGE_SE2 0 {} {:.1} 0 0 50 0 0 50 0 200\n",
+        n - 1,
+        (n - 1) as f64 * 0.5
+    ));
+    t
+}
+
+/// The targets, their seeds made in `work` (a folder the fuzzer may write).
+pub fn targets(work: &Path) -> anyhow::Result<Vec<Target>> {
+    use datasets_synth::dataset::{SynthConfig, synthesize};
+    std::fs::create_dir_all(work)?;
+    let mut out = Vec::new();
+    let mut rng = Rng::new(7, 0xF022);
+    // PLY of random Gaussians.
+    let mut g = splat::gaussians::Gaussians::default();
+    for _ in 0..24 {
+        let mut r = || rng.range(-1.0, 1.0) as f32;
+        g.push(
+            [r(), r(), r() + 2.0],
+            [r() - 3.0, r() - 3.0, r() - 3.0],
+            [1.0, r(), r(), r()],
+            r(),
+            [r().abs(), r().abs(), r().abs()],
+        );
+    }
+    out.push(Target {
+        name: "ply",
+        seed: splat::ply::write(&g),
+        text: false,
+        parse: Box::new(|b| splat::ply::read(b).map(|_| ()).map_err(|e| e.to_string())),
+    });
+    // .glb with the same Gaussians.
+    let scene = crate::glb::write::MapScene {
+        gaussians: g.clone(),
+        frame: crate::glb::SourceFrame::ZUpWorld,
+        polylines: Vec::new(),
+        cameras: Vec::new(),
+        markers: Vec::new(),
+        walls: Vec::new(),
+        extras: serde_json::Map::new(),
+    };
+    out.push(Target {
+        name: "glb",
+        seed: crate::glb::write::write(&scene)?,
+        text: false,
+        parse: Box::new(|b| {
+            crate::glb::read::read(b)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        }),
+    });
+    // g2o, SE(3) and SE(2), both read modes.
+    for (name, text) in [("g2o-se3", g2o_se3_text(12)), ("g2o-se2", g2o_se2_text(10))] {
+        out.push(Target {
+            name,
+            seed: text.into_bytes(),
+            text: true,
+            parse: Box::new(|b| {
+                let t = String::from_utf8_lossy(b);
+                let mut opts = splat::pgo::g2o::ReadOptions::default();
+                let lenient = splat::pgo::g2o::read_with(&t, &opts).map(|_| ());
+                opts.strict = true;
+                let _ = splat::pgo::g2o::read_with(&t, &opts);
+                lenient.map_err(|e| e.to_string())
+            }),
+        });
+    }
+    // A tiny synthetic sequence with its radio channel: its files are the seeds of the
+    // sequence and radio readers.
+    let seq = work.join("seq");
+    if !seq.join("cam_params.json").is_file() {
+        let cfg = SynthConfig {
+            frames: 2,
+            scale: 0.05,
+            spp: 1,
+            ..SynthConfig::default()
+        };
+        synthesize(&cfg, &seq, true, &mut |_, _| true)?;
+    }
+    let open_seq = |root: PathBuf| {
+        move |_: &Path| -> Result<(), String> {
+            let s = datasets_synth::Sequence::open(&root).map_err(|e| e.to_string())?;
+            for i in 0..s.len().min(2) {
+                s.frame(i).map_err(|e| e.to_string())?;
+            }
+            Ok(())
+        }
+    };
+    out.push(file_target(
+        "cam_params.json",
+        seq.join("cam_params.json"),
+        true,
+        open_seq(seq.clone()),
+    )?);
+    out.push(file_target(
+        "replica traj.txt",
+        seq.join("traj.txt"),
+        true,
+        open_seq(seq.clone()),
+    )?);
+    out.push(file_target(
+        "tum trajectory",
+        seq.join("groundtruth.txt"),
+        true,
+        |p| {
+            datasets_synth::sequence::read_tum_trajectory(p)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        },
+    )?);
+    let depth = std::fs::read_dir(seq.join("results"))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("depth"))
+        })
+        .ok_or_else(|| anyhow::anyhow!("fuzz: no depth PNG in {}", seq.display()))?;
+    out.push(file_target(
+        "depth png",
+        depth,
+        false,
+        open_seq(seq.clone()),
+    )?);
+    let read_radio = |root: PathBuf| {
+        move |_: &Path| -> Result<(), String> {
+            datasets_synth::radio::RadioDataset::read(&root)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        }
+    };
+    for (name, file, text) in [
+        ("radio config.json", "config.json", true),
+        ("cfr.json", "cfr.json", true),
+        ("cfr.bin", "cfr.bin", false),
+        ("paths.json", "paths.json", true),
+    ] {
+        out.push(file_target(
+            name,
+            seq.join("radio").join(file),
+            text,
+            read_radio(seq.clone()),
+        )?);
+    }
+    // Radio measurements.
+    let meas = radio::measurement::Measurements {
+        dimension: 3,
+        anchors: vec![radio::measurement::Anchor {
+            id: 0,
+            position: glam::DVec3::new(0.5, 0.5, 2.1),
+        }],
+        frames: (0..3)
+            .map(|f| radio::measurement::Frame {
+                frame: f,
+                timestamp: f as f64 / 30.0,
+                orientation: Some(glam::DQuat::IDENTITY),
+                measurements: (0..3)
+                    .map(|k| radio::Measurement {
+                        pa: 0,
+                        distance: 1.0 + k as f64,
+                        var_distance: 1e-4,
+                        aoa: Some(radio::measurement::Aoa {
+                            az: 0.3 * k as f64,
+                            el: 0.1,
+                            var_az: 1e-3,
+                            var_el: 1e-3,
+                        }),
+                        amplitude: Some(0.5),
+                    })
+                    .collect(),
+            })
+            .collect(),
+    };
+    let meas_path = work.join("measurements.json");
+    meas.write(&meas_path)?;
+    out.push(file_target("measurements.json", meas_path, true, |p| {
+        radio::measurement::Measurements::read(p)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    })?);
+    // EXR.
+    let vals: Vec<f32> = (0..48).map(|i| i as f32 * 0.1).collect();
+    let exr = datasets_synth::files::encode_exr(8, 6, &[("Y", &vals)])
+        .map_err(|e| anyhow::anyhow!("fuzz: EXR seed: {e}"))?;
+    let exr_path = work.join("depth.exr");
+    std::fs::write(&exr_path, exr)?;
+    out.push(file_target("exr", exr_path, false, |p| {
+        datasets_synth::files::read_exr_channel(p, "Y")
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    })?);
+    // SLAM configuration and checkpoint.
+    let config = splat::slam::SlamConfig::default();
+    out.push(Target {
+        name: "slam config",
+        seed: serde_json::to_vec_pretty(&config)?,
+        text: true,
+        parse: Box::new(|b| {
+            let c: splat::slam::SlamConfig =
+                serde_json::from_slice(b).map_err(|e| e.to_string())?;
+            c.raster().map(|_| ()).map_err(|e| e.to_string())
+        }),
+    });
+    let k = datasets_synth::camera::Intrinsics::replica_scaled(0.05);
+    let cam = crate::eval::camera_at(&k, &splat::lie::Pose::identity());
+    let slam = splat::slam::Slam::new(config, cam.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let np = (k.width * k.height) as usize;
+    out.push(Target {
+        name: "slam checkpoint",
+        seed: serde_json::to_vec_pretty(&slam.checkpoint())?,
+        text: true,
+        parse: Box::new(move |b| {
+            let c: splat::slam::Checkpoint =
+                serde_json::from_slice(b).map_err(|e| e.to_string())?;
+            splat::slam::Slam::restore(c, cam.clone(), Default::default(), |_| {
+                Ok((vec![[0.5; 3]; np], vec![1.0; np]))
+            })
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+        }),
+    });
+    Ok(out)
+}
+
+/// Runs every target (or `opts.only`) for its share of `opts.seconds`; `progress` gets each
+/// target's report as it finishes.
+pub fn run(
+    targets: &[Target],
+    opts: &FuzzOptions,
+    mut progress: impl FnMut(&TargetReport),
+) -> anyhow::Result<Vec<TargetReport>> {
+    std::fs::create_dir_all(&opts.out)?;
+    let chosen: Vec<&Target> = targets
+        .iter()
+        .filter(|t| {
+            opts.only
+                .as_ref()
+                .is_none_or(|o| t.name.contains(o.as_str()))
+        })
+        .collect();
+    if chosen.is_empty() {
+        anyhow::bail!("no fuzz target matches {:?}", opts.only);
+    }
+    let share = opts.seconds / chosen.len() as f64;
+    // Panics are the findings: keep their messages, not the default hook's stderr lines.
+    // Only this thread's: other threads' panics (other tests of the same binary) still reach
+    // the hook that was in place, which is put back at the end.
+    let last_panic = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let hook_msg = last_panic.clone();
+    let previous = std::sync::Arc::new(std::panic::take_hook());
+    let fuzz_thread = std::thread::current().id();
+    let chained = previous.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().id() == fuzz_thread {
+            if let Ok(mut m) = hook_msg.lock() {
+                *m = info.to_string();
+            }
+        } else {
+            chained(info);
+        }
+    }));
+    let current = opts.out.join("current.bin");
+    let mut reports = Vec::new();
+    for (ti, t) in chosen.iter().enumerate() {
+        let mut rng = Rng::new(opts.seed, 0xF0_0000 + ti as u64);
+        let mut rep = TargetReport {
+            target: t.name.into(),
+            inputs: 0,
+            accepted: 0,
+            refused: 0,
+            slowest_ms: 0.0,
+            failures: Vec::new(),
+            sample_errors: Vec::new(),
+        };
+        let t0 = Instant::now();
+        // The seed itself first: a reader must accept its own format.
+        let mut input = t.seed.clone();
+        while rep.inputs == 0 || t0.elapsed().as_secs_f64() < share {
+            if rep.inputs > 0 {
+                input = mutate(&t.seed, t.text, &mut rng);
+            }
+            std::fs::write(&current, &input)?;
+            let ti0 = Instant::now();
+            let r = std::panic::catch_unwind(AssertUnwindSafe(|| (t.parse)(&input)));
+            let ms = ti0.elapsed().as_secs_f64() * 1e3;
+            rep.inputs += 1;
+            rep.slowest_ms = rep.slowest_ms.max(ms);
+            let mut fail = |kind: &'static str, message: String| {
+                if rep.failures.len() < 10 {
+                    let p = opts.out.join(format!(
+                        "{}-{kind}-{}.bin",
+                        t.name.replace([' ', '.'], "_"),
+                        rep.inputs
+                    ));
+                    let _ = std::fs::write(&p, &input);
+                    rep.failures.push(Failure {
+                        kind,
+                        message,
+                        input: p,
+                    });
+                }
+            };
+            match r {
+                Ok(Ok(())) => rep.accepted += 1,
+                Ok(Err(e)) => {
+                    rep.refused += 1;
+                    if rep.inputs == 1 {
+                        fail("panic", format!("the valid seed was refused: {e}"));
+                    } else if rep.sample_errors.len() < 3 && !rep.sample_errors.contains(&e) {
+                        rep.sample_errors.push(e);
+                    }
+                }
+                Err(_) => {
+                    let m = last_panic.lock().map(|m| m.clone()).unwrap_or_default();
+                    fail("panic", m);
+                }
+            }
+            if ms > opts.max_input_ms {
+                fail("slow", format!("{ms:.0} ms"));
+            }
+            if let Some(mib) = rss_peak_mib()
+                && mib > opts.max_rss_mib
+            {
+                fail("memory", format!("peak resident memory {mib} MiB"));
+                break;
+            }
+        }
+        progress(&rep);
+        reports.push(rep);
+    }
+    let _ = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| previous(info)));
+    let _ = std::fs::remove_file(&current);
+    Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mutants_differ_and_numbers_are_found() {
+        let seed = b"VERTEX_SE2 0 1.5 -2e3 0\nEDGE_SE2 0 1 0.5 0 0\n".to_vec();
+        let spans = numbers(&seed);
+        let toks: Vec<&str> = spans
+            .iter()
+            .map(|(a, b)| std::str::from_utf8(&seed[*a..*b]).unwrap_or(""))
+            .collect();
+        assert_eq!(toks[..4], ["2", "0", "1.5", "-2e3"]);
+        let mut rng = Rng::new(1, 2);
+        let changed = (0..200)
+            .filter(|_| mutate(&seed, true, &mut rng) != seed)
+            .count();
+        assert!(changed > 150, "{changed} of 200 mutants differ");
+    }
+
+    #[test]
+    fn a_reader_that_panics_or_trusts_a_count_is_caught() {
+        // A reader that indexes by a count taken from its input, as the PLY reader once
+        // reserved by its header: the fuzzer must report the panic and keep the input.
+        let t = Target {
+            name: "trusting",
+            seed: b"count 3\n1 2 3\n".to_vec(),
+            text: true,
+            parse: Box::new(|b| {
+                let t = String::from_utf8_lossy(b);
+                let mut lines = t.lines();
+                let n: usize = lines
+                    .next()
+                    .and_then(|l| l.strip_prefix("count "))
+                    .and_then(|v| v.parse().ok())
+                    .ok_or("no count")?;
+                let vals: Vec<&str> = lines.next().ok_or("no values")?.split(' ').collect();
+                let _ = vals[n - 1];
+                Ok(())
+            }),
+        };
+        let dir = std::env::temp_dir().join(format!("mipslam-fuzz-test-{}", std::process::id()));
+        let opts = FuzzOptions {
+            seconds: 0.5,
+            seed: 1,
+            max_input_ms: 2000.0,
+            max_rss_mib: 4096,
+            only: None,
+            out: dir.clone(),
+        };
+        let r = run(&[t], &opts, |_| {}).expect("runs");
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(r[0].accepted > 0);
+        assert!(
+            r[0].failures
+                .iter()
+                .any(|f| f.kind == "panic" && f.message.contains("index")),
+            "{:?}",
+            r[0].failures
+        );
+    }
+}
