@@ -503,7 +503,7 @@ impl Sequence {
         };
         let k = &self.intrinsics;
         let mut h = hash(&[
-            0x5E9_1D,
+            0x0005_E91D,
             u64::from(k.width),
             u64::from(k.height),
             k.fx.to_bits(),

@@ -19,6 +19,9 @@ use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// A reader: the input's bytes to Ok or an error message.
+type Parse = Box<dyn Fn(&[u8]) -> Result<(), String>>;
+
 /// A reader under test.
 pub struct Target {
     /// Name (the format).
@@ -27,7 +30,7 @@ pub struct Target {
     pub seed: Vec<u8>,
     /// Text format (numbers and lines are mutated as such).
     pub text: bool,
-    parse: Box<dyn Fn(&[u8]) -> Result<(), String>>,
+    parse: Parse,
 }
 
 impl std::fmt::Debug for Target {
@@ -494,7 +497,7 @@ pub fn targets(work: &Path) -> anyhow::Result<Vec<Target>> {
     });
     let k = datasets_synth::camera::Intrinsics::replica_scaled(0.05);
     let cam = crate::eval::camera_at(&k, &splat::lie::Pose::identity());
-    let slam = splat::slam::Slam::new(config, cam.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let slam = splat::slam::Slam::new(config, cam).map_err(|e| anyhow::anyhow!("{e}"))?;
     let np = (k.width * k.height) as usize;
     out.push(Target {
         name: "slam checkpoint",
@@ -503,7 +506,7 @@ pub fn targets(work: &Path) -> anyhow::Result<Vec<Target>> {
         parse: Box::new(move |b| {
             let c: splat::slam::Checkpoint =
                 serde_json::from_slice(b).map_err(|e| e.to_string())?;
-            splat::slam::Slam::restore(c, cam.clone(), Default::default(), |_| {
+            splat::slam::Slam::restore(c, cam, Default::default(), |_| {
                 Ok((vec![[0.5; 3]; np], vec![1.0; np]))
             })
             .map(|_| ())
