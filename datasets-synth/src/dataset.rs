@@ -189,9 +189,15 @@ pub fn traj_line(pose: &DMat4) -> String {
 pub fn tum_line(timestamp: f64, pose: &DMat4) -> String {
     let t = translation(pose);
     let q = quaternion(pose);
+    tum_record(timestamp, [t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
+}
+
+/// The one TUM record format of every trajectory file mipslam writes: the timestamp to the
+/// microsecond, position and unit quaternion (x, y, z, w) to 1e-9.
+pub fn tum_record(timestamp: f64, t: [f64; 3], q: [f64; 4]) -> String {
     format!(
         "{timestamp:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
-        t.x, t.y, t.z, q.x, q.y, q.z, q.w
+        t[0], t[1], t[2], q[0], q[1], q[2], q[3]
     )
 }
 

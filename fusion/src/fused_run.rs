@@ -49,10 +49,12 @@ pub fn tum_text(header: &str, stamps: &[f64], poses: &[Pose]) -> String {
     for (s, p) in stamps.iter().zip(poses) {
         let t = p.translation.vector;
         let q = p.rotation.quaternion();
-        out.push_str(&format!(
-            "{s:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
-            t.x, t.y, t.z, q.i, q.j, q.k, q.w
+        out.push_str(&datasets_synth::dataset::tum_record(
+            *s,
+            [t.x, t.y, t.z],
+            [q.i, q.j, q.k, q.w],
         ));
+        out.push('\n');
     }
     out
 }

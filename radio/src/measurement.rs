@@ -424,17 +424,10 @@ impl Measurements {
     }
 }
 
-/// Writes `bytes` to a hidden temporary sibling of `path`, then renames it into place.
+/// Writes `bytes` to a hidden temporary sibling of `path`, then renames it into place (the
+/// project's one atomic writer, [`datasets_synth::files::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
+    datasets_synth::files::write_atomic(path, bytes).map_err(std::io::Error::other)
 }
 
 /// Unit direction in the body frame for an angle of arrival (see the module doc).

@@ -366,10 +366,12 @@ fn write_run(
         .zip(&filter.orientations)
     {
         let p = r.position;
-        tum.push_str(&format!(
-            "{:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}\n",
-            f.timestamp, p[0], p[1], p[2], q.x, q.y, q.z, q.w
+        tum.push_str(&datasets_synth::dataset::tum_record(
+            f.timestamp,
+            p,
+            [q.x, q.y, q.z, q.w],
         ));
+        tum.push('\n');
     }
     write_atomic(&dir.join("traj_radio_tum.txt"), tum.as_bytes())?;
     let out = json!({
