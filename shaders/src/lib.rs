@@ -72,7 +72,8 @@ raster_shader!(
 /// Every shader of the project, in file-name order.
 pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_BACKWARD, RASTER_FORWARD, RASTER_JACOBIAN];
 
-/// Workgroup size of the prefix-sum kernels (must match `prefix_sum.wgsl`).
+/// Workgroup size of the prefix-sum kernels (`WG` and `@workgroup_size` of `prefix_sum.wgsl`,
+/// checked by `splat/tests/shader_constants.rs`).
 pub const PREFIX_SUM_WORKGROUP: u32 = 256;
 /// Elements scanned by one prefix-sum workgroup (each invocation scans two).
 pub const PREFIX_SUM_BLOCK: u32 = 2 * PREFIX_SUM_WORKGROUP;

@@ -16,8 +16,22 @@ use super::{AntiAliasing, Camera, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::Gaussians;
 use crate::gpu::{GpuContext, GpuError, PrefixSum, dispatch_grid};
 
-/// Tile side in pixels (must match `TILE` in the shader).
+// The host side of the shaders' constants and records: `splat/tests/shader_constants.rs` checks
+// every one against naga's reflection of the WGSL (constants, struct sizes, workgroup sizes).
+
+/// Tile side in pixels (`TILE` of `raster_common.wgsli`).
 pub const TILE: u32 = 8;
+/// Workgroup size of the one-dimensional kernels (project, emit, tile_sort, gather_records,
+/// reduce_entries, project_backward, project_pose_jacobian).
+pub const GROUP_1D: u32 = 64;
+/// Floats of one entry's 2D gradient (`NV` of `raster_backward.wgsl`).
+pub const GRAD2D_FLOATS: usize = 10;
+/// Floats of one Gaussian's gradient (`NOUT` of `raster_backward.wgsl`).
+pub const GRAD_FLOATS: usize = 20;
+/// Bytes of the camera uniform (`struct Camera`).
+pub const CAMERA_BYTES: usize = std::mem::size_of::<CameraUniform>();
+/// Bytes of one Gaussian record (`struct Gaussian`).
+pub const GAUSSIAN_BYTES: usize = std::mem::size_of::<GaussianGpu>();
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -45,8 +59,8 @@ struct GaussianGpu {
     _pad1: f32,
 }
 
-/// Size of one `Projected` record in the shader.
-const PROJECTED_BYTES: u64 = 64;
+/// Bytes of one projected Gaussian (`struct Projected`).
+pub const PROJECTED_BYTES: u64 = 64;
 
 /// Errors of the GPU rasterizer.
 #[derive(Debug, thiserror::Error)]
@@ -363,7 +377,7 @@ impl GpuRasterizer {
 
         // 1. Project and count the entries of every Gaussian and every tile.
         let b0 = bind0(&placeholder, &placeholder);
-        let groups_n = dispatch_grid(n.div_ceil(64).max(1), max_dim);
+        let groups_n = dispatch_grid(n.div_ceil(GROUP_1D).max(1), max_dim);
         submit_passes(ctx, "project", &[&b0, &b1], &[(&self.project, groups_n)]);
         lap(&mut tm.project_ms, ctx)?;
         let total = self.scan.scan_in_place(ctx, &counts_buf, n.max(1))?;
@@ -405,8 +419,8 @@ impl GpuRasterizer {
         });
         let b0 = bind0(&entries_buf, &records_buf);
         let b1 = b1_with(&scratch_buf);
-        let groups_t = dispatch_grid(n_tiles.div_ceil(64).max(1) as u32, max_dim);
-        let groups_k = dispatch_grid(k.div_ceil(64).max(1), max_dim);
+        let groups_t = dispatch_grid(n_tiles.div_ceil(GROUP_1D as usize).max(1) as u32, max_dim);
+        let groups_k = dispatch_grid(k.div_ceil(GROUP_1D).max(1), max_dim);
         submit_passes(
             ctx,
             "sort",
@@ -493,8 +507,8 @@ impl GpuRasterizer {
             &vec![0.0; (u64::from(state.entries.max(1)) * nv) as usize],
         )?;
         let n1 = state.n.max(1) as usize;
-        let grads2d = ctx.storage_buffer::<f32>("grads2d", &vec![0.0; n1 * 10])?;
-        let grads_out = ctx.storage_buffer::<f32>("grads", &vec![0.0; n1 * 20])?;
+        let grads2d = ctx.storage_buffer::<f32>("grads2d", &vec![0.0; n1 * GRAD2D_FLOATS])?;
+        let grads_out = ctx.storage_buffer::<f32>("grads", &vec![0.0; n1 * GRAD_FLOATS])?;
         let bufs = [
             &state.cam_buf,
             &state.gauss_buf,
@@ -512,7 +526,7 @@ impl GpuRasterizer {
         ];
         let bind = ctx.bind_buffers("raster-backward", &self.layout_bwd, &bufs);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
-        let groups_n = dispatch_grid(state.n.div_ceil(64).max(1), max_dim);
+        let groups_n = dispatch_grid(state.n.div_ceil(GROUP_1D).max(1), max_dim);
         let mut enc = ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -532,7 +546,7 @@ impl GpuRasterizer {
             pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
         }
         ctx.queue.submit([enc.finish()]);
-        let bytes = ctx.read_buffer(&grads_out, (n1 * 20 * 4) as u64)?;
+        let bytes = ctx.read_buffer(&grads_out, (n1 * GRAD_FLOATS * 4) as u64)?;
         let v: &[f32] = bytemuck::cast_slice(&bytes);
         let n = state.n as usize;
         let mut grads = super::Gradients {
@@ -544,7 +558,7 @@ impl GpuRasterizer {
             pose: [0.0; 6],
         };
         for i in 0..n {
-            let o = &v[i * 20..i * 20 + 20];
+            let o = &v[i * GRAD_FLOATS..(i + 1) * GRAD_FLOATS];
             let f = |k: usize| f64::from(o[k]);
             grads.means[i] = [f(0), f(1), f(2)];
             grads.log_scales[i] = [f(3), f(4), f(5)];
@@ -587,7 +601,7 @@ impl GpuRasterizer {
         ];
         let bind = ctx.bind_buffers("raster-jacobian", &self.layout_jac, &bufs);
         let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
-        let groups_n = dispatch_grid(state.n.div_ceil(64).max(1), max_dim);
+        let groups_n = dispatch_grid(state.n.div_ceil(GROUP_1D).max(1), max_dim);
         submit_passes(
             ctx,
             "pose jacobian",
