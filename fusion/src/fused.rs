@@ -258,6 +258,9 @@ pub struct Fusion<'m> {
     /// Planes of the early keyframes' measured depth (visual frame): the up and wall
     /// directions of the alignment.
     pub depth_planes: Vec<FittedPlane>,
+    /// Planes of every keyframe's measured depth at the end (visual frame): the geometry the
+    /// VAs are refined against, where they match a map plane.
+    pub all_depth_planes: Vec<FittedPlane>,
     /// Detected VAs after each filtered frame (for the map metrics over time).
     pub detected_over_time: Vec<Vec<VaEstimate>>,
     /// Frames held at the radio position.
@@ -399,6 +402,7 @@ impl<'m> Fusion<'m> {
             bs_visual: Vec::new(),
             planes: Vec::new(),
             depth_planes: Vec::new(),
+            all_depth_planes: Vec::new(),
             detected_over_time: Vec::new(),
             held: Vec::new(),
             log: Vec::new(),
@@ -769,12 +773,11 @@ impl<'m> Fusion<'m> {
         (!pairs.is_empty()).then(|| (pairs, changes / n))
     }
 
-    /// Fits planes to the measured depth of the keyframes within `plane_window` of the start
-    /// (visual frame, at the keyframes' current poses).
-    pub fn fit_depth_planes(&mut self) {
+    /// Fits planes to the measured depth of the keyframes within `window` metres of path from
+    /// the start (visual frame, at the keyframes' current poses).
+    pub fn fit_depth_planes(&self, window: f64) -> Vec<FittedPlane> {
         let cam = &self.slam.cam;
         let (w, h) = (cam.width as usize, cam.height as usize);
-        let window = self.config.plane_window;
         let kfs: Vec<&splat::map::Keyframe> = self
             .slam
             .keyframes
@@ -782,7 +785,7 @@ impl<'m> Fusion<'m> {
             .filter(|kf| self.path.get(kf.frame).is_some_and(|s| *s <= window))
             .collect();
         if kfs.is_empty() || w * h == 0 {
-            return;
+            return Vec::new();
         }
         let per = (self.config.depth_plane_points / kfs.len()).max(1);
         let stride = ((w * h) as f64 / per as f64).sqrt().ceil().max(1.0) as usize;
@@ -794,16 +797,12 @@ impl<'m> Fusion<'m> {
                     if !(z.is_finite() && z > 0.0) {
                         continue;
                     }
-                    let pc = Point3::new(
-                        (u as f64 - cam.cx) / cam.fx * z,
-                        (v as f64 - cam.cy) / cam.fy * z,
-                        z,
-                    );
+                    let pc = Point3::from(cam.unproject(u as f64, v as f64, z));
                     pts.push((kf.c2w * pc).coords);
                 }
             }
         }
-        self.depth_planes = planes::fit_planes(
+        planes::fit_planes(
             &pts,
             &PlaneFitParams {
                 threshold: self.config.plane_threshold,
@@ -811,7 +810,7 @@ impl<'m> Fusion<'m> {
                 seed: self.config.seed,
                 ..Default::default()
             },
-        );
+        )
     }
 
     /// Fits the map's planes (visual frame).
@@ -889,7 +888,7 @@ impl<'m> Fusion<'m> {
     fn realign(&mut self, frame: usize) -> Result<(), FuseError> {
         let t0 = Instant::now();
         self.fit_map_planes();
-        self.fit_depth_planes();
+        self.depth_planes = self.fit_depth_planes(self.config.plane_window);
         let c = &self.config;
         let mut points = Vec::new();
         // The start: the visual origin of frame 0 is the known start position.
@@ -1125,6 +1124,7 @@ impl<'m> Fusion<'m> {
         if self.filter.is_some() {
             self.realign(last)?;
         }
+        self.all_depth_planes = self.fit_depth_planes(f64::INFINITY);
         Ok(())
     }
 
@@ -1139,10 +1139,32 @@ impl<'m> Fusion<'m> {
         let (Some(f), Some(a)) = (&self.filter, &self.alignment) else {
             return Vec::new();
         };
+        // Each map plane, with the geometry of the matching plane of the keyframes' measured
+        // depth where there is one (the Gaussian means sit off grazing surfaces: office0
+        // 160×91, the far wall's Gaussian plane 7.5 cm off, doubled in its mirror image).
         let world_planes: Vec<Plane> = self
             .planes
             .iter()
-            .map(|p| p.plane().transformed(&a.transform))
+            .map(|p| {
+                let g = p.plane();
+                let exact = self
+                    .all_depth_planes
+                    .iter()
+                    .map(|d| d.plane())
+                    .filter(|d| d.angle_to(&g) <= 5f64.to_radians())
+                    .map(|d| {
+                        let d = if d.normal.dot(&g.normal) < 0.0 {
+                            d.flipped()
+                        } else {
+                            d
+                        };
+                        ((d.offset - g.offset).abs(), d)
+                    })
+                    .filter(|(o, _)| *o <= 0.1)
+                    .min_by(|x, y| x.0.total_cmp(&y.0))
+                    .map(|(_, d)| d);
+                exact.unwrap_or(g).transformed(&a.transform)
+            })
             .collect();
         let vas: Vec<RadioVa> = f
             .detected()

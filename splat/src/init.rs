@@ -4,7 +4,7 @@
 
 use crate::gaussians::Gaussians;
 use crate::lie::Pose;
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 /// Back-projects a frame (linear RGB, z-depth in metres) seen by a pinhole camera at `c2w`.
 #[allow(clippy::too_many_arguments)]
@@ -26,11 +26,7 @@ pub fn from_rgbd(
             if !(z.is_finite() && z > 0.0) {
                 continue;
             }
-            let pc = Vector3::new(
-                (f64::from(u) - cx) / fx * z,
-                (f64::from(v) - cy) / fy * z,
-                z,
-            );
+            let pc = crate::raster::back_project(fx, fy, cx, cy, f64::from(u), f64::from(v), z);
             let pw = c2w * Point3::from(pc);
             let s = (z / fx.min(fy) * f64::from(stride) * 0.5).ln() as f32;
             out.push(

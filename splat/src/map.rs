@@ -199,11 +199,7 @@ fn median(mut v: Vec<f32>) -> f32 {
 
 /// The camera-frame point of pixel (u, v) at z-depth `z`.
 fn unproject(cam: &Camera, u: usize, v: usize, z: f64) -> Vector3<f64> {
-    Vector3::new(
-        (u as f64 - cam.cx) / cam.fx * z,
-        (v as f64 - cam.cy) / cam.fy * z,
-        z,
-    )
+    cam.unproject(u as f64, v as f64, z)
 }
 
 /// Adds Gaussians where the map misses the keyframe (see the module notes); returns how many.

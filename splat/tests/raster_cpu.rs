@@ -57,7 +57,7 @@ fn scene(rng: &mut Rng, n: usize) -> Gaussians64 {
         } else {
             (rng.range(2.0, 30.0), rng.range(2.0, 22.0))
         };
-        let pc = Vector3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z);
+        let pc = cam.unproject(u, v, z);
         let pw = c2w * nalgebra::Point3::from(pc);
         let base = match i % 3 {
             0 => 0.006, // about 0.1 px

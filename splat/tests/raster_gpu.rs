@@ -51,7 +51,7 @@ fn scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
         let z = rng.range(1.0, 6.0);
         let u = rng.range(-10.0, f64::from(cam.width) + 10.0);
         let v = rng.range(-10.0, f64::from(cam.height) + 10.0);
-        let pc = Vector3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z);
+        let pc = cam.unproject(u, v, z);
         let pw = c2w * Point3::from(pc);
         let base = [0.002, 0.01, 0.03][i % 3] * z;
         let aniso = if i % 7 == 0 {

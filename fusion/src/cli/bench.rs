@@ -485,7 +485,8 @@ fn room_gaussians(n: usize) -> anyhow::Result<(splat::gaussians::Gaussians, glam
         let i = (v as usize).min(k.height as usize - 1) * k.width as usize
             + (u as usize).min(k.width as usize - 1);
         let z = f64::from(view.depth[i]);
-        let pc = nalgebra::Point3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z);
+        let pc =
+            nalgebra::Point3::from(splat::raster::back_project(k.fx, k.fy, k.cx, k.cy, u, v, z));
         let pw = pose * pc;
         let sigma = 1.5 * z / k.fx;
         let an = 1.0 + 3.0 * rnd();

@@ -185,7 +185,8 @@ pub fn fit(a: &FitArgs) -> anyhow::Result<FitReport> {
             lcg(&mut s) * f64::from(k.height),
         );
         let z = 0.5 + 5.5 * lcg(&mut s);
-        let pc = nalgebra::Point3::new((u - k.cx) / k.fx * z, (w - k.cy) / k.fy * z, z);
+        let pc =
+            nalgebra::Point3::from(splat::raster::back_project(k.fx, k.fy, k.cx, k.cy, u, w, z));
         let pw = poses[v] * pc;
         let ls = (2.0 * z / k.fx).ln() as f32;
         g.push(

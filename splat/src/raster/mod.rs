@@ -11,6 +11,7 @@ pub mod footprint;
 pub mod gpu;
 
 use crate::lie::Pose;
+use nalgebra::Vector3;
 
 /// Anti-aliasing mode: how a 2D Gaussian covers a pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -101,6 +102,20 @@ pub struct Camera {
     pub cy: f64,
     /// World-to-camera transform.
     pub world_to_camera: Pose,
+}
+
+/// The camera-frame point of pixel (u, v) at z-depth `z` for intrinsics fx, fy, cx, cy
+/// (pixel-centre convention: pixel (0, 0) is centred on u = v = 0): the project's one pinhole
+/// back-projection.
+pub fn back_project(fx: f64, fy: f64, cx: f64, cy: f64, u: f64, v: f64, z: f64) -> Vector3<f64> {
+    Vector3::new((u - cx) / fx * z, (v - cy) / fy * z, z)
+}
+
+impl Camera {
+    /// [`back_project`] with this camera's intrinsics (camera frame).
+    pub fn unproject(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
+        back_project(self.fx, self.fy, self.cx, self.cy, u, v, z)
+    }
 }
 
 /// Rendered outputs.
