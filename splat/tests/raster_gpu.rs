@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Translation3, UnitQuaternion};
 use splat::gaussians::Gaussians;
 use splat::gpu::GpuContext;
 use splat::lie::Pose;
