@@ -802,15 +802,17 @@ impl<'m> Fusion<'m> {
                 }
             }
         }
-        planes::fit_planes(
-            &pts,
-            &PlaneFitParams {
-                threshold: self.config.plane_threshold,
-                min_fraction: self.config.plane_min_fraction,
-                seed: self.config.seed,
-                ..Default::default()
-            },
-        )
+        planes::fit_planes(&pts, &self.plane_params())
+    }
+
+    /// The plane fit's options from the configuration.
+    fn plane_params(&self) -> PlaneFitParams {
+        PlaneFitParams {
+            threshold: self.config.plane_threshold,
+            min_fraction: self.config.plane_min_fraction,
+            seed: self.config.seed,
+            ..Default::default()
+        }
     }
 
     /// Fits the map's planes (visual frame).
@@ -824,15 +826,7 @@ impl<'m> Fusion<'m> {
                 Vector3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]))
             })
             .collect();
-        self.planes = planes::fit_planes(
-            &pts,
-            &PlaneFitParams {
-                threshold: self.config.plane_threshold,
-                min_fraction: self.config.plane_min_fraction,
-                seed: self.config.seed,
-                ..Default::default()
-            },
-        );
+        self.planes = planes::fit_planes(&pts, &self.plane_params());
         self.timings
             .plane_fit_ms
             .push(t0.elapsed().as_secs_f64() * 1e3);
