@@ -1136,27 +1136,32 @@ impl<'m> Fusion<'m> {
         // Each map plane, with the geometry of the matching plane of the keyframes' measured
         // depth where there is one (the Gaussian means sit off grazing surfaces: office0
         // 160×91, the far wall's Gaussian plane 7.5 cm off, doubled in its mirror image).
+        let origin = Vector3::zeros();
         let world_planes: Vec<Plane> = self
             .planes
             .iter()
             .map(|p| {
                 let g = p.plane();
+                // Of the matching depth planes, the outermost (seen from the first camera,
+                // inside the room): the wall rather than a rug or a painting on it.
                 let exact = self
                     .all_depth_planes
                     .iter()
                     .map(|d| d.plane())
                     .filter(|d| d.angle_to(&g) <= 5f64.to_radians())
                     .map(|d| {
-                        let d = if d.normal.dot(&g.normal) < 0.0 {
+                        if d.normal.dot(&g.normal) < 0.0 {
                             d.flipped()
                         } else {
                             d
-                        };
-                        ((d.offset - g.offset).abs(), d)
+                        }
                     })
-                    .filter(|(o, _)| *o <= 0.1)
-                    .min_by(|x, y| x.0.total_cmp(&y.0))
-                    .map(|(_, d)| d);
+                    .filter(|d| (d.offset - g.offset).abs() <= 0.1)
+                    .max_by(|x, y| {
+                        x.distance(&origin)
+                            .abs()
+                            .total_cmp(&y.distance(&origin).abs())
+                    });
                 exact.unwrap_or(g).transformed(&a.transform)
             })
             .collect();

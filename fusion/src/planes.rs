@@ -220,7 +220,9 @@ pub struct RefineParams {
     pub second_order: bool,
     /// A point inside the room (e.g. the start position): a plane mirrors a PA only when the
     /// PA lies on this point's side of it, at least 5 cm away (a wall the PA sits behind or
-    /// on makes no image). None: every plane.
+    /// on makes no image), and a plane with a parallel one (within 5°) at most 10 cm further
+    /// out is a thin object on that wall (a rug on the floor, a painting on a wall), not the
+    /// reflector. None: every plane.
     pub inside: Option<Vector3<f64>>,
 }
 
@@ -250,6 +252,17 @@ pub struct RadioVa {
     pub covariance: [f64; 9],
 }
 
+/// The index of a plane of `planes` parallel to `p` (within 5°) and at most 10 cm further from
+/// the room point `inside` on the same side: the wall that `p` (a rug, a painting) lies on.
+pub fn outer_parallel(p: &Plane, planes: &[Plane], inside: &Vector3<f64>) -> Option<usize> {
+    let dp = p.distance(inside).abs();
+    planes.iter().position(|q| {
+        let dq = q.distance(inside).abs();
+        let same_side = p.normal.dot(&q.normal) * p.distance(inside) * q.distance(inside) > 0.0;
+        p.angle_to(q) <= 5f64.to_radians() && same_side && dq > dp + 1e-3 && dq <= dp + 0.1
+    })
+}
+
 /// Refines each VA against the mirror images of its PA in the planes (all in the world frame).
 pub fn refine_vas(
     vas: &[RadioVa],
@@ -257,6 +270,14 @@ pub fn refine_vas(
     planes: &[Plane],
     params: &RefineParams,
 ) -> Vec<RefinedVa> {
+    let shadowed: Vec<bool> = planes
+        .iter()
+        .map(|p| {
+            params
+                .inside
+                .is_some_and(|c| outer_parallel(p, planes, &c).is_some())
+        })
+        .collect();
     vas.iter()
         .map(|v| {
             let a = pas[v.pa];
@@ -270,7 +291,7 @@ pub fn refine_vas(
             };
             let mut cands: Vec<(Vector3<f64>, Vec<usize>)> = Vec::new();
             for (i, p) in planes.iter().enumerate() {
-                if !reflects(p, &a) {
+                if shadowed[i] || !reflects(p, &a) {
                     continue;
                 }
                 let m1 = p.mirror(&a);
@@ -280,7 +301,11 @@ pub fn refine_vas(
                         // The second wall sees the first image from the room's side: the
                         // image lies behind the first wall, so the room point's side of the
                         // second wall is what the image must be away from.
-                        if j != i && p.angle_to(q) > 10f64.to_radians() && reflects(q, &a) {
+                        if j != i
+                            && !shadowed[j]
+                            && p.angle_to(q) > 10f64.to_radians()
+                            && reflects(q, &a)
+                        {
                             cands.push((q.mirror(&m1), vec![i, j]));
                         }
                     }
@@ -468,5 +493,37 @@ mod tests {
             ..vas[0]
         }];
         assert_eq!(refine_vas(&far, &[pa], &planes, &sided)[0].order, Some(1));
+    }
+
+    #[test]
+    fn a_rug_on_the_floor_is_not_the_reflector() {
+        // The floor z = 0 and a rug's top z = 0.01 over it, seen from the room point at
+        // z = 1.5: the PA (z = 2) mirrors in the floor to z = −2; the rug would give −1.98.
+        let pa = Vector3::new(1.0, 1.0, 2.0);
+        let floor = Plane::through(Vector3::zeros(), Vector3::new(0.0, 0.0, -1.0));
+        let rug = Plane::through(Vector3::new(0.0, 0.0, 0.01), Vector3::new(0.0, 0.0, -1.0));
+        let inside = Vector3::new(1.0, 1.0, 1.5);
+        assert_eq!(outer_parallel(&rug, &[floor, rug], &inside), Some(0));
+        assert_eq!(outer_parallel(&floor, &[floor, rug], &inside), None);
+        let vas = [RadioVa {
+            pa: 0,
+            id: 1,
+            existence: 0.9,
+            position: Vector3::new(1.0, 1.0, -1.985),
+            covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.01],
+        }];
+        let blind = refine_vas(&vas, &[pa], &[floor, rug], &RefineParams::default());
+        assert!(
+            (blind[0].position[2] + 1.98).abs() < 1e-12,
+            "{:?}",
+            blind[0]
+        );
+        let sided = RefineParams {
+            inside: Some(inside),
+            ..Default::default()
+        };
+        let r = refine_vas(&vas, &[pa], &[floor, rug], &sided);
+        assert_eq!(r[0].planes, vec![0]);
+        assert!((r[0].position[2] + 2.0).abs() < 1e-12, "{:?}", r[0]);
     }
 }
