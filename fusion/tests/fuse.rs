@@ -131,7 +131,7 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
         visual > 0.02,
         "visual-only ATE {visual} m: the blind segment did not hurt"
     );
-    // Measured: visual 4.5 cm, fused 2.2 cm, radio 4.0 cm.
+    // Measured: visual 4.5 cm, fused 2.4 cm, radio 3.9 cm.
     assert!(f_se3 < 0.6 * visual, "fused {f_se3} m vs visual {visual} m");
     assert!(f_se3 < radio, "fused {f_se3} m vs radio {radio} m");
     assert!(f_none < 0.06, "fused without alignment {f_none} m");
@@ -162,7 +162,10 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
     assert_eq!(a["covariance"].as_array().unwrap().len(), 6);
     let rot = a["error_vs_truth"]["rotation_deg"].as_f64().unwrap();
     let tr = a["error_vs_truth"]["translation_cm"].as_f64().unwrap();
-    assert!(rot < 3.0 && tr < 5.0, "alignment error {rot} deg, {tr} cm");
+    // Measured: 0.064 deg, 1.16 cm (the alignment from the largest Gaussian wall was 0.5-1.3
+    // deg off on the 160×91 sequences).
+    eprintln!("alignment error {rot:.3} deg, {tr:.3} cm");
+    assert!(rot < 0.4 && tr < 3.0, "alignment error {rot} deg, {tr} cm");
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("fused_map.json")).unwrap())
             .unwrap();
