@@ -258,6 +258,9 @@ pub struct Fusion<'m> {
     /// Planes of the early keyframes' measured depth (visual frame): the up and wall
     /// directions of the alignment.
     pub depth_planes: Vec<FittedPlane>,
+    /// The keyframes (frame, pose) `depth_planes` were fitted to: once the window is closed
+    /// the same fit is not redone at every keyframe.
+    depth_planes_of: Vec<(usize, Pose)>,
     /// Planes of every keyframe's measured depth at the end (visual frame): the geometry the
     /// VAs are refined against, where they match a map plane.
     pub all_depth_planes: Vec<FittedPlane>,
@@ -402,6 +405,7 @@ impl<'m> Fusion<'m> {
             bs_visual: Vec::new(),
             planes: Vec::new(),
             depth_planes: Vec::new(),
+            depth_planes_of: Vec::new(),
             all_depth_planes: Vec::new(),
             detected_over_time: Vec::new(),
             held: Vec::new(),
@@ -778,12 +782,7 @@ impl<'m> Fusion<'m> {
     pub fn fit_depth_planes(&self, window: f64) -> Vec<FittedPlane> {
         let cam = &self.slam.cam;
         let (w, h) = (cam.width as usize, cam.height as usize);
-        let kfs: Vec<&splat::map::Keyframe> = self
-            .slam
-            .keyframes
-            .iter()
-            .filter(|kf| self.path.get(kf.frame).is_some_and(|s| *s <= window))
-            .collect();
+        let kfs: Vec<&splat::map::Keyframe> = self.window_keyframes(window).collect();
         if kfs.is_empty() || w * h == 0 {
             return Vec::new();
         }
@@ -803,6 +802,14 @@ impl<'m> Fusion<'m> {
             }
         }
         planes::fit_planes(&pts, &self.plane_params())
+    }
+
+    /// The keyframes within `window` metres of path from the start.
+    fn window_keyframes(&self, window: f64) -> impl Iterator<Item = &splat::map::Keyframe> {
+        self.slam
+            .keyframes
+            .iter()
+            .filter(move |kf| self.path.get(kf.frame).is_some_and(|s| *s <= window))
     }
 
     /// The plane fit's options from the configuration.
@@ -882,7 +889,14 @@ impl<'m> Fusion<'m> {
     fn realign(&mut self, frame: usize) -> Result<(), FuseError> {
         let t0 = Instant::now();
         self.fit_map_planes();
-        self.depth_planes = self.fit_depth_planes(self.config.plane_window);
+        let window: Vec<(usize, Pose)> = self
+            .window_keyframes(self.config.plane_window)
+            .map(|kf| (kf.frame, kf.c2w))
+            .collect();
+        if window != self.depth_planes_of {
+            self.depth_planes = self.fit_depth_planes(self.config.plane_window);
+            self.depth_planes_of = window;
+        }
         let c = &self.config;
         let mut points = Vec::new();
         // The start: the visual origin of frame 0 is the known start position.
@@ -1136,33 +1150,18 @@ impl<'m> Fusion<'m> {
         // Each map plane, with the geometry of the matching plane of the keyframes' measured
         // depth where there is one (the Gaussian means sit off grazing surfaces: office0
         // 160×91, the far wall's Gaussian plane 7.5 cm off, doubled in its mirror image).
+        // Of the matching depth planes the outermost, seen from the first camera (inside the
+        // room): the wall rather than a rug or a painting on it.
+        let depth: Vec<Plane> = self.all_depth_planes.iter().map(|d| d.plane()).collect();
         let origin = Vector3::zeros();
         let world_planes: Vec<Plane> = self
             .planes
             .iter()
             .map(|p| {
                 let g = p.plane();
-                // Of the matching depth planes, the outermost (seen from the first camera,
-                // inside the room): the wall rather than a rug or a painting on it.
-                let exact = self
-                    .all_depth_planes
-                    .iter()
-                    .map(|d| d.plane())
-                    .filter(|d| d.angle_to(&g) <= 5f64.to_radians())
-                    .map(|d| {
-                        if d.normal.dot(&g.normal) < 0.0 {
-                            d.flipped()
-                        } else {
-                            d
-                        }
-                    })
-                    .filter(|d| (d.offset - g.offset).abs() <= 0.1)
-                    .max_by(|x, y| {
-                        x.distance(&origin)
-                            .abs()
-                            .total_cmp(&y.distance(&origin).abs())
-                    });
-                exact.unwrap_or(g).transformed(&a.transform)
+                planes::outermost_same_wall(&g, &depth, &origin)
+                    .unwrap_or(g)
+                    .transformed(&a.transform)
             })
             .collect();
         let vas: Vec<RadioVa> = f

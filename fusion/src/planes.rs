@@ -252,6 +252,11 @@ pub struct RadioVa {
     pub covariance: [f64; 9],
 }
 
+/// Planes this close in angle (degrees) ...
+const SAME_WALL_DEG: f64 = 5.0;
+/// ... and in offset (metres) are one wall, or a thin object on it (a rug, a painting).
+const SAME_WALL_OFFSET: f64 = 0.1;
+
 /// The index of a plane of `planes` parallel to `p` (within 5°) and at most 10 cm further from
 /// the room point `inside` on the same side: the wall that `p` (a rug, a painting) lies on.
 pub fn outer_parallel(p: &Plane, planes: &[Plane], inside: &Vector3<f64>) -> Option<usize> {
@@ -259,8 +264,37 @@ pub fn outer_parallel(p: &Plane, planes: &[Plane], inside: &Vector3<f64>) -> Opt
     planes.iter().position(|q| {
         let dq = q.distance(inside).abs();
         let same_side = p.normal.dot(&q.normal) * p.distance(inside) * q.distance(inside) > 0.0;
-        p.angle_to(q) <= 5f64.to_radians() && same_side && dq > dp + 1e-3 && dq <= dp + 0.1
+        p.angle_to(q) <= SAME_WALL_DEG.to_radians()
+            && same_side
+            && dq > dp + 1e-3
+            && dq <= dp + SAME_WALL_OFFSET
     })
+}
+
+/// Of `candidates`, the outermost plane (furthest from the room point `inside`) of the same
+/// wall as `p` (within 5° and 10 cm of it), with its normal turned to agree with `p`'s: the
+/// wall itself rather than a rug or a painting on it.
+pub fn outermost_same_wall(
+    p: &Plane,
+    candidates: &[Plane],
+    inside: &Vector3<f64>,
+) -> Option<Plane> {
+    candidates
+        .iter()
+        .filter(|d| d.angle_to(p) <= SAME_WALL_DEG.to_radians())
+        .map(|d| {
+            if d.normal.dot(&p.normal) < 0.0 {
+                d.flipped()
+            } else {
+                *d
+            }
+        })
+        .filter(|d| (d.offset - p.offset).abs() <= SAME_WALL_OFFSET)
+        .max_by(|x, y| {
+            x.distance(inside)
+                .abs()
+                .total_cmp(&y.distance(inside).abs())
+        })
 }
 
 /// Refines each VA against the mirror images of its PA in the planes (all in the world frame).
