@@ -348,6 +348,33 @@ fn benchmark_files_parse_and_improve() {
     assert!(r.final_chi2 < 1.3 && r.final_chi2 > 1.2, "{}", r.final_chi2);
 }
 
+#[test]
+fn the_optimum_does_not_depend_on_the_thread_count() {
+    // The linearisation runs over factors and block columns in parallel; every sum is taken in
+    // factor order, so one thread and four give the same bits (resume and the kill -9 check
+    // rely on runs being reproducible).
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/datasets/g2o");
+    let text = std::fs::read_to_string(std::path::Path::new(dir).join("parking-garage.g2o"))
+        .expect("shared/datasets/g2o/parking-garage.g2o beside the repository");
+    let solve = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut g = g2o::read(&text, Robust::None).unwrap();
+            let r = pgo::optimize(&mut g, &LmParams::default()).unwrap();
+            (r.iterations, g2o::write(&g))
+        })
+    };
+    let (one, four) = (solve(1), solve(4));
+    assert_eq!(one.0, four.0);
+    assert!(
+        one.1 == four.1,
+        "the optimised graphs differ between 1 and 4 threads"
+    );
+}
+
 /// A g2o text of `poses` with odometry edges (and the loop edge last → first when `close`),
 /// each with information diag(100, 100, 100, 400, 400, 400); vertices at `start` (or the truth).
 fn g2o_text(poses: &[Pose], close: bool, start: Option<Pose>, skip_edge: Option<usize>) -> String {

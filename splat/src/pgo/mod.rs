@@ -25,10 +25,16 @@ use std::sync::Arc;
 
 use crate::lie::{Pose, d_vector_log, d_vector_mqt, to_vector_log, to_vector_mqt};
 use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::sparse::linalg::cholesky::{SymbolicCholesky, factorize_symbolic_cholesky};
+use faer::perm::PermRef;
+use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::amd;
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Mat, Side};
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use rayon::prelude::*;
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -488,6 +494,92 @@ struct System {
     /// Number of off-diagonal blocks in each block column.
     offdiag: Vec<usize>,
     symbolic: SymbolicCholesky<usize>,
+    /// The fill-reducing order of the scalar unknowns (forward, inverse).
+    order: (Vec<usize>, Vec<usize>),
+    /// Where each factor (in [`PoseGraph::factors`] order) lands in the normal matrix.
+    places: Vec<Place>,
+    /// Per block column, the contributions that land in it, in factor order: (factor, part).
+    by_column: Vec<Vec<(usize, Part)>>,
+}
+
+/// Which block of a factor's contribution lands in a block column.
+#[derive(Debug, Clone, Copy)]
+enum Part {
+    /// JₐᵀΩJₐ and the gradient of the first vertex.
+    A,
+    /// J_bᵀΩJ_b and the gradient of the second vertex.
+    B,
+    /// JₐᵀΩJ_b in off-diagonal slot k, transposed when the first vertex is the later block.
+    Off(usize, bool),
+}
+
+/// The symbolic Cholesky analysis of the normal matrix's pattern under `order`. The supernodal
+/// factorisation always: faer's flop-ratio rule picks the simplicial one for graphs with little
+/// fill (parking-garage), where the supernodal one, working on the dense 6×6 blocks, is twice
+/// as fast (6.7 against 14.5 ms per factorisation; sphere2500 the same either way).
+fn analyse(
+    pattern: SymbolicSparseColMatRef<'_, usize>,
+    order: &(Vec<usize>, Vec<usize>),
+) -> Result<SymbolicCholesky<usize>, PgoError> {
+    let n = pattern.nrows();
+    let ord = SymmetricOrdering::Custom(PermRef::new_checked(&order.0, &order.1, n));
+    let params = CholeskySymbolicParams {
+        supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+        ..Default::default()
+    };
+    factorize_symbolic_cholesky(pattern, Side::Upper, ord, params)
+        .map_err(|e| PgoError::Cholesky(format!("{e:?}")))
+}
+
+/// The blocks of one factor in the normal matrix: the variable blocks of its vertices (None
+/// when fixed) and, for two free vertices, the slot of their off-diagonal block (and whether
+/// the factor's first vertex is the later block, so that its block goes in transposed).
+#[derive(Debug, Clone, Copy)]
+struct Place {
+    a: Option<usize>,
+    b: Option<usize>,
+    off: Option<(usize, bool)>,
+}
+
+/// One factor's contribution to the normal equations: JᵀΩJ blocks and Jᵀ Ω r.
+#[derive(Debug, Clone, Copy, Default)]
+struct Contribution {
+    haa: Matrix6<f64>,
+    hbb: Matrix6<f64>,
+    hab: Matrix6<f64>,
+    ga: Vector6<f64>,
+    gb: Vector6<f64>,
+}
+
+/// Approximate-minimum-degree order of the block pattern (`rows[c]`: the blocks r < c joined
+/// to block c), expanded to the scalar unknowns (six per block): forward and inverse.
+fn block_amd_order(rows: &[Vec<usize>]) -> Result<(Vec<usize>, Vec<usize>), PgoError> {
+    let nb = rows.len();
+    let mut col_ptr = Vec::with_capacity(nb + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0);
+    for (c, rs) in rows.iter().enumerate() {
+        row_idx.extend_from_slice(rs);
+        row_idx.push(c);
+        col_ptr.push(row_idx.len());
+    }
+    let pattern = SymbolicSparseColMatRef::new_checked(nb, nb, &col_ptr, None, &row_idx);
+    let (mut perm, mut perm_inv) = (vec![0usize; nb], vec![0usize; nb]);
+    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(nb, row_idx.len()));
+    amd::order(
+        &mut perm,
+        &mut perm_inv,
+        pattern,
+        Default::default(),
+        MemStack::new(&mut mem),
+    )
+    .map_err(|e| PgoError::Cholesky(format!("ordering: {e:?}")))?;
+    let fwd: Vec<usize> = (0..6 * nb).map(|i| 6 * perm[i / 6] + i % 6).collect();
+    let mut inv = vec![0usize; 6 * nb];
+    for (i, &f) in fwd.iter().enumerate() {
+        inv[f] = i;
+    }
+    Ok((fwd, inv))
 }
 
 impl System {
@@ -535,10 +627,12 @@ impl System {
             }
         }
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx);
-        let symbolic =
-            factorize_symbolic_cholesky(sym, Side::Upper, Default::default(), Default::default())
-                .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
-        Ok(Self {
+        // The fill-reducing order is computed on the block graph (one node per pose, 36× fewer
+        // entries than the scalar pattern, the same fill: parking-garage's symbolic analysis
+        // 14 -> 5 ms) and expanded to the six scalars of each block.
+        let order = block_amd_order(&rows)?;
+        let symbolic = analyse(sym, &order)?;
+        let mut sys = Self {
             var,
             n,
             col_ptr,
@@ -546,28 +640,67 @@ impl System {
             slot,
             offdiag,
             symbolic,
-        })
+            order,
+            places: Vec::new(),
+            by_column: Vec::new(),
+        };
+        sys.places = graph
+            .factors()
+            .map(|f| {
+                let (a, b) = f.vertices();
+                let va = sys.var[a];
+                let vb = b.and_then(|b| sys.var[b]);
+                let off = match (va, vb) {
+                    (Some(a), Some(b)) if a != b => Some((sys.slot[&(a.min(b), a.max(b))], a > b)),
+                    _ => None,
+                };
+                Place { a: va, b: vb, off }
+            })
+            .collect();
+        sys.by_column = vec![Vec::new(); nb];
+        for (i, p) in sys.places.iter().enumerate() {
+            if let Some(a) = p.a {
+                sys.by_column[a].push((i, Part::A));
+            }
+            if let Some(b) = p.b {
+                sys.by_column[b].push((i, Part::B));
+            }
+            if let (Some((k, swapped)), Some(a), Some(b)) = (p.off, p.a, p.b) {
+                sys.by_column[a.max(b)].push((i, Part::Off(k, swapped)));
+            }
+        }
+        Ok(sys)
     }
 
-    /// Adds block B (6×6) at block position (r, c) of the full symmetric matrix.
-    fn add_block(&self, values: &mut [f64], r: usize, c: usize, b: &Matrix6<f64>) {
-        if r == c {
-            for jj in 0..6 {
-                let start = self.col_ptr[6 * c + jj] + 6 * self.offdiag[c];
-                for ii in 0..=jj {
-                    values[start + ii] += b[(ii, jj)];
+    /// Adds a block to block column `c`, whose values are `col` (the six scalar columns of
+    /// the block, contiguous in CSC order): the diagonal block's upper triangle (`k` None) or
+    /// the off-diagonal block in slot `k`, transposed when the factor's first vertex is the
+    /// later block.
+    fn add_to_column(
+        &self,
+        col: &mut [f64],
+        c: usize,
+        k: Option<usize>,
+        b: &Matrix6<f64>,
+        t: bool,
+    ) {
+        let base = self.col_ptr[6 * c];
+        for jj in 0..6 {
+            let start = self.col_ptr[6 * c + jj] - base;
+            match k {
+                None => {
+                    let start = start + 6 * self.offdiag[c];
+                    for ii in 0..=jj {
+                        col[start + ii] += b[(ii, jj)];
+                    }
+                }
+                Some(k) => {
+                    let start = start + 6 * k;
+                    for ii in 0..6 {
+                        col[start + ii] += if t { b[(jj, ii)] } else { b[(ii, jj)] };
+                    }
                 }
             }
-        } else if r < c {
-            let k = self.slot[&(r, c)];
-            for jj in 0..6 {
-                let start = self.col_ptr[6 * c + jj] + 6 * k;
-                for ii in 0..6 {
-                    values[start + ii] += b[(ii, jj)];
-                }
-            }
-        } else {
-            self.add_block(values, c, r, &b.transpose());
         }
     }
 
@@ -577,53 +710,74 @@ impl System {
     }
 }
 
-/// Linearisation: normal matrix values (upper, CSC order) and gradient.
+/// Linearisation: normal matrix values (upper, CSC order) and gradient. Each factor's blocks
+/// are computed on its own (in parallel, into `scratch`), then each block column sums its
+/// blocks in factor order, so the result does not depend on the thread count.
 fn linearize(
     graph: &PoseGraph,
     sys: &System,
+    scratch: &mut Vec<Contribution>,
     values: &mut [f64],
     g: &mut [f64],
     objective: Objective,
 ) {
-    values.iter_mut().for_each(|v| *v = 0.0);
-    g.iter_mut().for_each(|v| *v = 0.0);
-    let mut add_grad = |blk: usize, v: &Vector6<f64>| {
-        for k in 0..6 {
-            g[6 * blk + k] += v[k];
-        }
-    };
-    let mut blocks: Vec<(usize, usize, Matrix6<f64>)> = Vec::new();
-    for f in graph.factors() {
-        let (a, b) = f.vertices();
-        let va = sys.var[a];
-        let vb = b.and_then(|b| sys.var[b]);
-        if va.is_none() && vb.is_none() {
-            continue;
-        }
-        let (poses, np) = graph.poses_of(f);
-        let l = f.linearize(&poses[..np], objective);
-        let r = l.residual;
-        let s = (r.transpose() * l.information * r)[0];
-        let (_, w) = f.robust().eval(s);
-        let om = l.information * w;
-        let (ja, jb) = (&l.jacobians[0], &l.jacobians[1]);
-        if let Some(a) = va {
-            blocks.push((a, a, ja.transpose() * om * ja));
-            add_grad(a, &(ja.transpose() * om * r));
-        }
-        if let Some(b) = vb {
-            blocks.push((b, b, jb.transpose() * om * jb));
-            add_grad(b, &(jb.transpose() * om * r));
-        }
-        if let (Some(a), Some(b)) = (va, vb)
-            && a != b
-        {
-            blocks.push((a, b, ja.transpose() * om * jb));
-        }
+    let factors: Vec<&dyn Factor> = graph.factors().collect();
+    scratch.resize(factors.len(), Contribution::default());
+    scratch
+        .par_iter_mut()
+        .zip(factors.par_iter().zip(sys.places.par_iter()))
+        .with_min_len(256)
+        .for_each(|(out, (f, place))| {
+            if place.a.is_none() && place.b.is_none() {
+                return;
+            }
+            let (poses, np) = graph.poses_of(*f);
+            let l = f.linearize(&poses[..np], objective);
+            let r = l.residual;
+            let s = (r.transpose() * l.information * r)[0];
+            let (_, w) = f.robust().eval(s);
+            let om = l.information * w;
+            let (ja, jb) = (&l.jacobians[0], &l.jacobians[1]);
+            let jao = ja.transpose() * om;
+            out.haa = jao * ja;
+            out.ga = jao * r;
+            if place.b.is_some() {
+                let jbo = jb.transpose() * om;
+                out.hbb = jbo * jb;
+                out.gb = jbo * r;
+                out.hab = jao * jb;
+            }
+        });
+    // Each block column's values are summed by one thread, in factor order.
+    let mut columns: Vec<&mut [f64]> = Vec::with_capacity(sys.by_column.len());
+    let mut rest = values;
+    for c in 0..sys.by_column.len() {
+        let (head, tail) = rest.split_at_mut(sys.col_ptr[6 * c + 6] - sys.col_ptr[6 * c]);
+        columns.push(head);
+        rest = tail;
     }
-    for (r, c, b) in &blocks {
-        sys.add_block(values, *r, *c, b);
-    }
+    columns
+        .into_par_iter()
+        .zip(g.par_chunks_mut(6))
+        .zip(sys.by_column.par_iter())
+        .enumerate()
+        .with_min_len(64)
+        .for_each(|(c, ((col, gc), parts))| {
+            col.iter_mut().for_each(|v| *v = 0.0);
+            gc.iter_mut().for_each(|v| *v = 0.0);
+            for &(i, part) in parts {
+                let x = &scratch[i];
+                let (block, k, t, grad) = match part {
+                    Part::A => (&x.haa, None, false, Some(&x.ga)),
+                    Part::B => (&x.hbb, None, false, Some(&x.gb)),
+                    Part::Off(k, t) => (&x.hab, Some(k), t, None),
+                };
+                sys.add_to_column(col, c, k, block, t);
+                if let Some(grad) = grad {
+                    gc.iter_mut().zip(grad.iter()).for_each(|(a, b)| *a += b);
+                }
+            }
+        });
 }
 
 /// Optimises the graph in place with Levenberg–Marquardt.
@@ -690,6 +844,7 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
     let mut nu = 2.0;
     let mut relinearize = true;
     let mut diag = vec![0.0; sys.n];
+    let mut scratch = Vec::new();
     // The numeric factor and the scratch of factorisation and solve, allocated once.
     let par = if params.parallel {
         faer::get_global_parallelism()
@@ -705,7 +860,14 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
     while report.iterations < params.max_iterations {
         report.iterations += 1;
         if relinearize {
-            linearize(graph, &sys, &mut values, &mut g, params.objective);
+            linearize(
+                graph,
+                &sys,
+                &mut scratch,
+                &mut values,
+                &mut g,
+                params.objective,
+            );
             for (j, d) in diag.iter_mut().enumerate() {
                 *d = values[sys.diag_index(j)];
             }
@@ -731,13 +893,8 @@ pub fn optimize(graph: &mut PoseGraph, params: &LmParams) -> Result<LmReport, Pg
         let symbolic = if params.reuse_symbolic {
             &sys.symbolic
         } else {
-            cold = factorize_symbolic_cholesky(
-                sym,
-                Side::Upper,
-                Default::default(),
-                Default::default(),
-            )
-            .map_err(|e| PgoError::Cholesky(format!("{e:?}")))?;
+            // The same analysis (order and factorisation kind) redone: the cost of not keeping it.
+            cold = analyse(sym, &sys.order)?;
             &cold
         };
         l_values.resize(symbolic.len_val(), 0.0);
