@@ -55,6 +55,8 @@ pub struct SynthConfig {
     /// Walk the path out and back, so the second half revisits the first half's places in
     /// reverse (a loop-closure sequence).
     pub revisit: bool,
+    /// Walk a circuit back to the start by another way ([`TrajectoryOptions::closed`]).
+    pub closed: bool,
     /// Degraded-vision segments ([`crate::degrade`]): colour and depth spoiled over frame
     /// ranges, the radio channel untouched; written to `degraded.json`.
     pub degrade: Vec<crate::degrade::Degradation>,
@@ -71,6 +73,7 @@ impl Default for SynthConfig {
             fps: 30.0,
             radio: Some(RadioConfig::default()),
             revisit: false,
+            closed: false,
             degrade: Vec::new(),
         }
     }
@@ -288,6 +291,7 @@ pub fn synthesize(
     let topts = TrajectoryOptions {
         fps: cfg.fps,
         revisit: cfg.revisit,
+        closed: cfg.closed,
         ..Default::default()
     };
     let poses = generate(&scene, cfg.frames, cfg.seed, &topts)?;

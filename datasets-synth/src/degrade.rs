@@ -11,6 +11,9 @@
 //!   checkers, noise or glyphs); shading by the lights stays.
 //! - `depth-dropout`: a fraction `fraction` (default 1: all) of the depth pixels reads 0
 //!   (invalid), chosen per frame by a seeded draw.
+//! - `depth-noise`: every valid depth pixel gets axial Gaussian noise of standard deviation
+//!   `noise`·z² (default 0.0025 m⁻¹: 1 cm at 2 m, the quadratic growth of structured-light and
+//!   stereo sensors, about twice a Kinect v1's), the noisy depth that makes a tracker drift.
 //!
 //! The list is written to `<seq>/degraded.json` ([`DegradedFile`]) and read back by
 //! [`crate::Sequence::degradations`], so an evaluation can score the segment on its own.
@@ -30,6 +33,8 @@ pub enum DegradationKind {
     Textureless,
     /// Depth pixels lost.
     DepthDropout,
+    /// Axial depth noise growing with z².
+    DepthNoise,
 }
 
 impl DegradationKind {
@@ -39,6 +44,7 @@ impl DegradationKind {
             Self::LightsOff => "lights-off",
             Self::Textureless => "textureless",
             Self::DepthDropout => "depth-dropout",
+            Self::DepthNoise => "depth-noise",
         }
     }
 }
@@ -64,6 +70,10 @@ pub struct Degradation {
     /// `depth-dropout`: fraction of depth pixels lost (default 1).
     #[serde(default = "default_fraction")]
     pub fraction: f64,
+    /// `depth-noise`: standard deviation per squared metre of depth, m⁻¹ (σ = noise·z²;
+    /// default 0.0025).
+    #[serde(default = "default_noise")]
+    pub noise: f64,
 }
 
 fn default_gain() -> f64 {
@@ -77,6 +87,9 @@ fn default_read() -> f64 {
 }
 fn default_fraction() -> f64 {
     1.0
+}
+fn default_noise() -> f64 {
+    0.0025
 }
 
 /// `<seq>/degraded.json`.
@@ -104,16 +117,18 @@ impl Degradation {
             shot: default_shot(),
             read: default_read(),
             fraction: default_fraction(),
+            noise: default_noise(),
         }
     }
 
     /// Parses `KIND:FIRST-LAST[:VALUE]` (VALUE: the gain of `lights-off`, the fraction of
-    /// `depth-dropout`), e.g. `lights-off:60-99`, `depth-dropout:60-99:0.5`.
+    /// `depth-dropout`, the coefficient of `depth-noise`), e.g. `lights-off:60-99`,
+    /// `depth-dropout:60-99:0.5`, `depth-noise:0-199:0.004`.
     pub fn parse(text: &str) -> Result<Self, String> {
         let parts: Vec<&str> = text.split(':').collect();
         let usage = || {
             format!(
-                "{text:?}: expected KIND:FIRST-LAST[:VALUE] with KIND lights-off, textureless or depth-dropout"
+                "{text:?}: expected KIND:FIRST-LAST[:VALUE] with KIND lights-off, textureless, depth-dropout or depth-noise"
             )
         };
         if parts.len() < 2 || parts.len() > 3 {
@@ -123,6 +138,7 @@ impl Degradation {
             "lights-off" => DegradationKind::LightsOff,
             "textureless" => DegradationKind::Textureless,
             "depth-dropout" => DegradationKind::DepthDropout,
+            "depth-noise" => DegradationKind::DepthNoise,
             _ => return Err(usage()),
         };
         let (a, b) = parts[1].split_once('-').ok_or_else(usage)?;
@@ -134,6 +150,7 @@ impl Degradation {
             match kind {
                 DegradationKind::LightsOff => d.gain = v,
                 DegradationKind::DepthDropout => d.fraction = v,
+                DegradationKind::DepthNoise => d.noise = v,
                 DegradationKind::Textureless => {
                     return Err(format!("{text:?}: textureless takes no value"));
                 }
@@ -159,6 +176,12 @@ impl Degradation {
             return Err(format!(
                 "{name}: fraction {} must lie in (0, 1]",
                 self.fraction
+            ));
+        }
+        if !(self.noise.is_finite() && self.noise >= 0.0 && self.noise <= 0.1) {
+            return Err(format!(
+                "{name}: noise {} m^-1 must lie in [0, 0.1]",
+                self.noise
             ));
         }
         if !(self.shot.is_finite() && self.shot >= 0.0 && self.read.is_finite() && self.read >= 0.0)
@@ -220,6 +243,13 @@ pub fn apply(
                     }
                 }
             }
+            DegradationKind::DepthNoise => {
+                for z in depth.iter_mut().filter(|z| **z > 0.0) {
+                    let zf = f64::from(*z);
+                    // A noisy reading stays a valid (positive) depth.
+                    *z = (zf + d.noise * zf * zf * rng.normal()).max(0.5 * zf) as f32;
+                }
+            }
             DegradationKind::Textureless => {}
         }
     }
@@ -236,7 +266,7 @@ pub fn is_textureless(segments: &[Degradation], frame: usize) -> bool {
 pub fn file_of(segments: &[Degradation]) -> DegradedFile {
     DegradedFile {
         format: DEGRADED_FORMAT.into(),
-        description: "frames first..=last (inclusive) spoiled for vision only; the radio channel is simulated from the true poses as always. lights-off: colour = clean x gain + noise (shot variance shot*x, read std read, linear), depth kept; textureless: materials rendered as their plain mean colour; depth-dropout: that fraction of depth pixels reads 0".into(),
+        description: "frames first..=last (inclusive) spoiled for vision only; the radio channel is simulated from the true poses as always. lights-off: colour = clean x gain + noise (shot variance shot*x, read std read, linear), depth kept; textureless: materials rendered as their plain mean colour; depth-dropout: that fraction of depth pixels reads 0; depth-noise: valid depth + Gaussian noise of std noise*z^2".into(),
         segments: segments.to_vec(),
     }
 }
@@ -261,6 +291,7 @@ mod tests {
             "lights-off:9-2",
             "textureless:1-2:0.5",
             "depth-dropout:1-2:1.5",
+            "depth-noise:1-2:-0.01",
         ] {
             assert!(Degradation::parse(bad).is_err(), "{bad} accepted");
         }
@@ -291,6 +322,25 @@ mod tests {
             let valid = depth.iter().filter(|z| **z > 0.0).count();
             assert_eq!(valid, if frame == 4 { 0 } else { 1000 });
         }
+        // Depth noise: zero mean, σ = noise·z² (2 m, 0.0025: 1 cm), only inside the segment.
+        let noisy = vec![Degradation::parse("depth-noise:2-2").expect("parses")];
+        let mut depth = clean_depth.clone();
+        apply(&noisy, 2, 1, &mut vec![[0.0; 3]; 1000], &mut depth);
+        let n = depth.len() as f64;
+        let mean = depth.iter().map(|z| f64::from(*z)).sum::<f64>() / n;
+        let sd = (depth
+            .iter()
+            .map(|z| (f64::from(*z) - mean).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        assert!(
+            (mean - 2.0).abs() < 0.002 && (sd - 0.01).abs() < 0.0015,
+            "{mean} {sd}"
+        );
+        let mut depth = clean_depth.clone();
+        apply(&noisy, 3, 1, &mut vec![[0.0; 3]; 1000], &mut depth);
+        assert_eq!(depth, clean_depth);
         // Seeded: the same call gives the same frame.
         let (mut a, mut b) = (clean_rgb.clone(), clean_rgb.clone());
         apply(&segs, 3, 7, &mut a, &mut vec![1.0; 1000]);

@@ -31,6 +31,11 @@ pub struct TrajectoryOptions {
     /// n − 1 − f at the place of frame f, looking at the same targets), so the sequence
     /// revisits where it started.
     pub revisit: bool,
+    /// A circuit: the path returns to its first waypoint along a different way, looking at
+    /// its first target again, so the end sees what the start saw after a tour of the room
+    /// (the sequence on which a tracker's drift accumulates and a loop closure can remove it;
+    /// an out-and-back `revisit` is tracked against the map it built on the way out).
+    pub closed: bool,
 }
 
 impl Default for TrajectoryOptions {
@@ -43,6 +48,7 @@ impl Default for TrajectoryOptions {
             max_turn_rate: 50f64.to_radians(),
             min_view_depth: 0.6,
             revisit: false,
+            closed: false,
         }
     }
 }
@@ -214,11 +220,26 @@ fn attempt_path(
     };
     let duration = forward as f64 / opts.fps;
     let length = duration * opts.speed;
-    // Waypoints 0.8–2 m apart, joined by clear straight segments, until the polyline is long
-    // enough (with slack for the speed variation).
+    // Waypoints joined by clear straight segments, until the polyline is long enough (with
+    // slack for the speed variation).
+    // A circuit of three or four legs fits the walk's length; an open path takes 0.8–2 m legs.
+    let spacing = if opts.closed {
+        (0.2 * length).clamp(0.3, 0.8)..=(0.45 * length).clamp(0.5, 2.0)
+    } else {
+        0.8..=2.0
+    };
     let mut way = vec![free_point(scene, rng, opts).ok_or("no free start point")?];
     let mut total = 0.0;
-    while total < length * 1.3 + 0.5 || way.len() < 4 {
+    // A circuit's length includes the way back to the start; it is walked exactly (below).
+    let unfinished = |way: &[DVec3], total: f64| {
+        if opts.closed {
+            let back = (way[0] - way[way.len() - 1]).length();
+            total + back < length || way.len() < 3
+        } else {
+            total < length * 1.3 + 0.5 || way.len() < 4
+        }
+    };
+    while unfinished(&way, total) {
         let last = *way.last().unwrap_or(&DVec3::ZERO);
         let mut next = None;
         for _ in 0..200 {
@@ -226,7 +247,7 @@ fn attempt_path(
                 break;
             };
             let d = (p - last).length();
-            if !(0.8..=2.0).contains(&d) || !segment_clear(scene, last, p, opts.clearance + 0.1) {
+            if !spacing.contains(&d) || !segment_clear(scene, last, p, opts.clearance + 0.1) {
                 continue;
             }
             // Avoid hairpins: turn by less than 100 degrees at a waypoint.
@@ -246,6 +267,13 @@ fn attempt_path(
             return Err("path does not grow".into());
         }
     }
+    if opts.closed {
+        let (first, last) = (way[0], way[way.len() - 1]);
+        if !segment_clear(scene, last, first, opts.clearance + 0.1) {
+            return Err("the way back to the start is blocked".into());
+        }
+        way.push(first);
+    }
     let curve = spline(&way, 64);
     let mut cum = vec![0.0];
     for w in curve.windows(2) {
@@ -253,7 +281,11 @@ fn attempt_path(
         cum.push(c + (w[1] - w[0]).length());
     }
     // Targets: one per waypoint, splined over the same parameter so the gaze glides.
-    let targets: Vec<DVec3> = (0..way.len()).map(|_| interest_point(scene, rng)).collect();
+    let mut targets: Vec<DVec3> = (0..way.len()).map(|_| interest_point(scene, rng)).collect();
+    if opts.closed {
+        let n = targets.len();
+        targets[n - 1] = targets[0];
+    }
     let target_curve = spline(&targets, 64);
 
     let jx = Jitter::new(rng, 0.012, [0.7, 1.3, 2.1]);
@@ -271,9 +303,15 @@ fn attempt_path(
     for f in 0..forward {
         arc.push(s);
         s += opts.speed * (1.0 + speed_mod.at(f as f64 * dt)) * dt;
-        if s > total_len {
+        if s > total_len && !opts.closed {
             return Err("path too short".into());
         }
+    }
+    if opts.closed {
+        // Walk the whole circuit: the last frame stands at the start (the speed limits of
+        // `check` refuse a circuit that this stretches too far).
+        let end = arc[forward - 1].max(1e-9);
+        arc.iter_mut().for_each(|a| *a *= total_len / end);
     }
     for f in 0..frames {
         let t = f as f64 * dt;

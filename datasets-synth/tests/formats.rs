@@ -21,6 +21,7 @@ fn small() -> SynthConfig {
         fps: 30.0,
         radio: Some(Default::default()),
         revisit: false,
+        closed: false,
         degrade: Vec::new(),
     }
 }

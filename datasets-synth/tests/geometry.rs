@@ -229,6 +229,38 @@ fn revisiting_trajectories_come_back_to_where_they_started() {
 }
 
 #[test]
+fn circuits_come_back_to_the_start_by_another_way() {
+    let opts = TrajectoryOptions {
+        closed: true,
+        ..Default::default()
+    };
+    for (preset, seed) in [("room0", 1), ("room1", 2), ("office0", 3)] {
+        let scene = Scene::preset(preset, seed).unwrap();
+        let poses = trajectory::generate(&scene, 240, seed, &opts).unwrap();
+        trajectory::check(&scene, &poses, &opts).unwrap();
+        let (first, last) = (&poses[0], &poses[239]);
+        // The end stands where the start stood (up to the hand jitter) looking the same way.
+        let d = (translation(first) - translation(last)).length();
+        assert!(d < 0.06, "{preset}: the end is {d:.3} m from the start");
+        assert!(rotation_angle_between(first, last) < 10f64.to_radians());
+        // ... after a tour: the middle is far from the start, and the way back is not the
+        // way out (frame f and its mirror 239 − f are apart somewhere).
+        let mid = (translation(&poses[120]) - translation(first)).length();
+        assert!(
+            mid > 0.5,
+            "{preset}: the middle is {mid:.2} m from the start"
+        );
+        let apart = (20..100)
+            .map(|f| (translation(&poses[f]) - translation(&poses[239 - f])).length())
+            .fold(0.0f64, f64::max);
+        assert!(
+            apart > 0.2,
+            "{preset}: way back within {apart:.2} m of the way out"
+        );
+    }
+}
+
+#[test]
 fn supersampling_removes_aliasing_and_converges() {
     // Stripes of 1.6 cm period on a wall 3 m away, seen at fx = 60 px: 5 cm per pixel, so about
     // three periods per pixel, far above Nyquist. One sample per pixel aliases; the box-filtered

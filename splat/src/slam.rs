@@ -63,6 +63,11 @@ pub struct BackendParams {
     /// ... and the final mean robust cost per used pixel must stay below this (a pixel's four
     /// residuals at 1σ cost 2; tracking against the full map ends near 2.5–3.5 on room0).
     pub verify_max_cost: f64,
+    /// ... or below this many times keyframe j's own tracking cost against the map, whichever
+    /// is larger: the cost per pixel grows with the sensor's noise (room0 160×91 with depth
+    /// noise 0.006·z²: own costs 3.9–5.1, consistent loops 3.6–4.6, all refused by the
+    /// absolute limit alone).
+    pub verify_cost_ratio: f64,
     /// Odometry edge standard deviations: translation (m), rotation (degrees).
     pub odometry_sigma: [f64; 2],
     /// Loop edge standard deviations: translation (m), rotation (degrees).
@@ -85,6 +90,7 @@ impl Default for BackendParams {
             submap_lead: 2,
             verify_min_valid: 0.3,
             verify_max_cost: 4.0,
+            verify_cost_ratio: 1.25,
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
             tau: 0.8,
@@ -631,14 +637,15 @@ impl Slam {
 
     /// Render-and-compare verification of a loop between keyframes `i` (old) and `j` (new):
     /// track `j`'s observation against the Gaussians anchored to keyframes up to
-    /// i + `submap_lead` (the old map, without what was added since). Returns the measured
-    /// T_i⁻¹ T_j.
+    /// i + `submap_lead` (the old map, without what was added since); `own` is `j`'s own
+    /// tracking cost, the scale of the cost limit. Returns the measured T_i⁻¹ T_j.
     fn verify_loop(
         &self,
         engine: &Engine,
         i: usize,
         j: usize,
         poses: &[Pose],
+        own: f64,
     ) -> Result<(Option<Pose>, String), SlamError> {
         let b = &self.config.backend;
         let hi = (i + b.submap_lead) as u32;
@@ -665,14 +672,14 @@ impl Slam {
             &self.config.track,
         ) {
             Ok(r) => {
-                let ok = r.valid_fraction >= b.verify_min_valid
-                    && r.final_cost_used <= b.verify_max_cost;
+                let limit = b.verify_max_cost.max(b.verify_cost_ratio * own);
+                let ok = r.valid_fraction >= b.verify_min_valid && r.final_cost_used <= limit;
                 let msg = format!(
                     "loop {i}-{j}: submap of {} Gaussians, tracked {:.0}% of the image, cost per used pixel {:.3} (limit {:.2}): {}",
                     sub.len(),
                     100.0 * r.valid_fraction,
                     r.final_cost_used,
-                    b.verify_max_cost,
+                    limit,
                     if ok { "verified" } else { "refused" }
                 );
                 if !ok {
@@ -711,7 +718,7 @@ impl Slam {
         found.sort_by(|a, c| c.0.total_cmp(&a.0).then(a.1.cmp(&c.1)));
         let mut closed = false;
         for &(ov, i) in found.iter().take(2) {
-            let (verdict, msg) = self.verify_loop(engine, i, j, &poses)?;
+            let (verdict, msg) = self.verify_loop(engine, i, j, &poses, log.track_cost_used)?;
             let msg = format!("keyframe {j}: {msg} (covisibility {ov:.2})");
             self.backend_log.push(msg.clone());
             log.notes.push(msg);
@@ -784,10 +791,16 @@ impl Slam {
             tau: b.tau,
             ..Default::default()
         };
+        let current_cost = log.track_cost_used;
         let mut extra: Vec<(usize, usize, Pose)> = Vec::new();
         let mut verify = |i: usize, k: usize, _g: &PoseGraph| -> Option<(Pose, Matrix6<f64>)> {
             let (old, new) = (i.min(k), i.max(k));
-            match self.verify_loop(engine, old, new, poses) {
+            let own = if new == j {
+                current_cost
+            } else {
+                self.tracking_cost(new)
+            };
+            match self.verify_loop(engine, old, new, poses, own) {
                 Ok((Some(z), _)) => {
                     extra.push((old, new, z));
                     Some((
@@ -844,6 +857,15 @@ impl Slam {
             self.poses[f] = track::renormalized(&(new[*a] * rel));
         }
         Ok(())
+    }
+
+    /// Keyframe `k`'s own tracking cost per used pixel (0 when it was not tracked).
+    fn tracking_cost(&self, k: usize) -> f64 {
+        let frame = self.keyframes[k].frame;
+        self.log
+            .iter()
+            .find(|l| l.frame == frame)
+            .map_or(0.0, |l| l.track_cost_used)
     }
 
     /// Sets (or replaces) the external position fix of keyframe `keyframe` (SLAM frame).

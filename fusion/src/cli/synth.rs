@@ -46,10 +46,15 @@ pub struct SynthArgs {
     /// SA-PGO back end).
     #[arg(long)]
     revisit: bool,
+    /// Walk a circuit: back to the start by another way, looking at what the first frame saw
+    /// (a sequence on which the tracker drifts and a loop closure can remove the drift).
+    #[arg(long, conflicts_with = "revisit")]
+    r#loop: bool,
     /// Degrade vision over a frame range, radio untouched (repeatable):
     /// KIND:FIRST-LAST[:VALUE] with KIND lights-off (dark, noisy colour; VALUE the gain, default
-    /// 0.03), textureless (plain materials) or depth-dropout (VALUE the fraction lost, default
-    /// 1). Written to degraded.json.
+    /// 0.03), textureless (plain materials), depth-dropout (VALUE the fraction lost, default
+    /// 1) or depth-noise (axial noise of std VALUE*z^2, default 0.0025 per metre: 1 cm at 2 m).
+    /// Written to degraded.json.
     #[arg(long, value_name = "KIND:FIRST-LAST[:VALUE]", value_parser = datasets_synth::degrade::Degradation::parse)]
     degrade: Vec<datasets_synth::degrade::Degradation>,
     #[command(flatten)]
@@ -232,6 +237,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         fps: args.fps,
         radio,
         revisit: args.revisit,
+        closed: args.r#loop,
         degrade: args.degrade,
     };
     synthesize_with_progress(&cfg, &out, args.force).map(|_| ())
