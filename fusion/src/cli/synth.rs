@@ -52,9 +52,9 @@ pub struct SynthArgs {
     r#loop: bool,
     /// Degrade vision over a frame range, radio untouched (repeatable):
     /// KIND:FIRST-LAST[:VALUE] with KIND lights-off (dark, noisy colour; VALUE the gain, default
-    /// 0.03), textureless (plain materials), depth-dropout (VALUE the fraction lost, default
-    /// 1) or depth-noise (axial noise of std VALUE*z^2, default 0.0025 per metre: 1 cm at 2 m).
-    /// Written to degraded.json.
+    /// 0.03), textureless (plain materials), depth-dropout (VALUE the fraction lost,
+    /// default 1) or depth-noise (axial noise of std VALUE*z^2, default 0.0025 per metre: 1 cm
+    /// at 2 m). Written to degraded.json.
     #[arg(long, value_name = "KIND:FIRST-LAST[:VALUE]", value_parser = datasets_synth::degrade::Degradation::parse)]
     degrade: Vec<datasets_synth::degrade::Degradation>,
     #[command(flatten)]
