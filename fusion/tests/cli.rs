@@ -618,3 +618,79 @@ fn no_loader_noise_without_a_runtime_dir() {
     assert!(t.contains("prefix sum"), "{t}");
     assert!(!t.contains("XDG_RUNTIME_DIR"), "{t}");
 }
+
+/// Runs `mipslam` under a file-size limit of `kib` KiB (RLIMIT_FSIZE, with SIGXFSZ ignored so a
+/// write past it fails with EFBIG): what a full disk does to a write.
+fn mipslam_on_a_full_disk(kib: u32, args: &[&str]) -> Output {
+    std::process::Command::new("bash")
+        .arg("-c")
+        .arg(format!("trap '' XFSZ; ulimit -f {kib}; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_mipslam"))
+        .args(args)
+        .env("MIPSLAM_ADAPTER", "cpu")
+        .output()
+        .expect("run mipslam under bash")
+}
+
+/// Every file under `dir` with its bytes.
+fn tree(dir: &Path) -> std::collections::BTreeMap<std::path::PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_full_disk_gives_a_clear_error_and_leaves_nothing_half_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    let seq_s = seq.to_str().unwrap();
+    let o = mipslam(&[
+        "synth", "--preset", "room0", "--frames", "12", "--scale", "0.05", "--spp", "1", "--out",
+        seq_s,
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let inputs = tree(&seq);
+    let runs = tmp.path().join("runs");
+    std::fs::create_dir(&runs).unwrap();
+    for (name, args) in [
+        (
+            "synth",
+            vec!["synth", "--frames", "12", "--scale", "0.05", "--spp", "1"],
+        ),
+        ("slam", vec!["slam", seq_s, "--quiet"]),
+        ("fuse", vec!["fuse", seq_s, "--quiet"]),
+    ] {
+        let out = runs.join(name);
+        let mut args = args.clone();
+        args.extend(["--out", out.to_str().unwrap()]);
+        let o = mipslam_on_a_full_disk(20, &args);
+        let t = text(&o);
+        assert!(!o.status.success(), "{name} succeeded on a full disk: {t}");
+        assert!(t.contains("File too large"), "{name}: {t}");
+        // The message names the file, once.
+        assert!(t.contains(&*runs.to_string_lossy()), "{name}: {t}");
+        assert_eq!(t.matches("File too large").count(), 1, "{name}: {t}");
+        assert!(!t.contains("panicked"), "{name}: {t}");
+        // Nothing half-written: no temporary file or partial folder is left.
+        let left: Vec<_> = tree(&runs)
+            .into_keys()
+            .filter(|p| {
+                let s = p.to_string_lossy();
+                s.contains(".tmp-") || s.contains(".partial")
+            })
+            .collect();
+        assert!(left.is_empty(), "{name} left {left:?}");
+        assert!(!runs.join(".seq.partial").exists());
+    }
+    assert!(tree(&seq) == inputs, "an input file changed");
+}

@@ -101,12 +101,12 @@ pub struct Measurements {
 #[derive(Debug, thiserror::Error)]
 pub enum MeasurementError {
     /// The file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// File.
         path: PathBuf,
-        /// Cause.
-        source: std::io::Error,
+        /// Cause (in the message, so not also a `source`: a printed chain would repeat it).
+        cause: std::io::Error,
     },
     /// The JSON does not parse into the format (serde names line and column).
     #[error("{path}: {message}")]
@@ -194,7 +194,7 @@ impl Measurements {
     pub fn read(path: &Path) -> Result<Self, MeasurementError> {
         let text = std::fs::read_to_string(path).map_err(|source| MeasurementError::Io {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         })?;
         Self::parse(&text, path)
     }
@@ -419,7 +419,7 @@ impl Measurements {
     pub fn write(&self, path: &Path) -> Result<(), MeasurementError> {
         write_atomic(path, self.to_json().as_bytes()).map_err(|source| MeasurementError::Io {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         })
     }
 }

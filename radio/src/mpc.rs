@@ -345,12 +345,12 @@ pub enum MpcError {
     #[error("noise variance {0} must be finite and positive")]
     NoiseVariance(f64),
     /// An error in one frame of [`Extractor::extract_frames`].
-    #[error("frame {frame}: {source}")]
+    #[error("frame {frame}: {cause}")]
     Frame {
         /// Frame index within the batch.
         frame: usize,
-        /// The error.
-        source: Box<MpcError>,
+        /// The error (in the message, so not also a `source`).
+        cause: Box<MpcError>,
     },
 }
 
@@ -898,7 +898,7 @@ impl Extractor {
                 self.extract(h, noise_variance)
                     .map_err(|e| MpcError::Frame {
                         frame,
-                        source: Box::new(e),
+                        cause: Box::new(e),
                     })
             })
             .collect()

@@ -267,15 +267,22 @@ fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result
         std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    files::write_atomic(&tmp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
-    write_json(&tmp.join("state.json"), &s.checkpoint())?;
-    write_json(
-        &tmp.join("manifest.json"),
-        &Manifest {
-            frames,
-            ..manifest.clone()
-        },
-    )?;
+    let written = (|| -> anyhow::Result<()> {
+        files::write_atomic(&tmp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
+        write_json(&tmp.join("state.json"), &s.checkpoint())?;
+        write_json(
+            &tmp.join("manifest.json"),
+            &Manifest {
+                frames,
+                ..manifest.clone()
+            },
+        )
+    })();
+    if let Err(e) = written {
+        // A full disk: no partial folder is left behind (the last complete checkpoint stays).
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     if dest.exists() {
         // The same frame count again (a resumed run that ends where its checkpoint stands):
         // the checkpoint in place is complete and stays.

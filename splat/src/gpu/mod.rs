@@ -33,22 +33,20 @@ pub enum GpuError {
         found: String,
     },
     /// The adapter refused to create a device.
-    #[error("could not create a wgpu device on {adapter}: {source}")]
+    #[error("could not create a wgpu device on {adapter}: {cause}")]
     RequestDevice {
         /// Adapter name.
         adapter: String,
-        /// The wgpu error.
-        #[source]
-        source: wgpu::RequestDeviceError,
+        /// The wgpu error (in the message, so not also a `source`).
+        cause: wgpu::RequestDeviceError,
     },
     /// Waiting for the device failed or timed out.
-    #[error("waiting for the GPU failed after {timeout:?}: {source}")]
+    #[error("waiting for the GPU failed after {timeout:?}: {cause}")]
     Poll {
         /// The timeout that was in force.
         timeout: Duration,
-        /// The wgpu error.
-        #[source]
-        source: wgpu::PollError,
+        /// The wgpu error (in the message, so not also a `source`).
+        cause: wgpu::PollError,
     },
     /// Mapping a buffer for reading failed.
     #[error("mapping a GPU buffer for reading failed: {0}")]
@@ -237,7 +235,7 @@ impl GpuContext {
         }))
         .map_err(|source| GpuError::RequestDevice {
             adapter: describe(&info),
-            source,
+            cause: source,
         })?;
         Ok(Self {
             device,
@@ -277,7 +275,7 @@ impl GpuContext {
             .map(|_| ())
             .map_err(|source| GpuError::Poll {
                 timeout: self.timeout,
-                source,
+                cause: source,
             })
     }
 
