@@ -89,6 +89,18 @@ fn slam_tracks_and_maps_a_tiny_sequence_and_resumes_to_the_same_result() {
     ] {
         assert!(full.join(f).is_file(), "{f} missing");
     }
+    // Memory per stage: the resident peak after the frames, the refinement and the writes,
+    // beside what the keyframes' images and the map hold.
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("timings.json")).unwrap()).unwrap();
+    let stages = t["memory"]["stages"].as_array().expect("memory stages");
+    assert_eq!(stages.len(), 3, "{t}");
+    for st in stages {
+        let peak = st["peak_rss_mib"].as_f64().expect("a peak");
+        assert!(peak > 10.0 && peak < 4096.0, "{st}");
+    }
+    assert!(t["memory"]["keyframe_images_mib"].as_f64().unwrap() > 0.0);
+    assert!(t["memory"]["map_mib"].as_f64().unwrap() > 0.0);
     let o = mipslam(&[
         "eval",
         seq.to_str().unwrap(),

@@ -253,6 +253,8 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
         logged = fz.log.len();
     }
     bar.finish_and_clear();
+    let mut memory = super::slam::MemoryLog::default();
+    memory.record("frames (visual, radio, alignment)");
     let steps = fz.slam.refine_steps();
     let tr = Instant::now();
     if steps > 0 {
@@ -270,6 +272,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
         bar.finish_and_clear();
     }
     let refine_seconds = tr.elapsed().as_secs_f64();
+    memory.record("final refinement");
     fz.finish()?;
     for line in &fz.log[logged..] {
         eprintln!("{line}");
@@ -281,7 +284,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
         .transform;
     let world = to_world(&fz.slam, &a_t);
     let seconds = t0.elapsed().as_secs_f64();
-    super::slam::write_outputs(&dir, &seq, &world, seconds, refine_seconds)?;
+    super::slam::write_outputs(&dir, &seq, &world, seconds, refine_seconds, &mut memory)?;
     let truth = Truth {
         poses: Some(gt.iter().map(to_pose).collect()),
         vas: true_vas(&ds, a.min_visible),

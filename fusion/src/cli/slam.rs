@@ -120,6 +120,7 @@ pub(crate) fn write_outputs(
     s: &Slam,
     seconds: f64,
     refine_seconds: f64,
+    memory: &mut MemoryLog,
 ) -> anyhow::Result<()> {
     let mut rep = String::new();
     for p in &s.poses {
@@ -192,9 +193,43 @@ pub(crate) fn write_outputs(
             "final_refinement_seconds": refine_seconds,
             "final_refinement_steps": s.refine_steps(),
             "peak_rss_mib": crate::cli::radio::peak_rss_mib(),
+            "memory": memory.record("outputs written").json(s, dir),
         }),
     )?;
     Ok(())
+}
+
+/// Resident memory after each stage of a run (frames streamed one at a time, so what grows is
+/// the map and the keyframes' images, both reported).
+#[derive(Debug, Default)]
+pub(crate) struct MemoryLog(Vec<(String, Option<f64>, Option<f64>)>);
+
+impl MemoryLog {
+    /// Records the peak and current resident memory at the end of `stage`.
+    pub(crate) fn record(&mut self, stage: &str) -> &mut Self {
+        self.0.push((
+            stage.into(),
+            crate::cli::radio::peak_rss_mib(),
+            crate::cli::radio::rss_mib(),
+        ));
+        self
+    }
+
+    fn json(&self, s: &Slam, dir: &Path) -> serde_json::Value {
+        let px: usize = s.keyframes.iter().map(|k| k.rgb.len()).sum();
+        let mib = |bytes: usize| bytes as f64 / (1024.0 * 1024.0);
+        serde_json::json!({
+            "stages": self.0.iter().map(|(stage, peak, now)| serde_json::json!({
+                "stage": stage,
+                "peak_rss_mib": peak,
+                "rss_mib": now,
+            })).collect::<Vec<_>>(),
+            // Colour (3 f32) and depth (1 f32) per pixel of every keyframe.
+            "keyframe_images_mib": mib(px * 16),
+            // The map as stored (map.ply).
+            "map_mib": std::fs::metadata(dir.join("map.ply")).map(|m| mib(m.len() as usize)).ok(),
+        })
+    }
 }
 
 /// Milliseconds of tracking (tracked frames), mapping (keyframes) and the back end (keyframes
@@ -506,6 +541,8 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
         }
     }
     bar.finish_and_clear();
+    let mut memory = MemoryLog::default();
+    memory.record("frames (tracking, mapping, back end)");
     // The checkpoint holds the unrefined state: a resumed run that goes on with more frames
     // continues from it exactly as an uninterrupted run would.
     write_checkpoint(&dir, &s, &manifest)?;
@@ -532,8 +569,9 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
         );
     }
     let refine_seconds = tr.elapsed().as_secs_f64();
+    memory.record("final refinement");
     let seconds = t0.elapsed().as_secs_f64();
-    write_outputs(&dir, &seq, &s, seconds, refine_seconds)?;
+    write_outputs(&dir, &seq, &s, seconds, refine_seconds, &mut memory)?;
     let (tracked, mapped, _) = stage_times(&s);
     let mean = |v: &[f64]| {
         if v.is_empty() {
