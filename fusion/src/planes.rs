@@ -14,7 +14,7 @@
 
 use crate::align::Plane;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Options of the plane fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,7 +47,7 @@ impl Default for PlaneFitParams {
 }
 
 /// A plane fitted to the map.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FittedPlane {
     /// Unit normal.
     pub normal: [f64; 3],

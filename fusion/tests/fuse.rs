@@ -228,3 +228,78 @@ fn fuse_reports_missing_radio_and_bad_config_clearly() {
         assert!(v.get(k).is_some(), "no {k} section");
     }
 }
+
+#[test]
+fn an_interrupted_fused_run_resumes_to_the_same_bytes_and_refuses_what_would_differ() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    let o = mipslam(&[
+        "synth",
+        "--preset",
+        "room0",
+        "--frames",
+        "12",
+        "--scale",
+        "0.05",
+        "--out",
+        seq.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let fuse = |extra: &[&str]| {
+        let mut args = vec![
+            "fuse",
+            seq.to_str().unwrap(),
+            "--quiet",
+            "--checkpoint-every",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        mipslam(&args)
+    };
+    let (full, part) = (tmp.path().join("full"), tmp.path().join("part"));
+    let o = fuse(&["--out", full.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    // A run stopped after 11 frames (its checkpoint holds them), then resumed.
+    let o = fuse(&["--out", part.to_str().unwrap(), "--frames", "11"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(part.join("checkpoint-000011/fusion.json").is_file());
+    // What would make the resumed run differ is refused, naming why.
+    let o = fuse(&["--resume", part.to_str().unwrap(), "--particles", "500"]);
+    assert!(
+        !o.status.success() && text(&o).contains("another configuration"),
+        "{}",
+        text(&o)
+    );
+    let o = fuse(&["--resume", part.to_str().unwrap(), "--frames", "10"]);
+    assert!(
+        !o.status.success() && text(&o).contains("below it"),
+        "{}",
+        text(&o)
+    );
+    let o = fuse(&["--out", part.to_str().unwrap()]);
+    assert!(
+        !o.status.success() && text(&o).contains("--resume"),
+        "{}",
+        text(&o)
+    );
+    let o = fuse(&["--resume", part.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("resuming"), "{}", text(&o));
+    for f in [
+        "traj_est.txt",
+        "traj_est_tum.txt",
+        "traj_fused_tum.txt",
+        "traj_radio_tum.txt",
+        "traj_visual_tum.txt",
+        "keyframes.txt",
+        "map.ply",
+        "alignment.json",
+        "fused_map.json",
+        "fusion.log",
+    ] {
+        assert!(
+            std::fs::read(full.join(f)).unwrap() == std::fs::read(part.join(f)).unwrap(),
+            "{f} differs after the resume"
+        );
+    }
+}

@@ -250,7 +250,7 @@ pub enum BpError {
 }
 
 /// A VA estimate.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VaEstimate {
     /// PA index.
     pub pa: usize,
@@ -289,7 +289,7 @@ pub struct StepReport {
     pub ess: f64,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Pva {
     id: u64,
     particles: Vec<DVec3>,
@@ -300,14 +300,15 @@ struct Pva {
     known: bool,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct PaState {
     pvas: Vec<Pva>,
     undetected: f64,
 }
 
-/// The filter.
-#[derive(Debug, Clone)]
+/// The filter. Its whole state (particles, PVAs, random stream) serialises, so a checkpointed
+/// run resumes bit for bit.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BpSlam {
     params: BpParams,
     dim: usize,

@@ -2,8 +2,9 @@
 //! Gaussian draws by the polar Box–Muller method. Own code so that a seed gives the same run on
 //! every platform and every dependency version.
 
-/// xoshiro256++ (Blackman & Vigna 2019).
-#[derive(Debug, Clone)]
+/// xoshiro256++ (Blackman & Vigna 2019). Serialisable, so a checkpointed run resumes the same
+/// stream.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Rng {
     s: [u64; 4],
     spare: Option<f64>,

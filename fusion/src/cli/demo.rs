@@ -82,6 +82,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
     // Visual SLAM on the sequence, then its evaluation.
     let slam_out = sibling(&args.out, "slam");
+    fresh(&slam_out)?;
     let sa = super::slam::SlamArgs {
         seq: Some(args.out.clone()),
         out: Some(slam_out.clone()),
@@ -125,9 +126,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
     // The two halves coupled: the fused pipeline on the same sequence.
     let fuse_out = sibling(&args.out, "fuse");
+    fresh(&fuse_out)?;
     let fa = super::fuse::FuseArgs {
         seq: Some(args.out.clone()),
         out: Some(fuse_out.clone()),
+        resume: None,
+        checkpoint_every: 25,
         aa: Some(args.aa.clone()),
         frames: None,
         config: None,
@@ -235,6 +239,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
 }
 
 /// `<dir>-<suffix>` beside `dir`.
+/// Removes the demo's own run directory from an earlier demo (the sequence is re-synthesised
+/// with --force likewise): a run directory that holds a checkpoint is otherwise refused.
+fn fresh(dir: &std::path::Path) -> anyhow::Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)
+            .with_context(|| format!("removing the earlier demo run {}", dir.display()))?;
+    }
+    Ok(())
+}
+
 fn sibling(dir: &std::path::Path, suffix: &str) -> PathBuf {
     dir.with_file_name(format!(
         "{}-{suffix}",

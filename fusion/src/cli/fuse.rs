@@ -27,9 +27,16 @@ pub struct FuseArgs {
     /// A synthetic sequence with its radio channel (`mipslam synth`, radio on by default).
     #[arg(required_unless_present = "print_config")]
     pub seq: Option<PathBuf>,
-    /// Run directory to write (created).
+    /// Run directory to write (created; must be given unless --resume).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Continue the interrupted run in this directory from its checkpoint (given the same
+    /// sequence and the same flags; anything else is refused).
+    #[arg(long, conflicts_with = "out")]
+    pub resume: Option<PathBuf>,
+    /// Checkpoint every K frames (0: only at the end, before the final refinement).
+    #[arg(long, default_value_t = 25)]
+    pub checkpoint_every: usize,
     /// Anti-aliasing mode: eaa, mip or point (overrides the config file).
     #[arg(long)]
     pub aa: Option<String>,
@@ -124,6 +131,92 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
     Ok((slam, fuse, radio))
 }
 
+const MANIFEST_FORMAT: &str = "mipslam-fuse-manifest-1";
+
+/// What a fused run's checkpoint was made from; `--resume` refuses any difference.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FuseManifest {
+    /// Format tag.
+    format: String,
+    /// The sequence folder as given.
+    sequence: PathBuf,
+    /// [`Sequence::identity`] of the sequence.
+    sequence_identity: String,
+    /// `--renderer`.
+    renderer: String,
+    /// The configuration every flag resolved to: the slam, fusion and radio sections and the
+    /// extractor's false-alarm probability.
+    configuration: serde_json::Value,
+    /// Frames processed.
+    frames: usize,
+}
+
+/// Writes the checkpoint of a fused run: the visual SLAM's (map.ply, state.json), the
+/// fusion's state (fusion.json) and the manifest, as one folder renamed into place.
+fn write_checkpoint(dir: &Path, fz: &Fusion, manifest: &FuseManifest) -> anyhow::Result<()> {
+    let manifest = FuseManifest {
+        frames: fz.slam.poses.len(),
+        ..manifest.clone()
+    };
+    super::slam::write_checkpoint_with(
+        dir,
+        &fz.slam,
+        &[
+            ("fusion.json", serde_json::to_vec(&fz.state())?),
+            (
+                "manifest.json",
+                serde_json::to_string_pretty(&manifest)?.into_bytes(),
+            ),
+        ],
+    )
+}
+
+/// Checks a checkpoint's manifest against this resume's sequence, renderer, configuration and
+/// frame count.
+fn check_manifest(cp: &Path, m: &FuseManifest, now: &FuseManifest, n: usize) -> anyhow::Result<()> {
+    let at = cp.join("manifest.json");
+    if m.format != MANIFEST_FORMAT {
+        bail!(
+            "{}: format {:?}, expected {MANIFEST_FORMAT:?}",
+            at.display(),
+            m.format
+        );
+    }
+    if m.sequence_identity != now.sequence_identity {
+        bail!(
+            "{}: the run was made from the sequence {} (identity {}); {} is a different or a changed sequence (identity {}): refusing to resume",
+            at.display(),
+            m.sequence.display(),
+            m.sequence_identity,
+            now.sequence.display(),
+            now.sequence_identity
+        );
+    }
+    if m.renderer != now.renderer {
+        bail!(
+            "{}: the run used --renderer {}, this resume --renderer {}: the results would differ",
+            at.display(),
+            m.renderer,
+            now.renderer
+        );
+    }
+    if m.configuration != now.configuration {
+        bail!(
+            "{}: the run was made with another configuration than these flags give (--config, --aa, --particles, --pfa, --no-radio-factors, --no-visual-orientation): resume with the run's own flags (its config.json holds them)",
+            at.display()
+        );
+    }
+    if n < m.frames {
+        bail!(
+            "{}: the checkpoint already holds {} frames; --frames {n} is below it",
+            at.display(),
+            m.frames
+        );
+    }
+    Ok(())
+}
+
 /// What the run did, for the demo's summary.
 #[derive(Debug, Clone)]
 pub struct FuseSummary {
@@ -140,8 +233,8 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     // Refuse a bad --renderer before anything is created or written.
     super::check_renderer(&a.renderer)?;
     let seq_path = a.seq.clone().context("the sequence folder is required")?;
-    let Some(dir) = a.out.clone() else {
-        bail!("--out RUN is required");
+    let Some(dir) = a.resume.clone().or_else(|| a.out.clone()) else {
+        bail!("--out RUN is required (or --resume RUN)");
     };
     let (slam_cfg, fuse_cfg, params) = configs(a)?;
     let seq = Sequence::open(&seq_path)?;
@@ -171,6 +264,47 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
             fuse_cfg.boot_frames
         );
     }
+    let identity = seq
+        .identity()
+        .with_context(|| format!("{}: fingerprinting the sequence", seq_path.display()))?;
+    let manifest = FuseManifest {
+        format: MANIFEST_FORMAT.into(),
+        sequence: seq_path.clone(),
+        sequence_identity: identity,
+        renderer: a.renderer.clone(),
+        configuration: serde_json::json!({
+            "slam": slam_cfg,
+            "fusion": fuse_cfg,
+            "radio": params,
+            "pfa": a.pfa,
+        }),
+        frames: 0,
+    };
+    let checkpoint = match &a.resume {
+        Some(run) => {
+            let Some((_, cp)) = super::slam::checkpoints(run)?.pop() else {
+                bail!(
+                    "{}: no checkpoint (checkpoint-NNNNNN/) to resume from",
+                    run.display()
+                );
+            };
+            let text = files::read_text(&cp.join("manifest.json"))?;
+            let m: FuseManifest = serde_json::from_str(&text)
+                .with_context(|| format!("{}: bad manifest", cp.join("manifest.json").display()))?;
+            check_manifest(&cp, &m, &manifest, n)?;
+            Some(cp)
+        }
+        None => {
+            if let Some((f, _)) = super::slam::checkpoints(&dir)?.pop() {
+                bail!(
+                    "{}: holds a run with a checkpoint at {f} frames; continue it with `--resume {}` or write to another --out",
+                    dir.display(),
+                    dir.display()
+                );
+            }
+            None
+        }
+    };
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let t0 = Instant::now();
     let mp = radio::mpc::MpcParams {
@@ -191,18 +325,36 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     );
     let k = seq.intrinsics;
     let cam = camera_at(&k, &Pose::identity());
-    let slam = Slam::new(slam_cfg.clone(), cam).map_err(|e| anyhow::anyhow!("{e}"))?;
     let start = gt[0].w_axis.truncate();
+    let start_v = Vector3::new(start.x, start.y, start.z);
     let truth_rot: Vec<nalgebra::UnitQuaternion<f64>> =
         gt.iter().map(|m| to_pose(m).rotation).collect();
-    let mut fz = Fusion::new(
-        fuse_cfg.clone(),
-        slam,
-        params.clone(),
-        &meas,
-        Vector3::new(start.x, start.y, start.z),
-        Some(truth_rot),
-    )?;
+    let mut fz = match &checkpoint {
+        Some(cp) => {
+            let slam = super::slam::restore_slam(cp, cam, &seq)?;
+            let at = cp.join("fusion.json");
+            let state: fusion::fused::FusionState =
+                serde_json::from_str(&files::read_text(&at)?)
+                    .with_context(|| format!("{}: bad fusion state", at.display()))?;
+            Fusion::resume(state, slam, &meas, start_v, Some(truth_rot))
+                .map_err(|e| anyhow::anyhow!("{}: {e}", cp.display()))?
+        }
+        None => {
+            let slam = Slam::new(slam_cfg.clone(), cam).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Fusion::new(
+                fuse_cfg.clone(),
+                slam,
+                params.clone(),
+                &meas,
+                start_v,
+                Some(truth_rot),
+            )?
+        }
+    };
+    let first = fz.slam.poses.len();
+    if first > 0 {
+        eprintln!("fuse: resuming {} at frame {first} of {n}", dir.display());
+    }
     super::slam::write_json(
         &dir.join("config.json"),
         &serde_json::json!({
@@ -222,8 +374,9 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     } else {
         super::progress_bar(n as u64, "fuse")
     };
-    let mut logged = 0;
-    for f in 0..n {
+    bar.inc(first as u64);
+    let mut logged = fz.log.len();
+    for f in first..n {
         let fr = seq
             .frame(f)
             .with_context(|| format!("{}: frame {f}", seq_path.display()))?;
@@ -251,8 +404,13 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
             bar.suspend(|| eprintln!("{line}"));
         }
         logged = fz.log.len();
+        if a.checkpoint_every > 0 && (f + 1) % a.checkpoint_every == 0 && f + 1 < n {
+            write_checkpoint(&dir, &fz, &manifest)?;
+        }
     }
     bar.finish_and_clear();
+    // The checkpoint holds the unrefined state, as slam's does.
+    write_checkpoint(&dir, &fz, &manifest)?;
     let mut memory = super::slam::MemoryLog::default();
     memory.record("frames (visual, radio, alignment)");
     let steps = fz.slam.refine_steps();

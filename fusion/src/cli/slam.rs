@@ -269,7 +269,7 @@ pub struct Manifest {
 }
 
 /// The complete checkpoints of a run directory, oldest first: (frames, folder).
-fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
+pub(crate) fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
     let mut out = Vec::new();
     let entries = match std::fs::read_dir(run) {
         Ok(e) => e,
@@ -294,6 +294,21 @@ fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
 
 /// Writes the checkpoint of `s` (see the module notes).
 fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result<()> {
+    let manifest = Manifest {
+        frames: s.poses.len(),
+        ..manifest.clone()
+    };
+    let bytes = serde_json::to_string_pretty(&manifest)?.into_bytes();
+    write_checkpoint_with(dir, s, &[("manifest.json", bytes)])
+}
+
+/// Writes the checkpoint of `s` with `extra` files beside its map and state (the manifest,
+/// and for a fused run the fusion's state), as one folder renamed into place.
+pub(crate) fn write_checkpoint_with(
+    dir: &Path,
+    s: &Slam,
+    extra: &[(&str, Vec<u8>)],
+) -> anyhow::Result<()> {
     let frames = s.poses.len();
     let name = format!("{CHECKPOINT_PREFIX}{frames:06}");
     let dest = dir.join(&name);
@@ -305,13 +320,10 @@ fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result
     let written = (|| -> anyhow::Result<()> {
         files::write_atomic(&tmp.join("map.ply"), &splat::ply::write(&s.map.gaussians))?;
         write_json(&tmp.join("state.json"), &s.checkpoint())?;
-        write_json(
-            &tmp.join("manifest.json"),
-            &Manifest {
-                frames,
-                ..manifest.clone()
-            },
-        )
+        for (name, bytes) in extra {
+            files::write_atomic(&tmp.join(name), bytes)?;
+        }
+        Ok(())
     })();
     if let Err(e) = written {
         // A full disk: no partial folder is left behind (the last complete checkpoint stays).
@@ -341,6 +353,28 @@ fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result
         }
     }
     Ok(())
+}
+
+/// The visual SLAM of checkpoint folder `cp` (its state.json and map.ply, the keyframes'
+/// images read again from `seq`).
+pub(crate) fn restore_slam(
+    cp: &Path,
+    cam: splat::raster::Camera,
+    seq: &Sequence,
+) -> anyhow::Result<Slam> {
+    let text = files::read_text(&cp.join("state.json"))?;
+    let c: Checkpoint = serde_json::from_str(&text)
+        .with_context(|| format!("{}: bad checkpoint", cp.join("state.json").display()))?;
+    let bytes = std::fs::read(cp.join("map.ply"))
+        .with_context(|| format!("reading {}", cp.join("map.ply").display()))?;
+    let g = splat::ply::read(&bytes)
+        .with_context(|| format!("parsing {}", cp.join("map.ply").display()))?;
+    Slam::restore(c, cam, g, |f| {
+        seq.frame(f)
+            .map(|fr| (fr.rgb, fr.depth))
+            .map_err(|e| e.to_string())
+    })
+    .map_err(|e| anyhow::anyhow!("{}: {e}", cp.display()))
 }
 
 /// Checks that a checkpoint's manifest matches what `--resume` was given.
@@ -441,20 +475,7 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             check_manifest(&cp, &m, a, &seq_path, &identity)?;
             manifest.no_backend = m.no_backend;
             manifest.start_from_gt = m.start_from_gt;
-            let text = files::read_text(&cp.join("state.json"))?;
-            let c: Checkpoint = serde_json::from_str(&text)
-                .with_context(|| format!("{}: bad checkpoint", cp.join("state.json").display()))?;
-            let bytes = std::fs::read(cp.join("map.ply"))
-                .with_context(|| format!("reading {}", cp.join("map.ply").display()))?;
-            let g = splat::ply::read(&bytes)
-                .with_context(|| format!("parsing {}", cp.join("map.ply").display()))?;
-            let s = Slam::restore(c, cam, g, |f| {
-                seq.frame(f)
-                    .map(|fr| (fr.rgb, fr.depth))
-                    .map_err(|e| e.to_string())
-            })
-            .map_err(|e| anyhow::anyhow!("{}: {e}", cp.display()))?;
-            (run.clone(), s)
+            (run.clone(), restore_slam(&cp, cam, &seq)?)
         }
         None => {
             let Some(dir) = a.out.clone() else {
