@@ -282,15 +282,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     };
     let checkpoint = match &a.resume {
         Some(run) => {
-            let Some((_, cp)) = super::slam::checkpoints(run)?.pop() else {
-                bail!(
-                    "{}: no checkpoint (checkpoint-NNNNNN/) to resume from",
-                    run.display()
-                );
-            };
-            let text = files::read_text(&cp.join("manifest.json"))?;
-            let m: FuseManifest = serde_json::from_str(&text)
-                .with_context(|| format!("{}: bad manifest", cp.join("manifest.json").display()))?;
+            let (cp, m): (_, FuseManifest) = super::slam::latest_checkpoint(run)?;
             check_manifest(&cp, &m, &manifest, n)?;
             Some(cp)
         }

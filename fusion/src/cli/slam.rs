@@ -292,6 +292,22 @@ pub(crate) fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
     Ok(out)
 }
 
+/// The newest complete checkpoint of run directory `run` and its manifest.
+pub(crate) fn latest_checkpoint<M: serde::de::DeserializeOwned>(
+    run: &Path,
+) -> anyhow::Result<(PathBuf, M)> {
+    let Some((_, cp)) = checkpoints(run)?.pop() else {
+        bail!(
+            "{}: no checkpoint (checkpoint-NNNNNN/) to resume from",
+            run.display()
+        );
+    };
+    let at = cp.join("manifest.json");
+    let m = serde_json::from_str(&files::read_text(&at)?)
+        .with_context(|| format!("{}: bad manifest", at.display()))?;
+    Ok((cp, m))
+}
+
 /// Writes the checkpoint of `s` (see the module notes).
 fn write_checkpoint(dir: &Path, s: &Slam, manifest: &Manifest) -> anyhow::Result<()> {
     let manifest = Manifest {
@@ -463,15 +479,7 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
             if a.config.is_some() || a.aa.is_some() {
                 bail!("--resume continues with the run's own configuration: drop --config/--aa");
             }
-            let Some((_, cp)) = checkpoints(run)?.pop() else {
-                bail!(
-                    "{}: no checkpoint (checkpoint-NNNNNN/) to resume from",
-                    run.display()
-                );
-            };
-            let text = files::read_text(&cp.join("manifest.json"))?;
-            let m: Manifest = serde_json::from_str(&text)
-                .with_context(|| format!("{}: bad manifest", cp.join("manifest.json").display()))?;
+            let (cp, m): (_, Manifest) = latest_checkpoint(run)?;
             check_manifest(&cp, &m, a, &seq_path, &identity)?;
             manifest.no_backend = m.no_backend;
             manifest.start_from_gt = m.start_from_gt;
