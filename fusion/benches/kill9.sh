@@ -7,7 +7,7 @@
 # channel for fuse), runs `mipslam slam` (or `fuse`, the default being slam) on it
 # uninterrupted, then KILLS times (default 5): starts the same run with a checkpoint every
 # 2 frames, kills it with SIGKILL after a random delay (seeded by SEED, default 1; between 2 s
-# and the uninterrupted run's wall time), resumes it with `--resume` (killing the resume too
+# and 90 % of the uninterrupted run's wall time), resumes it with `--resume` (killing the resume too
 # when the next delay falls inside it, then resuming again), and compares the finished run's
 # traj_est.txt, traj_est_tum.txt, keyframes.txt and map.ply (for fuse also the fused, radio and
 # visual trajectories, alignment.json, fused_map.json and fusion.log) byte for byte with the
@@ -46,7 +46,9 @@ t0=$(date +%s.%N)
 run --out "$WORK/full" --config "$WORK/config.json" --checkpoint-every 2
 full_s=$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
 echo "kill9: uninterrupted $MODE run of $FRAMES frames in ${full_s} s"
-delay() { awk -v r="$RANDOM" -v t="$full_s" 'BEGIN { printf "%.2f", 2 + r / 32767 * (t - 2) }'; }
+# Kills land between 2 s and 90 % of the uninterrupted run's time (a later one often finds the
+# run finished: no resume to test).
+delay() { awk -v r="$RANDOM" -v t="$full_s" 'BEGIN { printf "%.2f", 2 + r / 32767 * (0.9 * t - 2) }'; }
 for k in $(seq 1 "$KILLS"); do
   dir="$WORK/run$k"
   d=$(delay)
