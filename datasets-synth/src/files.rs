@@ -67,6 +67,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
     })
 }
 
+/// The largest EXR image the readers take, pixels (8192²; the largest image the project
+/// writes is far smaller).
+pub const MAX_EXR_PIXELS: usize = 8192 * 8192;
+
 /// Reads a whole text file.
 pub fn read_text(path: &Path) -> Result<String, FileError> {
     std::fs::read_to_string(path).map_err(|e| FileError::io(path, e))
@@ -179,6 +183,23 @@ pub fn encode_exr(width: u32, height: u32, channels: &[(&str, &[f32])]) -> Resul
 /// Reads one float channel of an EXR file; returns (width, height, values).
 pub fn read_exr_channel(path: &Path, channel: &str) -> Result<(u32, u32, Vec<f32>), FileError> {
     use exr::prelude::*;
+    // The header first: a data window of billions of pixels in a file of a few hundred bytes
+    // (min and max swapped, which the exr crate accepts) made the decoder allocate for seconds
+    // before it found the data missing (found by `mipslam bench fuzz`).
+    let meta = exr::meta::MetaData::read_from_file(path, false)
+        .map_err(|e| FileError::format(path, None, e.to_string()))?;
+    for h in &meta.headers {
+        let (w, hgt) = (h.layer_size.0, h.layer_size.1);
+        if w.saturating_mul(hgt) > MAX_EXR_PIXELS {
+            return Err(FileError::format(
+                path,
+                None,
+                format!(
+                    "data window of {w}×{hgt} pixels (more than {MAX_EXR_PIXELS}, 8192²): refused"
+                ),
+            ));
+        }
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()

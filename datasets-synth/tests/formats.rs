@@ -382,3 +382,32 @@ fn a_subsampled_exr_channel_is_refused_by_name() {
     let msg = err.to_string();
     assert!(msg.contains("sub.exr"), "{msg}");
 }
+
+#[test]
+fn an_exr_whose_data_window_claims_billions_of_pixels_is_refused_at_once() {
+    // `mipslam bench fuzz` found a 500-byte EXR whose data window has min and max swapped
+    // (x from 536870912 down to 7): the exr crate takes it as 536870906 × 6 pixels and the
+    // decoder spent 2–4 s allocating before it found the data missing. The header is now
+    // checked first.
+    let y = [0.5f32; 48];
+    let mut bytes = datasets_synth::files::encode_exr(8, 6, &[("Y", &y)]).unwrap();
+    let key = b"dataWindow\0box2i\0";
+    let at = bytes
+        .windows(key.len())
+        .position(|w| w == key)
+        .expect("a dataWindow attribute")
+        + key.len()
+        + 4;
+    bytes[at..at + 4].copy_from_slice(&536_870_912i32.to_le_bytes());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("huge.exr");
+    std::fs::write(&path, &bytes).unwrap();
+    let t = std::time::Instant::now();
+    let err = datasets_synth::files::read_exr_channel(&path, "Y").unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        msg.contains("huge.exr") && msg.contains("data window"),
+        "{msg}"
+    );
+    assert!(t.elapsed().as_secs_f64() < 0.5, "{:?}", t.elapsed());
+}

@@ -264,3 +264,39 @@ fn slam_reports_bad_frames_clearly() {
     let t = text(&o);
     assert!(t.contains("non-finite") || t.contains("not finite"), "{t}");
 }
+
+#[test]
+fn max_gaussians_bounds_the_map() {
+    // The map of 8 frames at 160×91 grows to several thousand Gaussians (the first keyframe
+    // alone back-projects every other pixel); bounded at 2000, densification and the detail
+    // round stop there and the run still finishes with a usable trajectory.
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 8);
+    let run = tmp.path().join("run");
+    let o = slam(&seq, &run, &["--max-gaussians", "2000"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let map = splat::ply::read(&std::fs::read(run.join("map.ply")).unwrap()).unwrap();
+    assert!(
+        map.len() <= 2000 && map.len() > 1500,
+        "{} Gaussians",
+        map.len()
+    );
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["slam"]["map"]["max_gaussians"], 2000, "{cfg}");
+    // A resumed run keeps its own bound.
+    let o = mipslam(&[
+        "slam",
+        seq.to_str().unwrap(),
+        "--resume",
+        run.to_str().unwrap(),
+        "--max-gaussians",
+        "10",
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("--max-gaussians"),
+        "{}",
+        text(&o)
+    );
+}

@@ -104,6 +104,31 @@ pub struct MapParams {
     /// Detail densification: σ along the surface normal (from the keyframe's depth) as a
     /// fraction of σ across it (1: isotropic).
     pub detail_flatten: f32,
+    /// The map's size bound (0: none): densification, the mapper's and the refinement's
+    /// detail rounds, adds at most up to this many Gaussians, spread evenly over the pixels
+    /// that asked for one. About 250 bytes per Gaussian with its optimiser state and
+    /// gradients, so 1M Gaussians hold about 250 MB.
+    pub max_gaussians: usize,
+}
+
+/// At most `room` of `candidates`, evenly spread over them (all when they fit).
+fn within_room(candidates: Vec<usize>, room: usize) -> Vec<usize> {
+    if candidates.len() <= room {
+        return candidates;
+    }
+    (0..room)
+        .map(|k| candidates[k * candidates.len() / room])
+        .collect()
+}
+
+impl MapParams {
+    /// How many Gaussians a map of `len` may still take.
+    fn room(&self, len: usize) -> usize {
+        match self.max_gaussians {
+            0 => usize::MAX,
+            cap => cap.saturating_sub(len),
+        }
+    }
 }
 
 impl Default for MapParams {
@@ -137,6 +162,7 @@ impl Default for MapParams {
             detail_ssim: 0.0,
             detail_scale: 0.35,
             detail_flatten: 0.2,
+            max_gaussians: 0,
         }
     }
 }
@@ -235,11 +261,14 @@ pub fn densify(
     let stride = p.densify_stride.max(1) as usize;
     let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
     let before = map.gaussians.len();
-    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+    let candidates: Vec<usize> = mask
+        .iter()
+        .enumerate()
+        .filter(|&(i, m)| *m && (i % w) % stride == 0 && (i / w) % stride == 0)
+        .map(|(i, _)| i)
+        .collect();
+    for i in within_room(candidates, p.room(before)) {
         let (u, v) = (i % w, i / w);
-        if u % stride != 0 || v % stride != 0 {
-            continue;
-        }
         let z = f64::from(kf.depth[i]);
         let pw = kf.c2w * Point3::from(unproject(cam, u, v, z));
         let s = (z / cam.fx.min(cam.fy) * stride as f64 * f64::from(p.init_scale)).ln() as f32;
@@ -317,10 +346,8 @@ pub fn densify_detail(
     let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
     let rot = kf.c2w.rotation;
     let before = map.gaussians.len();
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let Some(z) = z_at(u, v) else { continue };
+    let wanted: Vec<usize> = (0..np)
+        .filter(|&i| {
             let err = (0..3)
                 .map(|c| (render.rgb[i][c] - kf.rgb[i][c]).abs())
                 .sum::<f32>()
@@ -328,9 +355,13 @@ pub fn densify_detail(
             let faint = local
                 .as_ref()
                 .is_some_and(|m| m[i] < f64::from(p.detail_ssim));
-            if taken[i] || !(err > p.detail_error || faint) {
-                continue;
-            }
+            z_at(i % w, i / w).is_some() && !taken[i] && (err > p.detail_error || faint)
+        })
+        .collect();
+    for i in within_room(wanted, p.room(before)) {
+        let (u, v) = (i % w, i / w);
+        {
+            let Some(z) = z_at(u, v) else { continue };
             let pc = back(u, v, z);
             let pw = kf.c2w * Point3::from(pc);
             let s = z / cam.fx.min(cam.fy) * f64::from(p.detail_scale);

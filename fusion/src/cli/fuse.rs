@@ -37,6 +37,9 @@ pub struct FuseArgs {
     /// Checkpoint every K frames (0: only at the end, before the final refinement).
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: usize,
+    /// Bound on the map's Gaussians (overrides the slam section's `map.max_gaussians`).
+    #[arg(long)]
+    pub max_gaussians: Option<usize>,
     /// Anti-aliasing mode: eaa, mip or point (overrides the config file).
     #[arg(long)]
     pub aa: Option<String>,
@@ -99,6 +102,9 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
     };
     if let Some(aa) = &a.aa {
         slam.aa = aa.clone();
+    }
+    if let Some(n) = a.max_gaussians {
+        slam.map.max_gaussians = n;
     }
     slam.raster().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut fuse = file.fusion.unwrap_or_default();

@@ -48,6 +48,11 @@ pub struct SlamArgs {
     /// Checkpoint every K frames (0: only at the end).
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: usize,
+    /// Bound on the map's Gaussians (overrides `map.max_gaussians`; about 250 bytes each with
+    /// their optimiser state, so 1000000 holds about 250 MB): densification and the detail
+    /// rounds add at most up to it.
+    #[arg(long)]
+    pub max_gaussians: Option<usize>,
     /// Rasterizer: gpu (the WGSL kernels through wgpu) or cpu (the f64 reference; slow).
     #[arg(long, default_value = "gpu")]
     pub renderer: String,
@@ -97,6 +102,9 @@ fn load_config(a: &SlamArgs) -> anyhow::Result<SlamConfig> {
     }
     if a.no_backend {
         c.backend.enabled = false;
+    }
+    if let Some(n) = a.max_gaussians {
+        c.map.max_gaussians = n;
     }
     c.raster().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(c)
@@ -476,8 +484,10 @@ pub fn slam(a: &SlamArgs) -> anyhow::Result<SlamSummary> {
     };
     let (dir, mut s) = match &a.resume {
         Some(run) => {
-            if a.config.is_some() || a.aa.is_some() {
-                bail!("--resume continues with the run's own configuration: drop --config/--aa");
+            if a.config.is_some() || a.aa.is_some() || a.max_gaussians.is_some() {
+                bail!(
+                    "--resume continues with the run's own configuration: drop --config/--aa/--max-gaussians"
+                );
             }
             let (cp, m): (_, Manifest) = latest_checkpoint(run)?;
             check_manifest(&cp, &m, a, &seq_path, &identity)?;
