@@ -264,7 +264,7 @@ pub fn densify(
     let candidates: Vec<usize> = mask
         .iter()
         .enumerate()
-        .filter(|&(i, m)| *m && (i % w) % stride == 0 && (i / w) % stride == 0)
+        .filter(|&(i, m)| *m && (i % w).is_multiple_of(stride) && (i / w).is_multiple_of(stride))
         .map(|(i, _)| i)
         .collect();
     for i in within_room(candidates, p.room(before)) {
