@@ -112,7 +112,7 @@ pub struct MapParams {
 }
 
 /// At most `room` of `candidates`, evenly spread over them (all when they fit).
-fn within_room(candidates: Vec<usize>, room: usize) -> Vec<usize> {
+fn within_room<T: Copy>(candidates: Vec<T>, room: usize) -> Vec<T> {
     if candidates.len() <= room {
         return candidates;
     }
@@ -346,8 +346,9 @@ pub fn densify_detail(
     let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
     let rot = kf.c2w.rotation;
     let before = map.gaussians.len();
-    let wanted: Vec<usize> = (0..np)
-        .filter(|&i| {
+    // The pixels that ask for a Gaussian, with their measured depth.
+    let wanted: Vec<(usize, f64)> = (0..np)
+        .filter_map(|i| {
             let err = (0..3)
                 .map(|c| (render.rgb[i][c] - kf.rgb[i][c]).abs())
                 .sum::<f32>()
@@ -355,46 +356,44 @@ pub fn densify_detail(
             let faint = local
                 .as_ref()
                 .is_some_and(|m| m[i] < f64::from(p.detail_ssim));
-            z_at(i % w, i / w).is_some() && !taken[i] && (err > p.detail_error || faint)
+            let z = z_at(i % w, i / w)?;
+            (!taken[i] && (err > p.detail_error || faint)).then_some((i, z))
         })
         .collect();
-    for i in within_room(wanted, p.room(before)) {
+    for (i, z) in within_room(wanted, p.room(before)) {
         let (u, v) = (i % w, i / w);
-        {
-            let Some(z) = z_at(u, v) else { continue };
-            let pc = back(u, v, z);
-            let pw = kf.c2w * Point3::from(pc);
-            let s = z / cam.fx.min(cam.fy) * f64::from(p.detail_scale);
-            let mut scales = [s.ln() as f32; 3];
-            let mut q = [1.0f32, 0.0, 0.0, 0.0];
-            if p.detail_flatten != 1.0 && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
-                let near = |a: Option<f64>| a.filter(|za| (za - z).abs() < 0.05 * z);
-                if let (Some(zl), Some(zr), Some(zu), Some(zd)) = (
-                    near(z_at(u - 1, v)),
-                    near(z_at(u + 1, v)),
-                    near(z_at(u, v - 1)),
-                    near(z_at(u, v + 1)),
-                ) {
-                    let dx = back(u + 1, v, zr) - back(u - 1, v, zl);
-                    let dy = back(u, v + 1, zd) - back(u, v - 1, zu);
-                    let n = rot * dx.cross(&dy);
-                    // The normal's sign does not matter; nalgebra finds no rotation onto −z.
-                    if let Some(r) = UnitQuaternion::rotation_between(&Vector3::z(), &n)
-                        .or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &-n))
-                    {
-                        scales[2] = (s * f64::from(p.detail_flatten)).ln() as f32;
-                        q = [r.w as f32, r.i as f32, r.j as f32, r.k as f32];
-                    }
+        let pc = back(u, v, z);
+        let pw = kf.c2w * Point3::from(pc);
+        let s = z / cam.fx.min(cam.fy) * f64::from(p.detail_scale);
+        let mut scales = [s.ln() as f32; 3];
+        let mut q = [1.0f32, 0.0, 0.0, 0.0];
+        if p.detail_flatten != 1.0 && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
+            let near = |a: Option<f64>| a.filter(|za| (za - z).abs() < 0.05 * z);
+            if let (Some(zl), Some(zr), Some(zu), Some(zd)) = (
+                near(z_at(u - 1, v)),
+                near(z_at(u + 1, v)),
+                near(z_at(u, v - 1)),
+                near(z_at(u, v + 1)),
+            ) {
+                let dx = back(u + 1, v, zr) - back(u - 1, v, zl);
+                let dy = back(u, v + 1, zd) - back(u, v - 1, zu);
+                let n = rot * dx.cross(&dy);
+                // The normal's sign does not matter; nalgebra finds no rotation onto −z.
+                if let Some(r) = UnitQuaternion::rotation_between(&Vector3::z(), &n)
+                    .or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &-n))
+                {
+                    scales[2] = (s * f64::from(p.detail_flatten)).ln() as f32;
+                    q = [r.w as f32, r.i as f32, r.j as f32, r.k as f32];
                 }
             }
-            map.gaussians.push(
-                [pw.x as f32, pw.y as f32, pw.z as f32],
-                scales,
-                q,
-                logit,
-                kf.rgb[i],
-            );
         }
+        map.gaussians.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            scales,
+            q,
+            logit,
+            kf.rgb[i],
+        );
     }
     let added = map.gaussians.len() - before;
     map.anchors.extend(std::iter::repeat_n(anchor, added));

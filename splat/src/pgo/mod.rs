@@ -489,8 +489,6 @@ struct System {
     n: usize,
     col_ptr: Vec<usize>,
     row_idx: Vec<usize>,
-    /// Offset of each off-diagonal block (r < c) within its column: slot[(r, c)] = k.
-    slot: HashMap<(usize, usize), usize>,
     /// Number of off-diagonal blocks in each block column.
     offdiag: Vec<usize>,
     symbolic: SymbolicCholesky<usize>,
@@ -531,14 +529,11 @@ fn analyse(
         .map_err(|e| PgoError::Cholesky(format!("{e:?}")))
 }
 
-/// The blocks of one factor in the normal matrix: the variable blocks of its vertices (None
-/// when fixed) and, for two free vertices, the slot of their off-diagonal block (and whether
-/// the factor's first vertex is the later block, so that its block goes in transposed).
+/// The variable blocks of one factor's vertices in the normal matrix (None when fixed).
 #[derive(Debug, Clone, Copy)]
 struct Place {
     a: Option<usize>,
     b: Option<usize>,
-    off: Option<(usize, bool)>,
 }
 
 /// One factor's contribution to the normal equations: JᵀΩJ blocks and Jᵀ Ω r.
@@ -637,7 +632,6 @@ impl System {
             n,
             col_ptr,
             row_idx,
-            slot,
             offdiag,
             symbolic,
             order,
@@ -648,13 +642,10 @@ impl System {
             .factors()
             .map(|f| {
                 let (a, b) = f.vertices();
-                let va = sys.var[a];
-                let vb = b.and_then(|b| sys.var[b]);
-                let off = match (va, vb) {
-                    (Some(a), Some(b)) if a != b => Some((sys.slot[&(a.min(b), a.max(b))], a > b)),
-                    _ => None,
-                };
-                Place { a: va, b: vb, off }
+                Place {
+                    a: sys.var[a],
+                    b: b.and_then(|b| sys.var[b]),
+                }
             })
             .collect();
         sys.by_column = vec![Vec::new(); nb];
@@ -665,8 +656,12 @@ impl System {
             if let Some(b) = p.b {
                 sys.by_column[b].push((i, Part::B));
             }
-            if let (Some((k, swapped)), Some(a), Some(b)) = (p.off, p.a, p.b) {
-                sys.by_column[a.max(b)].push((i, Part::Off(k, swapped)));
+            // The off-diagonal block sits in the later block's column, at slot[(r, c)].
+            if let (Some(a), Some(b)) = (p.a, p.b)
+                && a != b
+            {
+                let k = slot[&(a.min(b), a.max(b))];
+                sys.by_column[a.max(b)].push((i, Part::Off(k, a > b)));
             }
         }
         Ok(sys)
