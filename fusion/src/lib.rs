@@ -13,5 +13,6 @@ pub mod fused_run;
 pub mod fuzz;
 pub mod glb;
 pub mod planes;
+pub mod radio_baselines;
 pub mod radio_run;
 pub mod viewer;

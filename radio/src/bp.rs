@@ -104,6 +104,13 @@ pub struct BpParams {
     /// fraction of Silverman's bandwidth times the cloud's spread (0: none, the reference's
     /// behaviour).
     pub agent_jitter: f64,
+    /// Floor on the spread of a resampled PVA cloud, as a multiple of the agent's own spread
+    /// (per axis; 0: no floor, the reference's behaviour). A VA is mapped from the agent's
+    /// positions, so it is never known better than the agent was; belief propagation forgets
+    /// that the agent's errors are correlated over time and would otherwise shrink a VA cloud to
+    /// millimetres around wherever the early agent error put it, where it can no longer move
+    /// and pulls the agent along.
+    pub anchor_spread_floor: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
@@ -134,6 +141,7 @@ impl Default for BpParams {
             resample_ess: 0.5,
             agent_message_max_spread: 1.0,
             agent_jitter: 0.0,
+            anchor_spread_floor: 0.0,
             seed: 1,
         }
     }
@@ -318,6 +326,9 @@ pub struct BpSlam {
     rng: Rng,
     step: usize,
     next_id: u64,
+    /// Per-axis standard deviation of the agent's position after the last update, metres.
+    #[serde(default)]
+    agent_sd: f64,
 }
 
 /// Effective per-measurement model quantities.
@@ -432,6 +443,7 @@ impl BpSlam {
             rng,
             step: 0,
             next_id: 1,
+            agent_sd: 0.0,
         })
     }
 
@@ -606,6 +618,7 @@ impl BpSlam {
         let mut report_det = Vec::with_capacity(npa);
         let mut report_da = Vec::with_capacity(npa);
         let step_seed = p.seed ^ (self.step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let spread_floor = p.anchor_spread_floor * self.agent_sd;
         for j in 0..npa {
             let meas: Vec<&Measurement> = input.measurements.iter().filter(|m| m.pa == j).collect();
             let models: Vec<MeasModel> = meas.iter().map(|m| self.model(m)).collect();
@@ -837,6 +850,9 @@ impl BpSlam {
                         if p.anchor_jitter > 0.0 {
                             jitter(&mut v.particles, dim, p.anchor_jitter, &mut rng);
                         }
+                        if spread_floor > 0.0 {
+                            raise_spread(&mut v.particles, dim, spread_floor, &mut rng);
+                        }
                     }
                     if p.decorrelate {
                         shuffle2(&mut v.particles, &mut v.weights, &mut rng);
@@ -923,6 +939,7 @@ impl BpSlam {
                 }
             }
         }
+        self.agent_sd = ((cov[0] + cov[4] + cov[8]) / self.dim as f64).sqrt();
         let idx = resample_systematic(&w, n, &mut self.rng);
         let (op, ov) = (std::mem::take(&mut self.pos), std::mem::take(&mut self.vel));
         self.pos = idx.iter().map(|&i| op[i]).collect();
@@ -1128,6 +1145,25 @@ fn jitter(particles: &mut [DVec3], dim: usize, factor: f64, rng: &mut Rng) {
 }
 
 /// Fisher–Yates shuffle.
+/// Adds isotropic Gaussian noise to `particles` so that their per-axis variance (trace / dim)
+/// reaches `floor`²; a cloud already that wide is left alone.
+fn raise_spread(particles: &mut [DVec3], dim: usize, floor: f64, rng: &mut Rng) {
+    let (_, c) = mean_cov(particles);
+    let var = (c[0] + c[4] + c[8]) / dim as f64;
+    let add = floor * floor - var;
+    if add <= 0.0 {
+        return;
+    }
+    let sd = add.sqrt();
+    for a in particles.iter_mut() {
+        *a += DVec3::new(
+            rng.normal(),
+            rng.normal(),
+            if dim == 3 { rng.normal() } else { 0.0 },
+        ) * sd;
+    }
+}
+
 fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
     for i in (1..v.len()).rev() {
         let k = ((rng.uniform() * (i + 1) as f64) as usize).min(i);

@@ -10,13 +10,17 @@
 //! - [`mpc`]: channel frequency response → multipath components.
 //! - [`bp`]: the BP-SLAM filter.
 //! - [`metrics`]: OSPA, GOSPA, RMSE.
+//! - [`fingerprint`]: the RSS fingerprinting baseline (radio map, kNN in RSS space).
+//! - [`peb`]: the position error bound of a multipath snapshot (delays and angles of arrival).
 //! - [`scenario`]: 2D range-only scenarios (a generated rectangular room, and the reference
 //!   implementation's own scenario file) and a runner that scores a filter on them.
 
 pub mod bp;
+pub mod fingerprint;
 pub mod measurement;
 pub mod metrics;
 pub mod mpc;
+pub mod peb;
 pub mod rng;
 pub mod scenario;
 

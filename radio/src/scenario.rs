@@ -26,6 +26,82 @@ pub struct Scenario {
     pub prior: AgentPrior,
     /// Time between steps, seconds.
     pub dt: f64,
+    /// The statistics its measurements were drawn with, where known (for [`Scenario::redraw`]).
+    pub stats: Option<MeasurementStats>,
+}
+
+/// How a scenario's range measurements are drawn: every VA (the PA included) is visible at every
+/// step and detected with probability `detection_probability`, its range the true distance plus
+/// N(0, `range_std`²); Poisson(`clutter_mean`) clutter ranges per step per PA, uniform on
+/// [0, `max_distance`]; the list of each PA in random order. The filter is told `var_true` for a
+/// true range and `var_clutter` for a clutter one (the reference reports 0.0225 and 0.01 m²).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MeasurementStats {
+    /// Standard deviation of the generated ranges, metres.
+    pub range_std: f64,
+    /// Detection probability of every VA.
+    pub detection_probability: f64,
+    /// Mean clutter count per step per PA.
+    pub clutter_mean: f64,
+    /// Clutter range limit, metres.
+    pub max_distance: f64,
+    /// Variance reported with a true range, m².
+    pub var_true: f64,
+    /// Variance reported with a clutter range, m².
+    pub var_clutter: f64,
+}
+
+impl Scenario {
+    /// The same scenario (anchors, VAs, trajectory, prior) with fresh measurements drawn from
+    /// `stats` with `seed`: the draws of the robustness table. Step 0 (the prior step,
+    /// never filtered) is drawn too, so that step k of every draw is comparable.
+    pub fn redraw(&self, stats: &MeasurementStats, seed: u64) -> Scenario {
+        let mut rng = Rng::new(seed, 0xD2A3);
+        let measurements = self
+            .trajectory
+            .iter()
+            .map(|x| draw_ranges(x, &self.vas, stats, &mut rng))
+            .collect();
+        Scenario {
+            measurements,
+            stats: Some(*stats),
+            ..self.clone()
+        }
+    }
+}
+
+/// One step's ranges of every PA from agent position `x` (see [`MeasurementStats`]).
+fn draw_ranges(
+    x: &DVec3,
+    vas: &[Vec<DVec3>],
+    s: &MeasurementStats,
+    rng: &mut Rng,
+) -> Vec<Measurement> {
+    let mut list = Vec::new();
+    for (j, vs) in vas.iter().enumerate() {
+        let mut per: Vec<(f64, f64)> = Vec::new();
+        for v in vs {
+            if rng.uniform() < s.detection_probability {
+                per.push((x.distance(*v) + s.range_std * rng.normal(), s.var_true));
+            }
+        }
+        for _ in 0..rng.poisson(s.clutter_mean) {
+            per.push((rng.range(0.0, s.max_distance), s.var_clutter));
+        }
+        // Shuffle so that order carries no information.
+        for i in (1..per.len()).rev() {
+            let k = (rng.uniform() * (i + 1) as f64) as usize;
+            per.swap(i, k.min(i));
+        }
+        list.extend(per.into_iter().map(|(d, var)| Measurement {
+            pa: j,
+            distance: d.max(0.0),
+            var_distance: var,
+            aoa: None,
+            amplitude: None,
+        }));
+    }
+    list
 }
 
 /// Settings of [`rectangular_room`].
@@ -96,36 +172,17 @@ pub fn rectangular_room(s: &RoomSettings) -> Scenario {
             DVec3::new(cx + rx * t.cos(), cy + ry * t.sin(), 0.0)
         })
         .collect();
-    let var = s.range_std * s.range_std;
+    let stats = MeasurementStats {
+        range_std: s.range_std,
+        detection_probability: s.detection_probability,
+        clutter_mean: s.clutter_mean,
+        max_distance: s.max_distance,
+        var_true: s.range_std * s.range_std,
+        var_clutter: s.range_std * s.range_std,
+    };
     let measurements = trajectory
         .iter()
-        .map(|x| {
-            let mut list = Vec::new();
-            for (j, vs) in vas.iter().enumerate() {
-                let mut per = Vec::new();
-                for v in vs {
-                    if rng.uniform() < s.detection_probability {
-                        per.push(x.distance(*v) + s.range_std * rng.normal());
-                    }
-                }
-                for _ in 0..rng.poisson(s.clutter_mean) {
-                    per.push(rng.range(0.0, s.max_distance));
-                }
-                // Shuffle so that order carries no information.
-                for i in (1..per.len()).rev() {
-                    let k = (rng.uniform() * (i + 1) as f64) as usize;
-                    per.swap(i, k.min(i));
-                }
-                list.extend(per.into_iter().map(|d| Measurement {
-                    pa: j,
-                    distance: d.max(0.0),
-                    var_distance: var,
-                    aoa: None,
-                    amplitude: None,
-                }));
-            }
-            list
-        })
+        .map(|x| draw_ranges(x, &vas, &stats, &mut rng))
         .collect();
     let v0 = (trajectory.get(1).copied().unwrap_or(trajectory[0]) - trajectory[0]) / 1.0;
     Scenario {
@@ -140,6 +197,7 @@ pub fn rectangular_room(s: &RoomSettings) -> Scenario {
         trajectory,
         measurements,
         dt: 1.0,
+        stats: Some(stats),
     }
 }
 
@@ -269,6 +327,18 @@ pub fn load_reference(
         return Err(err("priorMean needs 4 numbers".into()));
     }
     let roi = f("regionOfInterestSize")?;
+    let model = &v["measurement_model"];
+    let stats = MeasurementStats {
+        range_std: num(
+            &model["range_noise_std_generation"],
+            "measurement_model.range_noise_std_generation",
+        )?,
+        detection_probability: f("detectionProbability")?,
+        clutter_mean: f("meanNumberOfClutter")?,
+        max_distance: roi,
+        var_true: f("measurementVarianceLHF")?,
+        var_clutter: f("measurementVariance")?,
+    };
     let params = BpParams {
         particles,
         detection_probability: f("detectionProbability")?,
@@ -296,6 +366,7 @@ pub fn load_reference(
         trajectory,
         measurements,
         dt: f("scanTime")?,
+        stats: Some(stats),
     };
     Ok((scenario, params))
 }

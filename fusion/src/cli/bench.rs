@@ -23,7 +23,10 @@ enum BenchWhat {
     Raster(RasterBench),
     /// 2D BP-SLAM on the reference implementation's own scenario and measurements, beside the
     /// reference's published figures and our filter in the reference's algorithmic mode.
-    Radio(RadioBench),
+    Radio(crate::cli::bench_radio::RadioBench),
+    /// RSS fingerprinting on synthetic sequences: sweeps of grid spacing, shadowing σ, the
+    /// number of base stations and k.
+    Fingerprint(crate::cli::bench_radio::FingerprintBench),
     /// The .glb writer and reader on N Gaussians on room0's surfaces, beside the PLY writer.
     Export(ExportBench),
     /// Mutation fuzzing of every file reader (PLY, .glb, g2o, TUM, Replica, cam_params.json,
@@ -64,22 +67,6 @@ struct ExportBench {
     /// timing `mipslam view` on it.
     #[arg(long)]
     out: Option<PathBuf>,
-}
-
-#[derive(Debug, Args)]
-struct RadioBench {
-    /// Folder with scenario.json and reference_results.json.
-    #[arg(long, default_value = "../shared/datasets/bp-slam-2d")]
-    dir: PathBuf,
-    /// Particles per belief.
-    #[arg(long, default_value_t = 100_000)]
-    particles: usize,
-    /// Steps (the scenario has 900).
-    #[arg(long, default_value_t = 900)]
-    steps: usize,
-    /// Skip the reference-mode baseline run.
-    #[arg(long)]
-    no_baseline: bool,
 }
 
 #[derive(Debug, Args)]
@@ -128,7 +115,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.what {
         BenchWhat::Pgo(b) => bench_pgo(&b),
         BenchWhat::Raster(b) => bench_raster(&b),
-        BenchWhat::Radio(b) => bench_radio(&b),
+        BenchWhat::Radio(b) => crate::cli::bench_radio::run(&b),
+        BenchWhat::Fingerprint(b) => crate::cli::bench_radio::run_fingerprint(&b),
         BenchWhat::Export(b) => bench_export(&b),
         BenchWhat::Fuzz(b) => bench_fuzz(&b),
     }
@@ -645,114 +633,5 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
             }
         }
     }
-    Ok(())
-}
-
-/// OSPA per PA in the reference's convention: c, p, against all true VAs including the PA, with
-/// the (known) PA among the estimates.
-fn reference_ospa(
-    summary: &radio::scenario::RunSummary,
-    scenario: &radio::scenario::Scenario,
-) -> Vec<f64> {
-    scenario
-        .vas
-        .iter()
-        .enumerate()
-        .map(|(j, truth)| {
-            let mut est: Vec<glam::DVec3> = vec![scenario.pas[j]];
-            est.extend(summary.final_vas[j].iter().map(|p| glam::DVec3::from(*p)));
-            radio::metrics::ospa(&est, truth, 10.0, 1.0)
-        })
-        .collect()
-}
-
-fn bench_radio(b: &RadioBench) -> anyhow::Result<()> {
-    let path = b.dir.join("scenario.json");
-    let (scenario, params) = radio::scenario::load_reference(&path, b.particles)
-        .with_context(|| format!("loading {}", path.display()))?;
-    let reference: Option<serde_json::Value> =
-        std::fs::read_to_string(b.dir.join("reference_results.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
-    let steps = b.steps.min(scenario.trajectory.len());
-    println!(
-        "BP-SLAM 2D, reference scenario: {} PAs, {} true VAs (with PAs), {steps} steps, {} particles",
-        scenario.pas.len(),
-        scenario.vas.iter().map(Vec::len).sum::<usize>(),
-        b.particles
-    );
-    println!(
-        "{:<34} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>16} {:>9}",
-        "",
-        "ms/step",
-        "(mean)",
-        "err mean",
-        "median",
-        "rmse",
-        "final",
-        "max",
-        "VAs (with PA)",
-        "MiB"
-    );
-    let mut configs = vec![("mipslam", params.clone())];
-    if !b.no_baseline {
-        configs.push(("mipslam, reference mode", params.clone().reference_mode()));
-    }
-    for (name, p) in configs {
-        let r = radio::scenario::run(&scenario, &p, Some(steps), [10.0, 1.0])?;
-        let mut e = r.errors.clone();
-        let med = median(e.clone());
-        e.sort_by(f64::total_cmp);
-        let ospa = reference_ospa(&r, &scenario);
-        println!(
-            "{:<34} {:>9.1} {:>9.1} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>16} {:>9.0}",
-            name,
-            r.step_ms_median,
-            r.step_ms_mean,
-            r.mean,
-            med,
-            r.rmse,
-            r.last,
-            e.last().copied().unwrap_or(0.0),
-            format!("{:?}", r.detected.iter().map(|d| d + 1).collect::<Vec<_>>()),
-            crate::cli::radio::peak_rss_mib().unwrap_or(f64::NAN),
-        );
-        println!(
-            "{:<34} OSPA(c=10, p=1, with PA) final {:?}",
-            "",
-            ospa.iter()
-                .map(|v| (v * 1000.0).round() / 1000.0)
-                .collect::<Vec<_>>()
-        );
-    }
-    if let Some(r) = reference {
-        for key in ["100k_particles_900_steps", "10k_particles_200_steps"] {
-            let v = &r[key];
-            if v.is_null() {
-                continue;
-            }
-            let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-            println!(
-                "{:<34} {:>9.1} {:>9.1} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>16} {:>9.0}",
-                format!("reference (Octave), {key}"),
-                f("time_per_step_median_s") * 1e3,
-                f("time_per_step_mean_s") * 1e3,
-                f("agent_err_mean"),
-                f("agent_err_median"),
-                f("agent_err_rmse"),
-                f("agent_err_final"),
-                f("agent_err_max"),
-                v["detected_va_final"].to_string(),
-                f("peak_rss_MiB"),
-            );
-            println!(
-                "{:<34} OSPA(c=10, p=1, with PA) final {}",
-                "", v["ospa_final"]
-            );
-        }
-    }
-    println!(
-        "(peak memory is the process's high-water mark after each run; the reference's is its own process)"
-    );
     Ok(())
 }

@@ -1,9 +1,11 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod bench_radio;
 pub mod demo;
 pub mod eval;
 pub mod export;
+pub mod fingerprint;
 pub mod fit;
 pub mod fuse;
 pub mod gpu;

@@ -23,10 +23,10 @@ use std::time::Instant;
 #[derive(Debug, Args)]
 pub struct RadioArgs {
     /// Sequence folder with a `radio/` channel simulation (written by `mipslam synth`).
-    seq: PathBuf,
+    pub(crate) seq: PathBuf,
     /// Run directory to write.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Particles per belief.
     #[arg(long)]
     particles: Option<usize>,
@@ -51,7 +51,7 @@ pub struct RadioArgs {
     pfa: f64,
     /// Only the first N frames.
     #[arg(long)]
-    frames: Option<usize>,
+    pub(crate) frames: Option<usize>,
     /// Filter parameters (JSON object with any BpParams fields; the rest default to
     /// BpParams::indoor_3d).
     #[arg(long)]
@@ -61,7 +61,7 @@ pub struct RadioArgs {
     prior_radius: f64,
     /// Frames excluded from the "after convergence" agent RMSE.
     #[arg(long, default_value_t = 20)]
-    skip: usize,
+    pub(crate) skip: usize,
     /// True VAs visible in fewer frames are not counted in the map metrics.
     #[arg(long, default_value_t = 30)]
     min_visible: usize,
@@ -73,7 +73,34 @@ pub struct RadioArgs {
     ospa_p: f64,
     /// Seed of the measurement and orientation noise and of the filter.
     #[arg(long, default_value_t = 1)]
-    seed: u64,
+    pub(crate) seed: u64,
+    /// The method: MP-SLAM (the BP filter) or the RSS fingerprinting baseline.
+    #[arg(long, value_enum, default_value_t = Method::MpSlam)]
+    pub(crate) method: Method,
+    /// Fingerprinting: survey grid spacing, metres.
+    #[arg(long, default_value_t = 0.25)]
+    pub(crate) grid_spacing: f64,
+    /// Fingerprinting: log-normal shadowing σ on every surveyed and measured power, dB.
+    #[arg(long, default_value_t = 4.0)]
+    pub(crate) shadowing_db: f64,
+    /// Fingerprinting: neighbours in RSS space.
+    #[arg(long, default_value_t = 4)]
+    pub(crate) knn: usize,
+    /// Fingerprinting: the plain mean of the k neighbours instead of inverse-distance weights.
+    #[arg(long)]
+    pub(crate) unweighted: bool,
+    /// Fingerprinting: only the first N base stations of the sequence.
+    #[arg(long)]
+    pub(crate) base_stations: Option<usize>,
+}
+
+/// Which radio positioning method `mipslam radio` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Method {
+    /// Multipath-based SLAM: belief propagation over the agent and the virtual anchors.
+    MpSlam,
+    /// RSS fingerprinting: an offline radio map on a grid and kNN matching in RSS space.
+    Fingerprint,
 }
 
 /// Reads the filter parameters: indoor_3d defaults overridden by the fields of a JSON file.
@@ -121,11 +148,17 @@ pub fn default_args(seq: &Path, out: &Path) -> anyhow::Result<RadioArgs> {
 
 /// Runs `mipslam radio` and returns its metrics.
 pub fn run(args: RadioArgs) -> anyhow::Result<()> {
+    if args.method == Method::Fingerprint {
+        return crate::cli::fingerprint::run(&args);
+    }
     run_with_metrics(args).map(|_| ())
 }
 
 /// Runs `mipslam radio`, returning the metrics it wrote.
 pub fn run_with_metrics(args: RadioArgs) -> anyhow::Result<RadioMetrics> {
+    if args.method == Method::Fingerprint {
+        bail!("internal: run_with_metrics is MP-SLAM's; fingerprinting has its own metrics");
+    }
     let t_all = Instant::now();
     let seq = datasets_synth::Sequence::open(&args.seq)
         .with_context(|| format!("opening {}", args.seq.display()))?;
@@ -334,6 +367,23 @@ fn write_run(
     source: &str,
     extraction: Option<&fusion::radio_run::ExtractionStats>,
 ) -> anyhow::Result<()> {
+    let bounds = fusion::radio_baselines::peb_per_frame(ds, &poses[..metrics.agent_error.len()]);
+    let peb = fusion::radio_baselines::peb_summary(&bounds, &metrics.agent_error);
+    println!(
+        "position error bound: RMS {:.2} cm over the frames ({} unbounded); agent RMSE / PEB {:.1}",
+        100.0 * peb.peb_rms,
+        peb.unbounded_frames,
+        peb.rmse_over_peb
+    );
+    write_atomic(
+        &dir.join("plots").join("peb.png"),
+        &crate::cli::fingerprint::error_and_peb_plot(
+            "MP-SLAM agent error and the position error bound",
+            &meas.frames.iter().map(|f| f.timestamp).collect::<Vec<_>>(),
+            &metrics.agent_error,
+            &peb,
+        ),
+    )?;
     // radio_map.json: every PVA above the pruning threshold, flagged when detected.
     let thr = params.detection_threshold;
     let vas: Vec<serde_json::Value> = filter
@@ -392,6 +442,7 @@ fn write_run(
         "params": params,
         "metrics": metrics,
         "extraction": extraction,
+        "peb": &peb,
         "true_vas": truth,
     });
     write_atomic(
@@ -475,6 +526,7 @@ fn top_view(
             x_label: "x [m]",
             y_label: "y [m]",
             equal_aspect: true,
+            log_y: false,
         },
         &series,
         900,

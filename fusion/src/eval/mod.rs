@@ -450,6 +450,7 @@ pub fn evaluate(
                 x_label: "x [m]",
                 y_label: "y [m]",
                 equal_aspect: true,
+                log_y: false,
             },
             &[
                 plot::Series::line("ground truth", top_gt, plot::COLORS[0]),
@@ -472,6 +473,7 @@ pub fn evaluate(
                 x_label: "time [s]",
                 y_label: "position error [m]",
                 equal_aspect: false,
+                log_y: false,
             },
             &[plot::Series::line("ATE per frame", ate_t, plot::COLORS[1])],
             900,

@@ -56,6 +56,8 @@ pub struct Chart<'a> {
     pub y_label: &'a str,
     /// Same data units per pixel on both axes (maps, top views).
     pub equal_aspect: bool,
+    /// Logarithmic y axis (values ≤ 0 are left out).
+    pub log_y: bool,
 }
 
 /// Colours of the series: ground truth black, estimate red, then blue, green.
@@ -123,21 +125,71 @@ fn draw_chart(buf: &mut [u8], w: u32, h: u32, c: &Chart, series: &[Series]) -> D
     let (label_x, label_y, caption, margin) = (50u32, 70u32, 30u32, 15u32);
     let pw = f64::from(w.saturating_sub(label_y + 2 * margin).max(10));
     let ph = f64::from(h.saturating_sub(label_x + caption + 2 * margin).max(10));
-    let (x0, x1, y0, y1) = bounds(series, c.equal_aspect, pw, ph);
-    let mut chart = ChartBuilder::on(&root)
+    let mut builder = ChartBuilder::on(&root);
+    builder
         .caption(c.title, ("sans-serif", 20))
         .margin(margin)
         .x_label_area_size(label_x)
-        .y_label_area_size(label_y)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(c.x_label)
-        .y_desc(c.y_label)
-        .label_style(("sans-serif", 13))
-        .axis_desc_style(("sans-serif", 15))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+        .y_label_area_size(label_y);
+    if c.log_y {
+        let positive: Vec<Series> = series
+            .iter()
+            .map(|s| Series {
+                points: s.points.iter().copied().filter(|p| p.1 > 0.0).collect(),
+                ..s.clone()
+            })
+            .collect();
+        let (x0, x1, _, _) = bounds(&positive, false, pw, ph);
+        let ys = positive.iter().flat_map(|s| s.points.iter().map(|p| p.1));
+        let (lo, hi) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
+        let (lo, hi) = if lo.is_finite() {
+            (lo / 1.5, hi * 1.5)
+        } else {
+            (0.1, 10.0)
+        };
+        let mut chart = builder.build_cartesian_2d(x0..x1, (lo..hi).log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc(c.x_label)
+            .y_desc(c.y_label)
+            .y_label_formatter(&|v| {
+                let t = format!("{v:.3}");
+                t.trim_end_matches('0').trim_end_matches('.').to_string()
+            })
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 15))
+            .light_line_style(TRANSPARENT)
+            .draw()?;
+        draw_series(&mut chart, &positive)?;
+    } else {
+        let (x0, x1, y0, y1) = bounds(series, c.equal_aspect, pw, ph);
+        let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(c.x_label)
+            .y_desc(c.y_label)
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 15))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        draw_series(&mut chart, series)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// The series and their legend, on a chart of either y scale.
+fn draw_series<'a, Y>(
+    chart: &mut ChartContext<
+        'a,
+        BitMapBackend<'a>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, Y>,
+    >,
+    series: &[Series],
+) -> DrawResult<()>
+where
+    Y: plotters::coord::ranged1d::Ranged<ValueType = f64>,
+{
     let mut labelled = std::collections::HashSet::new();
     for s in series {
         let color = rgb(s.color);
@@ -182,7 +234,6 @@ fn draw_chart(buf: &mut [u8], w: u32, h: u32, c: &Chart, series: &[Series]) -> D
             .label_font(("sans-serif", 13))
             .draw()?;
     }
-    root.present()?;
     Ok(())
 }
 
@@ -282,6 +333,7 @@ mod tests {
             x_label: "x [m]",
             y_label: "y [m]",
             equal_aspect: false,
+            log_y: false,
         };
         let img = chart(&words, &s, 400, 300);
         let dark_in = |x0: u32, x1: u32, y0: u32, y1: u32| {
