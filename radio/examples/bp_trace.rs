@@ -4,32 +4,34 @@
 use glam::DVec3;
 use radio::bp::{BpSlam, StepInput};
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let path = std::path::Path::new(&args[1]);
+    let path = std::path::Path::new(
+        args.get(1)
+            .ok_or("usage: bp_trace SCENARIO.json [EVERY] [DRAW_SEED] [key=value ...]")?,
+    );
     let every: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(100);
     let draw: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let (mut sc, mut params) = radio::scenario::load_reference(path, 10_000).unwrap();
-    let mut v = serde_json::to_value(&params).unwrap();
+    let (mut sc, mut params) = radio::scenario::load_reference(path, 10_000)?;
+    let mut v = serde_json::to_value(&params)?;
     for kv in args.iter().skip(4) {
-        let (k, val) = kv.split_once('=').unwrap();
-        v[k] = serde_json::from_str(val).unwrap();
+        let (k, val) = kv.split_once('=').ok_or("parameters are NAME=VALUE")?;
+        v[k] = serde_json::from_str(val)?;
     }
-    params = serde_json::from_value(v).unwrap();
+    params = serde_json::from_value(v)?;
     if draw > 0 {
-        sc = sc.redraw(&sc.stats.unwrap(), draw);
+        let stats = sc.stats.ok_or("the scenario states no statistics")?;
+        sc = sc.redraw(&stats, draw);
     }
-    let mut f = BpSlam::new(params, 2, &sc.pas, sc.prior).unwrap();
+    let mut f = BpSlam::new(params, 2, &sc.pas, sc.prior)?;
     let mut se = 0.0;
     for k in 1..sc.trajectory.len() {
-        let rep = f
-            .step(&StepInput {
-                dt: sc.dt,
-                orientation: None,
-                measurements: &sc.measurements[k],
-                displacement: None,
-            })
-            .unwrap();
+        let rep = f.step(&StepInput {
+            dt: sc.dt,
+            orientation: None,
+            measurements: &sc.measurements[k],
+            displacement: None,
+        })?;
         let p = DVec3::from(rep.position);
         let e = p - sc.trajectory[k];
         se += e.length_squared();
@@ -66,4 +68,5 @@ fn main() {
             }
         }
     }
+    Ok(())
 }

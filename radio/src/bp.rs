@@ -105,7 +105,7 @@ pub struct BpParams {
     /// behaviour).
     pub agent_jitter: f64,
     /// Floor on the spread of a resampled PVA cloud, as a multiple of the agent's own spread
-    /// (per axis; 0: no floor, the reference's behaviour). A VA is mapped from the agent's
+    /// (per axis; 0: no floor, the reference's behaviour; default 3). A VA is mapped from the agent's
     /// positions, so it is never known better than the agent was; belief propagation forgets
     /// that the agent's errors are correlated over time and would otherwise shrink a VA cloud to
     /// millimetres around wherever the early agent error put it, where it can no longer move
@@ -141,7 +141,7 @@ impl Default for BpParams {
             resample_ess: 0.5,
             agent_message_max_spread: 1.0,
             agent_jitter: 0.0,
-            anchor_spread_floor: 0.0,
+            anchor_spread_floor: 3.0,
             seed: 1,
         }
     }
@@ -176,8 +176,10 @@ impl BpParams {
 impl BpParams {
     /// The reference implementation's algorithmic choices on top of these parameters: the
     /// paired single-sample messages, PVA particles kept in their birth order (no
-    /// decorrelation), resampling at every step, every PVA informing the agent.
+    /// decorrelation), resampling at every step, every PVA informing the agent, no floor on the
+    /// PVA spread.
     pub fn reference_mode(mut self) -> Self {
+        self.anchor_spread_floor = 0.0;
         self.agent_message_samples = 1;
         self.decorrelate = false;
         self.resample_ess = 1.0;

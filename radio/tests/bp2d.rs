@@ -197,3 +197,53 @@ fn odometry_displacement_drives_the_prediction() {
     let e = step(&mut with, Some(bad)).unwrap_err();
     assert!(e.to_string().contains("displacement"), "{e}");
 }
+
+fn reference_scenario() -> (radio::scenario::Scenario, radio::BpParams) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/datasets/bp-slam-2d/scenario.json"
+    );
+    load_reference(
+        std::path::Path::new(path),
+        radio::BpParams::default().particles,
+    )
+    .expect("shared/datasets/bp-slam-2d/scenario.json beside the repository")
+}
+
+/// The whole 900-step reference run at the default configuration (10 000 particles, seed 1).
+/// Measured: agent RMSE 11.2 cm with the VA spread floor (default 3), 16.2 cm without it
+/// (`anchor_spread_floor` 0, the earlier default), against the reference's 12.5 cm at 100 000
+/// particles.
+#[test]
+fn reference_scenario_full_run_beats_the_earlier_default() {
+    let (scenario, params) = reference_scenario();
+    let r = run(&scenario, &params, None, [10.0, 1.0]).unwrap();
+    println!(
+        "reference scenario, 900 steps, {} particles: agent RMSE {:.4} m, final {:.4}, detected {:?}",
+        params.particles, r.rmse, r.last, r.detected
+    );
+    assert!(r.rmse < 0.14, "agent RMSE {} m", r.rmse);
+    assert!(r.last < 0.5, "final error {} m", r.last);
+}
+
+/// Fresh draw 14 of the reference scenario's measurements (its own statistics): the draw on
+/// which the earlier default did worst of 20 (agent RMSE 19.7 cm; 14.0 cm now).
+#[test]
+fn a_hard_fresh_draw_keeps_the_agent() {
+    let (scenario, params) = reference_scenario();
+    let stats = scenario.stats.expect("the file states its statistics");
+    assert_eq!(stats.detection_probability, 0.95);
+    let draw = scenario.redraw(&stats, 14);
+    assert_eq!(draw.measurements.len(), scenario.measurements.len());
+    assert_ne!(draw.measurements[5], scenario.measurements[5]);
+    // The same seed draws the same measurements.
+    assert_eq!(scenario.redraw(&stats, 14).measurements, draw.measurements);
+    let r = run(&draw, &params, None, [10.0, 1.0]).unwrap();
+    let max = r.errors.iter().copied().fold(0.0, f64::max);
+    println!(
+        "draw 14, 900 steps: agent RMSE {:.4} m, max {:.4}, final {:.4}, detected {:?}",
+        r.rmse, max, r.last, r.detected
+    );
+    assert!(r.rmse < 0.17, "agent RMSE {} m", r.rmse);
+    assert!(r.last < 0.5, "final error {} m", r.last);
+}
