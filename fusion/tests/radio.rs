@@ -8,9 +8,17 @@ use fusion::radio_run::{RunOptions, evaluate, run_filter, true_path_measurements
 use radio::BpParams;
 
 fn room0(frames: usize) -> (datasets_synth::radio::RadioDataset, Vec<glam::DMat4>) {
-    let scene = datasets_synth::Scene::preset("room0", 1).unwrap();
-    let poses = generate(&scene, frames, 1, &TrajectoryOptions::default()).unwrap();
-    let ds = simulate(&scene, &poses, 30.0, &RadioConfig::default(), 1).unwrap();
+    scene_run("room0", 1, frames)
+}
+
+fn scene_run(
+    preset: &str,
+    seed: u64,
+    frames: usize,
+) -> (datasets_synth::radio::RadioDataset, Vec<glam::DMat4>) {
+    let scene = datasets_synth::Scene::preset(preset, seed).unwrap();
+    let poses = generate(&scene, frames, seed, &TrajectoryOptions::default()).unwrap();
+    let ds = simulate(&scene, &poses, 30.0, &RadioConfig::default(), seed).unwrap();
     (ds, poses)
 }
 
@@ -113,4 +121,23 @@ fn room0_extracted_mpcs() {
         );
     }
     assert!(m.ospa <= 0.3, "OSPA {}", m.ospa);
+}
+
+/// room0 seed 2, one base station, extracted MPCs: the earlier default locked onto the agent's
+/// error at the first frames (VAs born from the 30 cm prior pulled the agent back to it; the
+/// first fix is sharper than 2000 particles in a 30 cm ball can represent) and ended 10–14 cm
+/// off; the tempered first fix and births after the line of sight has localised the agent
+/// keep it within a few centimetres.
+#[test]
+fn an_unseen_seed_keeps_the_agent_within_centimetres() {
+    let (ds, poses) = scene_run("room0", 2, 100);
+    let meas = fusion::radio_run::extracted_measurements(
+        &ds,
+        &poses,
+        &radio::mpc::MpcParams::default(),
+        None,
+    )
+    .unwrap();
+    let m = filter_and_score(&ds, &poses, &meas, 2000, "room0 seed 2, extracted MPCs");
+    assert!(m.agent_rmse <= 0.04, "agent RMSE {}", m.agent_rmse);
 }

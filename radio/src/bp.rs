@@ -111,6 +111,23 @@ pub struct BpParams {
     /// millimetres around wherever the early agent error put it, where it can no longer move
     /// and pulls the agent along.
     pub anchor_spread_floor: f64,
+    /// No PVA is born while the agent's per-axis spread exceeds this, metres (None: births
+    /// from the first step, the reference's behaviour). A VA born from a spread-out agent
+    /// carries the agent's error at birth, and every such VA then pulls the agent back to
+    /// where the prior put it (the prior counted once per VA); the physical anchors localise
+    /// the agent first.
+    pub birth_max_agent_sd: Option<f64>,
+    /// Births start at this step at the latest, whatever the agent's spread (with
+    /// `birth_max_agent_sd`; a geometry in which the anchors alone never localise the agent
+    /// that well still gets a map).
+    pub birth_wait_max_steps: usize,
+    /// While only the physical anchors inform the agent, an update whose effective sample size
+    /// falls below this fraction of the particles is applied in tempered stages (each stage
+    /// resamples and regularises at an effective sample size of one half), so that a sharp
+    /// first fix (millimetre line-of-sight range, sub-degree angles) against a wide prior
+    /// leaves a cloud that covers the posterior instead of the few prior particles nearest
+    /// to it. 0: off (the reference's single update).
+    pub tempering_ess: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
@@ -142,6 +159,9 @@ impl Default for BpParams {
             agent_message_max_spread: 1.0,
             agent_jitter: 0.0,
             anchor_spread_floor: 3.0,
+            birth_max_agent_sd: None,
+            birth_wait_max_steps: 30,
+            tempering_ess: 0.1,
             seed: 1,
         }
     }
@@ -153,7 +173,8 @@ impl BpParams {
     /// 0.5 m/s² (handheld accelerations are a few tenths of m/s²), a VA region of ±15 m, two
     /// clutter components per frame, P_d 0.9 (an extractor misses weak paths more often than
     /// the 2D reference's 5 %), VA births 0.05 per frame (VAs appear as walls come into view),
-    /// model-error floors of 5 mm and 0.01 rad, 2000 particles.
+    /// model-error floors of 5 mm and 0.01 rad, 2000 particles; VAs born only once the line of
+    /// sight has localised the agent to 2 cm per axis (or after 30 frames, one second).
     pub fn indoor_3d() -> Self {
         Self {
             particles: 2000,
@@ -168,6 +189,8 @@ impl BpParams {
             range_std_floor: 0.005,
             angle_std_floor: 0.01,
             agent_jitter: 0.5,
+            birth_max_agent_sd: Some(0.02),
+            birth_wait_max_steps: 30,
             ..Self::default()
         }
     }
@@ -177,9 +200,11 @@ impl BpParams {
     /// The reference implementation's algorithmic choices on top of these parameters: the
     /// paired single-sample messages, PVA particles kept in their birth order (no
     /// decorrelation), resampling at every step, every PVA informing the agent, no floor on the
-    /// PVA spread.
+    /// PVA spread, a single (untempered) update, births from the first step.
     pub fn reference_mode(mut self) -> Self {
         self.anchor_spread_floor = 0.0;
+        self.tempering_ess = 0.0;
+        self.birth_max_agent_sd = None;
         self.agent_message_samples = 1;
         self.decorrelate = false;
         self.resample_ess = 1.0;
@@ -446,7 +471,14 @@ impl BpSlam {
             step: 0,
             next_id: 1,
             agent_sd: 0.0,
-        })
+        }
+        .with_agent_sd())
+    }
+
+    fn with_agent_sd(mut self) -> Self {
+        let (_, c) = mean_cov(&self.pos);
+        self.agent_sd = ((c[0] + c[4] + c[8]) / self.dim as f64).sqrt();
+        self
     }
 
     /// The parameters.
@@ -619,8 +651,13 @@ impl BpSlam {
         let mut report_pvas = Vec::with_capacity(npa);
         let mut report_det = Vec::with_capacity(npa);
         let mut report_da = Vec::with_capacity(npa);
+        // The physical anchors' terms of the agent message (evaluable at any position), and
+        // whether any other PVA informed the agent this step.
+        let mut pa_terms: Vec<PaTerm> = Vec::with_capacity(npa);
+        let mut vas_inform = false;
         let step_seed = p.seed ^ (self.step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let spread_floor = p.anchor_spread_floor * self.agent_sd;
+        let agent_sd = self.agent_sd;
         for j in 0..npa {
             let meas: Vec<&Measurement> = input.measurements.iter().filter(|m| m.pa == j).collect();
             let models: Vec<MeasModel> = meas.iter().map(|m| self.model(m)).collect();
@@ -725,9 +762,17 @@ impl BpSlam {
                     beta[m * nk + k] = pr.r_pred * pd / norm / mm.clutter * (-0.5 * q).exp();
                 }
             }
+            let births = p.birth_max_agent_sd.is_none_or(|max| agent_sd <= max)
+                || self.step >= p.birth_wait_max_steps;
             let v_new: Vec<f64> = models
                 .iter()
-                .map(|mm| state.undetected * pd * new_pva_constant(dim, mm) / mm.clutter)
+                .map(|mm| {
+                    if births {
+                        state.undetected * pd * new_pva_constant(dim, mm) / mm.clutter
+                    } else {
+                        0.0
+                    }
+                })
                 .collect();
             // 3. Data association.
             let da = associate(
@@ -818,6 +863,20 @@ impl BpSlam {
                 .collect();
             // Existence, agent messages, resampling.
             let mut rng = Rng::new(step_seed, 0xC0FFEE ^ j as u64);
+            if let Some(k) = state.pvas.iter().position(|v| v.known) {
+                pa_terms.push(PaTerm {
+                    anchor: state.pvas[k].particles[0],
+                    terms: models
+                        .iter()
+                        .enumerate()
+                        .map(|(m, mm)| (*mm, zeta[m * nk + k]))
+                        .collect(),
+                });
+            }
+            vas_inform |= preds
+                .iter()
+                .zip(&state.pvas)
+                .any(|(pr, v)| pr.informs_agent && !v.known);
             for (k, (w, g, mean_w)) in results.into_iter().enumerate() {
                 let r_pred = preds[k].r_pred;
                 let v = &mut state.pvas[k];
@@ -861,7 +920,9 @@ impl BpSlam {
                     }
                 }
             }
-            state.undetected *= 1.0 - pd;
+            if births {
+                state.undetected *= 1.0 - pd;
+            }
             // New PVAs.
             for (m, mm) in models.iter().enumerate() {
                 let vm = v_new[m];
@@ -918,6 +979,11 @@ impl BpSlam {
             );
         }
         // Agent update.
+        let angles = input.orientation.is_some() && self.dim == 3;
+        if !vas_inform && p.tempering_ess > 0.0 && ess_of(&agent_logw) < p.tempering_ess * n as f64
+        {
+            agent_logw = self.tempered_update(agent_logw, &pa_terms, angles, &rt);
+        }
         let max = agent_logw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mut w: Vec<f64> = agent_logw.iter().map(|l| (l - max).exp()).collect();
         let total: f64 = w.iter().sum();
@@ -965,6 +1031,104 @@ impl BpSlam {
         };
         self.step += 1;
         Ok(report)
+    }
+}
+
+/// The agent-message terms of one physical anchor: its position and, per measurement, the
+/// model and the association message ζ_{m→PA}.
+struct PaTerm {
+    anchor: DVec3,
+    terms: Vec<(MeasModel, f64)>,
+}
+
+impl PaTerm {
+    /// ln of the PA's message to an agent at `x`: 1 − P_d + Σ_m ζ_m P_d f(z_m | x) / (μ_c f_c).
+    fn log_message(&self, x: DVec3, pd: f64, angles: bool, rt: &DMat3) -> f64 {
+        let h = measure(self.anchor - x, angles, rt);
+        let mut g = 1.0 - pd;
+        for (mm, zeta) in &self.terms {
+            let e0 = mm.z[0] - h[0];
+            let mut q = e0 * e0 / mm.var[0];
+            if mm.n == 3 {
+                let e1 = wrap(mm.z[1] - h[1]);
+                let e2 = mm.z[2] - h[2];
+                q += e1 * e1 / mm.var[1] + e2 * e2 / mm.var[2];
+            }
+            if q < 80.0 {
+                g += zeta * mm.scale * (-0.5 * q).exp();
+            }
+        }
+        g.max(1e-300).ln()
+    }
+}
+
+/// Effective sample size of log weights.
+fn ess_of(logw: &[f64]) -> f64 {
+    let max = logw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (mut s1, mut s2) = (0.0, 0.0);
+    for l in logw {
+        let w = (l - max).exp();
+        s1 += w;
+        s2 += w * w;
+    }
+    s1 * s1 / s2
+}
+
+impl BpSlam {
+    /// Applies the PA-only agent log-likelihood `logw` in tempered stages: each stage takes
+    /// the largest exponent β that keeps the effective sample size at N/2, resamples by
+    /// exp(β·logw), regularises the cloud (Gaussian kernel, Silverman's bandwidth) and
+    /// re-evaluates the likelihood at the moved particles. Returns uniform log weights.
+    fn tempered_update(
+        &mut self,
+        mut logw: Vec<f64>,
+        pa_terms: &[PaTerm],
+        angles: bool,
+        rt: &DMat3,
+    ) -> Vec<f64> {
+        let n = self.pos.len();
+        let pd = self.params.detection_probability;
+        let mut remaining = 1.0f64;
+        for _ in 0..64 {
+            let target = 0.5 * n as f64;
+            let scaled = |b: f64| logw.iter().map(|l| l * b).collect::<Vec<_>>();
+            let beta = if ess_of(&scaled(remaining)) >= target {
+                remaining
+            } else {
+                let (mut lo, mut hi) = (0.0, remaining);
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    if ess_of(&scaled(mid)) >= target {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                lo.max(remaining * 1e-6)
+            };
+            let max = logw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let w: Vec<f64> = logw.iter().map(|l| ((l - max) * beta).exp()).collect();
+            let idx = resample_systematic(&w, n, &mut self.rng);
+            let (op, ov) = (std::mem::take(&mut self.pos), std::mem::take(&mut self.vel));
+            self.pos = idx.iter().map(|&i| op[i]).collect();
+            self.vel = idx.iter().map(|&i| ov[i]).collect();
+            jitter(&mut self.pos, self.dim, 1.0, &mut self.rng);
+            remaining -= beta;
+            if remaining <= 1e-9 {
+                break;
+            }
+            logw = self
+                .pos
+                .iter()
+                .map(|x| {
+                    pa_terms
+                        .iter()
+                        .map(|t| t.log_message(*x, pd, angles, rt))
+                        .sum()
+                })
+                .collect();
+        }
+        vec![0.0; n]
     }
 }
 
