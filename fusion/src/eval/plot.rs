@@ -142,8 +142,9 @@ fn draw_chart(buf: &mut [u8], w: u32, h: u32, c: &Chart, series: &[Series]) -> D
         let (x0, x1, _, _) = bounds(&positive, false, pw, ph);
         let ys = positive.iter().flat_map(|s| s.points.iter().map(|p| p.1));
         let (lo, hi) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
+        // Headroom above the data for the legend box.
         let (lo, hi) = if lo.is_finite() {
-            (lo / 1.5, hi * 1.5)
+            (lo / 1.5, hi * 8.0)
         } else {
             (0.1, 10.0)
         };
