@@ -3,7 +3,7 @@
 //! algorithmic mode; over several filter seeds; and on fresh draws of the scenario's measurements
 //! with the scenario's own statistics (the robustness table).
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use radio::bp::BpParams;
 use radio::scenario::{RunSummary, Scenario};
@@ -45,26 +45,18 @@ const LOST_AGENT_M: f64 = 0.5;
 /// A true VA is found when a detected VA of its PA lies within this distance, metres.
 const FOUND_VA_M: f64 = 0.5;
 
-/// Applies `NAME=VALUE` overrides to `p` through its serde form (so every field is reachable
-/// by its own name, and a misspelt one is refused).
+/// Applies `NAME=VALUE` overrides to `p` (values as JSON: numbers, booleans, null).
 fn apply_overrides(p: &BpParams, overrides: &[String]) -> anyhow::Result<BpParams> {
-    let mut v = serde_json::to_value(p)?;
+    let mut map = serde_json::Map::new();
     for o in overrides {
         let (name, value) = o
             .split_once('=')
             .with_context(|| format!("--param {o}: expected NAME=VALUE"))?;
-        let map = v.as_object_mut().expect("BpParams serialises to an object");
-        if !map.contains_key(name) {
-            bail!(
-                "--param {o}: no filter parameter {name:?} (known: {})",
-                map.keys().cloned().collect::<Vec<_>>().join(", ")
-            );
-        }
         let parsed: serde_json::Value = serde_json::from_str(value)
             .with_context(|| format!("--param {o}: {value:?} is not a number or boolean"))?;
         map.insert(name.to_string(), parsed);
     }
-    serde_json::from_value(v).context("--param: a value has the wrong type")
+    crate::cli::radio::with_overrides(p, &map, "--param")
 }
 
 /// OSPA per PA in the reference's convention: c, p, against all true VAs including the PA, with

@@ -105,7 +105,6 @@ pub enum Method {
 
 /// Reads the filter parameters: indoor_3d defaults overridden by the fields of a JSON file.
 pub fn read_params(path: Option<&Path>) -> anyhow::Result<BpParams> {
-    let base = serde_json::to_value(BpParams::indoor_3d())?;
     let Some(path) = path else {
         return Ok(BpParams::indoor_3d());
     };
@@ -113,25 +112,36 @@ pub fn read_params(path: Option<&Path>) -> anyhow::Result<BpParams> {
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let user: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    let (Some(b), Some(u)) = (base.as_object(), user.as_object()) else {
+    let Some(u) = user.as_object() else {
         bail!(
             "{}: expected a JSON object of filter parameters",
             path.display()
         );
     };
-    let mut merged = b.clone();
-    for (k, v) in u {
+    with_overrides(&BpParams::indoor_3d(), u, &path.display().to_string())
+}
+
+/// `base` with the fields of `overrides` replaced, each by its `BpParams` name; an unknown
+/// name or a value of the wrong type is refused, naming `source`.
+pub fn with_overrides(
+    base: &BpParams,
+    overrides: &serde_json::Map<String, serde_json::Value>,
+    source: &str,
+) -> anyhow::Result<BpParams> {
+    let serde_json::Value::Object(mut merged) = serde_json::to_value(base)? else {
+        bail!("internal: BpParams does not serialise to an object");
+    };
+    for (k, v) in overrides {
         if !merged.contains_key(k) {
             bail!(
-                "{}: unknown parameter {k:?} (known: {})",
-                path.display(),
-                b.keys().cloned().collect::<Vec<_>>().join(", ")
+                "{source}: unknown parameter {k:?} (known: {})",
+                merged.keys().cloned().collect::<Vec<_>>().join(", ")
             );
         }
         merged.insert(k.clone(), v.clone());
     }
     serde_json::from_value(serde_json::Value::Object(merged))
-        .with_context(|| format!("{}: bad parameter value", path.display()))
+        .with_context(|| format!("{source}: bad parameter value"))
 }
 
 /// `mipslam radio SEQ --out RUN` with every other flag at its default.
