@@ -22,6 +22,15 @@ fn scene_run(
     (ds, poses)
 }
 
+/// MPCs extracted from the simulated CFR with the default extractor.
+fn extracted(
+    ds: &datasets_synth::radio::RadioDataset,
+    poses: &[glam::DMat4],
+) -> radio::Measurements {
+    fusion::radio_run::extracted_measurements(ds, poses, &radio::mpc::MpcParams::default(), None)
+        .unwrap()
+}
+
 /// Filters `meas` with `particles` particles (orientation + 0.5° per axis) and scores the run;
 /// prints the figures under `label`.
 fn filter_and_score(
@@ -86,13 +95,7 @@ fn room0_extracted_mpcs() {
     // The acceptance run in short: 200 frames, one base station, measurements from the MPC
     // extractor, the camera orientation with 0.5° noise per axis as input.
     let (ds, poses) = room0(200);
-    let meas = fusion::radio_run::extracted_measurements(
-        &ds,
-        &poses,
-        &radio::mpc::MpcParams::default(),
-        None,
-    )
-    .unwrap();
+    let meas = extracted(&ds, &poses);
     let x = fusion::radio_run::extraction_stats(&meas, &ds);
     for o in &x.orders {
         println!(
@@ -131,13 +134,7 @@ fn room0_extracted_mpcs() {
 #[test]
 fn an_unseen_seed_keeps_the_agent_within_centimetres() {
     let (ds, poses) = scene_run("room0", 2, 100);
-    let meas = fusion::radio_run::extracted_measurements(
-        &ds,
-        &poses,
-        &radio::mpc::MpcParams::default(),
-        None,
-    )
-    .unwrap();
+    let meas = extracted(&ds, &poses);
     let m = filter_and_score(&ds, &poses, &meas, 2000, "room0 seed 2, extracted MPCs");
     assert!(m.agent_rmse <= 0.04, "agent RMSE {}", m.agent_rmse);
 }

@@ -371,6 +371,21 @@ struct MeasModel {
     scale: f64,
 }
 
+impl MeasModel {
+    /// Squared Mahalanobis distance of the predicted measurement `h` from z (the azimuth
+    /// difference wrapped).
+    fn distance2(&self, h: &[f64; 3]) -> f64 {
+        let e0 = self.z[0] - h[0];
+        let mut q = e0 * e0 / self.var[0];
+        if self.n == 3 {
+            let e1 = wrap(self.z[1] - h[1]);
+            let e2 = self.z[2] - h[2];
+            q += e1 * e1 / self.var[1] + e2 * e2 / self.var[2];
+        }
+        q
+    }
+}
+
 fn wrap(a: f64) -> f64 {
     let mut x = (a + PI).rem_euclid(TAU) - PI;
     if x < -PI {
@@ -815,13 +830,7 @@ impl BpSlam {
                         }
                         let f = zm * mm.scale;
                         let lik = |h: &[f64; 3]| -> f64 {
-                            let e0 = mm.z[0] - h[0];
-                            let mut q = e0 * e0 / mm.var[0];
-                            if mm.n == 3 {
-                                let e1 = wrap(mm.z[1] - h[1]);
-                                let e2 = mm.z[2] - h[2];
-                                q += e1 * e1 / mm.var[1] + e2 * e2 / mm.var[2];
-                            }
+                            let q = mm.distance2(h);
                             if q < 80.0 { f * (-0.5 * q).exp() } else { 0.0 }
                         };
                         if samples == 1 || particles.len() < n {
@@ -1047,13 +1056,7 @@ impl PaTerm {
         let h = measure(self.anchor - x, angles, rt);
         let mut g = 1.0 - pd;
         for (mm, zeta) in &self.terms {
-            let e0 = mm.z[0] - h[0];
-            let mut q = e0 * e0 / mm.var[0];
-            if mm.n == 3 {
-                let e1 = wrap(mm.z[1] - h[1]);
-                let e2 = mm.z[2] - h[2];
-                q += e1 * e1 / mm.var[1] + e2 * e2 / mm.var[2];
-            }
+            let q = mm.distance2(&h);
             if q < 80.0 {
                 g += zeta * mm.scale * (-0.5 * q).exp();
             }
