@@ -1,0 +1,180 @@
+//! The filter's parameters, their defaults (2D, the reference's values) and the 3D indoor
+//! preset.
+
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the filter. Defaults: the reference implementation's 2D values where they
+/// exist (P_d 0.95, one clutter measurement per step per PA, p_s 0.999, 6 undetected VAs,
+/// thresholds 0.5 / 1e-4), with fewer particles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BpParams {
+    /// Particles per belief (agent and every PVA).
+    pub particles: usize,
+    /// Probability that an existing VA produces a measurement.
+    pub detection_probability: f64,
+    /// Probability that a VA persists from one step to the next.
+    pub survival_probability: f64,
+    /// Mean number of clutter measurements per step per PA (Poisson).
+    pub clutter_mean: f64,
+    /// Clutter distances are uniform on [0, max_distance] (metres); with angles, directions are
+    /// uniform in (az, el) ∈ [−π, π) × [−π/2, π/2].
+    pub max_distance: f64,
+    /// Half size of the region of interest (a square/cube centred on the origin) over which the
+    /// undetected VAs are spread, metres.
+    pub roi_half_size: f64,
+    /// Expected number of undetected VAs in the region of interest at the start.
+    pub undetected_mean: f64,
+    /// Expected number of VAs born per step in the region of interest.
+    pub birth_mean: f64,
+    /// Standard deviation of the agent's driving noise (acceleration), m/s².
+    pub driving_noise_std: f64,
+    /// Standard deviation of the noise added to PVA particles at each prediction, metres.
+    pub anchor_noise_std: f64,
+    /// Kernel regularisation of resampled PVA particles, as a fraction of Silverman's bandwidth
+    /// times the cloud's own spread (0 turns it off).
+    pub anchor_jitter: f64,
+    /// Standard deviation added in quadrature to every distance measurement (model error), m.
+    pub range_std_floor: f64,
+    /// Standard deviation added in quadrature to every angle (model and orientation error), rad.
+    pub angle_std_floor: f64,
+    /// Existence above which a PVA is reported as a detected VA.
+    pub detection_threshold: f64,
+    /// Existence below which a PVA is removed.
+    pub prune_threshold: f64,
+    /// Iterations of the data-association message passing at most.
+    pub da_max_iterations: usize,
+    /// Convergence of the data association: max |log ζ_new / ζ_old|.
+    pub da_tolerance: f64,
+    /// Pairs (PVA, measurement) further apart than this many predicted standard deviations skip
+    /// the per-particle likelihood.
+    pub gate_sigma: f64,
+    /// PVA particles averaged per agent particle in the message from a PVA to the agent (1 is
+    /// the reference's paired estimate; more lowers the variance of the agent weights).
+    pub agent_message_samples: usize,
+    /// Shuffle PVA particles after each update so that the pairing with agent particles carries
+    /// no correlation (false: the reference's behaviour, in which a PVA born around the agent
+    /// keeps pulling it back to where it was born).
+    pub decorrelate: bool,
+    /// PVA particles are resampled when their effective sample size falls below this fraction
+    /// of the particle count (1 resamples every step, as the reference does).
+    pub resample_ess: f64,
+    /// A PVA whose particle cloud spreads more than this (root of the covariance trace, metres)
+    /// sends no message to the agent: a VA seen from one place only (a ring in range-only 2D)
+    /// says almost nothing about the agent, and its Monte-Carlo message is mostly noise that
+    /// drags the agent back towards where the VA was born. `f64::INFINITY`: the reference's
+    /// behaviour.
+    pub agent_message_max_spread: f64,
+    /// Kernel regularisation of the resampled agent particles (position and velocity), as a
+    /// fraction of Silverman's bandwidth times the cloud's spread (0: none, the reference's
+    /// behaviour).
+    pub agent_jitter: f64,
+    /// Floor on the spread of a resampled PVA cloud, as a multiple of the agent's own spread
+    /// (per axis; 0: no floor, the reference's behaviour; default 3). A VA is mapped from the agent's
+    /// positions, so it is never known better than the agent was; belief propagation forgets
+    /// that the agent's errors are correlated over time and would otherwise shrink a VA cloud to
+    /// millimetres around wherever the early agent error put it, where it can no longer move
+    /// and pulls the agent along.
+    pub anchor_spread_floor: f64,
+    /// No PVA is born while the agent's per-axis spread exceeds this, metres (None: births
+    /// from the first step, the reference's behaviour). A VA born from a spread-out agent
+    /// carries the agent's error at birth, and every such VA then pulls the agent back to
+    /// where the prior put it (the prior counted once per VA); the physical anchors localise
+    /// the agent first.
+    pub birth_max_agent_sd: Option<f64>,
+    /// Births start at this step at the latest, whatever the agent's spread (with
+    /// `birth_max_agent_sd`; a geometry in which the anchors alone never localise the agent
+    /// that well still gets a map).
+    pub birth_wait_max_steps: usize,
+    /// While only the physical anchors inform the agent, an update whose effective sample size
+    /// falls below this fraction of the particles is applied in tempered stages (each stage
+    /// resamples and regularises at an effective sample size of one half), so that a sharp
+    /// first fix (millimetre line-of-sight range, sub-degree angles) against a wide prior
+    /// leaves a cloud that covers the posterior instead of the few prior particles nearest
+    /// to it. 0: off (the reference's single update).
+    pub tempering_ess: f64,
+    /// Seed of every random draw.
+    pub seed: u64,
+}
+
+impl Default for BpParams {
+    fn default() -> Self {
+        Self {
+            particles: 10_000,
+            detection_probability: 0.95,
+            survival_probability: 0.999,
+            clutter_mean: 1.0,
+            max_distance: 30.0,
+            roi_half_size: 30.0,
+            undetected_mean: 6.0,
+            birth_mean: 1e-4,
+            driving_noise_std: 0.01,
+            anchor_noise_std: 1e-4,
+            anchor_jitter: 0.0,
+            range_std_floor: 0.0,
+            angle_std_floor: 0.0,
+            detection_threshold: 0.5,
+            prune_threshold: 1e-4,
+            da_max_iterations: 1000,
+            da_tolerance: 1e-6,
+            gate_sigma: 8.0,
+            agent_message_samples: 4,
+            decorrelate: true,
+            resample_ess: 0.5,
+            agent_message_max_spread: 1.0,
+            agent_jitter: 0.0,
+            anchor_spread_floor: 3.0,
+            birth_max_agent_sd: None,
+            birth_wait_max_steps: 30,
+            tempering_ess: 0.1,
+            seed: 1,
+        }
+    }
+}
+
+impl BpParams {
+    /// Defaults for a 3D indoor sequence with range + angle-of-arrival measurements at camera
+    /// frame rate (tens of frames per second, a walking or handheld receiver): driving noise
+    /// 0.5 m/s² (handheld accelerations are a few tenths of m/s²), a VA region of ±15 m, two
+    /// clutter components per frame, P_d 0.9 (an extractor misses weak paths more often than
+    /// the 2D reference's 5 %), VA births 0.05 per frame (VAs appear as walls come into view),
+    /// model-error floors of 5 mm and 0.01 rad, 2000 particles; VAs born only once the line of
+    /// sight has localised the agent to 2 cm per axis (or after 30 frames, one second).
+    pub fn indoor_3d() -> Self {
+        Self {
+            particles: 2000,
+            detection_probability: 0.9,
+            clutter_mean: 2.0,
+            max_distance: 30.0,
+            roi_half_size: 15.0,
+            undetected_mean: 6.0,
+            birth_mean: 0.05,
+            driving_noise_std: 0.5,
+            anchor_noise_std: 1e-3,
+            range_std_floor: 0.005,
+            angle_std_floor: 0.01,
+            agent_jitter: 0.5,
+            birth_max_agent_sd: Some(0.02),
+            birth_wait_max_steps: 30,
+            ..Self::default()
+        }
+    }
+}
+
+impl BpParams {
+    /// The reference implementation's algorithmic choices on top of these parameters: the
+    /// paired single-sample messages, PVA particles kept in their birth order (no
+    /// decorrelation), resampling at every step, every PVA informing the agent, no floor on the
+    /// PVA spread, a single (untempered) update, births from the first step.
+    pub fn reference_mode(mut self) -> Self {
+        self.anchor_spread_floor = 0.0;
+        self.tempering_ess = 0.0;
+        self.birth_max_agent_sd = None;
+        self.agent_message_samples = 1;
+        self.decorrelate = false;
+        self.resample_ess = 1.0;
+        self.agent_message_max_spread = f64::INFINITY;
+        self.agent_jitter = 0.0;
+        self
+    }
+}
