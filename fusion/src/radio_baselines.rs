@@ -292,3 +292,44 @@ pub fn peb_summary(bounds: &[Bound], errors: &[f64]) -> PebSummary {
         unbounded_frames: bounds.len() - n,
     }
 }
+
+/// Error over time beside the PEB, both in centimetres on a logarithmic axis (they differ by
+/// orders of magnitude).
+pub fn error_and_peb_plot(title: &str, t: &[f64], err: &[f64], peb: &PebSummary) -> Vec<u8> {
+    use crate::eval::plot::{self, Series};
+    let series = vec![
+        Series::line(
+            "position error",
+            t.iter().zip(err).map(|(t, e)| (*t, 100.0 * e)).collect(),
+            plot::COLORS[1],
+        ),
+        Series::line(
+            "position error bound (delays + angles)",
+            t.iter()
+                .zip(&peb.peb)
+                .filter_map(|(t, b)| b.map(|b| (*t, 100.0 * b)))
+                .collect(),
+            plot::COLORS[2],
+        ),
+        Series::line(
+            "position error bound (delays only)",
+            t.iter()
+                .zip(&peb.peb_delay_only)
+                .filter_map(|(t, b)| b.map(|b| (*t, 100.0 * b)))
+                .collect(),
+            plot::COLORS[3],
+        ),
+    ];
+    plot::png(&plot::chart(
+        &plot::Chart {
+            title,
+            x_label: "time [s]",
+            y_label: "error [cm], log scale",
+            equal_aspect: false,
+            log_y: true,
+        },
+        &series,
+        900,
+        500,
+    ))
+}

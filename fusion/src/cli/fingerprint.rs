@@ -7,7 +7,7 @@ use crate::cli::radio::RadioArgs;
 use anyhow::Context;
 use datasets_synth::radio::RadioDataset;
 use fusion::radio_baselines::{
-    FingerprintOptions, PebSummary, fingerprint, peb_per_frame, peb_summary,
+    FingerprintOptions, error_and_peb_plot, fingerprint, peb_per_frame, peb_summary,
 };
 use glam::DMat4;
 use radio::measurement::write_atomic;
@@ -127,45 +127,4 @@ pub fn run(args: &RadioArgs) -> anyhow::Result<()> {
     );
     println!("wrote {}", args.out.display());
     Ok(())
-}
-
-/// Error over time beside the PEB, both in centimetres on a logarithmic axis (they differ by
-/// orders of magnitude).
-pub fn error_and_peb_plot(title: &str, t: &[f64], err: &[f64], peb: &PebSummary) -> Vec<u8> {
-    use fusion::eval::plot::{self, Series};
-    let series = vec![
-        Series::line(
-            "position error",
-            t.iter().zip(err).map(|(t, e)| (*t, 100.0 * e)).collect(),
-            plot::COLORS[1],
-        ),
-        Series::line(
-            "position error bound (delays + angles)",
-            t.iter()
-                .zip(&peb.peb)
-                .filter_map(|(t, b)| b.map(|b| (*t, 100.0 * b)))
-                .collect(),
-            plot::COLORS[2],
-        ),
-        Series::line(
-            "position error bound (delays only)",
-            t.iter()
-                .zip(&peb.peb_delay_only)
-                .filter_map(|(t, b)| b.map(|b| (*t, 100.0 * b)))
-                .collect(),
-            plot::COLORS[3],
-        ),
-    ];
-    plot::png(&plot::chart(
-        &plot::Chart {
-            title,
-            x_label: "time [s]",
-            y_label: "error [cm], log scale",
-            equal_aspect: false,
-            log_y: true,
-        },
-        &series,
-        900,
-        500,
-    ))
 }

@@ -387,7 +387,7 @@ fn write_run(
     );
     write_atomic(
         &dir.join("plots").join("peb.png"),
-        &crate::cli::fingerprint::error_and_peb_plot(
+        &fusion::radio_baselines::error_and_peb_plot(
             "MP-SLAM agent error and the position error bound",
             &meas.frames.iter().map(|f| f.timestamp).collect::<Vec<_>>(),
             &metrics.agent_error,
