@@ -38,6 +38,7 @@
 use crate::align::{
     self, AlignOptions, Alignment, DirectionPair, PairKind, Plane, PlanePair, PointPair,
 };
+use crate::plane_factors::{self as pf, Axes, PlaneFactorParams, PlaneLandmark};
 use crate::planes::{self, FittedPlane, PlaneFitParams, RadioVa, RefineParams, RefinedVa};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use radio::measurement::{Measurements, aoa_direction};
@@ -143,6 +144,32 @@ pub struct FuseConfig {
     pub plane_window: f64,
     /// Depth points of the direction planes at most.
     pub depth_plane_points: usize,
+    /// Planes of each keyframe's own measured depth become unary factors of the pose graph
+    /// (`--no-plane-factors`: off): a plane that matches one of the start window's depth planes
+    /// (`depth_planes`) pins the keyframe's rotation and its offset along the normal; a wall or
+    /// floor that matches none still pins the rotation to the building axes (with `wall_axes`).
+    /// The visual frame's error against the first camera grows with the path (0.48° of yaw
+    /// after 1.5 m on room0 300×170), and the start window's planes do not drift.
+    pub plane_factors: bool,
+    /// Floor of a plane factor's normal standard deviation, degrees.
+    pub plane_factor_normal_std_deg: f64,
+    /// Floor of a plane factor's offset standard deviation, metres.
+    pub plane_factor_offset_std: f64,
+    /// Largest angle between a keyframe's plane (at its current pose) and a start-window plane
+    /// to pair them, degrees; also the largest angle to a building axis for a direction factor.
+    pub plane_factor_angle_deg: f64,
+    /// Largest offset difference to pair them, metres.
+    pub plane_factor_offset: f64,
+    /// Smallest share of a keyframe's depth points on a plane for it to become a factor.
+    pub plane_factor_min_fraction: f64,
+    /// Inlier distance of the keyframes' plane fits, metres.
+    pub plane_factor_threshold: f64,
+    /// ... and of their final refits ([`planes::tightened`]), metres.
+    pub plane_factor_tight: f64,
+    /// Growth of the visual rotation error against the first camera per metre travelled,
+    /// degrees (room0: 0.64° after 0.77 m at 160×91, 0.48° after 1.5 m at 300×170): a plane
+    /// landmark first seen further along is that much less certain.
+    pub visual_rotation_drift_deg_per_m: f64,
     /// Seed of the plane fit and of the orientation noise.
     pub seed: u64,
 }
@@ -182,6 +209,15 @@ impl Default for FuseConfig {
             visual_drift_rate: 0.02,
             plane_window: 0.3,
             depth_plane_points: 20_000,
+            plane_factors: true,
+            plane_factor_normal_std_deg: 0.2,
+            plane_factor_offset_std: 0.005,
+            plane_factor_angle_deg: 3.0,
+            plane_factor_offset: 0.04,
+            plane_factor_min_fraction: 0.1,
+            plane_factor_threshold: 0.015,
+            plane_factor_tight: 0.004,
+            visual_rotation_drift_deg_per_m: 0.5,
             seed: 1,
         }
     }
@@ -264,6 +300,13 @@ pub struct Fusion<'m> {
     /// Planes of every keyframe's measured depth at the end (visual frame): the geometry the
     /// VAs are refined against, where they match a map plane.
     pub all_depth_planes: Vec<FittedPlane>,
+    /// Planes of each keyframe's measured depth in its own camera frame (a pure function of
+    /// the keyframe's depth: recomputed on resume).
+    keyframe_planes: Vec<Vec<FittedPlane>>,
+    /// The references of the plane factors, in the order they were first seen.
+    pub plane_landmarks: Vec<PlaneLandmark>,
+    /// Keyframes whose planes were checked for new landmarks.
+    landmarks_seen: usize,
     /// Detected VAs after each filtered frame (for the map metrics over time).
     pub detected_over_time: Vec<Vec<VaEstimate>>,
     /// Frames held at the radio position.
@@ -342,6 +385,10 @@ pub struct FusionState {
     depth_planes: Vec<FittedPlane>,
     depth_planes_of: Vec<(usize, [f64; 7])>,
     all_depth_planes: Vec<FittedPlane>,
+    #[serde(default)]
+    plane_landmarks: Vec<PlaneLandmark>,
+    #[serde(default)]
+    landmarks_seen: usize,
     detected_over_time: Vec<Vec<VaEstimate>>,
     held: Vec<usize>,
     log: Vec<String>,
@@ -481,6 +528,9 @@ impl<'m> Fusion<'m> {
             depth_planes: Vec::new(),
             depth_planes_of: Vec::new(),
             all_depth_planes: Vec::new(),
+            keyframe_planes: Vec::new(),
+            plane_landmarks: Vec::new(),
+            landmarks_seen: 0,
             detected_over_time: Vec::new(),
             held: Vec::new(),
             log: Vec::new(),
@@ -519,6 +569,8 @@ impl<'m> Fusion<'m> {
                 .map(|(f, p)| (*f, splat::slam::pose_to_array(p)))
                 .collect(),
             all_depth_planes: self.all_depth_planes.clone(),
+            plane_landmarks: self.plane_landmarks.clone(),
+            landmarks_seen: self.landmarks_seen,
             detected_over_time: self.detected_over_time.clone(),
             held: self.held.clone(),
             log: self.log.clone(),
@@ -582,6 +634,8 @@ impl<'m> Fusion<'m> {
             .map(|(k, p)| (*k, splat::slam::pose_from_array(p)))
             .collect();
         f.all_depth_planes = state.all_depth_planes;
+        f.plane_landmarks = state.plane_landmarks;
+        f.landmarks_seen = state.landmarks_seen;
         f.detected_over_time = state.detected_over_time;
         f.held = state.held;
         f.log = state.log;
@@ -625,9 +679,24 @@ impl<'m> Fusion<'m> {
             frame,
             message: e.to_string(),
         };
+        // With plane landmarks, a new keyframe is corrected by its planes before it is mapped.
+        let corrector =
+            (self.config.plane_factors && !self.plane_landmarks.is_empty()).then(|| {
+                pf::Corrector {
+                    cam: self.slam.cam.clone(),
+                    landmarks: self.plane_landmarks.clone(),
+                    axes: self.alignment.as_ref().and_then(|a| self.axes(a)),
+                    params: self.plane_factor_params(),
+                    sigma: self.slam.config.backend.odometry_sigma,
+                    huber: self.slam.config.backend.prior_huber,
+                    keyframe: self.slam.keyframes.len(),
+                }
+            });
         let log = self
             .slam
-            .process(engine, frame, rgb, depth)
+            .process_corrected(engine, frame, rgb, depth, &mut |pose, d| {
+                corrector.as_ref().and_then(|c| c.correct(pose, d))
+            })
             .map_err(slam_err)?
             .clone();
         self.timings
@@ -669,7 +738,7 @@ impl<'m> Fusion<'m> {
         }
         if log.keyframe && self.filter.is_some() && frame + 1 > self.config.boot_frames {
             self.realign(frame)?;
-            if self.config.radio_factors {
+            if self.config.radio_factors || self.config.plane_factors {
                 self.update_factors(engine, frame)?;
             }
         }
@@ -962,19 +1031,13 @@ impl<'m> Fusion<'m> {
             return Vec::new();
         }
         let per = (self.config.depth_plane_points / kfs.len()).max(1);
-        let stride = ((w * h) as f64 / per as f64).sqrt().ceil().max(1.0) as usize;
         let mut pts = Vec::new();
         for kf in &kfs {
-            for v in (0..h).step_by(stride) {
-                for u in (0..w).step_by(stride) {
-                    let z = f64::from(kf.depth.get(v * w + u).copied().unwrap_or(0.0));
-                    if !(z.is_finite() && z > 0.0) {
-                        continue;
-                    }
-                    let pc = Point3::from(cam.unproject(u as f64, v as f64, z));
-                    pts.push((kf.c2w * pc).coords);
-                }
-            }
+            pts.extend(
+                pf::camera_points(cam, &kf.depth, per)
+                    .into_iter()
+                    .map(|p| (kf.c2w * Point3::from(p)).coords),
+            );
         }
         planes::fit_planes(&pts, &self.plane_params())
     }
@@ -1247,9 +1310,16 @@ impl<'m> Fusion<'m> {
         let rinv = inv.rotation.to_rotation_matrix();
         let c = &self.config;
         let mut set = 0;
+        if c.plane_factors {
+            set += self.set_plane_factors(&a, frame)?;
+        }
+        let c = &self.config;
         // The keyframes' frame indices only: cloning the keyframes would copy their images.
         let frames: Vec<usize> = self.slam.keyframes.iter().map(|kf| kf.frame).collect();
         for (k, &frame_k) in frames.iter().enumerate() {
+            if !c.radio_factors {
+                break;
+            }
             let Some(Some(fix)) = self.fixes.get(frame_k) else {
                 continue;
             };
@@ -1300,6 +1370,103 @@ impl<'m> Fusion<'m> {
         Ok(())
     }
 
+    /// The plane factors' options from the configuration.
+    fn plane_factor_params(&self) -> PlaneFactorParams {
+        let c = &self.config;
+        PlaneFactorParams {
+            fit: PlaneFitParams {
+                min_fraction: c.plane_factor_min_fraction,
+                threshold: c.plane_factor_threshold,
+                ..self.plane_params()
+            },
+            tight: c.plane_factor_tight,
+            angle: c.plane_factor_angle_deg.to_radians(),
+            offset: c.plane_factor_offset,
+            normal_std: c.plane_factor_normal_std_deg.to_radians(),
+            offset_std: c.plane_factor_offset_std,
+            points: c.depth_plane_points / 4,
+        }
+    }
+
+    /// The building axes in the visual frame under the alignment `a` (with `wall_axes`).
+    fn axes(&self, a: &Alignment) -> Option<Axes> {
+        self.config.wall_axes.then(|| {
+            let rinv = a.transform.rotation.inverse();
+            Axes {
+                directions: [Vector3::x(), Vector3::y(), Vector3::z()]
+                    .iter()
+                    .flat_map(|v| [rinv * v, -(rinv * v)])
+                    .collect(),
+                std: (a.rotation_covariance().trace() / 3.0).max(0.0).sqrt(),
+            }
+        })
+    }
+
+    /// Puts the planes of every keyframe's own depth on the pose graph (see
+    /// [`crate::plane_factors`]); returns how many. A new keyframe's planes that match no
+    /// landmark become landmarks where the keyframe now is.
+    fn set_plane_factors(&mut self, a: &Alignment, frame: usize) -> Result<usize, FuseError> {
+        let p = self.plane_factor_params();
+        while self.keyframe_planes.len() < self.slam.keyframes.len() {
+            let kf = &self.slam.keyframes[self.keyframe_planes.len()];
+            self.keyframe_planes
+                .push(pf::keyframe_planes(&self.slam.cam, &kf.depth, &p));
+        }
+        let rot_drift = self.config.visual_rotation_drift_deg_per_m.to_radians();
+        for k in self.landmarks_seen..self.slam.keyframes.len() {
+            let kf = &self.slam.keyframes[k];
+            let s_path = self.path.get(kf.frame).copied().unwrap_or(0.0);
+            pf::new_landmarks(
+                k,
+                &self.keyframe_planes[k],
+                &kf.c2w,
+                &mut self.plane_landmarks,
+                rot_drift * s_path,
+                self.config.visual_drift_rate * s_path,
+                &p,
+            );
+        }
+        self.landmarks_seen = self.slam.keyframes.len();
+        let axes = self.axes(a);
+        let (mut total, mut with_offset, mut worst_offset, mut worst_angle) =
+            (0, 0, 0.0f64, 0.0f64);
+        for k in 1..self.slam.keyframes.len() {
+            let kf = &self.slam.keyframes[k];
+            let out = pf::factors_for(
+                k,
+                &self.keyframe_planes[k],
+                &kf.c2w,
+                &self.plane_landmarks,
+                axes.as_ref(),
+                &p,
+            );
+            for f in &out {
+                let n = kf.c2w.rotation * Vector3::from(f.observed_normal);
+                let r = Vector3::from(f.reference_normal);
+                worst_angle = worst_angle.max(n.dot(&r).min(1.0).acos());
+                if let Some(d) = f.reference_offset {
+                    with_offset += 1;
+                    let seen = f.observed_offset + n.dot(&kf.c2w.translation.vector);
+                    worst_offset = worst_offset.max((seen - d).abs());
+                }
+            }
+            total += out.len();
+            self.slam
+                .set_keyframe_planes(k, out)
+                .map_err(|e| FuseError::Slam {
+                    frame,
+                    message: e.to_string(),
+                })?;
+        }
+        self.log.push(format!(
+            "frame {frame}: {total} plane factors ({with_offset} on {} landmarks, the rest on the building axes); before the optimisation the largest offset error {:.2} mm, angle {:.3} deg",
+            self.plane_landmarks.len(),
+            1e3 * worst_offset,
+            worst_angle.to_degrees()
+        ));
+        Ok(total)
+    }
+
     /// The final alignment (after the map refinement): re-estimated once more over the final
     /// map and trajectory.
     pub fn finish(&mut self) -> Result<(), FuseError> {
@@ -1317,27 +1484,32 @@ impl<'m> Fusion<'m> {
         Some(self.slam.poses.iter().map(|p| a.transform * p).collect())
     }
 
+    /// Each plane of the Gaussian map (visual frame), with the geometry of the matching plane
+    /// of the keyframes' measured depth where there is one: the Gaussian means sit off grazing
+    /// surfaces (office0 160×91: the far wall's Gaussian plane 7.5 cm off, doubled in its mirror
+    /// image). Of the matching depth planes the outermost, seen from the first camera (inside
+    /// the room): the wall rather than a rug or a painting on it.
+    pub fn wall_planes(&self) -> Vec<(Plane, Option<Plane>)> {
+        let depth: Vec<Plane> = self.all_depth_planes.iter().map(|d| d.plane()).collect();
+        let origin = Vector3::zeros();
+        self.planes
+            .iter()
+            .map(|p| {
+                let g = p.plane();
+                (g, planes::outermost_same_wall(&g, &depth, &origin))
+            })
+            .collect()
+    }
+
     /// The VA map refined against the map's planes (world frame).
     pub fn refined_vas(&self) -> Vec<RefinedVa> {
         let (Some(f), Some(a)) = (&self.filter, &self.alignment) else {
             return Vec::new();
         };
-        // Each map plane, with the geometry of the matching plane of the keyframes' measured
-        // depth where there is one (the Gaussian means sit off grazing surfaces: office0
-        // 160×91, the far wall's Gaussian plane 7.5 cm off, doubled in its mirror image).
-        // Of the matching depth planes the outermost, seen from the first camera (inside the
-        // room): the wall rather than a rug or a painting on it.
-        let depth: Vec<Plane> = self.all_depth_planes.iter().map(|d| d.plane()).collect();
-        let origin = Vector3::zeros();
         let world_planes: Vec<Plane> = self
-            .planes
+            .wall_planes()
             .iter()
-            .map(|p| {
-                let g = p.plane();
-                planes::outermost_same_wall(&g, &depth, &origin)
-                    .unwrap_or(g)
-                    .transformed(&a.transform)
-            })
+            .map(|(g, d)| d.unwrap_or(*g).transformed(&a.transform))
             .collect();
         let vas: Vec<RadioVa> = f
             .detected()

@@ -86,6 +86,9 @@ pub struct WallCheck {
     /// The map plane nearest it (within 10° and 20 cm): index into `planes`, normal error
     /// (degrees), offset error (cm).
     pub map_plane: Option<(usize, f64, f64)>,
+    /// That map plane with the geometry of the keyframes' measured depth (the plane the VAs
+    /// are refined against): normal error (degrees), offset error (cm).
+    pub depth_plane: Option<(f64, f64)>,
     /// The plane of the radio filter's VA nearest the true first-order VA of this wall (within
     /// 1 m): normal error (degrees), offset error (cm), the VA's distance from the truth (m).
     pub radio_va_plane: Option<(f64, f64, f64)>,
@@ -257,6 +260,12 @@ pub fn write_fused_files(
         .iter()
         .map(|p| p.plane().transformed(&t))
         .collect();
+    // The same planes with the geometry of the keyframes' measured depth (where one matches).
+    let depth_planes: Vec<Option<Plane>> = fusion
+        .wall_planes()
+        .iter()
+        .map(|(_, d)| d.map(|d| d.transformed(&t)))
+        .collect();
     let refined: Vec<RefinedVa> = fusion.refined_vas();
     let radio_vas = fusion.filter().map(|f| f.detected()).unwrap_or_default();
     let plane_json: Vec<serde_json::Value> = fusion
@@ -280,6 +289,10 @@ pub fn write_fused_files(
                 "rms_m": fp.rms,
                 "normal_std_rad": fp.normal_std,
                 "offset_std_m": fp.offset_std,
+                "depth_plane": depth_planes[i].map(|d| serde_json::json!({
+                    "normal": [d.normal.x, d.normal.y, d.normal.z],
+                    "offset": d.offset,
+                })),
                 "va_support": support,
             })
         })
@@ -348,6 +361,12 @@ pub fn write_fused_files(
                 .filter(|(_, (ang, off))| *ang < 10.0 && *off < 20.0)
                 .min_by(|x, y| x.1.1.total_cmp(&y.1.1))
                 .map(|(i, (ang, off))| (i, ang, off));
+            let depth_plane = map_plane.and_then(|(i, _, _)| {
+                depth_planes[i].map(|d| {
+                    let (ang, off) = plane_error(&d, tp);
+                    (ang, off)
+                })
+            });
             // The true first-order VA of this wall: the PA's mirror in it.
             let radio_va_plane = pas.first().and_then(|pa0| {
                 let pa = Vector3::from(*pa0);
@@ -369,6 +388,7 @@ pub fn write_fused_files(
             WallCheck {
                 wall: name.clone(),
                 map_plane,
+                depth_plane,
                 radio_va_plane,
             }
         })

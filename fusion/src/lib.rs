@@ -12,6 +12,7 @@ pub mod fused;
 pub mod fused_run;
 pub mod fuzz;
 pub mod glb;
+pub mod plane_factors;
 pub mod planes;
 pub mod radio_baselines;
 pub mod radio_run;

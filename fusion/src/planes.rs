@@ -177,6 +177,53 @@ pub fn fit_planes(points: &[Vector3<f64>], params: &PlaneFitParams) -> Vec<Fitte
     out
 }
 
+/// `fp` refitted to the points of `points` within `threshold` of it, three times over (each
+/// time to the inliers of the last fit): a wide RANSAC threshold takes in a thin object on the
+/// plane (a painting on a wall, a rug on the floor) and tilts the fit by its share (room0
+/// 160×91, wall_y0 from one keyframe: 0.4–0.9° off at 1.5 cm); a tight one, once the plane is
+/// close, leaves it out. None when too few points stay.
+pub fn tightened(fp: &FittedPlane, points: &[Vector3<f64>], threshold: f64) -> Option<FittedPlane> {
+    let mut plane = fp.plane();
+    let mut out = None;
+    for _ in 0..3 {
+        let inl: Vec<Vector3<f64>> = points
+            .iter()
+            .filter(|p| plane.distance(p).abs() < threshold)
+            .copied()
+            .collect();
+        let (pl, rms, c, ns, os) = refit(&inl)?;
+        let pl = if pl.normal.dot(&plane.normal) < 0.0 {
+            pl.flipped()
+        } else {
+            pl
+        };
+        plane = pl;
+        out = Some(FittedPlane {
+            normal: pl.normal.into(),
+            offset: pl.offset,
+            inliers: inl.len(),
+            rms,
+            centroid: c.into(),
+            normal_std: ns,
+            offset_std: os,
+        });
+    }
+    out.filter(|f| f.inliers * 2 >= fp.inliers)
+}
+
+/// Whether `plane` bounds the points seen from the origin (a camera's frame): at most one in
+/// two hundred of `points` lies beyond it, further than `beyond` on the side away from the
+/// origin. A wall, the floor or the ceiling bounds the room; a piece of furniture has
+/// the room behind it.
+pub fn is_boundary(plane: &Plane, points: &[Vector3<f64>], beyond: f64) -> bool {
+    let side = -plane.offset.signum();
+    let beyond = points
+        .iter()
+        .filter(|p| plane.distance(p) * side < -beyond)
+        .count();
+    !points.is_empty() && beyond * 200 <= points.len()
+}
+
 /// The wall plane that a first-order VA `va` of the physical anchor `pa` mirrors in: the
 /// perpendicular bisector of pa and va, its normal pointing from pa towards va (out of the
 /// room).
@@ -443,6 +490,66 @@ mod tests {
             }
         }
         pts
+    }
+
+    #[test]
+    fn tightening_leaves_a_painting_out_of_the_wall() {
+        // A wall x = 3 (y, z in [-1.5, 1.5]) with a painting 1 cm before it over one corner:
+        // a fit at 1.5 cm takes both and tilts; tightened to 4 mm it is the wall.
+        let mut pts = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                let (y, z) = (-1.5 + 0.075 * f64::from(i), -1.5 + 0.075 * f64::from(j));
+                let x = if y > 0.3 && z > 0.3 { 2.99 } else { 3.0 };
+                pts.push(Vector3::new(x, y, z));
+            }
+        }
+        let wide = fit_planes(
+            &pts,
+            &PlaneFitParams {
+                threshold: 0.015,
+                ..Default::default()
+            },
+        );
+        let tilt = |f: &FittedPlane| Vector3::from(f.normal).dot(&Vector3::x()).abs().acos();
+        assert!(
+            tilt(&wide[0]).to_degrees() > 0.05,
+            "{}",
+            tilt(&wide[0]).to_degrees()
+        );
+        let t = tightened(&wide[0], &pts, 0.004).unwrap();
+        assert!(tilt(&t).to_degrees() < 1e-6, "{}", tilt(&t).to_degrees());
+        assert!((t.offset.abs() - 3.0).abs() < 1e-9, "{}", t.offset);
+        assert_eq!(t.inliers, 40 * 40 - 15 * 15);
+    }
+
+    #[test]
+    fn a_wall_bounds_the_view_and_a_cabinet_front_does_not() {
+        // Seen from the origin: a wall x = 3 with everything in front of it, and a cabinet
+        // face x = 2 covering a third of the view with the wall behind the rest.
+        let mut pts = Vec::new();
+        for i in 0..30 {
+            for j in 0..30 {
+                let (y, z) = (-1.5 + 0.1 * f64::from(i), -1.0 + 0.07 * f64::from(j));
+                let x = if i < 10 { 2.0 } else { 3.0 };
+                pts.push(Vector3::new(x, y, z));
+            }
+        }
+        let wall = Plane::through(Vector3::new(3.0, 0.0, 0.0), Vector3::x());
+        let cabinet = Plane::through(Vector3::new(2.0, 0.0, 0.0), Vector3::x());
+        assert!(is_boundary(&wall, &pts, 0.01));
+        assert!(is_boundary(&wall.flipped(), &pts, 0.01));
+        assert!(!is_boundary(&cabinet, &pts, 0.01));
+        assert!(!is_boundary(&cabinet.flipped(), &pts, 0.01));
+        assert!(!is_boundary(&wall, &[], 0.01));
+        // A painting 2 cm before the wall over a third of the view: not the boundary at 8 mm.
+        let painting: Vec<Vector3<f64>> = pts
+            .iter()
+            .map(|p| Vector3::new(if p.x < 2.5 { 2.98 } else { 3.0 }, p.y, p.z))
+            .collect();
+        let front = Plane::through(Vector3::new(2.98, 0.0, 0.0), Vector3::x());
+        assert!(!is_boundary(&front, &painting, 0.008));
+        assert!(is_boundary(&wall, &painting, 0.008));
     }
 
     #[test]

@@ -29,12 +29,13 @@
 use crate::engine::Engine;
 use crate::lie::Pose;
 use crate::map::{self, GaussianMap, Keyframe, MapParams};
+use crate::pgo::plane::PlaneFactor;
 use crate::pgo::{LmParams, PoseGraph, Robust};
 use crate::raster::gpu::GpuRasterError;
 use crate::raster::{AntiAliasing, Camera, RasterParams};
 use crate::spectral::{SaPgoParams, sa_pgo};
 use crate::track::{self, Observation, TrackError, TrackParams};
-use nalgebra::{Matrix6, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Matrix6, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -238,6 +239,32 @@ pub struct KeyframePrior {
     pub covariance: [f64; 9],
 }
 
+/// A plane seen in a keyframe's measured depth (its camera frame) and the reference plane of the
+/// SLAM frame it belongs to: a unary factor of the pose graph ([`crate::pgo::plane`]). Without
+/// a reference offset it constrains the keyframe's rotation alone (a known wall direction).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyframePlane {
+    /// Keyframe index.
+    pub keyframe: usize,
+    /// Unit normal in the keyframe's camera frame, oriented like the reference.
+    pub observed_normal: [f64; 3],
+    /// Offset in the camera frame: n · x = d, metres.
+    pub observed_offset: f64,
+    /// Unit normal of the reference plane (SLAM frame).
+    pub reference_normal: [f64; 3],
+    /// Its offset, metres (None: direction only).
+    pub reference_offset: Option<f64>,
+    /// Standard deviation of the normal, radians.
+    pub normal_std: f64,
+    /// Standard deviation of the offset, metres.
+    pub offset_std: f64,
+}
+
+/// A correction of a new keyframe's tracked pose before it is mapped
+/// ([`Slam::process_corrected`]): (tracked camera-to-world pose, depth) → the pose to map from,
+/// or None to keep it.
+pub type KeyframeCorrection<'a> = dyn FnMut(&Pose, &[f32]) -> Option<Pose> + 'a;
+
 /// A pose-graph edge kept across back-end runs (keyframe indices).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Edge {
@@ -299,6 +326,8 @@ pub struct Slam {
     pub origin: Pose,
     /// External position fixes on keyframes (unary factors of the pose graph).
     pub priors: Vec<KeyframePrior>,
+    /// External plane observations on keyframes (unary factors of the pose graph).
+    pub planes: Vec<KeyframePlane>,
 }
 
 /// Everything of a [`Slam`] but the keyframe images (re-read from the sequence on resume) and
@@ -330,6 +359,9 @@ pub struct Checkpoint {
     /// External position fixes.
     #[serde(default)]
     pub priors: Vec<KeyframePrior>,
+    /// External plane observations.
+    #[serde(default)]
+    pub planes: Vec<KeyframePlane>,
 }
 
 const CHECKPOINT_FORMAT: &str = "mipslam-slam-checkpoint-1";
@@ -367,6 +399,7 @@ impl Slam {
             backend_log: Vec::new(),
             origin: Pose::identity(),
             priors: Vec::new(),
+            planes: Vec::new(),
         })
     }
 
@@ -382,6 +415,23 @@ impl Slam {
         frame: usize,
         rgb: &[[f32; 3]],
         depth: &[f32],
+    ) -> Result<&FrameLog, SlamError> {
+        self.process_corrected(engine, frame, rgb, depth, &mut |_, _| None)
+    }
+
+    /// [`Slam::process`], with `correct` asked for a new keyframe's pose before it is mapped:
+    /// given the tracked camera-to-world pose and the frame's depth (0 where invalid), an
+    /// outside source (e.g. planes known in the SLAM frame) may return a better pose. The
+    /// keyframe's Gaussians are then placed, and the window optimised, from that pose; a
+    /// correction made only after mapping would leave the map where the tracker put it, and
+    /// the frames tracked against the map would follow the map, not the keyframe.
+    pub fn process_corrected(
+        &mut self,
+        engine: &Engine,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+        correct: &mut KeyframeCorrection<'_>,
     ) -> Result<&FrameLog, SlamError> {
         let np = (self.cam.width * self.cam.height) as usize;
         let bad = |message: String| SlamError::Frame { frame, message };
@@ -526,6 +576,19 @@ impl Slam {
                 }
             }
             if is_kf {
+                if let Some(p) = correct(&pose, &depth).filter(|p| {
+                    p.translation.vector.iter().all(|v| v.is_finite())
+                        && p.rotation.coords.iter().all(|v| v.is_finite())
+                }) {
+                    let p = track::renormalized(&p);
+                    let d = pose.inverse() * p;
+                    log.notes.push(format!(
+                        "keyframe pose corrected before mapping by {:.2} mm, {:.3} deg",
+                        1e3 * d.translation.vector.norm(),
+                        d.rotation.angle().to_degrees()
+                    ));
+                    *self.poses.last_mut().expect("pushed") = p;
+                }
                 self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
                 let kf = self.keyframes.len() - 1;
                 *self.attach.last_mut().expect("pushed") = (kf, Pose::identity());
@@ -787,6 +850,20 @@ impl Slam {
                 )
                 .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
         }
+        for p in self.planes.iter().filter(|p| p.keyframe < poses.len()) {
+            graph
+                .add_factor(std::sync::Arc::new(PlaneFactor {
+                    vertex: p.keyframe,
+                    observed_normal: Vector3::from(p.observed_normal),
+                    observed_offset: p.observed_offset,
+                    reference_normal: Vector3::from(p.reference_normal),
+                    reference_offset: p.reference_offset,
+                    normal_std: p.normal_std,
+                    offset_std: p.offset_std,
+                    robust: Robust::Huber(b.prior_huber),
+                }))
+                .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
+        }
         let params = SaPgoParams {
             tau: b.tau,
             ..Default::default()
@@ -899,6 +976,44 @@ impl Slam {
         Ok(())
     }
 
+    /// Sets (or replaces) the external plane observations of keyframe `keyframe`.
+    pub fn set_keyframe_planes(
+        &mut self,
+        keyframe: usize,
+        planes: Vec<KeyframePlane>,
+    ) -> Result<(), SlamError> {
+        if keyframe >= self.keyframes.len() {
+            return Err(SlamError::Config(format!(
+                "plane factors on keyframe {keyframe}, only {} keyframes",
+                self.keyframes.len()
+            )));
+        }
+        for p in &planes {
+            let finite = p
+                .observed_normal
+                .iter()
+                .chain(&p.reference_normal)
+                .chain([&p.observed_offset, &p.normal_std, &p.offset_std])
+                .chain(p.reference_offset.as_ref())
+                .all(|v| v.is_finite());
+            let unit = |n: &[f64; 3]| (Vector3::from(*n).norm() - 1.0).abs() < 1e-6;
+            if p.keyframe != keyframe
+                || !finite
+                || !unit(&p.observed_normal)
+                || !unit(&p.reference_normal)
+                || p.normal_std <= 0.0
+                || p.offset_std <= 0.0
+            {
+                return Err(SlamError::Config(format!(
+                    "plane factor on keyframe {keyframe}: another keyframe, not finite, not unit normals or a standard deviation not positive"
+                )));
+            }
+        }
+        self.planes.retain(|p| p.keyframe != keyframe);
+        self.planes.extend(planes);
+        Ok(())
+    }
+
     /// Optimises the keyframe graph with the external position fixes now (SA-PGO: the
     /// connectivity check counts the fixes as edges to a ground node), moving the Gaussians
     /// and frames with their keyframes; the decisions go to the back-end log and `log`.
@@ -907,7 +1022,7 @@ impl Slam {
         engine: &Engine,
         log: &mut FrameLog,
     ) -> Result<(), SlamError> {
-        if self.keyframes.len() < 2 || self.priors.is_empty() {
+        if self.keyframes.len() < 2 || (self.priors.is_empty() && self.planes.is_empty()) {
             return Ok(());
         }
         let j = self.keyframes.len() - 1;
@@ -1025,6 +1140,7 @@ impl Slam {
             backend_log: self.backend_log.clone(),
             origin: pose_to_array(&self.origin),
             priors: self.priors.clone(),
+            planes: self.planes.clone(),
         }
     }
 
@@ -1084,6 +1200,7 @@ impl Slam {
         s.backend_log = c.backend_log;
         s.origin = pose_from_array(&c.origin);
         s.priors = c.priors;
+        s.planes = c.planes;
         Ok(s)
     }
 }

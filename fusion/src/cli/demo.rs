@@ -139,6 +139,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         config: None,
         no_radio_factors: false,
         no_visual_orientation: false,
+        no_plane_factors: false,
         particles: None,
         renderer: "gpu".into(),
         pfa: 1e-3,

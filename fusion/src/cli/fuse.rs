@@ -59,6 +59,10 @@ pub struct FuseArgs {
     /// ablation).
     #[arg(long)]
     pub no_visual_orientation: bool,
+    /// No plane factors: the planes of each keyframe's own depth do not pin its pose to the
+    /// start window's planes and the building axes (the ablation).
+    #[arg(long)]
+    pub no_plane_factors: bool,
     /// Particles of the radio filter (overrides the config).
     #[arg(long)]
     pub particles: Option<usize>,
@@ -113,6 +117,9 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
     }
     if a.no_visual_orientation {
         fuse.visual_orientation = false;
+    }
+    if a.no_plane_factors {
+        fuse.plane_factors = false;
     }
     let mut radio = match file.radio {
         Some(serde_json::Value::Object(user)) => {
@@ -209,7 +216,7 @@ fn check_manifest(cp: &Path, m: &FuseManifest, now: &FuseManifest, n: usize) -> 
     }
     if m.configuration != now.configuration {
         bail!(
-            "{}: the run was made with another configuration than these flags give (--config, --aa, --particles, --pfa, --no-radio-factors, --no-visual-orientation): resume with the run's own flags (its config.json holds them)",
+            "{}: the run was made with another configuration than these flags give (--config, --aa, --particles, --pfa, --no-radio-factors, --no-visual-orientation, --no-plane-factors): resume with the run's own flags (its config.json holds them)",
             at.display()
         );
     }
@@ -485,10 +492,12 @@ fn print_summary(s: &FusedSummary) {
     }
     for w in &s.walls {
         println!(
-            "fuse: wall {:<8} map plane {} | radio VA plane {}",
+            "fuse: wall {:<8} map plane {} | with the keyframes' depth {} | radio VA plane {}",
             w.wall,
             w.map_plane
                 .map_or("-".into(), |(_, a, o)| format!("{a:.2} deg {o:.2} cm")),
+            w.depth_plane
+                .map_or("-".into(), |(a, o)| format!("{a:.2} deg {o:.2} cm")),
             w.radio_va_plane
                 .map_or("-".into(), |(a, o, _)| format!("{a:.2} deg {o:.2} cm"))
         );

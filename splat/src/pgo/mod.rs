@@ -19,6 +19,7 @@
 pub mod factor;
 pub mod g2o;
 pub mod init;
+pub mod plane;
 
 use factor::Factor;
 use std::sync::Arc;
