@@ -89,7 +89,11 @@ pub struct FuseConfig {
     /// Floor of a radio factor's standard deviation per axis, metres. The radio's error is a
     /// slowly varying bias of a few cm (plus the alignment's), so factors as tight as the
     /// particle covariance bend a visual trajectory that is better than that: room0 160×91
-    /// clean, ATE 0.218 cm at a 3 cm floor, 0.147 cm at 10 cm (visual only 0.152 cm).
+    /// clean, ATE 0.218 cm at a 3 cm floor, 0.147 cm at 10 cm (visual only 0.152 cm), with
+    /// the radio filter of then (2.4 cm). With the filter at 0.4–1 cm inside the fused run, 2 cm
+    /// was better than 10 cm on room0, room1 and office0 clean (no alignment 0.663 → 0.601,
+    /// 0.783 → 0.751, 0.949 → 0.879 cm), lights-off and textureless (SE(3) 0.434 → 0.406,
+    /// 0.521 → 0.461 cm).
     pub factor_min_std: f64,
     /// Radio fixes whose standard deviation (root of the mean variance) exceeds this are not
     /// used (neither as factors nor in the alignment), metres.
@@ -166,6 +170,10 @@ pub struct FuseConfig {
     pub plane_factor_threshold: f64,
     /// ... and of their final refits ([`planes::tightened`]), metres.
     pub plane_factor_tight: f64,
+    /// Standard deviations (metres, degrees) the tracked pose of a new keyframe keeps against
+    /// its plane factors when it is corrected before mapping (room0 160×91 clean: 3 mm and
+    /// 0.15°, ATE with no alignment 0.257 cm and 0.199 SE(3); 2 cm and 1°, 0.252 / 0.179).
+    pub plane_correction_std: [f64; 2],
     /// Growth of the visual rotation error against the first camera per metre travelled,
     /// degrees (room0: 0.64° after 0.77 m at 160×91, 0.48° after 1.5 m at 300×170): a plane
     /// landmark first seen further along is that much less certain.
@@ -191,7 +199,7 @@ impl Default for FuseConfig {
             orientation_noise_deg: 0.5,
             prior_radius: 0.3,
             factor_scale: 1.0,
-            factor_min_std: 0.1,
+            factor_min_std: 0.02,
             max_fix_std: 0.1,
             settle_frames: 10,
             trajectory_std: 0.03,
@@ -217,6 +225,7 @@ impl Default for FuseConfig {
             plane_factor_min_fraction: 0.1,
             plane_factor_threshold: 0.015,
             plane_factor_tight: 0.004,
+            plane_correction_std: [0.02, 1.0],
             visual_rotation_drift_deg_per_m: 0.5,
             seed: 1,
         }
@@ -683,11 +692,11 @@ impl<'m> Fusion<'m> {
         let corrector =
             (self.config.plane_factors && !self.plane_landmarks.is_empty()).then(|| {
                 pf::Corrector {
-                    cam: self.slam.cam.clone(),
+                    cam: self.slam.cam,
                     landmarks: self.plane_landmarks.clone(),
                     axes: self.alignment.as_ref().and_then(|a| self.axes(a)),
                     params: self.plane_factor_params(),
-                    sigma: self.slam.config.backend.odometry_sigma,
+                    sigma: self.config.plane_correction_std,
                     huber: self.slam.config.backend.prior_huber,
                     keyframe: self.slam.keyframes.len(),
                 }
