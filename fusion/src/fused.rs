@@ -263,8 +263,13 @@ pub struct FusionTimings {
     pub plane_fit_ms: Vec<f64>,
     /// Radio-factor pose-graph optimisations, milliseconds each.
     pub factor_ms: Vec<f64>,
-    /// Visual pipeline per frame (tracking, mapping, back end), milliseconds each.
+    /// Visual pipeline per frame (tracking, mapping, back end), milliseconds each (the plane
+    /// correction not included).
     pub visual_ms: Vec<f64>,
+    /// Plane corrections of the tracked poses (plane fit, factors, solve), milliseconds per
+    /// frame.
+    #[serde(default)]
+    pub plane_correction_ms: Vec<f64>,
 }
 
 /// The state of a fused run.
@@ -688,7 +693,8 @@ impl<'m> Fusion<'m> {
             frame,
             message: e.to_string(),
         };
-        // With plane landmarks, a new keyframe is corrected by its planes before it is mapped.
+        // With plane landmarks, every tracked frame is corrected by its planes (a keyframe
+        // before it is mapped).
         let corrector =
             (self.config.plane_factors && !self.plane_landmarks.is_empty()).then(|| {
                 pf::Corrector {
@@ -701,16 +707,21 @@ impl<'m> Fusion<'m> {
                     keyframe: self.slam.keyframes.len(),
                 }
             });
+        let mut correction_ms = 0.0;
         let log = self
             .slam
             .process_corrected(engine, frame, rgb, depth, &mut |pose, d| {
-                corrector.as_ref().and_then(|c| c.correct(pose, d))
+                let t = Instant::now();
+                let p = corrector.as_ref().and_then(|c| c.correct(pose, d));
+                correction_ms += t.elapsed().as_secs_f64() * 1e3;
+                p
             })
             .map_err(slam_err)?
             .clone();
         self.timings
             .visual_ms
-            .push(t0.elapsed().as_secs_f64() * 1e3);
+            .push(t0.elapsed().as_secs_f64() * 1e3 - correction_ms);
+        self.timings.plane_correction_ms.push(correction_ms);
         let good = log.tracked && !log.poor;
         let step = match frame {
             0 => 0.0,

@@ -112,8 +112,8 @@ pub struct FusedSummary {
     pub walls: Vec<WallCheck>,
     /// Frames held at the radio position.
     pub held: usize,
-    /// Mean fusion overhead per frame (radio step) and per keyframe (alignment with plane fit,
-    /// factors), ms; the visual pipeline's mean per frame, ms.
+    /// Mean fusion overhead per frame (radio step and plane correction) and per keyframe
+    /// (alignment with plane fit, factors), ms; the visual pipeline's mean per frame, ms.
     pub overhead_ms: [f64; 3],
 }
 
@@ -415,7 +415,7 @@ pub fn write_fused_files(
         walls: walls.clone(),
         held: fusion.held.len(),
         overhead_ms: [
-            mean(&tm.radio_step_ms),
+            mean(&tm.radio_step_ms) + mean(&tm.plane_correction_ms),
             (tm.align_ms.iter().sum::<f64>() + tm.factor_ms.iter().sum::<f64>()) / kf,
             mean(&tm.visual_ms),
         ],
@@ -444,6 +444,7 @@ pub fn write_fused_files(
                 "alignment_mean": mean(&tm.align_ms),
                 "plane_fit_mean": mean(&tm.plane_fit_ms),
                 "factor_pgo_mean": mean(&tm.factor_ms),
+                "plane_correction_per_frame_mean": mean(&tm.plane_correction_ms),
                 "visual_per_frame_mean": mean(&tm.visual_ms),
                 "alignments": tm.align_ms.len(),
             },

@@ -260,8 +260,8 @@ pub struct KeyframePlane {
     pub offset_std: f64,
 }
 
-/// A correction of a new keyframe's tracked pose before it is mapped
-/// ([`Slam::process_corrected`]): (tracked camera-to-world pose, depth) → the pose to map from,
+/// A correction of a frame's tracked pose before it is kept (and, for a keyframe, mapped)
+/// ([`Slam::process_corrected`]): (tracked camera-to-world pose, depth) → the corrected pose,
 /// or None to keep it.
 pub type KeyframeCorrection<'a> = dyn FnMut(&Pose, &[f32]) -> Option<Pose> + 'a;
 
@@ -419,12 +419,14 @@ impl Slam {
         self.process_corrected(engine, frame, rgb, depth, &mut |_, _| None)
     }
 
-    /// [`Slam::process`], with `correct` asked for a new keyframe's pose before it is mapped:
-    /// given the tracked camera-to-world pose and the frame's depth (0 where invalid), an
-    /// outside source (e.g. planes known in the SLAM frame) may return a better pose. The
+    /// [`Slam::process`], with `correct` asked for every tracked frame's pose before it is
+    /// kept: given the tracked camera-to-world pose and the frame's depth (0 where invalid),
+    /// an outside source (e.g. planes known in the SLAM frame) may return a better pose. A
     /// keyframe's Gaussians are then placed, and the window optimised, from that pose; a
     /// correction made only after mapping would leave the map where the tracker put it, and
-    /// the frames tracked against the map would follow the map, not the keyframe.
+    /// the frames tracked against the map would follow the map, not the keyframes. Frames
+    /// that are not mapped (between keyframes, or poorly tracked, as in the dark) are held by
+    /// it too.
     pub fn process_corrected(
         &mut self,
         engine: &Engine,
@@ -509,6 +511,19 @@ impl Slam {
             ) {
                 Ok(r) => {
                     pose = track::renormalized(&r.world_to_camera.inverse());
+                    if let Some(p) = correct(&pose, &depth).filter(|p| {
+                        p.translation.vector.iter().all(|v| v.is_finite())
+                            && p.rotation.coords.iter().all(|v| v.is_finite())
+                    }) {
+                        let p = track::renormalized(&p);
+                        let d = pose.inverse() * p;
+                        log.notes.push(format!(
+                            "pose corrected by {:.2} mm, {:.3} deg",
+                            1e3 * d.translation.vector.norm(),
+                            d.rotation.angle().to_degrees()
+                        ));
+                        pose = p;
+                    }
                     log.track_iterations = r.iterations;
                     log.track_cost = [r.initial_cost, r.final_cost];
                     log.track_levels = r.levels.iter().map(|l| [l.0, l.1, l.2 as f64]).collect();
@@ -576,19 +591,6 @@ impl Slam {
                 }
             }
             if is_kf {
-                if let Some(p) = correct(&pose, &depth).filter(|p| {
-                    p.translation.vector.iter().all(|v| v.is_finite())
-                        && p.rotation.coords.iter().all(|v| v.is_finite())
-                }) {
-                    let p = track::renormalized(&p);
-                    let d = pose.inverse() * p;
-                    log.notes.push(format!(
-                        "keyframe pose corrected before mapping by {:.2} mm, {:.3} deg",
-                        1e3 * d.translation.vector.norm(),
-                        d.rotation.angle().to_degrees()
-                    ));
-                    *self.poses.last_mut().expect("pushed") = p;
-                }
                 self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
                 let kf = self.keyframes.len() - 1;
                 *self.attach.last_mut().expect("pushed") = (kf, Pose::identity());

@@ -503,7 +503,7 @@ fn print_summary(s: &FusedSummary) {
         );
     }
     println!(
-        "fuse: {} frames held by the radio; overhead {:.1} ms per frame (radio step), {:.1} ms per keyframe (alignment, plane fit, factors) vs visual {:.0} ms per frame",
+        "fuse: {} frames held by the radio; overhead {:.1} ms per frame (radio step, plane correction), {:.1} ms per keyframe (alignment, plane fit, factors) vs visual {:.0} ms per frame",
         s.held, s.overhead_ms[0], s.overhead_ms[1], s.overhead_ms[2]
     );
 }
