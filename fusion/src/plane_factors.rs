@@ -22,7 +22,6 @@ use crate::planes::{self, FittedPlane, PlaneFitParams};
 use nalgebra::{Matrix6, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use splat::lie::Pose;
-use splat::pgo::plane::PlaneFactor;
 use splat::pgo::{LmParams, PoseGraph, Robust};
 use splat::raster::Camera;
 use splat::slam::KeyframePlane;
@@ -221,20 +220,6 @@ pub fn new_landmarks(
     }
 }
 
-/// The plane factor of a [`KeyframePlane`] on graph vertex `vertex`.
-pub fn factor(p: &KeyframePlane, vertex: usize, robust: Robust) -> PlaneFactor {
-    PlaneFactor {
-        vertex,
-        observed_normal: Vector3::from(p.observed_normal),
-        observed_offset: p.observed_offset,
-        reference_normal: Vector3::from(p.reference_normal),
-        reference_offset: p.reference_offset,
-        normal_std: p.normal_std,
-        offset_std: p.offset_std,
-        robust,
-    }
-}
-
 /// The pose that best agrees with the tracked pose `pose` (held with standard deviations
 /// `sigma`: metres, degrees) and with the plane factors `planes` (Huber at `huber` standard
 /// deviations); None without factors or when the optimisation fails.
@@ -253,7 +238,7 @@ pub fn correct_pose(
     let info = Matrix6::from_diagonal(&Vector6::new(it, it, it, ir, ir, ir));
     g.add_pose_prior(0, *pose, info, Robust::None).ok()?;
     for p in planes {
-        g.add_factor(Arc::new(factor(p, 0, Robust::Huber(huber))))
+        g.add_factor(Arc::new(p.factor(0, Robust::Huber(huber))))
             .ok()?;
     }
     splat::pgo::optimize(&mut g, &LmParams::default()).ok()?;

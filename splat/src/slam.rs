@@ -260,6 +260,22 @@ pub struct KeyframePlane {
     pub offset_std: f64,
 }
 
+impl KeyframePlane {
+    /// Its factor on graph vertex `vertex`.
+    pub fn factor(&self, vertex: usize, robust: Robust) -> PlaneFactor {
+        PlaneFactor {
+            vertex,
+            observed_normal: Vector3::from(self.observed_normal),
+            observed_offset: self.observed_offset,
+            reference_normal: Vector3::from(self.reference_normal),
+            reference_offset: self.reference_offset,
+            normal_std: self.normal_std,
+            offset_std: self.offset_std,
+            robust,
+        }
+    }
+}
+
 /// A correction of a frame's tracked pose before it is kept (and, for a keyframe, mapped)
 /// ([`Slam::process_corrected`]): (tracked camera-to-world pose, depth) → the corrected pose,
 /// or None to keep it.
@@ -854,16 +870,9 @@ impl Slam {
         }
         for p in self.planes.iter().filter(|p| p.keyframe < poses.len()) {
             graph
-                .add_factor(std::sync::Arc::new(PlaneFactor {
-                    vertex: p.keyframe,
-                    observed_normal: Vector3::from(p.observed_normal),
-                    observed_offset: p.observed_offset,
-                    reference_normal: Vector3::from(p.reference_normal),
-                    reference_offset: p.reference_offset,
-                    normal_std: p.normal_std,
-                    offset_std: p.offset_std,
-                    robust: Robust::Huber(b.prior_huber),
-                }))
+                .add_factor(std::sync::Arc::new(
+                    p.factor(p.keyframe, Robust::Huber(b.prior_huber)),
+                ))
                 .map_err(|e| SlamError::Config(format!("pose graph: {e}")))?;
         }
         let params = SaPgoParams {
