@@ -13,9 +13,10 @@
 //! - Every later sighting of a landmark is a unary factor on the keyframe
 //!   ([`splat::pgo::plane::PlaneFactor`]: normal and offset); a wall or floor that matches no
 //!   landmark still holds the rotation to the building axes (direction only).
-//! - A new keyframe's pose is corrected by its planes before it is mapped ([`correct_pose`]),
-//!   so that its Gaussians, and the frames tracked against them, follow; the pose graph then
-//!   optimises all keyframes with the factors, beside the radio's position factors.
+//! - Every tracked frame's pose is corrected by its planes ([`Corrector`], [`correct_pose`]),
+//!   a keyframe before it is mapped, so that its Gaussians, and the frames tracked against
+//!   them, follow; the pose graph then optimises all keyframes with the factors, beside the
+//!   radio's position factors.
 
 use crate::align::Plane;
 use crate::planes::{self, FittedPlane, PlaneFitParams};
