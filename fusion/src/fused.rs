@@ -708,16 +708,28 @@ impl<'m> Fusion<'m> {
                 }
             });
         let mut correction_ms = 0.0;
+        let mut fitted = None;
         let log = self
             .slam
             .process_corrected(engine, frame, rgb, depth, &mut |pose, d| {
                 let t = Instant::now();
-                let p = corrector.as_ref().and_then(|c| c.correct(pose, d));
+                let (p, f) = corrector
+                    .as_ref()
+                    .map_or((None, Vec::new()), |c| c.correct(pose, d));
+                fitted = corrector.as_ref().map(|_| f);
                 correction_ms += t.elapsed().as_secs_f64() * 1e3;
                 p
             })
             .map_err(slam_err)?
             .clone();
+        // A new keyframe keeps the planes the correction fitted to its depth (the same fit the
+        // plane factors would redo), when the cache has reached it.
+        if log.keyframe
+            && let Some(f) = fitted
+            && self.keyframe_planes.len() + 1 == self.slam.keyframes.len()
+        {
+            self.keyframe_planes.push(f);
+        }
         self.timings
             .visual_ms
             .push(t0.elapsed().as_secs_f64() * 1e3 - correction_ms);

@@ -267,8 +267,9 @@ pub struct Corrector {
 }
 
 impl Corrector {
-    /// The corrected pose of a new keyframe tracked at `pose` with depth `depth`.
-    pub fn correct(&self, pose: &Pose, depth: &[f32]) -> Option<Pose> {
+    /// The corrected pose of a frame tracked at `pose` with depth `depth`, and the planes
+    /// fitted to its depth (its camera frame: a keyframe keeps them).
+    pub fn correct(&self, pose: &Pose, depth: &[f32]) -> (Option<Pose>, Vec<FittedPlane>) {
         let fitted = keyframe_planes(&self.cam, depth, &self.params);
         let f = factors_for(
             self.keyframe,
@@ -278,7 +279,7 @@ impl Corrector {
             self.axes.as_ref(),
             &self.params,
         );
-        correct_pose(pose, &f, self.sigma, self.huber)
+        (correct_pose(pose, &f, self.sigma, self.huber), fitted)
     }
 }
 
