@@ -128,6 +128,9 @@ use rustfft::{Fft, FftPlanner};
 use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
 
+mod known;
+pub use known::{KnownPath, PathTest};
+
 type C64 = Complex64;
 
 /// Subcarriers between exact phasor evaluations (the phasor is rotated in between).

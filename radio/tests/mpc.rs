@@ -4,7 +4,7 @@
 
 use glam::DVec3;
 use radio::measurement::aoa_direction;
-use radio::mpc::{ArrayModel, Extractor, Mpc, MpcError, MpcParams, extract};
+use radio::mpc::{ArrayModel, Extractor, KnownPath, Mpc, MpcError, MpcParams, extract};
 use radio::rng::Rng;
 use std::f64::consts::TAU;
 
@@ -33,6 +33,7 @@ fn cube() -> ArrayModel {
     ArrayModel::uniform(positions_body, FC - (N as f64 - 1.0) / 2.0 * df, df, N, C)
 }
 
+#[derive(Clone)]
 struct Path {
     d: f64,
     az: f64,
@@ -480,4 +481,85 @@ fn bad_input_gives_clear_errors() {
         assert!(matches!(e, MpcError::Params { .. }), "{e}");
     }
     assert!(extract(&h, &uneven, SIGMA2, &MpcParams::default()).is_err());
+}
+
+fn known(p: &Path) -> KnownPath {
+    KnownPath {
+        distance: p.d,
+        direction: aoa_direction(p.az, p.el),
+    }
+}
+
+#[test]
+fn known_path_statistic_is_unit_exponential_under_noise() {
+    // At a fixed θ, |α|² / (σ² [G⁻¹]_kk) of pure noise is exponential with mean 1, alone or
+    // fitted beside other columns.
+    let array = cube();
+    let ex = Extractor::new(&array, &MpcParams::default()).unwrap();
+    let hyp = [
+        known(&path(3.0, 20.0, 0.0, 0.0, 0.0, SIGMA2)),
+        known(&path(3.1, 30.0, 10.0, 0.0, 0.0, SIGMA2)),
+        known(&path(7.0, -60.0, 20.0, 0.0, 0.0, SIGMA2)),
+    ];
+    let trials = 300;
+    let mut sum = [0.0; 3];
+    for seed in 0..trials {
+        let mut rng = Rng::new(77, seed);
+        let h = synthesise(&array, &[], SIGMA2, &mut rng);
+        let t = ex.test_paths(&h, SIGMA2, &hyp).unwrap();
+        for (s, t) in sum.iter_mut().zip(&t) {
+            assert!(t.resolved);
+            *s += t.statistic;
+        }
+    }
+    for s in sum {
+        let mean = s / trials as f64;
+        // Standard error of the mean of Exp(1) over 300 draws: 0.058.
+        assert!((mean - 1.0).abs() < 0.2, "mean statistic {mean}");
+    }
+}
+
+#[test]
+fn known_paths_inside_one_resolution_cell_are_tested_apart() {
+    // c/B = 0.3 m: the weak path is 0.1 m behind the strong one and 12° away, inside one
+    // resolution cell, where the search reports one merged component; fitted as two known
+    // columns each gets its own amplitude, and an empty hypothesis stays at the noise level.
+    let array = cube();
+    let ex = Extractor::new(&array, &MpcParams::default()).unwrap();
+    let strong = path(5.0, 30.0, 0.0, 35.0, 0.4, SIGMA2);
+    let weak = path(5.1, 42.0, 4.0, 22.0, 1.9, SIGMA2);
+    let empty = path(5.05, -80.0, 30.0, 0.0, 0.0, SIGMA2);
+    let hyp = [known(&strong), known(&weak), known(&empty)];
+    for seed in 0..5 {
+        let mut rng = Rng::new(78, seed);
+        let h = synthesise(&array, &[strong.clone(), weak.clone()], SIGMA2, &mut rng);
+        let t = ex.test_paths(&h, SIGMA2, &hyp).unwrap();
+        println!("seed {seed}: {t:?}");
+        assert!(t[0].statistic > 1000.0, "{t:?}");
+        // 22 dB matched-filter SNR is 158; the correlated neighbour costs it some of that.
+        assert!(t[1].statistic > 40.0, "{t:?}");
+        assert!(t[2].statistic < 15.0, "{t:?}");
+        let e = ((t[1].amplitude[0] - weak.alpha[0]).powi(2)
+            + (t[1].amplitude[1] - weak.alpha[1]).powi(2))
+        .sqrt();
+        let mag = (weak.alpha[0].powi(2) + weak.alpha[1].powi(2)).sqrt();
+        assert!(e < 0.3 * mag, "amplitude error {e} of {mag}");
+    }
+    // The same path twice cannot be fitted twice: the second copy is unresolved.
+    let mut rng = Rng::new(79, 0);
+    let h = synthesise(&array, &[strong.clone()], SIGMA2, &mut rng);
+    let t = ex
+        .test_paths(&h, SIGMA2, &[known(&strong), known(&strong)])
+        .unwrap();
+    assert!(
+        t[0].resolved && !t[1].resolved && t[1].statistic == 0.0,
+        "{t:?}"
+    );
+    // Bad hypotheses are refused.
+    let bad = KnownPath {
+        distance: f64::NAN,
+        direction: DVec3::X,
+    };
+    assert!(ex.test_paths(&h, SIGMA2, &[bad]).is_err());
+    assert!(ex.test_paths(&h[1..], SIGMA2, &[known(&strong)]).is_err());
 }
