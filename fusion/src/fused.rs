@@ -1533,6 +1533,66 @@ impl<'m> Fusion<'m> {
             .collect()
     }
 
+    /// The radio measurements the fusion runs on.
+    pub fn measurements(&self) -> &Measurements {
+        self.meas
+    }
+
+    /// The start position (world frame): a point of the room.
+    pub fn start(&self) -> Vector3<f64> {
+        self.start
+    }
+
+    /// The plane landmarks of the plane factors (visual frame).
+    pub fn plane_landmarks(&self) -> &[PlaneLandmark] {
+        &self.plane_landmarks
+    }
+
+    /// The filter's detected VAs (world frame).
+    pub fn radio_vas(&self) -> Vec<RadioVa> {
+        self.filter
+            .as_ref()
+            .map(|f| {
+                f.detected()
+                    .iter()
+                    .map(|v| RadioVa {
+                        pa: v.pa,
+                        id: v.id,
+                        existence: v.existence,
+                        position: Vector3::from(v.position),
+                        covariance: v.covariance,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// The planes the VA map mirrors in (world frame): each Gaussian-map plane with its
+    /// keyframe-depth geometry where there is one (see [`Self::wall_planes`]), then each plane
+    /// landmark that none of those is (a wall the Gaussian map's fit missed, e.g. a floor under
+    /// furniture); the second value says which (true: a landmark).
+    pub fn va_planes(&self) -> Vec<(Plane, bool)> {
+        let Some(a) = &self.alignment else {
+            return Vec::new();
+        };
+        let mut out: Vec<(Plane, bool)> = self
+            .wall_planes()
+            .iter()
+            .map(|(g, d)| (d.unwrap_or(*g).transformed(&a.transform), false))
+            .collect();
+        for l in &self.plane_landmarks {
+            let p = l.plane().transformed(&a.transform);
+            let known = out.iter().any(|(q, _)| {
+                p.angle_to(q) <= 5f64.to_radians()
+                    && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= 0.1
+            });
+            if !known {
+                out.push((p, true));
+            }
+        }
+        out
+    }
+
     /// The VA map refined against the map's planes (world frame).
     pub fn refined_vas(&self) -> Vec<RefinedVa> {
         let (Some(f), Some(a)) = (&self.filter, &self.alignment) else {

@@ -7,7 +7,9 @@ use crate::align::{Alignment, Plane};
 use crate::fused::Fusion;
 use crate::planes::{self, RefinedVa};
 use crate::radio_run::TrueVa;
+use crate::va_map::{self, Evidence, FrameChannel, MapVa, VaMap, VaMapConfig};
 use datasets_synth::files;
+use datasets_synth::radio::RadioDataset;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use serde::Serialize;
 use splat::lie::Pose;
@@ -140,12 +142,110 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
+/// The channel responses the fused VA map is tested on ([`crate::va_map`]).
+#[derive(Debug)]
+pub struct VaChannel<'a> {
+    /// The sequence's radio simulation (CFRs and noise variance).
+    pub dataset: &'a RadioDataset,
+    /// The extractor built for its array.
+    pub extractor: &'a radio::mpc::Extractor,
+    /// Options.
+    pub config: VaMapConfig,
+}
+
+/// A VA of the filter moved to its nearest mirror image (the map without channel tests).
+fn map_va_of(v: &RefinedVa) -> MapVa {
+    MapVa {
+        pa: v.pa,
+        id: v.id,
+        source: if v.order.is_some() {
+            "walls+radio"
+        } else {
+            "radio"
+        },
+        existence: Some(v.existence),
+        radio_position: Some(v.radio_position),
+        radio_covariance: Some(v.radio_covariance),
+        position: v.position,
+        order: v.order,
+        planes: v.planes.clone(),
+        correction: Some(v.correction),
+        evidence: Evidence::default(),
+        implied: false,
+    }
+}
+
+/// The fused VA map: wall images and filter VAs confirmed in the channel where `channel` is
+/// given and enabled, else the filter's VAs refined against the planes.
+pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow::Result<VaMap> {
+    let Some(ch) = channel.filter(|c| c.config.enabled) else {
+        return Ok(VaMap {
+            vas: fusion.refined_vas().iter().map(map_va_of).collect(),
+            hypotheses: Vec::new(),
+            planes: Vec::new(),
+        });
+    };
+    let Some(world) = fusion.world_poses() else {
+        return Ok(VaMap {
+            vas: Vec::new(),
+            hypotheses: Vec::new(),
+            planes: Vec::new(),
+        });
+    };
+    let planes: Vec<Plane> = fusion.va_planes().iter().map(|(p, _)| *p).collect();
+    let meas = fusion.measurements();
+    let nb = fusion.pas().len();
+    let frames: Vec<FrameChannel<'_>> = fusion
+        .slam
+        .frame_ids
+        .iter()
+        .zip(&world)
+        .filter(|(f, _)| **f < ch.dataset.frames.len() && **f < meas.frames.len())
+        .map(|(&f, pose)| FrameChannel {
+            pose: *pose,
+            per_pa: (0..nb)
+                .map(|bs| {
+                    let others = meas.frames[f]
+                        .measurements
+                        .iter()
+                        .filter(|m| m.pa == bs)
+                        .filter_map(|m| {
+                            m.aoa.map(|a| radio::mpc::KnownPath {
+                                distance: m.distance,
+                                direction: radio::measurement::aoa_direction(a.az, a.el),
+                            })
+                        })
+                        .collect();
+                    (ch.dataset.cfr(f, bs), others)
+                })
+                .collect(),
+        })
+        .collect();
+    let pas = fusion.pas();
+    // The room: the start, then the fused trajectory.
+    let room: Vec<Vector3<f64>> = std::iter::once(fusion.start())
+        .chain(world.iter().map(|p| p.translation.vector))
+        .collect();
+    va_map::build(pas, &planes, &room, &fusion.radio_vas(), &ch.config, |h| {
+        va_map::evidence(
+            ch.extractor,
+            ch.dataset.noise_variance,
+            pas,
+            h,
+            &frames,
+            ch.config.threshold,
+        )
+    })
+    .map_err(|e| anyhow::anyhow!("testing the VA map in the channel: {e}"))
+}
+
 /// Writes the fused files into `dir` (see the module documentation) and returns the summary.
 pub fn write_fused_files(
     dir: &Path,
     stamps: &[f64],
     fusion: &Fusion,
     truth: &Truth,
+    channel: Option<&VaChannel<'_>>,
 ) -> anyhow::Result<FusedSummary> {
     let a: &Alignment = fusion
         .alignment
@@ -266,7 +366,8 @@ pub fn write_fused_files(
         .iter()
         .map(|(_, d)| d.map(|d| d.transformed(&t)))
         .collect();
-    let refined: Vec<RefinedVa> = fusion.refined_vas();
+    let va_map = fused_va_map(fusion, channel)?;
+    let refined: &[MapVa] = &va_map.vas;
     let radio_vas = fusion.filter().map(|f| f.detected()).unwrap_or_default();
     let plane_json: Vec<serde_json::Value> = fusion
         .planes
@@ -297,6 +398,55 @@ pub fn write_fused_files(
             })
         })
         .collect();
+    let mut plane_json = plane_json;
+    let n_map = plane_json.len();
+    let landmarks: Vec<bool> = fusion.va_planes().iter().map(|(_, l)| *l).collect();
+    for (i, (p, src)) in va_map.planes.iter().enumerate().skip(n_map) {
+        let support: Vec<u64> = refined
+            .iter()
+            .filter(|v| v.planes.contains(&i))
+            .map(|v| v.id)
+            .collect();
+        let source = match src {
+            va_map::PlaneSource::RadioVa(r) => format!(
+                "the plane of the filter's VA {} (a wall the visual map lacks)",
+                fusion.radio_vas().get(*r).map_or(0, |v| v.id)
+            ),
+            va_map::PlaneSource::Visual if landmarks.get(i).copied().unwrap_or(false) => {
+                "plane landmark of the keyframes' measured depth (no Gaussian-map plane matches it)"
+                    .into()
+            }
+            va_map::PlaneSource::Visual => "visual".into(),
+        };
+        plane_json.push(serde_json::json!({
+            "index": i,
+            "normal": [p.normal.x, p.normal.y, p.normal.z],
+            "offset": p.offset,
+            "source": source,
+            "va_support": support,
+        }));
+    }
+    let hypotheses: Vec<serde_json::Value> = va_map
+        .hypotheses
+        .iter()
+        .map(|(h, e, accepted)| {
+            serde_json::json!({
+                "pa": h.pa,
+                "position": [h.position.x, h.position.y, h.position.z],
+                "planes": h.planes,
+                "radio_index": h.radio,
+                "evidence": e,
+                "accepted": accepted,
+            })
+        })
+        .collect();
+    let va_rule = match channel.filter(|c| c.config.enabled) {
+        Some(c) => format!(
+            "every mirror image of a PA in one plane (order 1) or two in turn (up to order {}), and every filter VA no image explains within {} m, predicts a path per frame from the fused pose; all are fitted jointly to the frame's channel response beside the extracted components; a VA is one detected (joint-amplitude statistic above {}) in at least {} frames, at its mirror position; radio_position keeps the filter's estimate",
+            c.config.max_order, c.config.merge_gate, c.config.threshold, c.config.min_frames
+        ),
+        None => "a detected VA is moved to the nearest mirror image of its PA in one map plane (order 1) or in two in turn (order 2) within the gate; radio_position keeps the filter's estimate".into(),
+    };
     let pas: Vec<[f64; 3]> = fusion.pas().iter().map(|p| [p.x, p.y, p.z]).collect();
     write_json(
         &dir.join("fused_map.json"),
@@ -306,13 +456,31 @@ pub fn write_fused_files(
             "pas": pas,
             "vas": refined,
             "planes": plane_json,
-            "va_rule": "a detected VA is moved to the nearest mirror image of its PA in one map plane (order 1) or in two in turn (order 2) within the gate; radio_position keeps the filter's estimate",
+            "va_rule": va_rule,
+            "va_hypotheses": hypotheses,
         }),
     )?;
-    files::write_atomic(
-        &dir.join("fusion.log"),
-        (fusion.log.join("\n") + "\n").as_bytes(),
-    )?;
+    let mut log = fusion.log.clone();
+    if channel.is_some_and(|c| c.config.enabled) {
+        let count = |s: &str| refined.iter().filter(|v| v.source == s).count();
+        log.push(format!(
+            "VA map: {} hypotheses tested in the channel, {} accepted ({} wall images the filter also holds, {} wall images only, {} filter VAs no wall explains); {} filter VAs",
+            va_map.hypotheses.len(),
+            refined.len(),
+            count("walls+radio"),
+            count("walls"),
+            count("radio"),
+            radio_vas.len()
+        ));
+        for (h, e, acc) in &va_map.hypotheses {
+            log.push(format!(
+                "  VA hypothesis pa {} planes {:?} radio {:?} at [{:.3}, {:.3}, {:.3}]: detected in {}/{} frames ({} resolved), median statistic {:.1}{}",
+                h.pa, h.planes, h.radio, h.position.x, h.position.y, h.position.z, e.detected, e.tested, e.resolved, e.median_statistic,
+                if *acc { ", accepted" } else { "" }
+            ));
+        }
+    }
+    files::write_atomic(&dir.join("fusion.log"), (log.join("\n") + "\n").as_bytes())?;
     // Truth comparisons.
     let (c, p) = truth.ospa;
     let truth_pts: Vec<glam::DVec3> = truth

@@ -16,4 +16,5 @@ pub mod plane_factors;
 pub mod planes;
 pub mod radio_baselines;
 pub mod radio_run;
+pub mod va_map;
 pub mod viewer;

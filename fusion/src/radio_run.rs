@@ -511,14 +511,11 @@ pub fn extraction_stats(meas: &Measurements, ds: &RadioDataset) -> ExtractionSta
     }
 }
 
-/// Measurements extracted from the simulated CFR by [`radio::mpc`]: every frame and base
-/// station, orientation the true camera rotation.
-pub fn extracted_measurements(
+/// The MPC extractor for the array and subcarriers of `ds`.
+pub fn radio_extractor(
     ds: &RadioDataset,
-    poses: &[DMat4],
     params: &radio::mpc::MpcParams,
-    frames: Option<usize>,
-) -> anyhow::Result<Measurements> {
+) -> anyhow::Result<radio::mpc::Extractor> {
     let array = radio::mpc::ArrayModel {
         positions_body: ds
             .config
@@ -530,7 +527,18 @@ pub fn extracted_measurements(
         frequencies: ds.frequencies(),
         speed_of_light: ds.config.speed_of_light,
     };
-    let extractor = radio::mpc::Extractor::new(&array, params)?;
+    Ok(radio::mpc::Extractor::new(&array, params)?)
+}
+
+/// Measurements extracted from the simulated CFR by [`radio::mpc`]: every frame and base
+/// station, orientation the true camera rotation.
+pub fn extracted_measurements(
+    ds: &RadioDataset,
+    poses: &[DMat4],
+    params: &radio::mpc::MpcParams,
+    frames: Option<usize>,
+) -> anyhow::Result<Measurements> {
+    let extractor = radio_extractor(ds, params)?;
     let nf = frames.unwrap_or(ds.frames.len()).min(ds.frames.len());
     let nb = ds.config.base_stations.len();
     let mut per_frame: Vec<Vec<Measurement>> = vec![Vec::new(); nf];

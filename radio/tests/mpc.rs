@@ -506,7 +506,7 @@ fn known_path_statistic_is_unit_exponential_under_noise() {
     for seed in 0..trials {
         let mut rng = Rng::new(77, seed);
         let h = synthesise(&array, &[], SIGMA2, &mut rng);
-        let t = ex.test_paths(&h, SIGMA2, &hyp).unwrap();
+        let t = ex.test_paths(&h, SIGMA2, &hyp, &[]).unwrap();
         for (s, t) in sum.iter_mut().zip(&t) {
             assert!(t.resolved);
             *s += t.statistic;
@@ -533,7 +533,7 @@ fn known_paths_inside_one_resolution_cell_are_tested_apart() {
     for seed in 0..5 {
         let mut rng = Rng::new(78, seed);
         let h = synthesise(&array, &[strong.clone(), weak.clone()], SIGMA2, &mut rng);
-        let t = ex.test_paths(&h, SIGMA2, &hyp).unwrap();
+        let t = ex.test_paths(&h, SIGMA2, &hyp, &[]).unwrap();
         println!("seed {seed}: {t:?}");
         assert!(t[0].statistic > 1000.0, "{t:?}");
         // 22 dB matched-filter SNR is 158; the correlated neighbour costs it some of that.
@@ -545,11 +545,23 @@ fn known_paths_inside_one_resolution_cell_are_tested_apart() {
         let mag = (weak.alpha[0].powi(2) + weak.alpha[1].powi(2)).sqrt();
         assert!(e < 0.3 * mag, "amplitude error {e} of {mag}");
     }
+    // A strong component beside an empty prediction, fitted as another column, keeps its energy
+    // out of the prediction; left out, it leaks into it.
+    let near = path(5.12, -40.0, 10.0, 40.0, 0.7, SIGMA2);
+    let mut rng = Rng::new(80, 0);
+    let h = synthesise(&array, &[strong.clone(), near.clone()], SIGMA2, &mut rng);
+    let alone = ex.test_paths(&h, SIGMA2, &hyp[2..], &[]).unwrap();
+    let fitted = ex
+        .test_paths(&h, SIGMA2, &hyp[2..], &[known(&strong), known(&near)])
+        .unwrap();
+    println!("empty prediction: alone {alone:?}, beside the others {fitted:?}");
+    assert!(alone[0].statistic > 15.0, "{alone:?}");
+    assert!(fitted[0].statistic < 15.0, "{fitted:?}");
     // The same path twice cannot be fitted twice: the second copy is unresolved.
     let mut rng = Rng::new(79, 0);
     let h = synthesise(&array, &[strong.clone()], SIGMA2, &mut rng);
     let t = ex
-        .test_paths(&h, SIGMA2, &[known(&strong), known(&strong)])
+        .test_paths(&h, SIGMA2, &[known(&strong), known(&strong)], &[])
         .unwrap();
     assert!(
         t[0].resolved && !t[1].resolved && t[1].statistic == 0.0,
@@ -560,6 +572,9 @@ fn known_paths_inside_one_resolution_cell_are_tested_apart() {
         distance: f64::NAN,
         direction: DVec3::X,
     };
-    assert!(ex.test_paths(&h, SIGMA2, &[bad]).is_err());
-    assert!(ex.test_paths(&h[1..], SIGMA2, &[known(&strong)]).is_err());
+    assert!(ex.test_paths(&h, SIGMA2, &[bad], &[]).is_err());
+    assert!(
+        ex.test_paths(&h[1..], SIGMA2, &[known(&strong)], &[])
+            .is_err()
+    );
 }

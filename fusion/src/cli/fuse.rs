@@ -11,8 +11,9 @@ use datasets_synth::{Sequence, files};
 use fusion::align::Plane;
 use fusion::eval::{camera_at, to_pose};
 use fusion::fused::{FuseConfig, Fusion};
-use fusion::fused_run::{FusedSummary, Truth, to_world, write_fused_files};
-use fusion::radio_run::{extracted_measurements, true_vas};
+use fusion::fused_run::{FusedSummary, Truth, VaChannel, to_world, write_fused_files};
+use fusion::radio_run::{extracted_measurements, radio_extractor, true_vas};
+use fusion::va_map::VaMapConfig;
 use nalgebra::Vector3;
 use radio::BpParams;
 use serde::Deserialize;
@@ -92,9 +93,14 @@ struct FileConfig {
     fusion: Option<FuseConfig>,
     #[serde(default)]
     radio: Option<serde_json::Value>,
+    /// Options of the fused VA map (`fusion::va_map`). It is built once at the end of the run
+    /// from the final trajectory and maps, so it is not part of the checkpoint's manifest: a
+    /// resumed run may change it.
+    #[serde(default)]
+    va_map: Option<VaMapConfig>,
 }
 
-fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
+fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams, VaMapConfig)> {
     let file: FileConfig = match &a.config {
         Some(p) => serde_json::from_str(&files::read_text(p)?)
             .with_context(|| format!("{}: bad configuration", p.display()))?,
@@ -141,7 +147,15 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams)> {
     if let Some(n) = a.particles {
         radio.particles = n;
     }
-    Ok((slam, fuse, radio))
+    let va_map = file.va_map.unwrap_or_default();
+    if !(1..=2).contains(&va_map.max_order)
+        || !(va_map.threshold.is_finite() && va_map.threshold > 0.0)
+    {
+        bail!(
+            "config section \"va_map\": max_order must be 1 or 2 and threshold a positive number"
+        );
+    }
+    Ok((slam, fuse, radio, va_map))
 }
 
 const MANIFEST_FORMAT: &str = "mipslam-fuse-manifest-1";
@@ -249,7 +263,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
     let Some(dir) = a.resume.clone().or_else(|| a.out.clone()) else {
         bail!("--out RUN is required (or --resume RUN)");
     };
-    let (slam_cfg, fuse_cfg, params) = configs(a)?;
+    let (slam_cfg, fuse_cfg, params, va_cfg) = configs(a)?;
     let seq = Sequence::open(&seq_path)?;
     if seq.is_empty() {
         bail!("{}: no frames", seq_path.display());
@@ -368,6 +382,7 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
             "slam": slam_cfg,
             "fusion": fuse_cfg,
             "radio": params,
+            "va_map": va_cfg,
             "start_position": [start.x, start.y, start.z],
             "start_position_source": "the sequence's first ground-truth position (the radio filter's start prior; the only use of ground truth in the fused run besides --no-visual-orientation's true orientation)",
         }),
@@ -471,7 +486,18 @@ pub fn fuse(a: &FuseArgs) -> anyhow::Result<FuseSummary> {
         ospa: (1.0, 2.0),
     };
     let stamps: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
-    let fused = write_fused_files(&dir, &stamps, &fz, &truth)?;
+    let extractor = radio_extractor(&ds, &mp)?;
+    let channel = VaChannel {
+        dataset: &ds,
+        extractor: &extractor,
+        config: va_cfg,
+    };
+    let tv = Instant::now();
+    let fused = write_fused_files(&dir, &stamps, &fz, &truth, Some(&channel))?;
+    eprintln!(
+        "fuse: fused maps written in {:.1} s (VA map tested in the channel)",
+        tv.elapsed().as_secs_f64()
+    );
     print_summary(&fused);
     Ok(FuseSummary {
         fused,

@@ -12,12 +12,21 @@
 //! two columns, so a weak second-order path beside a strong first-order one is tested for
 //! what it adds, where the search merges the two into one biased component.
 //!
+//! The frame's other components (those the search extracted that no predicted path explains)
+//! enter as further columns, so that their energy does not leak into a prediction near them;
+//! one whose steering correlation with a predicted path exceeds [`EXPLAINED_CORRELATION`] is
+//! that path and is left out.
+//!
 //! Columns whose steering correlation with an earlier column exceeds
 //! [`DUPLICATE_CORRELATION`] cannot be told apart: such a path is reported unresolved
 //! (statistic 0), and the earlier one keeps the energy.
 
 use super::{C64, DUPLICATE_CORRELATION, Extractor, MpcError, Phasors, solve_hermitian};
 use glam::DVec3;
+
+/// Steering correlation `|s_iᴴ s_j| / ‖s‖²` above which another component is taken to be the
+/// predicted path itself (about a third of a resolution cell in delay at the same angle).
+pub const EXPLAINED_CORRELATION: f64 = 0.5;
 
 /// A path given by its distance (c·τ, metres) and the unit direction it arrives from, in the
 /// body frame (the convention of [`crate::measurement`]).
@@ -42,13 +51,15 @@ pub struct PathTest {
 
 impl Extractor {
     /// Fits `paths` jointly to one frame's CFR (`A × N` samples, antenna-major) and tests each
-    /// (see the module doc). Paths with a non-finite distance or a zero direction are
-    /// refused.
+    /// (see the module doc), beside the frame's `others` (e.g. its extracted components, as
+    /// [`KnownPath`]s), which are fitted but not tested. Paths with a non-finite distance or a
+    /// zero direction are refused.
     pub fn test_paths(
         &self,
         cfr: &[[f32; 2]],
         noise_variance: f64,
         paths: &[KnownPath],
+        others: &[KnownPath],
     ) -> Result<Vec<PathTest>, MpcError> {
         let (a_n, n) = (self.antennas, self.subcarriers);
         if cfr.len() != a_n * n {
@@ -67,15 +78,28 @@ impl Extractor {
         let im: Vec<f64> = cfr.iter().map(|v| f64::from(v[1])).collect();
         let steer: Vec<_> = paths
             .iter()
+            .chain(others)
             .map(|p| self.steering(p.distance, p.direction.normalize()))
             .collect();
-        // Columns: every path not (nearly) a duplicate of an earlier kept one.
+        let corr = |i: usize, j: usize| self.inner(&steer[i], &steer[j]).norm() / self.s0;
+        // Columns: every path not (nearly) a duplicate of an earlier kept one, then every other
+        // component that no kept path explains.
         let mut kept: Vec<usize> = Vec::new();
         for i in 0..paths.len() {
-            let dup = kept.iter().any(|&j| {
-                self.inner(&steer[i], &steer[j]).norm() / self.s0 > DUPLICATE_CORRELATION
-            });
-            if !dup {
+            if !kept.iter().any(|&j| corr(i, j) > DUPLICATE_CORRELATION) {
+                kept.push(i);
+            }
+        }
+        let tested = kept.len();
+        for i in paths.len()..steer.len() {
+            let explained = kept[..tested]
+                .iter()
+                .any(|&j| corr(i, j) > EXPLAINED_CORRELATION);
+            if !explained
+                && !kept[tested..]
+                    .iter()
+                    .any(|&j| corr(i, j) > DUPLICATE_CORRELATION)
+            {
                 kept.push(i);
             }
         }
@@ -122,7 +146,7 @@ impl Extractor {
         let Some(alpha) = solve_hermitian(&g, k, &y) else {
             return Ok(out);
         };
-        for (r, &i) in kept.iter().enumerate() {
+        for (r, &i) in kept.iter().enumerate().take(tested) {
             let mut e = vec![C64::new(0.0, 0.0); k];
             e[r] = C64::new(1.0, 0.0);
             let Some(col) = solve_hermitian(&g, k, &e) else {
