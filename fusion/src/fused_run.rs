@@ -183,6 +183,7 @@ pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow:
             vas: fusion.refined_vas().iter().map(map_va_of).collect(),
             hypotheses: Vec::new(),
             planes: Vec::new(),
+            searched: Vec::new(),
         });
     };
     let Some(world) = fusion.world_poses() else {
@@ -190,6 +191,7 @@ pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow:
             vas: Vec::new(),
             hypotheses: Vec::new(),
             planes: Vec::new(),
+            searched: Vec::new(),
         });
     };
     let planes: Vec<Plane> = fusion.va_planes().iter().map(|(p, _)| *p).collect();
@@ -366,7 +368,9 @@ pub fn write_fused_files(
         .iter()
         .map(|(_, d)| d.map(|d| d.transformed(&t)))
         .collect();
+    let tv = std::time::Instant::now();
     let va_map = fused_va_map(fusion, channel)?;
+    let va_map_ms = tv.elapsed().as_secs_f64() * 1e3;
     let refined: &[MapVa] = &va_map.vas;
     let radio_vas = fusion.filter().map(|f| f.detected()).unwrap_or_default();
     let plane_json: Vec<serde_json::Value> = fusion
@@ -408,9 +412,8 @@ pub fn write_fused_files(
             .map(|v| v.id)
             .collect();
         let source = match src {
-            va_map::PlaneSource::RadioVa(r) => format!(
-                "the plane of the filter's VA {} (a wall the visual map lacks)",
-                fusion.radio_vas().get(*r).map_or(0, |v| v.id)
+            va_map::PlaneSource::Channel(n) => format!(
+                "found in the channel on a side of the room the visual map leaves open (first-order images detected in {n} frames)"
             ),
             va_map::PlaneSource::Visual if landmarks.get(i).copied().unwrap_or(false) => {
                 "plane landmark of the keyframes' measured depth (no Gaussian-map plane matches it)"
@@ -472,6 +475,13 @@ pub fn write_fused_files(
             count("radio"),
             radio_vas.len()
         ));
+        for w in &va_map.searched {
+            log.push(format!(
+                "  wall search towards [{:.3}, {:.3}, {:.3}]: best plane at {:.3} m, mean statistic {:.1}, first-order images detected in {} frames{}",
+                -w.plane.normal.x, -w.plane.normal.y, -w.plane.normal.z, -w.plane.offset, w.mean_statistic, w.detected,
+                if w.wall { ", a wall" } else { "" }
+            ));
+        }
         for (h, e, acc) in &va_map.hypotheses {
             log.push(format!(
                 "  VA hypothesis pa {} planes {:?} radio {:?} at [{:.3}, {:.3}, {:.3}]: detected in {}/{} frames ({} resolved), median statistic {:.1}{}",
@@ -615,6 +625,16 @@ pub fn write_fused_files(
                 "plane_correction_per_frame_mean": mean(&tm.plane_correction_ms),
                 "visual_per_frame_mean": mean(&tm.visual_ms),
                 "alignments": tm.align_ms.len(),
+                "va_map_total": va_map_ms,
+            },
+            "va_map": {
+                "hypotheses": va_map.hypotheses.len(),
+                "accepted": refined.len(),
+                "walls_and_radio": refined.iter().filter(|v| v.source == "walls+radio").count(),
+                "walls_only": refined.iter().filter(|v| v.source == "walls").count(),
+                "radio_only": refined.iter().filter(|v| v.source == "radio").count(),
+                "implied": refined.iter().filter(|v| v.implied).count(),
+                "planes_found_in_the_channel": va_map.planes.iter().filter(|(_, s)| matches!(s, va_map::PlaneSource::Channel(_))).count(),
             },
         }),
     )?;

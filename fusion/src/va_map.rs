@@ -43,9 +43,11 @@ pub struct VaMapConfig {
     /// Two hypotheses closer than this (metres) are one (e.g. the two orders of a corner's
     /// second-order image).
     pub same_va: f64,
-    /// Add the planes of the filter's first-order VAs that the visual map lacks (walls the
-    /// camera never saw; see [`radio_va_planes`]).
-    pub radio_planes: bool,
+    /// Search the channel for walls on the sides of the room that the visual map leaves open
+    /// (walls the camera never saw; see [`search_walls`]).
+    pub search: bool,
+    /// How far beyond the trajectory the search looks, metres.
+    pub search_range: f64,
 }
 
 impl Default for VaMapConfig {
@@ -56,8 +58,9 @@ impl Default for VaMapConfig {
             min_frames: 30,
             threshold: 10.0,
             merge_gate: 0.3,
-            same_va: 0.05,
-            radio_planes: true,
+            same_va: 0.15,
+            search: true,
+            search_range: 6.0,
         }
     }
 }
@@ -149,6 +152,8 @@ pub struct Evidence {
     pub detected: usize,
     /// Median statistic over the tested frames.
     pub median_statistic: f64,
+    /// Mean statistic over the tested frames.
+    pub mean_statistic: f64,
 }
 
 /// One frame's inputs for [`evidence`]: the fused camera-to-world pose (the array's body frame
@@ -227,6 +232,11 @@ pub fn evidence(
                 resolved,
                 detected: s.iter().filter(|&&x| x > threshold).count(),
                 median_statistic: if s.is_empty() { 0.0 } else { s[s.len() / 2] },
+                mean_statistic: if s.is_empty() {
+                    0.0
+                } else {
+                    s.iter().sum::<f64>() / s.len() as f64
+                },
             }
         })
         .collect())
@@ -273,9 +283,10 @@ pub struct MapVa {
 pub enum PlaneSource {
     /// The visual map (the Gaussian map's planes, the keyframes' plane landmarks).
     Visual,
-    /// The plane of a first-order VA of the filter, `(a + v) / 2` with normal `v − a`: a wall
-    /// the camera never saw (index into the filter's VAs).
-    RadioVa(usize),
+    /// Found in the channel on a side of the room the visual map leaves open (a wall the camera
+    /// never saw; see [`search_walls`]), with the frames its first-order images were
+    /// detected in.
+    Channel(usize),
 }
 
 /// The fused VA map and everything tested for it.
@@ -285,8 +296,10 @@ pub struct VaMap {
     pub vas: Vec<MapVa>,
     /// Every hypothesis with its evidence (accepted or not).
     pub hypotheses: Vec<(Hypothesis, Evidence, bool)>,
-    /// The planes mirrored in: the visual planes given, then those of the filter's VAs.
+    /// The planes mirrored in: the visual planes given, then the walls found in the channel.
     pub planes: Vec<(Plane, PlaneSource)>,
+    /// The channel's wall search, per side of the room.
+    pub searched: Vec<WallSearch>,
 }
 
 /// Within this angle of a building axis, a VA's plane is a wall.
@@ -318,66 +331,100 @@ fn axes(planes: &[Plane]) -> Vec<Vector3<f64>> {
     out
 }
 
-/// Planes of the filter's VAs that are walls the visual planes do not hold. The filter's VAs
-/// are taken nearest their PA first (a first-order image lies nearer than the second-order
-/// images of its wall); one that no mirror image of the planes so far explains (within
-/// `config.merge_gate`) gives its plane (see [`PlaneSource::RadioVa`]) when that plane runs
-/// along a building axis of `visual` (within 3°), leaves every point of `room` (the start
-/// first, then the trajectory) at least 5 cm on its PA's side, and is no plane so far (5°,
-/// 10 cm). A second-order image of two perpendicular walls gives a diagonal plane (no axis);
-/// one of two parallel walls is explained once the nearer wall's plane is there.
-pub fn radio_va_planes(
+/// The outcome of [`search_walls`] on one side of the room.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallSearch {
+    /// The best plane found (normal into the room).
+    pub plane: Plane,
+    /// Its score: the sum over PAs of the mean statistic of the first-order images.
+    pub mean_statistic: f64,
+    /// Frames (summed over PAs) in which those images were detected.
+    pub detected: usize,
+    /// Whether it is taken as a wall.
+    pub wall: bool,
+}
+
+/// Searches the channel for the walls of the room along its building axes: for each axis
+/// direction `d` (both ways), planes `d · x = s` for `s` from 5 cm beyond the furthest room
+/// point to [`VaMapConfig::search_range`] further, every 4 cm, then every 1 cm around the
+/// best; each is scored by the mean statistic of the first-order images of the PAs in it over
+/// the frames (`test`), a matched filter whose peak is the wall (a double bounce between two
+/// parallel walls is the image of a plane further out and is weaker). The peak is a wall when
+/// those images are detected in at least `min_frames` frames there and no plane of `planes`
+/// is within 3° and 5 cm of it (that plane is the wall). A plane of `planes` that is no wall
+/// (a table top) does not hide the wall behind it.
+pub fn search_walls<E>(
     pas: &[Vector3<f64>],
-    visual: &[Plane],
+    planes: &[Plane],
     room: &[Vector3<f64>],
-    radio: &[planes::RadioVa],
     config: &VaMapConfig,
-) -> Vec<(Plane, PlaneSource)> {
-    let ax = axes(visual);
-    let inside = room.first().copied().unwrap_or_else(Vector3::zeros);
-    let mut order: Vec<usize> = (0..radio.len())
-        .filter(|&r| radio[r].pa < pas.len())
-        .collect();
-    order.sort_by(|&x, &y| {
-        let dx = (radio[x].position - pas[radio[x].pa]).norm();
-        let dy = (radio[y].position - pas[radio[y].pa]).norm();
-        dx.total_cmp(&dy)
-    });
-    let mut all: Vec<Plane> = visual.to_vec();
-    let mut out: Vec<(Plane, PlaneSource)> = Vec::new();
-    for r in order {
-        let v = &radio[r];
-        let a = &pas[v.pa];
-        let hyps = mirror_hypotheses(
-            std::slice::from_ref(a),
-            &all,
-            &inside,
-            config.max_order,
-            config.same_va,
-        );
-        if hyps
-            .iter()
-            .any(|h| (h.position - v.position).norm() <= config.merge_gate)
-        {
-            continue;
-        }
-        let Some(p) = planes::plane_of_va(a, &v.position) else {
-            continue;
-        };
-        let on_axis = ax
-            .iter()
-            .any(|x| x.dot(&p.normal).abs() >= AXIS_DEG.to_radians().cos());
-        let bounds = p.distance(a) < -0.05 && room.iter().all(|x| p.distance(x) < -0.05);
-        let known = all.iter().any(|q| {
-            p.angle_to(q) <= 5f64.to_radians()
-                && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= 0.1
-        });
-        if on_axis && bounds && !known {
-            all.push(p);
-            out.push((p, PlaneSource::RadioVa(r)));
+    test: &mut impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
+) -> Result<Vec<WallSearch>, E> {
+    let mut out = Vec::new();
+    for x in axes(planes) {
+        for d in [x, -x] {
+            let far = room
+                .iter()
+                .map(|p| d.dot(p))
+                .fold(f64::NEG_INFINITY, f64::max)
+                + 0.05;
+            let plane = |s: f64| Plane {
+                normal: -d,
+                offset: -s,
+            };
+            let mut score = |s: f64| -> Result<(f64, usize), E> {
+                let p = plane(s);
+                let hyps: Vec<Hypothesis> = pas
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, a)| p.distance(a) > 0.05)
+                    .map(|(k, a)| Hypothesis {
+                        pa: k,
+                        position: p.mirror(a),
+                        planes: Vec::new(),
+                        radio: None,
+                    })
+                    .collect();
+                let ev = test(&hyps)?;
+                Ok((
+                    ev.iter().map(|e| e.mean_statistic).sum(),
+                    ev.iter().map(|e| e.detected).sum(),
+                ))
+            };
+            let coarse: Vec<f64> = (0..)
+                .map(|i| far + 0.04 * i as f64)
+                .take_while(|s| *s <= far + config.search_range)
+                .collect();
+            let scores: Vec<(f64, usize)> =
+                coarse.iter().map(|&s| score(s)).collect::<Result<_, E>>()?;
+            let Some(i) = (0..scores.len()).max_by(|&i, &j| scores[i].0.total_cmp(&scores[j].0))
+            else {
+                continue;
+            };
+            let (mut s_best, mut best) = (coarse[i], scores[i]);
+            for k in -3..=3 {
+                let s = coarse[i] + 0.01 * f64::from(k);
+                if k != 0 && s >= far {
+                    let c = score(s)?;
+                    if c.0 > best.0 {
+                        (s_best, best) = (s, c);
+                    }
+                }
+            }
+            let p = plane(s_best);
+            let known = planes.iter().any(|q| {
+                p.angle_to(q) <= AXIS_DEG.to_radians()
+                    && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= 0.05
+            });
+            out.push(WallSearch {
+                plane: p,
+                mean_statistic: best.0,
+                detected: best.1,
+                wall: best.1 >= config.min_frames && !known,
+            });
         }
     }
-    out
+    Ok(out)
 }
 
 /// Builds the fused VA map (see the module doc): `visual` the visual planes in the world
@@ -390,13 +437,21 @@ pub fn build<E>(
     room: &[Vector3<f64>],
     radio: &[planes::RadioVa],
     config: &VaMapConfig,
-    test: impl FnOnce(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
+    mut test: impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
 ) -> Result<VaMap, E> {
     let mut all_planes: Vec<(Plane, PlaneSource)> =
         visual.iter().map(|p| (*p, PlaneSource::Visual)).collect();
-    if config.radio_planes {
-        all_planes.extend(radio_va_planes(pas, visual, room, radio, config));
-    }
+    let searched = if config.search {
+        search_walls(pas, visual, room, config, &mut test)?
+    } else {
+        Vec::new()
+    };
+    all_planes.extend(
+        searched
+            .iter()
+            .filter(|w| w.wall)
+            .map(|w| (w.plane, PlaneSource::Channel(w.detected))),
+    );
     let plane_list: Vec<Plane> = all_planes.iter().map(|(p, _)| *p).collect();
     let inside = room.first().copied().unwrap_or_else(Vector3::zeros);
     let mut hyps = mirror_hypotheses(pas, &plane_list, &inside, config.max_order, config.same_va);
@@ -427,7 +482,19 @@ pub fn build<E>(
             && ev[i].resolved < config.min_frames
             && hyps[i].planes.iter().all(|&k| confirmed[k])
     };
-    let mut accepted: Vec<bool> = (0..hyps.len()).map(|i| detected(i) || implied(i)).collect();
+    let mut accepted: Vec<bool> = (0..hyps.len()).map(detected).collect();
+    // Implied images, unless an accepted one is the same VA (within the merge gate: the two
+    // orders of one corner image, apart by the walls' angle errors).
+    for i in 0..walls {
+        if !accepted[i] && implied(i) {
+            let same = (0..walls).any(|j| {
+                accepted[j]
+                    && hyps[j].pa == hyps[i].pa
+                    && (hyps[j].position - hyps[i].position).norm() <= config.merge_gate
+            });
+            accepted[i] = !same;
+        }
+    }
     for i in walls..hyps.len() {
         let explained = (0..walls).any(|j| {
             accepted[j]
@@ -489,5 +556,264 @@ pub fn build<E>(
             .map(|((h, e), a)| (h, e, a))
             .collect(),
         planes: all_planes,
+        searched,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use radio::mpc::{ArrayModel, MpcParams};
+    use radio::rng::Rng;
+
+    /// A 4 × 3 × 2.5 m shoebox: floor, ceiling, x0, x1, y0, y1 (normals into the room).
+    fn room() -> Vec<Plane> {
+        let p = |n: [f64; 3], d: f64| Plane {
+            normal: Vector3::from(n),
+            offset: d,
+        };
+        vec![
+            p([0.0, 0.0, 1.0], 0.0),
+            p([0.0, 0.0, -1.0], -2.5),
+            p([1.0, 0.0, 0.0], 0.0),
+            p([-1.0, 0.0, 0.0], -4.0),
+            p([0.0, 1.0, 0.0], 0.0),
+            p([0.0, -1.0, 0.0], -3.0),
+        ]
+    }
+
+    fn has(h: &[Hypothesis], x: [f64; 3]) -> Option<&Hypothesis> {
+        h.iter()
+            .find(|h| (h.position - Vector3::from(x)).norm() < 1e-9)
+    }
+
+    #[test]
+    fn mirror_images_match_hand_computed_ones() {
+        let pa = Vector3::new(1.0, 0.5, 2.0);
+        let inside = Vector3::new(2.0, 1.5, 1.0);
+        let h = mirror_hypotheses(&[pa], &room(), &inside, 2, 0.05);
+        // Order 1: floor (1, .5, −2), ceiling (1, .5, 3), x0 (−1, .5, 2), x1 (7, .5, 2),
+        // y0 (1, −.5, 2), y1 (1, 5.5, 2).
+        for (x, k) in [
+            ([1.0, 0.5, -2.0], 0),
+            ([1.0, 0.5, 3.0], 1),
+            ([-1.0, 0.5, 2.0], 2),
+            ([7.0, 0.5, 2.0], 3),
+            ([1.0, -0.5, 2.0], 4),
+            ([1.0, 5.5, 2.0], 5),
+        ] {
+            let v = has(&h, x).unwrap_or_else(|| panic!("no image at {x:?}"));
+            assert_eq!(v.planes, vec![k]);
+        }
+        // Order 2: floor then ceiling: (1, .5, −2) mirrored in z = 2.5 is (1, .5, 7); ceiling
+        // then floor (1, .5, −3); x0 then x1: (−1) → 9; x1 then x0: 7 → −7; a corner (x0
+        // then y0) (−1, −.5, 2), the same point as y0 then x0 (one hypothesis).
+        for x in [
+            [1.0, 0.5, 7.0],
+            [1.0, 0.5, -3.0],
+            [9.0, 0.5, 2.0],
+            [-7.0, 0.5, 2.0],
+            [-1.0, -0.5, 2.0],
+        ] {
+            assert!(has(&h, x).is_some(), "no image at {x:?}");
+        }
+        // 6 first-order and 30 ordered pairs: the 6 parallel ones are distinct, the 24
+        // perpendicular ones coincide two by two: 6 + 6 + 12 = 24 distinct images.
+        assert_eq!(h.len(), 24, "{h:?}");
+        // A rug 1 cm above the floor is shadowed by the floor: nothing mirrors in it.
+        let mut with_rug = room();
+        with_rug.push(Plane {
+            normal: Vector3::z(),
+            offset: 0.01,
+        });
+        let h2 = mirror_hypotheses(&[pa], &with_rug, &inside, 2, 0.05);
+        assert_eq!(h2.len(), h.len());
+        assert!(h2.iter().all(|x| !x.planes.contains(&6)));
+        // Order 1 only.
+        assert_eq!(mirror_hypotheses(&[pa], &room(), &inside, 1, 0.05).len(), 6);
+    }
+
+    fn radio_va(pa: usize, x: [f64; 3]) -> planes::RadioVa {
+        planes::RadioVa {
+            pa,
+            id: 0,
+            existence: 0.9,
+            position: Vector3::from(x),
+            covariance: [0.0; 9],
+        }
+    }
+
+    #[test]
+    fn the_channel_decides_and_the_image_method_fills_what_it_cannot_test() {
+        let pa = Vector3::new(1.0, 0.5, 2.0);
+        let inside = Vector3::new(2.0, 1.5, 1.0);
+        let radio = [
+            radio_va(0, [1.05, 0.5, -2.0]), // the floor image, 5 cm off
+            radio_va(0, [3.0, 3.0, 3.0]),   // a VA nothing supports
+        ];
+        let config = VaMapConfig {
+            search: false,
+            ..Default::default()
+        };
+        let map = build::<()>(&[pa], &room(), &[inside], &radio, &config, |h| {
+            Ok(h.iter()
+                .map(|h| {
+                    let first = h.planes.len() == 1;
+                    // y1 (plane 5) is blocked: none of its images is seen; the floor·ceiling
+                    // double bounce is never resolved; every other image is detected.
+                    let blocked = h.planes.contains(&5) || h.radio.is_some();
+                    let unresolvable = h.planes == [0, 1];
+                    Evidence {
+                        tested: 100,
+                        resolved: if unresolvable { 0 } else { 100 },
+                        detected: if blocked || unresolvable {
+                            3
+                        } else if first {
+                            100
+                        } else {
+                            60
+                        },
+                        median_statistic: 0.0,
+                        mean_statistic: 0.0,
+                    }
+                })
+                .collect())
+        })
+        .unwrap();
+        let find = |x: [f64; 3]| {
+            map.vas
+                .iter()
+                .find(|v| (Vector3::from(v.position) - Vector3::from(x)).norm() < 1e-9)
+        };
+        // The floor image is the filter's VA, moved to the mirror position.
+        let floor = find([1.0, 0.5, -2.0]).expect("floor image");
+        assert_eq!(floor.source, "walls+radio");
+        assert!((floor.correction.unwrap() - 0.05).abs() < 1e-9);
+        // Nothing of y1, nor the unsupported filter VA.
+        assert!(find([1.0, 5.5, 2.0]).is_none());
+        assert!(
+            map.vas
+                .iter()
+                .all(|v| !v.planes.contains(&5) && v.source != "radio")
+        );
+        // The unresolvable double bounce of two confirmed walls is implied.
+        let fc = find([1.0, 0.5, 7.0]).expect("floor·ceiling image");
+        assert!(fc.implied && fc.source == "walls");
+        // Every second-order image not involving y1 is in.
+        let second = map.vas.iter().filter(|v| v.order == Some(2)).count();
+        let expect = mirror_hypotheses(&[pa], &room(), &inside, 2, 0.05)
+            .iter()
+            .filter(|h| h.planes.len() == 2 && !h.planes.contains(&5))
+            .count();
+        assert_eq!(second, expect);
+        assert_eq!(map.vas.iter().filter(|v| v.order == Some(1)).count(), 5);
+    }
+
+    /// The 3 × 3 × 3 half-wavelength cube at 7 GHz, 128 subcarriers over 2 GHz.
+    fn cube() -> ArrayModel {
+        let c = 299_792_458.0;
+        let s = c / (2.0 * 7e9);
+        let mut pos = Vec::new();
+        for iz in 0..3 {
+            for iy in 0..3 {
+                for ix in 0..3 {
+                    pos.push(glam::DVec3::new(
+                        (ix as f64 - 1.0) * s,
+                        (iy as f64 - 1.0) * s,
+                        (iz as f64 - 1.0) * s,
+                    ));
+                }
+            }
+        }
+        let n = 128;
+        let df = 2e9 / n as f64;
+        ArrayModel::uniform(pos, 7e9 - (n as f64 - 1.0) / 2.0 * df, df, n, c)
+    }
+
+    #[test]
+    fn paths_in_the_channel_confirm_their_images_and_not_the_others() {
+        // CFRs synthesised here (the model of radio::mpc) from the LOS and the six first-order
+        // images except y1's (blocked), at 20 poses; every first-order hypothesis is tested.
+        let array = cube();
+        let ex = Extractor::new(&array, &MpcParams::default()).unwrap();
+        let c = array.speed_of_light;
+        let pa = Vector3::new(1.0, 0.5, 2.0);
+        let planes = room();
+        let inside = Vector3::new(2.0, 1.5, 1.0);
+        let hyps = mirror_hypotheses(&[pa], &planes, &inside, 1, 0.05);
+        let sigma2: f64 = 1e-6;
+        let mut rng = Rng::new(5, 0);
+        let mut cfrs = Vec::new();
+        let mut poses = Vec::new();
+        for k in 0..20 {
+            let t = k as f64 / 19.0;
+            let pose = Isometry3::new(
+                Vector3::new(1.5 + 1.5 * t, 1.0 + 0.8 * t, 1.4),
+                Vector3::new(0.1 * t, 1.0 + 0.5 * t, 0.05),
+            );
+            let mut sources: Vec<(Vector3<f64>, f64)> = vec![(pa, 1.0)];
+            sources.extend(
+                hyps.iter()
+                    .filter(|h| h.planes != [5])
+                    .map(|h| (h.position, 0.5)),
+            );
+            let mut h = Vec::new();
+            for r in &array.positions_body {
+                for &f in &array.frequencies {
+                    let (mut re, mut im) = (0.0, 0.0);
+                    for (src, gain) in &sources {
+                        let p = predicted_path(&pose, src);
+                        let u = p.direction.normalize();
+                        // 40 dB matched-filter SNR at 1 m, falling with distance.
+                        let amp = gain * (1e4 * sigma2 / (27.0 * 128.0)).sqrt() / p.distance;
+                        let cycles = f * (p.distance - u.dot(*r)) / c;
+                        let (s, co) = (-std::f64::consts::TAU * cycles.fract()).sin_cos();
+                        re += amp * co;
+                        im += amp * s;
+                    }
+                    let sd = (sigma2 / 2.0_f64).sqrt();
+                    h.push([
+                        (re + sd * rng.normal()) as f32,
+                        (im + sd * rng.normal()) as f32,
+                    ]);
+                }
+            }
+            cfrs.push(h);
+            poses.push(pose);
+        }
+        let frames: Vec<FrameChannel<'_>> = cfrs
+            .iter()
+            .zip(&poses)
+            .map(|(h, p)| FrameChannel {
+                pose: *p,
+                per_pa: vec![(&h[..], Vec::new())],
+            })
+            .collect();
+        let ev = evidence(&ex, sigma2, &[pa], &hyps, &frames, 10.0).unwrap();
+        for (h, e) in hyps.iter().zip(&ev) {
+            println!("{:?}: {e:?}", h.planes);
+            assert_eq!(e.tested, 20);
+            if h.planes == [5] {
+                assert!(e.detected <= 1, "blocked y1 detected: {e:?}");
+            } else {
+                assert!(e.detected >= 19, "{:?} missed: {e:?}", h.planes);
+            }
+        }
+        // A pose 50 cm off makes the tests miss (the predictions leave the paths' cells).
+        let off: Vec<FrameChannel<'_>> = cfrs
+            .iter()
+            .zip(&poses)
+            .map(|(h, p)| FrameChannel {
+                pose: Isometry3::from_parts(
+                    (p.translation.vector + Vector3::new(0.5, -0.4, 0.3)).into(),
+                    p.rotation,
+                ),
+                per_pa: vec![(&h[..], Vec::new())],
+            })
+            .collect();
+        let ev_off = evidence(&ex, sigma2, &[pa], &hyps, &off, 10.0).unwrap();
+        let hits: usize = ev_off.iter().map(|e| e.detected).sum();
+        let hits_true: usize = ev.iter().map(|e| e.detected).sum();
+        assert!(hits * 2 < hits_true, "{hits} of {hits_true}");
+    }
 }

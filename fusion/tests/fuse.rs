@@ -172,7 +172,26 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
             .unwrap();
     assert!(!m["planes"].as_array().unwrap().is_empty(), "no planes");
     assert!(!m["vas"].as_array().unwrap().is_empty(), "no VAs");
+    assert!(
+        m["va_hypotheses"].as_array().unwrap().len() >= m["vas"].as_array().unwrap().len(),
+        "every VA of the map is a tested hypothesis"
+    );
+    // The VA map tested in the channel beats the filter's own (measured on this sequence:
+    // see the printout).
+    let rm: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("radio_metrics.json")).unwrap())
+            .unwrap();
+    let (o_r, o_f) = (
+        rm["summary"]["ospa_radio"].as_f64().unwrap(),
+        rm["summary"]["ospa_fused"].as_f64().unwrap(),
+    );
+    eprintln!(
+        "VA map OSPA: radio {o_r:.3} m, fused {o_f:.3} m; {}",
+        rm["va_map"]
+    );
+    assert!(o_f < 0.8 * o_r, "fused VA map OSPA {o_f} vs radio {o_r}");
     let log = std::fs::read_to_string(run.join("fusion.log")).unwrap();
+    assert!(log.contains("VA map:"), "{log}");
     assert!(log.contains("held at the radio position"), "{log}");
     let backend = std::fs::read_to_string(run.join("backend.log")).unwrap();
     assert!(backend.contains("position priors"), "{backend}");
@@ -225,7 +244,7 @@ fn fuse_reports_missing_radio_and_bad_config_clearly() {
     let o = mipslam(&["fuse", "--print-config"]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    for k in ["slam", "fusion", "radio"] {
+    for k in ["slam", "fusion", "radio", "va_map"] {
         assert!(v.get(k).is_some(), "no {k} section");
     }
 }

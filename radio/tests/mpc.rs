@@ -559,7 +559,7 @@ fn known_paths_inside_one_resolution_cell_are_tested_apart() {
     assert!(fitted[0].statistic < 15.0, "{fitted:?}");
     // The same path twice cannot be fitted twice: the second copy is unresolved.
     let mut rng = Rng::new(79, 0);
-    let h = synthesise(&array, &[strong.clone()], SIGMA2, &mut rng);
+    let h = synthesise(&array, std::slice::from_ref(&strong), SIGMA2, &mut rng);
     let t = ex
         .test_paths(&h, SIGMA2, &[known(&strong), known(&strong)], &[])
         .unwrap();

@@ -543,12 +543,17 @@ pub fn run(a: FuseArgs) -> anyhow::Result<()> {
                 "slam": SlamConfig::default(),
                 "fusion": FuseConfig::default(),
                 "radio": BpParams::indoor_3d(),
+                "va_map": VaMapConfig::default(),
             }))?
         );
         return Ok(());
     }
     let r = fuse(&a)?;
-    let dir: &Path = a.out.as_deref().unwrap_or(Path::new("."));
+    let dir: &Path = a
+        .out
+        .as_deref()
+        .or(a.resume.as_deref())
+        .unwrap_or(Path::new("."));
     println!(
         "fuse: {} frames in {:.1} s; wrote {}; evaluate with `mipslam eval {} {}`",
         r.frames,
