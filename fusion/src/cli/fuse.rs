@@ -148,11 +148,16 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams, Va
         radio.particles = n;
     }
     let va_map = file.va_map.unwrap_or_default();
-    if !(1..=2).contains(&va_map.max_order)
-        || !(va_map.threshold.is_finite() && va_map.threshold > 0.0)
-    {
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    let ok = (1..=2).contains(&va_map.max_order)
+        && va_map.min_frames >= 1
+        && positive(va_map.threshold)
+        && positive(va_map.merge_gate)
+        && positive(va_map.same_va)
+        && positive(va_map.search_range);
+    if !ok {
         bail!(
-            "config section \"va_map\": max_order must be 1 or 2 and threshold a positive number"
+            "config section \"va_map\": max_order must be 1 or 2, min_frames at least 1, and threshold, merge_gate, same_va and search_range positive numbers"
         );
     }
     Ok((slam, fuse, radio, va_map))
