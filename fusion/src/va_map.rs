@@ -1,22 +1,31 @@
-//! The fused VA map: virtual anchors proposed by the visual walls and confirmed in the channel.
+//! The fused VA map: virtual anchors proposed by the walls and confirmed in the channel.
 //!
 //! The radio filter finds a VA only after its path has been extracted, associated and tracked
 //! for many frames; the extractor merges a weak second-order path with a strong first-order one
 //! inside a resolution cell (`c / B` in delay), and a far VA that the filter never confirms is
 //! missing from its map. The visual map knows where the walls are. Every mirror image of a PA
 //! in one wall (order 1) or in two in turn (order 2) is a VA *hypothesis*; so is every VA of
-//! the filter that no mirror image explains. Per frame, each hypothesis predicts a path (its
-//! distance and body-frame direction from the fused pose), and all predictions are fitted
-//! jointly to the frame's channel response beside the components the extractor found that no
-//! prediction explains ([`radio::mpc::Extractor::test_paths`]); a prediction is *detected*
-//! when its joint amplitude's statistic exceeds [`VaMapConfig::threshold`]. A hypothesis
-//! detected in at least [`VaMapConfig::min_frames`] frames is a VA of the map, at its mirror
-//! position (or the filter's estimate for one no wall explains); the filter's VA nearest to it
-//! (within [`VaMapConfig::merge_gate`]) lends it its id and existence.
+//! the filter. Per frame, each hypothesis predicts a path (its distance and body-frame
+//! direction from the fused pose), and all predictions are fitted jointly to the frame's
+//! channel response beside the components the extractor found that no prediction explains
+//! ([`radio::mpc::Extractor::test_paths`]); a prediction is *detected* when its joint
+//! amplitude's statistic exceeds [`VaMapConfig::threshold`]. A hypothesis detected in at least
+//! [`VaMapConfig::min_frames`] frames is a VA of the map, at its mirror position; the filter's
+//! VA nearest to it (within [`VaMapConfig::merge_gate`]) lends it its id and existence. A
+//! filter VA that no accepted image explains stays, at its own estimate, when the channel
+//! supports it.
+//!
+//! The walls: the visual planes given (the Gaussian map's, with the keyframes' depth geometry,
+//! and the plane landmarks), and walls the camera never saw, searched in the channel along the
+//! building axes ([`search_walls`]: a matched filter over the plane's offset, scored by its
+//! first-order images).
 //!
 //! Dropped: hypotheses detected in fewer frames (a wall pair whose path furniture blocks, a
-//! filter VA that the channel does not support). The rule is the same for the filter's VAs
-//! and the walls' images: the channel decides.
+//! filter VA that the channel does not support). Kept without detection: a second-order image
+//! of two confirmed walls whose path never separates from another hypothesis's (the image
+//! method says it is there; the channel cannot say otherwise), unless an accepted one is the
+//! same VA. The rule is the same for the filter's VAs and the walls' images: the channel
+//! decides.
 
 use crate::align::Plane;
 use crate::planes;
