@@ -236,6 +236,7 @@ pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow:
             h,
             &frames,
             ch.config.threshold,
+            ch.config.min_snr,
         )
     })
     .map_err(|e| anyhow::anyhow!("testing the VA map in the channel: {e}"))
@@ -484,8 +485,8 @@ pub fn write_fused_files(
         }
         for (h, e, acc) in &va_map.hypotheses {
             log.push(format!(
-                "  VA hypothesis pa {} planes {:?} radio {:?} at [{:.3}, {:.3}, {:.3}]: detected in {}/{} frames ({} resolved), median statistic {:.1}{}",
-                h.pa, h.planes, h.radio, h.position.x, h.position.y, h.position.z, e.detected, e.tested, e.resolved, e.median_statistic,
+                "  VA hypothesis pa {} planes {:?} radio {:?} at [{:.3}, {:.3}, {:.3}]: detected in {}/{} frames ({} resolved), median statistic {:.1}, present in {:.1} frames at SNR {:.1}{}",
+                h.pa, h.planes, h.radio, h.position.x, h.position.y, h.position.z, e.detected, e.tested, e.resolved, e.median_statistic, e.present, e.snr,
                 if *acc { ", accepted" } else { "" }
             ));
         }

@@ -10,7 +10,9 @@
 //! channel response beside the components the extractor found that no prediction explains
 //! ([`radio::mpc::Extractor::test_paths`]); a prediction is *detected* when its joint
 //! amplitude's statistic exceeds [`VaMapConfig::threshold`]. A hypothesis detected in at least
-//! [`VaMapConfig::min_frames`] frames is a VA of the map, at its mirror position; the filter's
+//! [`VaMapConfig::min_frames`] frames is a VA of the map, at its mirror position; so is a wall
+//! image whose path the statistics over the frames show present in that many (a weak path,
+//! below the per-frame threshold in most frames: [`present_frames`]). The filter's
 //! VA nearest to it (within [`VaMapConfig::merge_gate`]) lends it its id and existence. A
 //! filter VA that no accepted image explains stays, at its own estimate, when the channel
 //! supports it.
@@ -47,6 +49,8 @@ pub struct VaMapConfig {
     /// Detection threshold of the joint-amplitude statistic (exponential with mean 1 under
     /// noise alone at a fixed path: 10 is a false-alarm probability of 4.5·10⁻⁵ per test).
     pub threshold: f64,
+    /// Smallest SNR of a path counted by the mixture estimate (see [`present_frames`]).
+    pub min_snr: f64,
     /// A filter VA this close (metres) to an accepted wall hypothesis is that VA.
     pub merge_gate: f64,
     /// Two hypotheses closer than this (metres) are one (e.g. the two orders of a corner's
@@ -66,6 +70,7 @@ impl Default for VaMapConfig {
             max_order: 2,
             min_frames: 30,
             threshold: 10.0,
+            min_snr: 3.0,
             merge_gate: 0.3,
             same_va: 0.15,
             search: true,
@@ -163,6 +168,74 @@ pub struct Evidence {
     pub median_statistic: f64,
     /// Mean statistic over the tested frames.
     pub mean_statistic: f64,
+    /// Frames in which the path is present, estimated from the resolved frames' statistics
+    /// by a two-component mixture (see [`present_frames`]).
+    pub present: f64,
+    /// The mixture's SNR of the present component (`E[T | present] = 1 + snr`).
+    pub snr: f64,
+}
+
+/// `ln I₀(x)` for `x ≥ 0` (power series below 50, the asymptotic expansion above).
+fn ln_i0(x: f64) -> f64 {
+    if x < 50.0 {
+        let q = 0.25 * x * x;
+        let (mut term, mut sum) = (1.0, 1.0);
+        for k in 1..400 {
+            term *= q / (k * k) as f64;
+            sum += term;
+            if term < 1e-17 * sum {
+                break;
+            }
+        }
+        sum.ln()
+    } else {
+        let r = 1.0 / x;
+        x - 0.5 * (std::f64::consts::TAU * x).ln()
+            + (1.0 + r * (0.125 + r * (9.0 / 128.0 + r * (225.0 / 3072.0 + r * 11025.0 / 98304.0))))
+                .ln()
+    }
+}
+
+/// Frames in which a path is present, from its statistics `t` over the frames: a two-component
+/// mixture, absent `T ~ Exp(1)` (density `e^−t`) and present with SNR ρ (`2T` noncentral χ²₂
+/// with noncentrality `2ρ`: density `e^−(t+ρ) I₀(2√(ρt))`), fitted by EM (weight and ρ by
+/// moments); returns (Σ posterior of present, ρ). A weak path (SNR 3–6, below the per-frame
+/// threshold in most frames) is counted in the frames it is in, where counting detections
+/// misses most of them; ρ below `min_snr` is no path (a leak of a neighbour's energy). Paths
+/// much stronger in some frames than others are counted low: their detections count them.
+pub fn present_frames(t: &[f64], min_snr: f64) -> (f64, f64) {
+    let n = t.len();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let mean = t.iter().sum::<f64>() / n as f64;
+    let (mut pi, mut rho) = (0.5f64, (mean - 1.0).max(1.0));
+    let mut w = vec![0.0; n];
+    for _ in 0..100 {
+        let lp = pi.clamp(1e-9, 1.0 - 1e-9).ln();
+        let lq = (1.0 - pi).clamp(1e-9, 1.0 - 1e-9).ln();
+        for (wk, &tk) in w.iter_mut().zip(t) {
+            let a = lp + ln_i0(2.0 * (rho * tk.max(0.0)).sqrt()) - rho;
+            *wk = 1.0 / (1.0 + (lq - a).exp());
+        }
+        let sw: f64 = w.iter().sum();
+        let new_pi = sw / n as f64;
+        let new_rho = if sw > 1e-12 {
+            (w.iter().zip(t).map(|(w, t)| w * t).sum::<f64>() / sw - 1.0).max(0.0)
+        } else {
+            0.0
+        };
+        let done = (new_pi - pi).abs() < 1e-9 && (new_rho - rho).abs() < 1e-9 * (1.0 + rho);
+        (pi, rho) = (new_pi, new_rho);
+        if done {
+            break;
+        }
+    }
+    if rho < min_snr {
+        (0.0, rho)
+    } else {
+        (w.iter().sum(), rho)
+    }
 }
 
 /// One frame's inputs for [`evidence`]: the fused camera-to-world pose (the array's body frame
@@ -195,6 +268,7 @@ pub fn evidence(
     hypotheses: &[Hypothesis],
     frames: &[FrameChannel<'_>],
     threshold: f64,
+    min_snr: f64,
 ) -> Result<Vec<Evidence>, radio::mpc::MpcError> {
     use rayon::prelude::*;
     let per_frame: Vec<Vec<(usize, f64, bool)>> = frames
@@ -224,19 +298,27 @@ pub fn evidence(
         })
         .collect::<Result<_, radio::mpc::MpcError>>()?;
     let mut all: Vec<Vec<f64>> = vec![Vec::new(); hypotheses.len()];
+    let mut fitted: Vec<Vec<f64>> = vec![Vec::new(); hypotheses.len()];
     let mut resolved = vec![0; hypotheses.len()];
     for f in per_frame {
         for (i, s, r) in f {
             all[i].push(s);
+            if r {
+                fitted[i].push(s);
+            }
             resolved[i] += usize::from(r);
         }
     }
     Ok(all
         .into_iter()
         .zip(resolved)
-        .map(|(mut s, resolved)| {
+        .zip(fitted)
+        .map(|((mut s, resolved), fitted)| {
+            let (present, snr) = present_frames(&fitted, min_snr);
             s.sort_by(f64::total_cmp);
             Evidence {
+                present,
+                snr,
                 tested: s.len(),
                 resolved,
                 detected: s.iter().filter(|&&x| x > threshold).count(),
@@ -476,7 +558,13 @@ pub fn build<E>(
         });
     }
     let ev = test(&hyps)?;
-    let detected = |i: usize| ev[i].detected >= config.min_frames;
+    // A wall image (the geometry proposes it) is there when its path is detected, or present
+    // by the mixture estimate, in enough frames; a filter VA that no wall explains needs the
+    // detections (the mixture would count a neighbour's leaking energy for it).
+    let detected = |i: usize| {
+        ev[i].detected >= config.min_frames
+            || (i < walls && ev[i].present >= config.min_frames as f64)
+    };
     // A wall confirmed in the channel: its first-order image of some PA is detected.
     let confirmed: Vec<bool> = (0..plane_list.len())
         .map(|k| (0..walls).any(|i| hyps[i].planes == [k] && detected(i)))
@@ -684,6 +772,8 @@ mod tests {
                         },
                         median_statistic: 0.0,
                         mean_statistic: 0.0,
+                        present: 0.0,
+                        snr: 0.0,
                     }
                 })
                 .collect())
@@ -716,6 +806,61 @@ mod tests {
             .count();
         assert_eq!(second, expect);
         assert_eq!(map.vas.iter().filter(|v| v.order == Some(1)).count(), 5);
+    }
+
+    #[test]
+    fn ln_i0_matches_tabulated_values() {
+        // I₀(0) = 1, I₀(1) = 1.2660658777520082, I₀(10) = 2815.716628466254,
+        // I₀(20) = 4.355828255955353e7, I₀(100) = 1.0737517071310738e42.
+        for (x, v) in [
+            (0.0, 1.0f64),
+            (1.0, 1.2660658777520082),
+            (10.0, 2815.716628466254),
+            (20.0, 4.355828255955353e7),
+            (100.0, 1.0737517071310738e42),
+        ] {
+            assert!(
+                (ln_i0(x) - v.ln()).abs() < 1e-9 * v.ln().abs().max(1.0),
+                "{x}"
+            );
+        }
+        // Continuous across the switch at 50.
+        assert!((ln_i0(50.0 - 1e-9) - ln_i0(50.0)).abs() < 1e-8);
+    }
+
+    /// The statistic of a path of SNR `rho` in one frame: |√ρ + z|², z complex normal, E|z|² = 1.
+    fn statistic(rng: &mut Rng, rho: f64) -> f64 {
+        let (a, b) = (rng.normal() / 2f64.sqrt(), rng.normal() / 2f64.sqrt());
+        (rho.sqrt() + a).powi(2) + b * b
+    }
+
+    #[test]
+    fn the_mixture_counts_a_weak_path_where_detections_miss_it() {
+        let mut rng = Rng::new(11, 0);
+        // Present in 120 of 200 frames at SNR 4: a threshold of 10 detects few of them.
+        let t: Vec<f64> = (0..200)
+            .map(|k| statistic(&mut rng, if k % 5 < 3 { 4.0 } else { 0.0 }))
+            .collect();
+        let detected = t.iter().filter(|&&x| x > 10.0).count();
+        let (present, snr) = present_frames(&t, 3.0);
+        println!("detected {detected}, present {present:.1}, snr {snr:.2}");
+        assert!(detected < 40, "{detected}");
+        assert!((present - 120.0).abs() < 25.0, "{present}");
+        assert!((snr - 4.0).abs() < 1.5, "{snr}");
+        // Noise alone: nothing is present.
+        let t0: Vec<f64> = (0..200).map(|_| statistic(&mut rng, 0.0)).collect();
+        let (p0, _) = present_frames(&t0, 3.0);
+        assert!(p0 < 5.0, "{p0}");
+        // A path present in 25 of 200 frames at SNR 30 is counted 25 (not more).
+        let t25: Vec<f64> = (0..200)
+            .map(|k| statistic(&mut rng, if k < 25 { 30.0 } else { 0.0 }))
+            .collect();
+        let (p25, s25) = present_frames(&t25, 3.0);
+        assert!(
+            (p25 - 25.0).abs() < 3.0 && (s25 - 30.0).abs() < 8.0,
+            "{p25} {s25}"
+        );
+        assert_eq!(present_frames(&[], 3.0), (0.0, 0.0));
     }
 
     /// The 3 × 3 × 3 half-wavelength cube at 7 GHz, 128 subcarriers over 2 GHz.
@@ -798,7 +943,7 @@ mod tests {
                 per_pa: vec![(&h[..], Vec::new())],
             })
             .collect();
-        let ev = evidence(&ex, sigma2, &[pa], &hyps, &frames, 10.0).unwrap();
+        let ev = evidence(&ex, sigma2, &[pa], &hyps, &frames, 10.0, 3.0).unwrap();
         for (h, e) in hyps.iter().zip(&ev) {
             println!("{:?}: {e:?}", h.planes);
             assert_eq!(e.tested, 20);
@@ -820,7 +965,7 @@ mod tests {
                 per_pa: vec![(&h[..], Vec::new())],
             })
             .collect();
-        let ev_off = evidence(&ex, sigma2, &[pa], &hyps, &off, 10.0).unwrap();
+        let ev_off = evidence(&ex, sigma2, &[pa], &hyps, &off, 10.0, 3.0).unwrap();
         let hits: usize = ev_off.iter().map(|e| e.detected).sum();
         let hits_true: usize = ev.iter().map(|e| e.detected).sum();
         assert!(hits * 2 < hits_true, "{hits} of {hits_true}");

@@ -152,12 +152,14 @@ fn configs(a: &FuseArgs) -> anyhow::Result<(SlamConfig, FuseConfig, BpParams, Va
     let ok = (1..=2).contains(&va_map.max_order)
         && va_map.min_frames >= 1
         && positive(va_map.threshold)
+        && va_map.min_snr.is_finite()
+        && va_map.min_snr >= 0.0
         && positive(va_map.merge_gate)
         && positive(va_map.same_va)
         && positive(va_map.search_range);
     if !ok {
         bail!(
-            "config section \"va_map\": max_order must be 1 or 2, min_frames at least 1, and threshold, merge_gate, same_va and search_range positive numbers"
+            "config section \"va_map\": max_order must be 1 or 2, min_frames at least 1, min_snr a number ≥ 0, and threshold, merge_gate, same_va and search_range positive numbers"
         );
     }
     Ok((slam, fuse, radio, va_map))
