@@ -1582,10 +1582,9 @@ impl<'m> Fusion<'m> {
             .collect();
         for l in &self.plane_landmarks {
             let p = l.plane().transformed(&a.transform);
-            let known = out.iter().any(|(q, _)| {
-                p.angle_to(q) <= 5f64.to_radians()
-                    && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= 0.1
-            });
+            let known = out
+                .iter()
+                .any(|(q, _)| planes::same_plane(&p, q, 5f64.to_radians(), 0.1));
             if !known {
                 out.push((p, true));
             }
@@ -1595,7 +1594,7 @@ impl<'m> Fusion<'m> {
 
     /// The VA map refined against the map's planes (world frame).
     pub fn refined_vas(&self) -> Vec<RefinedVa> {
-        let (Some(f), Some(a)) = (&self.filter, &self.alignment) else {
+        let (Some(_), Some(a)) = (&self.filter, &self.alignment) else {
             return Vec::new();
         };
         let world_planes: Vec<Plane> = self
@@ -1603,17 +1602,7 @@ impl<'m> Fusion<'m> {
             .iter()
             .map(|(g, d)| d.unwrap_or(*g).transformed(&a.transform))
             .collect();
-        let vas: Vec<RadioVa> = f
-            .detected()
-            .iter()
-            .map(|v| RadioVa {
-                pa: v.pa,
-                id: v.id,
-                existence: v.existence,
-                position: Vector3::from(v.position),
-                covariance: v.covariance,
-            })
-            .collect();
+        let vas = self.radio_vas();
         planes::refine_vas(
             &vas,
             &self.pas,

@@ -299,6 +299,13 @@ pub struct RadioVa {
     pub covariance: [f64; 9],
 }
 
+/// Whether `p` and `q` are one plane: normals within `max_angle` (radians, either sign) and
+/// offsets (with `q` turned to agree with `p`) within `max_offset` metres.
+pub fn same_plane(p: &Plane, q: &Plane, max_angle: f64, max_offset: f64) -> bool {
+    p.angle_to(q) <= max_angle
+        && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= max_offset
+}
+
 /// Planes this close in angle (degrees) ...
 const SAME_WALL_DEG: f64 = 5.0;
 /// ... and in offset (metres) are one wall, or a thin object on it (a rug, a painting).

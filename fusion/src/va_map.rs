@@ -503,10 +503,9 @@ pub fn search_walls<E>(
                 }
             }
             let p = plane(s_best);
-            let known = planes.iter().any(|q| {
-                p.angle_to(q) <= AXIS_DEG.to_radians()
-                    && (p.offset - q.offset * p.normal.dot(&q.normal).signum()).abs() <= 0.05
-            });
+            let known = planes
+                .iter()
+                .any(|q| planes::same_plane(&p, q, AXIS_DEG.to_radians(), 0.05));
             out.push(WallSearch {
                 plane: p,
                 mean_statistic: best.0,
