@@ -446,8 +446,8 @@ pub fn write_fused_files(
         .collect();
     let va_rule = match channel.filter(|c| c.config.enabled) {
         Some(c) => format!(
-            "every mirror image of a PA in one plane (order 1) or two in turn (up to order {}), and every filter VA no image explains within {} m, predicts a path per frame from the fused pose; all are fitted jointly to the frame's channel response beside the extracted components; a VA is one detected (joint-amplitude statistic above {}) in at least {} frames, at its mirror position; radio_position keeps the filter's estimate",
-            c.config.max_order, c.config.merge_gate, c.config.threshold, c.config.min_frames
+            "every mirror image of a PA in one plane (order 1) or two in turn (up to order {}; the visual planes and the walls found in the channel), and every filter VA, predicts a path per frame from the fused pose; all are fitted jointly to the frame's channel response beside the extracted components; a VA is one detected (joint-amplitude statistic above {}) in at least {} frames, or a wall image that a two-component mixture over its statistics shows present in that many at SNR at least {}, at its mirror position (a filter VA within {} m of an accepted image is that VA; radio_position keeps the filter's estimate); an image of two confirmed walls that the channel cannot resolve is implied",
+            c.config.max_order, c.config.threshold, c.config.min_frames, c.config.min_snr, c.config.merge_gate
         ),
         None => "a detected VA is moved to the nearest mirror image of its PA in one map plane (order 1) or in two in turn (order 2) within the gate; radio_position keeps the filter's estimate".into(),
     };
