@@ -406,6 +406,11 @@ pub fn write_fused_files(
     let mut plane_json = plane_json;
     let n_map = plane_json.len();
     let landmarks: Vec<bool> = fusion.va_planes().iter().map(|(_, l)| *l).collect();
+    let room_mean: Vector3<f64> = world
+        .iter()
+        .map(|p| p.translation.vector)
+        .sum::<Vector3<f64>>()
+        / world.len().max(1) as f64;
     for (i, (p, src)) in va_map.planes.iter().enumerate().skip(n_map) {
         let support: Vec<u64> = refined
             .iter()
@@ -422,10 +427,13 @@ pub fn write_fused_files(
             }
             va_map::PlaneSource::Visual => "visual".into(),
         };
+        // A point of the plane: the trajectory's mean position projected onto it.
+        let c = room_mean - p.distance(&room_mean) * p.normal;
         plane_json.push(serde_json::json!({
             "index": i,
             "normal": [p.normal.x, p.normal.y, p.normal.z],
             "offset": p.offset,
+            "centroid": [c.x, c.y, c.z],
             "source": source,
             "va_support": support,
         }));

@@ -192,6 +192,17 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
     assert!(o_f < 0.8 * o_r, "fused VA map OSPA {o_f} vs radio {o_r}");
     let log = std::fs::read_to_string(run.join("fusion.log")).unwrap();
     assert!(log.contains("VA map:"), "{log}");
+    // The fused map exports (every plane that supports a VA, the ones found in the channel and
+    // the landmarks included).
+    let glb = tmp.path().join("fused.glb");
+    let o = mipslam(&[
+        "export",
+        run.to_str().unwrap(),
+        "--out",
+        glb.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(glb.is_file());
     assert!(log.contains("held at the radio position"), "{log}");
     let backend = std::fs::read_to_string(run.join("backend.log")).unwrap();
     assert!(backend.contains("position priors"), "{backend}");
