@@ -1570,15 +1570,21 @@ impl<'m> Fusion<'m> {
     /// The planes the VA map mirrors in (world frame): each Gaussian-map plane with its
     /// keyframe-depth geometry where there is one (see [`Self::wall_planes`]), then each plane
     /// landmark that none of those is (a wall the Gaussian map's fit missed, e.g. a floor under
-    /// furniture); the second value says which (true: a landmark).
-    pub fn va_planes(&self) -> Vec<(Plane, bool)> {
+    /// furniture), with its source.
+    pub fn va_planes(&self) -> Vec<(Plane, crate::va_map::PlaneSource)> {
+        use crate::va_map::PlaneSource;
         let Some(a) = &self.alignment else {
             return Vec::new();
         };
-        let mut out: Vec<(Plane, bool)> = self
+        let mut out: Vec<(Plane, PlaneSource)> = self
             .wall_planes()
             .iter()
-            .map(|(g, d)| (d.unwrap_or(*g).transformed(&a.transform), false))
+            .map(|(g, d)| {
+                (
+                    d.unwrap_or(*g).transformed(&a.transform),
+                    PlaneSource::Visual,
+                )
+            })
             .collect();
         for l in &self.plane_landmarks {
             let p = l.plane().transformed(&a.transform);
@@ -1586,7 +1592,7 @@ impl<'m> Fusion<'m> {
                 .iter()
                 .any(|(q, _)| planes::same_plane(&p, q, 5f64.to_radians(), 0.1));
             if !known {
-                out.push((p, true));
+                out.push((p, PlaneSource::Landmark));
             }
         }
         out

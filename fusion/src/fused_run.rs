@@ -181,20 +181,13 @@ pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow:
     let Some(ch) = channel.filter(|c| c.config.enabled) else {
         return Ok(VaMap {
             vas: fusion.refined_vas().iter().map(map_va_of).collect(),
-            hypotheses: Vec::new(),
-            planes: Vec::new(),
-            searched: Vec::new(),
+            ..Default::default()
         });
     };
     let Some(world) = fusion.world_poses() else {
-        return Ok(VaMap {
-            vas: Vec::new(),
-            hypotheses: Vec::new(),
-            planes: Vec::new(),
-            searched: Vec::new(),
-        });
+        return Ok(VaMap::default());
     };
-    let planes: Vec<Plane> = fusion.va_planes().iter().map(|(p, _)| *p).collect();
+    let planes = fusion.va_planes();
     let meas = fusion.measurements();
     let nb = fusion.pas().len();
     let frames: Vec<FrameChannel<'_>> = fusion
@@ -374,7 +367,7 @@ pub fn write_fused_files(
     let va_map_ms = tv.elapsed().as_secs_f64() * 1e3;
     let refined: &[MapVa] = &va_map.vas;
     let radio_vas = fusion.filter().map(|f| f.detected()).unwrap_or_default();
-    let plane_json: Vec<serde_json::Value> = fusion
+    let mut plane_json: Vec<serde_json::Value> = fusion
         .planes
         .iter()
         .zip(&world_planes)
@@ -403,9 +396,7 @@ pub fn write_fused_files(
             })
         })
         .collect();
-    let mut plane_json = plane_json;
     let n_map = plane_json.len();
-    let landmarks: Vec<bool> = fusion.va_planes().iter().map(|(_, l)| *l).collect();
     let room_mean: Vector3<f64> = world
         .iter()
         .map(|p| p.translation.vector)
@@ -421,7 +412,7 @@ pub fn write_fused_files(
             va_map::PlaneSource::Channel(n) => format!(
                 "found in the channel on a side of the room the visual map leaves open (first-order images detected in {n} frames)"
             ),
-            va_map::PlaneSource::Visual if landmarks.get(i).copied().unwrap_or(false) => {
+            va_map::PlaneSource::Landmark => {
                 "plane landmark of the keyframes' measured depth (no Gaussian-map plane matches it)"
                     .into()
             }

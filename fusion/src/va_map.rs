@@ -372,8 +372,10 @@ pub struct MapVa {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PlaneSource {
-    /// The visual map (the Gaussian map's planes, the keyframes' plane landmarks).
+    /// A plane of the Gaussian map (with the keyframes' depth geometry where one matches).
     Visual,
+    /// A plane landmark of the keyframes' measured depth that no Gaussian-map plane matches.
+    Landmark,
     /// Found in the channel on a side of the room the visual map leaves open (a wall the camera
     /// never saw; see [`search_walls`]), with the frames its first-order images were
     /// detected in.
@@ -381,7 +383,7 @@ pub enum PlaneSource {
 }
 
 /// The fused VA map and everything tested for it.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct VaMap {
     /// The accepted VAs.
     pub vas: Vec<MapVa>,
@@ -518,21 +520,21 @@ pub fn search_walls<E>(
 }
 
 /// Builds the fused VA map (see the module doc): `visual` the visual planes in the world
-/// frame, `room` points of the room (the fused trajectory), `radio` the filter's detected VAs,
+/// frame with their sources, `room` points of the room (the fused trajectory), `radio` the filter's detected VAs,
 /// `test` the channel test of a list of hypotheses (e.g. [`evidence`] over the sequence's
 /// frames).
 pub fn build<E>(
     pas: &[Vector3<f64>],
-    visual: &[Plane],
+    visual: &[(Plane, PlaneSource)],
     room: &[Vector3<f64>],
     radio: &[planes::RadioVa],
     config: &VaMapConfig,
     mut test: impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
 ) -> Result<VaMap, E> {
-    let mut all_planes: Vec<(Plane, PlaneSource)> =
-        visual.iter().map(|p| (*p, PlaneSource::Visual)).collect();
+    let mut all_planes = visual.to_vec();
+    let visual_planes: Vec<Plane> = visual.iter().map(|(p, _)| *p).collect();
     let searched = if config.search {
-        search_walls(pas, visual, room, config, &mut test)?
+        search_walls(pas, &visual_planes, room, config, &mut test)?
     } else {
         Vec::new()
     };
@@ -751,7 +753,11 @@ mod tests {
             search: false,
             ..Default::default()
         };
-        let map = build::<()>(&[pa], &room(), &[inside], &radio, &config, |h| {
+        let visual: Vec<(Plane, PlaneSource)> = room()
+            .into_iter()
+            .map(|p| (p, PlaneSource::Visual))
+            .collect();
+        let map = build::<()>(&[pa], &visual, &[inside], &radio, &config, |h| {
             Ok(h.iter()
                 .map(|h| {
                     let first = h.planes.len() == 1;
