@@ -25,11 +25,13 @@ const CHUNK: u32 = 8u;
 const NOUT: u32 = 20u;
 
 
-// Pixels per invocation: each invocation handles a 2×2 block of the tile, so every entry's
-// partials are summed over its four pixels in registers and only 16 values per (entry, slot)
-// go through workgroup memory (on lavapipe each workgroup load or store costs about as much as
-// a storage gather, and the 64-value reduction per slot was most of the backward pass).
-const PIX: u32 = 4u;
+// Pixels per invocation: the 16 invocations of a tile's workgroup (4 × 4) each handle a
+// BLOCK × BLOCK block of it (2 × 2 when TILE is 8), so every entry's partials are summed over the
+// block in registers and only 16 values per (entry, slot) go through workgroup memory (on
+// lavapipe each workgroup load or store costs about as much as a storage gather, and a 64-value
+// reduction per slot was most of the backward pass).
+const BLOCK: u32 = TILE / 4u;
+const PIX: u32 = BLOCK * BLOCK;
 const LANES: u32 = 16u;
 
 var<workgroup> shared_partials: array<f32, 1280>; // CHUNK × NV × LANES
@@ -48,20 +50,20 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     let tile = wg.y * cam.size.z + wg.x;
     if (li == 0u) { wg_range = ranges[tile]; }
     let range = workgroupUniformLoad(&wg_range);
-    var inside: array<bool, 4>;
-    var pix: array<vec2<f32>, 4>;
-    var t_after: array<f32, 4>;
-    var last: array<u32, 4>;
-    var gc: array<vec3<f32>, 4>;
-    var gd: array<f32, 4>;
-    var ga: array<f32, 4>;
-    var sc: array<vec3<f32>, 4>;
-    var sd: array<f32, 4>;
-    var sa: array<f32, 4>;
+    var inside: array<bool, PIX>;
+    var pix: array<vec2<f32>, PIX>;
+    var t_after: array<f32, PIX>;
+    var last: array<u32, PIX>;
+    var gc: array<vec3<f32>, PIX>;
+    var gd: array<f32, PIX>;
+    var ga: array<f32, PIX>;
+    var sc: array<vec3<f32>, PIX>;
+    var sd: array<f32, PIX>;
+    var sa: array<f32, PIX>;
     var my_last = 0u;
     for (var q = 0u; q < PIX; q++) {
-        let px = wg.x * TILE + (li % 4u) * 2u + (q % 2u);
-        let py = wg.y * TILE + (li / 4u) * 2u + (q / 2u);
+        let px = wg.x * TILE + (li % 4u) * BLOCK + (q % BLOCK);
+        let py = wg.y * TILE + (li / 4u) * BLOCK + (q / BLOCK);
         inside[q] = px < cam.size.x && py < cam.size.y;
         let o = min(py * cam.size.x + px, cam.size.x * cam.size.y - 1u);
         let a = aux[o];
@@ -94,14 +96,15 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             var any = false;
             if (j < hi - range.x) {
                 let k = hi - 1u - j;
-                let ra = records[3u * k];
-                let rb = records[3u * k + 1u];
-                let rc = records[3u * k + 2u];
+                let ra = records[RECORD_VEC4S * k];
+                let rf = records[RECORD_VEC4S * k + 1u];
+                let rb = records[RECORD_VEC4S * k + 2u];
+                let rc = records[RECORD_VEC4S * k + 3u];
                 for (var q = 0u; q < PIX; q++) {
                     let d = pix[q] - ra.xy;
-                    if (!(inside[q] && k < last[q]) || dot(d, d) > ra.z) { continue; }
-                    let fp = footprint_grad(mode, d, rb.xyz, rb.w);
-                    let raw = ra.w * fp.value;
+                    if (!(inside[q] && k < last[q]) || culled(d, ra, rf)) { continue; }
+                    let fp = footprint_grad(mode, d, rb.xyz, rb.w, ra.zw);
+                    let raw = rf.w * fp.value;
                     if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
                     any = true;
                     let clamped = raw > cam.thresholds.y;
@@ -121,7 +124,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
                     t_after[q] = t;
                     if (!clamped) {
                         vals[8] += g_alpha * fp.value;
-                        let gf = g_alpha * ra.w;
+                        let gf = g_alpha * rf.w;
                         vals[0] -= gf * fp.dd.x;
                         vals[1] -= gf * fp.dd.y;
                         vals[2] += gf * fp.dcov.x;

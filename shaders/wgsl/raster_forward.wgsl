@@ -41,13 +41,23 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     p.opacity = 1.0 / (1.0 + exp(-g.opacity_logit));
     p.color = max(vec3<f32>(0.5) + SH_C0 * g.dc, vec3<f32>(0.0));
     p.valid = 1u;
-    let r = footprint_radius(cam.counts.x, pr.cov, p.opacity, cam.thresholds.x);
-    if (r < 0.0) { projected[i] = p; return; }
+    // The pixels reached: the box of the culling region (`cull_frame`) when alpha_min > 0, so
+    // an elongated or faint Gaussian is not entered in tiles none of whose pixels it reaches.
+    var ext = vec2<f32>(0.0);
+    if (cam.thresholds.x > 0.0) {
+        let cf = cull_frame(cam.counts.x, pr.cov, pr.det, p.opacity, cam.thresholds.x);
+        if (!cf.reaches) { projected[i] = p; return; }
+        ext = cf.ext;
+    } else {
+        let r = footprint_radius(cam.counts.x, pr.cov, p.opacity, cam.thresholds.x);
+        if (r < 0.0) { projected[i] = p; return; }
+        ext = vec2<f32>(r);
+    }
     let mean2 = pr.mean2;
-    let px0 = floor(mean2.x - r);
-    let py0 = floor(mean2.y - r);
-    let px1 = ceil(mean2.x + r);
-    let py1 = ceil(mean2.y + r);
+    let px0 = floor(mean2.x - ext.x);
+    let py0 = floor(mean2.y - ext.y);
+    let px1 = ceil(mean2.x + ext.x);
+    let py1 = ceil(mean2.y + ext.y);
     let w_px = f32(cam.size.x);
     let h_px = f32(cam.size.y);
     if (px1 <= 0.0 || py1 <= 0.0 || px0 >= w_px || py0 >= h_px) { projected[i] = p; return; }
@@ -163,28 +173,26 @@ fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     }
 }
 
-// One invocation per sorted entry: the entry's Gaussian as three vec4 in entry order, so the
-// compositing loops read consecutive records (one vec4 load decides whether a pixel is reached;
-// on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
-// [3k] mean2.x, mean2.y, reach², opacity; [3k+1] cov.a, cov.b, cov.c, det; [3k+2] colour, depth.
-// reach = √2/2 + √((λ₁ + 0.3) cut): `negligible` holds exactly when |d|² > reach².
+// One invocation per sorted entry: the entry's Gaussian as RECORD_VEC4S vec4 in entry order, so
+// the compositing loops read consecutive records (the first two decide whether a pixel is
+// reached; on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
+// [4k] mean2.x, mean2.y, cos θ, sin θ; [4k+1] the culling frame's inv.x, inv.y, margin, opacity;
+// [4k+2] cov.a, cov.b, cov.c, det; [4k+3] colour, depth.
 @compute @workgroup_size(64)
 fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let k = gid.x + gid.y * nwg.x * 64u;
     if (k >= cam.counts.w) { return; }
     let p = projected[entries[k].w];
-    let cut = 2.0 * log(2.0 / max(cam.thresholds.x, 1e-30));
-    let x = 0.5 * (p.cov.x - p.cov.z);
-    let l1 = 0.5 * (p.cov.x + p.cov.z) + sqrt(x * x + p.cov.y * p.cov.y);
-    let reach = 0.70711 + sqrt((l1 + 0.3) * cut);
-    records[3u * k] = vec4<f32>(p.mean2, reach * reach, p.opacity);
-    records[3u * k + 1u] = vec4<f32>(p.cov, p.det);
-    records[3u * k + 2u] = vec4<f32>(p.color, p.depth);
+    let cf = cull_frame(cam.counts.x, p.cov, p.det, p.opacity, cam.thresholds.x);
+    records[RECORD_VEC4S * k] = vec4<f32>(p.mean2, cf.cs);
+    records[RECORD_VEC4S * k + 1u] = vec4<f32>(cf.inv, cf.margin, p.opacity);
+    records[RECORD_VEC4S * k + 2u] = vec4<f32>(p.cov, p.det);
+    records[RECORD_VEC4S * k + 3u] = vec4<f32>(p.color, p.depth);
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
 // out_aux: α-weighted depth, final transmittance, index of the last contributing entry + 1.
-@compute @workgroup_size(8, 8)
+@compute @workgroup_size(TILE, TILE)
 fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let tile = wg.y * cam.size.z + wg.x;
     let px = wg.x * TILE + lid.x;
@@ -199,17 +207,18 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     var last = range.x;
     let mode = AA_MODE;
     for (var k = range.x; k < range.y; k++) {
-        let a = records[3u * k];
+        let a = records[RECORD_VEC4S * k];
         let d = pix - a.xy;
-        if (dot(d, d) > a.z) { continue; }
-        let b = records[3u * k + 1u];
-        let f = footprint(mode, d, b.xyz, b.w);
-        let raw = a.w * f;
+        let ab = records[RECORD_VEC4S * k + 1u];
+        if (culled(d, a, ab)) { continue; }
+        let b = records[RECORD_VEC4S * k + 2u];
+        let f = footprint(mode, d, b.xyz, b.w, a.zw);
+        let raw = ab.w * f;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
-        let c = records[3u * k + 2u];
+        let c = records[RECORD_VEC4S * k + 3u];
         color += c.xyz * (alpha * t);
         depth += c.w * (alpha * t);
         alpha_acc += alpha * t;

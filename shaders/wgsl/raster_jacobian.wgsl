@@ -81,7 +81,7 @@ fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     for (var r = 0u; r < PJ_ROWS; r++) { pose_jac[b + r] = vec4<f32>(rows[r], 0.0); }
 }
 
-@compute @workgroup_size(8, 8)
+@compute @workgroup_size(TILE, TILE)
 fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let tile = wg.y * cam.size.z + wg.x;
     let px = wg.x * TILE + lid.x;
@@ -99,24 +99,25 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
     let mode = AA_MODE;
     for (var k = range.x; k < range.y; k++) {
-        let ra = records[3u * k];
+        let ra = records[RECORD_VEC4S * k];
         let d = pix - ra.xy;
-        if (dot(d, d) > ra.z) { continue; }
-        let rb = records[3u * k + 1u];
-        let fp = footprint_grad(mode, d, rb.xyz, rb.w);
-        let raw = ra.w * fp.value;
+        let rf = records[RECORD_VEC4S * k + 1u];
+        if (culled(d, ra, rf)) { continue; }
+        let rb = records[RECORD_VEC4S * k + 2u];
+        let fp = footprint_grad(mode, d, rb.xyz, rb.w, ra.zw);
+        let raw = rf.w * fp.value;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
-        let rc = records[3u * k + 2u];
+        let rc = records[RECORD_VEC4S * k + 3u];
         let gi = entries[k].w;
         var daa = vec3<f32>(0.0);
         var dab = vec3<f32>(0.0);
         let b = gi * PJ_ROWS;
         if (raw <= cam.thresholds.y) {
             // ∂α = o (∂f/∂mean2 · ∂mean2 + ∂f/∂cov · ∂cov), ∂f/∂mean2 = −∂f/∂d.
-            let o = ra.w;
+            let o = rf.w;
             let gmx = -o * fp.dd.x; let gmy = -o * fp.dd.y;
             let ga = o * fp.dcov.x; let gb = o * fp.dcov.y; let gcv = o * fp.dcov.z;
             daa = gmx * pose_jac[b].xyz + gmy * pose_jac[b + 2u].xyz + ga * pose_jac[b + 4u].xyz

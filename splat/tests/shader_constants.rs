@@ -83,6 +83,11 @@ fn rasterizer_constants_and_records_match_the_host() {
             gpu::PROJECTED_BYTES,
             "{f}: Projected"
         );
+        assert_eq!(
+            constant(&m, f, "RECORD_VEC4S") * 16.0,
+            gpu::RECORD_BYTES as f64,
+            "{f}: entry records"
+        );
     }
     let one_d = [gpu::GROUP_1D, 1, 1];
     let tile = [gpu::TILE, gpu::TILE, 1];

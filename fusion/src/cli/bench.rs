@@ -94,6 +94,24 @@ struct RasterBench {
     /// read-back), each waited for.
     #[arg(long)]
     breakdown: bool,
+    /// A real map (PLY or .glb) instead of the synthetic Gaussians: rendered with the
+    /// intrinsics of `--sequence` at the ground-truth pose of `--frame` (`--gaussians` and
+    /// `--sizes` are then ignored).
+    #[arg(long, requires = "sequence")]
+    map: Option<PathBuf>,
+    /// The sequence whose camera renders `--map`.
+    #[arg(long, requires = "map")]
+    sequence: Option<PathBuf>,
+    /// The frame of `--sequence` whose ground-truth pose renders `--map`.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// With `--map`: resolution scales of the sequence's camera to render at.
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    scales: Vec<f64>,
+    /// Take the pose of `--frame` from this trajectory (Replica traj.txt layout, e.g. a run's
+    /// traj_est.txt, whose frame a checkpoint's map shares) instead of the ground truth.
+    #[arg(long, requires = "map")]
+    trajectory: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -527,7 +545,49 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
         "cpu/gpu"
     );
     let mut point_cost = std::collections::BTreeMap::new();
-    for &n in &b.gaussians {
+    // Either the synthetic maps at every size, or one real map at its sequence's camera.
+    let mut cases: Vec<(splat::gaussians::Gaussians, Camera, String)> = Vec::new();
+    if let (Some(map), Some(seq)) = (&b.map, &b.sequence) {
+        let g = super::render::read_map(map)?;
+        let seq = datasets_synth::Sequence::open(seq)?;
+        let fr = seq.frames.get(b.frame).with_context(|| {
+            format!("--frame {}: the sequence has {} frames", b.frame, seq.len())
+        })?;
+        let c2w = match &b.trajectory {
+            Some(t) => *datasets_synth::sequence::read_traj(t)?
+                .get(b.frame)
+                .with_context(|| format!("{}: no pose for frame {}", t.display(), b.frame))?,
+            None => fr.c2w.with_context(|| {
+                format!(
+                    "--frame {}: the sequence has no ground-truth pose there",
+                    b.frame
+                )
+            })?,
+        };
+        let full = fusion::eval::camera_at(&seq.intrinsics, &fusion::eval::to_pose(&c2w));
+        for &sc in &b.scales {
+            if !(sc > 0.0 && sc <= 16.0) {
+                bail!("--scales: {sc} is not in (0, 16]");
+            }
+            // Pixel-centre convention: cx' = (cx + ½) s − ½.
+            let cam = Camera {
+                width: ((f64::from(full.width) * sc).round() as u32).max(1),
+                height: ((f64::from(full.height) * sc).round() as u32).max(1),
+                fx: full.fx * sc,
+                fy: full.fy * sc,
+                cx: (full.cx + 0.5) * sc - 0.5,
+                cy: (full.cy + 0.5) * sc - 0.5,
+                ..full
+            };
+            cases.push((g.clone(), cam, format!("{}x{}", cam.width, cam.height)));
+        }
+    }
+    let synthetic = if b.map.is_some() {
+        &[][..]
+    } else {
+        &b.gaussians[..]
+    };
+    for &n in synthetic {
         let (g, c2w) = room_gaussians(n)?;
         let w2c = fusion::eval::to_pose(&c2w).inverse();
         for size in &b.sizes {
@@ -551,6 +611,13 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                 cy: (f64::from(h) - 1.0) / 2.0,
                 world_to_camera: w2c,
             };
+            cases.push((g.clone(), cam, size.clone()));
+        }
+    }
+    {
+        for (g, cam, size) in &cases {
+            let (g, cam, n, size) = (g, *cam, g.len(), size);
+            let (w, h) = (cam.width, cam.height);
             let np = (w * h) as usize;
             let d_rgb = vec![[1e-3f32; 3]; np];
             let zeros = vec![0.0f32; np];

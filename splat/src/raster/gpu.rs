@@ -61,6 +61,9 @@ struct GaussianGpu {
 
 /// Bytes of one projected Gaussian (`struct Projected`).
 pub const PROJECTED_BYTES: u64 = 64;
+/// Bytes of one sorted entry's record (`RECORD_VEC4S` vec4 of f32 in the shaders: position and
+/// eigenframe, culling frame and opacity, covariance, colour and depth).
+pub const RECORD_BYTES: u64 = 64;
 
 /// Errors of the GPU rasterizer.
 #[derive(Debug, thiserror::Error)]
@@ -399,10 +402,10 @@ impl GpuRasterizer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        ctx.check_binding("entry records", u64::from(k.max(1)) * 48)?;
+        ctx.check_binding("entry records", u64::from(k.max(1)) * RECORD_BYTES)?;
         let records_buf = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("records"),
-            size: u64::from(k.max(1)) * 48,
+            size: u64::from(k.max(1)) * RECORD_BYTES,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
