@@ -614,9 +614,9 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
             cases.push((g.clone(), cam, size.clone()));
         }
     }
-    {
-        for (g, cam, size) in &cases {
-            let (g, cam, n, size) = (g, *cam, g.len(), size);
+    for (g, cam, size) in &cases {
+        {
+            let (cam, n) = (*cam, g.len());
             let (w, h) = (cam.width, cam.height);
             let np = (w * h) as usize;
             let d_rgb = vec![[1e-3f32; 3]; np];
@@ -631,10 +631,10 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     (Vec::new(), Vec::new(), Vec::new(), 0);
                 // A configuration the device cannot hold is reported and skipped.
                 let measured = (|| -> Result<(), splat::raster::gpu::GpuRasterError> {
-                    let _ = r.render(&ctx, &g, &cam, &p)?;
+                    let _ = r.render(&ctx, g, &cam, &p)?;
                     for _ in 0..b.repeat.max(1) {
                         let t = Instant::now();
-                        let (_, tm, state) = r.forward(&ctx, &g, &cam, &p, false)?;
+                        let (_, tm, state) = r.forward(&ctx, g, &cam, &p, false)?;
                         fwd.push(t.elapsed().as_secs_f64() * 1e3);
                         entries = tm.entries;
                         let t = Instant::now();
@@ -653,10 +653,10 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                 let (gf, gb, gj) = (median(fwd), median(bwd), median(jac));
                 let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
                     let t = Instant::now();
-                    cpu::render(&g, &cam, &p)?;
+                    cpu::render(g, &cam, &p)?;
                     let cf = t.elapsed().as_secs_f64() * 1e3;
                     let t = Instant::now();
-                    cpu::backward(&g, &cam, &p, &d_rgb, &zeros, &zeros)?;
+                    cpu::backward(g, &cam, &p, &d_rgb, &zeros, &zeros)?;
                     (Some(cf), Some(t.elapsed().as_secs_f64() * 1e3))
                 } else {
                     (None, None)
@@ -675,7 +675,7 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                     fmt(cb)
                 );
                 if b.breakdown {
-                    let (_, tm, _) = r.forward(&ctx, &g, &cam, &p, true)?;
+                    let (_, tm, _) = r.forward(&ctx, g, &cam, &p, true)?;
                     println!(
                         "{:>27} forward stages: project {:.1} ms, scan {:.1} ms, emit+sort {:.1} ms ({} dispatches), composite {:.1} ms, read-back {:.1} ms",
                         "",
