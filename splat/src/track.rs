@@ -332,7 +332,9 @@ pub fn track(
             Some((c, r, d)) => (*c, r.as_slice(), d.as_slice()),
             None => (*cam, obs.rgb, obs.depth),
         };
-        if c.width < 16 || c.height < 16 {
+        // Every level keeps at least 16 × 16 pixels: a smaller image holds too few for six
+        // unknowns once the map's border is excluded.
+        if c.width / 2 < 16 || c.height / 2 < 16 {
             break;
         }
         let (r2, d2) = downsample(rgb, depth, c.width, c.height);
@@ -357,7 +359,12 @@ pub fn track(
     };
     for (c, rgb, depth) in coarse.iter().rev() {
         let o = Observation { rgb, depth };
-        pose = run(c, &o, p.coarse_iterations, &pose)?.world_to_camera;
+        // A coarse level that sees too little of the map is skipped: the finer one decides.
+        match run(c, &o, p.coarse_iterations, &pose) {
+            Ok(r) => pose = r.world_to_camera,
+            Err(TrackError::NotEnoughOverlap(..)) => {}
+            Err(e) => return Err(e),
+        }
     }
     let r = run(cam, obs, p.max_iterations, &pose)?;
     Ok(TrackResult {

@@ -686,6 +686,16 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
                         tm.raster_ms,
                         tm.readback_ms
                     );
+                    // Every pixel of a tile visits every entry of its tile: the compositing
+                    // loop's rate in (pixel, entry) pairs, most of them culled before the
+                    // footprint.
+                    let tile = f64::from(splat::raster::gpu::TILE).powi(2);
+                    println!(
+                        "{:>27} compositing: {:.1} M (pixel, entry) pairs, {:.0} M pairs/s",
+                        "",
+                        f64::from(tm.entries) * tile / 1e6,
+                        f64::from(tm.entries) * tile / (tm.raster_ms.max(1e-9) * 1e3)
+                    );
                 }
                 if aa == AntiAliasing::Point {
                     point_cost.insert((n, size.clone()), gf + gb);
