@@ -615,98 +615,95 @@ fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
         }
     }
     for (g, cam, size) in &cases {
-        {
-            let (cam, n) = (*cam, g.len());
-            let (w, h) = (cam.width, cam.height);
-            let np = (w * h) as usize;
-            let d_rgb = vec![[1e-3f32; 3]; np];
-            let zeros = vec![0.0f32; np];
-            for m in &b.modes {
-                let aa: AntiAliasing = m.parse().map_err(anyhow::Error::msg)?;
-                let p = RasterParams {
-                    aa,
-                    ..Default::default()
-                };
-                let (mut fwd, mut bwd, mut jac, mut entries) =
-                    (Vec::new(), Vec::new(), Vec::new(), 0);
-                // A configuration the device cannot hold is reported and skipped.
-                let measured = (|| -> Result<(), splat::raster::gpu::GpuRasterError> {
-                    let _ = r.render(&ctx, g, &cam, &p)?;
-                    for _ in 0..b.repeat.max(1) {
-                        let t = Instant::now();
-                        let (_, tm, state) = r.forward(&ctx, g, &cam, &p, false)?;
-                        fwd.push(t.elapsed().as_secs_f64() * 1e3);
-                        entries = tm.entries;
-                        let t = Instant::now();
-                        r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
-                        bwd.push(t.elapsed().as_secs_f64() * 1e3);
-                        let t = Instant::now();
-                        r.pose_jacobian(&ctx, &state)?;
-                        jac.push(t.elapsed().as_secs_f64() * 1e3);
-                    }
-                    Ok(())
-                })();
-                if let Err(e) = measured {
-                    println!("{n:>8} {size:>10} {m:>6}  does not fit the device: {e}");
-                    continue;
+        let (cam, n) = (*cam, g.len());
+        let (w, h) = (cam.width, cam.height);
+        let np = (w * h) as usize;
+        let d_rgb = vec![[1e-3f32; 3]; np];
+        let zeros = vec![0.0f32; np];
+        for m in &b.modes {
+            let aa: AntiAliasing = m.parse().map_err(anyhow::Error::msg)?;
+            let p = RasterParams {
+                aa,
+                ..Default::default()
+            };
+            let (mut fwd, mut bwd, mut jac, mut entries) = (Vec::new(), Vec::new(), Vec::new(), 0);
+            // A configuration the device cannot hold is reported and skipped.
+            let measured = (|| -> Result<(), splat::raster::gpu::GpuRasterError> {
+                let _ = r.render(&ctx, g, &cam, &p)?;
+                for _ in 0..b.repeat.max(1) {
+                    let t = Instant::now();
+                    let (_, tm, state) = r.forward(&ctx, g, &cam, &p, false)?;
+                    fwd.push(t.elapsed().as_secs_f64() * 1e3);
+                    entries = tm.entries;
+                    let t = Instant::now();
+                    r.backward(&ctx, &state, &d_rgb, &zeros, &zeros)?;
+                    bwd.push(t.elapsed().as_secs_f64() * 1e3);
+                    let t = Instant::now();
+                    r.pose_jacobian(&ctx, &state)?;
+                    jac.push(t.elapsed().as_secs_f64() * 1e3);
                 }
-                let (gf, gb, gj) = (median(fwd), median(bwd), median(jac));
-                let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
-                    let t = Instant::now();
-                    cpu::render(g, &cam, &p)?;
-                    let cf = t.elapsed().as_secs_f64() * 1e3;
-                    let t = Instant::now();
-                    cpu::backward(g, &cam, &p, &d_rgb, &zeros, &zeros)?;
-                    (Some(cf), Some(t.elapsed().as_secs_f64() * 1e3))
-                } else {
-                    (None, None)
-                };
-                let fmt = |v: Option<f64>| {
-                    v.map(|x| format!("{x:.1} ms"))
-                        .unwrap_or_else(|| "skipped".into())
-                };
-                let ratio = match (cf, cb) {
-                    (Some(a), Some(c)) => format!("{:.2}x", (a + c) / (gf + gb)),
-                    _ => "-".into(),
-                };
+                Ok(())
+            })();
+            if let Err(e) = measured {
+                println!("{n:>8} {size:>10} {m:>6}  does not fit the device: {e}");
+                continue;
+            }
+            let (gf, gb, gj) = (median(fwd), median(bwd), median(jac));
+            let (cf, cb) = if (n as f64) * (np as f64) <= b.cpu_budget {
+                let t = Instant::now();
+                cpu::render(g, &cam, &p)?;
+                let cf = t.elapsed().as_secs_f64() * 1e3;
+                let t = Instant::now();
+                cpu::backward(g, &cam, &p, &d_rgb, &zeros, &zeros)?;
+                (Some(cf), Some(t.elapsed().as_secs_f64() * 1e3))
+            } else {
+                (None, None)
+            };
+            let fmt = |v: Option<f64>| {
+                v.map(|x| format!("{x:.1} ms"))
+                    .unwrap_or_else(|| "skipped".into())
+            };
+            let ratio = match (cf, cb) {
+                (Some(a), Some(c)) => format!("{:.2}x", (a + c) / (gf + gb)),
+                _ => "-".into(),
+            };
+            println!(
+                "{n:>8} {size:>10} {m:>6} {entries:>9} {gf:>7.1} ms {gb:>8.1} ms {gj:>8.1} ms {:>10} {:>11} {ratio:>8}",
+                fmt(cf),
+                fmt(cb)
+            );
+            if b.breakdown {
+                let (_, tm, _) = r.forward(&ctx, g, &cam, &p, true)?;
                 println!(
-                    "{n:>8} {size:>10} {m:>6} {entries:>9} {gf:>7.1} ms {gb:>8.1} ms {gj:>8.1} ms {:>10} {:>11} {ratio:>8}",
-                    fmt(cf),
-                    fmt(cb)
+                    "{:>27} forward stages: project {:.1} ms, scan {:.1} ms, emit+sort {:.1} ms ({} dispatches), composite {:.1} ms, read-back {:.1} ms",
+                    "",
+                    tm.project_ms,
+                    tm.scan_ms,
+                    tm.sort_ms,
+                    tm.sort_dispatches,
+                    tm.raster_ms,
+                    tm.readback_ms
                 );
-                if b.breakdown {
-                    let (_, tm, _) = r.forward(&ctx, g, &cam, &p, true)?;
-                    println!(
-                        "{:>27} forward stages: project {:.1} ms, scan {:.1} ms, emit+sort {:.1} ms ({} dispatches), composite {:.1} ms, read-back {:.1} ms",
-                        "",
-                        tm.project_ms,
-                        tm.scan_ms,
-                        tm.sort_ms,
-                        tm.sort_dispatches,
-                        tm.raster_ms,
-                        tm.readback_ms
-                    );
-                    // Every pixel of a tile visits every entry of its tile: the compositing
-                    // loop's rate in (pixel, entry) pairs, most of them culled before the
-                    // footprint.
-                    let tile = f64::from(splat::raster::gpu::TILE).powi(2);
-                    println!(
-                        "{:>27} compositing: {:.1} M (pixel, entry) pairs, {:.0} M pairs/s",
-                        "",
-                        f64::from(tm.entries) * tile / 1e6,
-                        f64::from(tm.entries) * tile / (tm.raster_ms.max(1e-9) * 1e3)
-                    );
-                }
-                if aa == AntiAliasing::Point {
-                    point_cost.insert((n, size.clone()), gf + gb);
-                } else if aa == AntiAliasing::Eaa
-                    && let Some(pc) = point_cost.get(&(n, size.clone()))
-                {
-                    println!(
-                        "{n:>8} {size:>10}  Eaa/Point cost (fwd+bwd): {:.2}",
-                        (gf + gb) / pc
-                    );
-                }
+                // Every pixel of a tile visits every entry of its tile: the compositing
+                // loop's rate in (pixel, entry) pairs, most of them culled before the
+                // footprint.
+                let tile = f64::from(splat::raster::gpu::TILE).powi(2);
+                println!(
+                    "{:>27} compositing: {:.1} M (pixel, entry) pairs, {:.0} M pairs/s",
+                    "",
+                    f64::from(tm.entries) * tile / 1e6,
+                    f64::from(tm.entries) * tile / (tm.raster_ms.max(1e-9) * 1e3)
+                );
+            }
+            if aa == AntiAliasing::Point {
+                point_cost.insert((n, size.clone()), gf + gb);
+            } else if aa == AntiAliasing::Eaa
+                && let Some(pc) = point_cost.get(&(n, size.clone()))
+            {
+                println!(
+                    "{n:>8} {size:>10}  Eaa/Point cost (fwd+bwd): {:.2}",
+                    (gf + gb) / pc
+                );
             }
         }
     }
