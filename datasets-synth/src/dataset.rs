@@ -181,10 +181,22 @@ pub fn depth_name(i: usize, ext: &str) -> String {
     format!("depth{i:06}.{ext}")
 }
 
-/// One `traj.txt` line: 16 row-major floats.
+/// Decimals of the ground truth in `traj.txt`: enough for every f64 to read back exactly.
+pub const TRAJ_TRUTH_DECIMALS: usize = 18;
+/// Decimals of an estimated trajectory (`traj_est.txt`): ten significant digits, 1e-10 relative,
+/// far below any estimate's error and as precise as the TUM files' 1e-9 m.
+pub const TRAJ_ESTIMATE_DECIMALS: usize = 9;
+
+/// One `traj.txt` line: the 16 row-major floats of a ground-truth pose.
 pub fn traj_line(pose: &DMat4) -> String {
-    let v = row_major(pose);
-    let parts: Vec<String> = v.iter().map(|x| format!("{x:.18e}")).collect();
+    traj_record(&row_major(pose), TRAJ_TRUTH_DECIMALS)
+}
+
+/// The one `traj.txt` record format of every Replica-layout trajectory mipslam writes: 16
+/// row-major numbers of the 4×4 camera-to-world matrix in scientific notation with `decimals`
+/// decimals, separated by single spaces.
+pub fn traj_record(m: &[f64; 16], decimals: usize) -> String {
+    let parts: Vec<String> = m.iter().map(|x| format!("{x:.decimals$e}")).collect();
     parts.join(" ")
 }
 

@@ -1,6 +1,8 @@
 //! Seeded, procedural Replica-like rooms. A preset fixes the room's size, its furniture list and
 //! its palette; the seed places the furniture (without overlap, leaving walking space) and varies
-//! the texture phases. `Scene::preset(name, seed)` is the only entry point.
+//! the texture phases. `Scene::preset(name, seed)` is the only entry point. The presets' looks
+//! and furniture lists are data (`styles::STYLES`); this module fills the seeds into them and
+//! lays the furniture out.
 
 use crate::rng::Rng;
 use crate::scene::{
@@ -8,6 +10,9 @@ use crate::scene::{
 };
 use crate::texture::Texture;
 use glam::DVec3;
+use styles::{MaterialSpec, PartsSpec, STYLES, StyleSpec};
+
+mod styles;
 
 /// Names of the presets, in the order `mipslam synth --list` prints them.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -79,7 +84,8 @@ struct Item {
     parts: Vec<(Shape, Material)>,
 }
 
-fn boxed(center: [f64; 3], half: [f64; 3]) -> Shape {
+/// An axis-aligned (yaw 0) box.
+const fn boxed(center: [f64; 3], half: [f64; 3]) -> Shape {
     Shape::Box {
         center,
         half,
@@ -87,7 +93,18 @@ fn boxed(center: [f64; 3], half: [f64; 3]) -> Shape {
     }
 }
 
-fn table(
+/// An upright cylinder of `radius` and `height` standing on `base`.
+const fn cylinder(base: [f64; 3], radius: f64, height: f64) -> Shape {
+    Shape::Cylinder {
+        base,
+        radius,
+        height,
+    }
+}
+
+/// The parts of a four-legged table: a top of half extents `top` (x, y) and thickness 0.06 m
+/// whose upper face is at `height`, and four cylindrical legs of radius `leg_r`.
+fn table_parts(
     top: [f64; 3],
     height: f64,
     leg_r: f64,
@@ -98,15 +115,15 @@ fn table(
     let mut parts = vec![(boxed([0.0, 0.0, height - th], [top[0], top[1], th]), top_m)];
     for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
         parts.push((
-            Shape::Cylinder {
-                base: [
+            cylinder(
+                [
                     sx * (top[0] - 2.0 * leg_r),
                     sy * (top[1] - 2.0 * leg_r),
                     0.0,
                 ],
-                radius: leg_r,
-                height: height - 2.0 * th,
-            },
+                leg_r,
+                height - 2.0 * th,
+            ),
             leg_m.clone(),
         ));
     }
@@ -144,6 +161,7 @@ fn place(shape: &Shape, yaw: f64, at: DVec3) -> Shape {
     }
 }
 
+/// A preset's style with its seeds filled in: what `Scene::preset` lays out.
 struct Style {
     size: [f64; 3],
     walls: [Material; 4],
@@ -152,7 +170,8 @@ struct Style {
     items: Vec<Item>,
 }
 
-fn noise(period: f64, octaves: u32, seed: u64) -> Texture {
+/// A fractal noise texture.
+const fn noise(period: f64, octaves: u32, seed: u64) -> Texture {
     Texture::Noise {
         period,
         octaves,
@@ -160,577 +179,111 @@ fn noise(period: f64, octaves: u32, seed: u64) -> Texture {
     }
 }
 
+/// The style of preset `name`, or `None` for an unknown name. Draws the style seed `s` and the
+/// paintings' `phase` first (also for an unknown name), then fills them into the preset's
+/// [`StyleSpec`].
 fn style(name: &str, rng: &mut Rng) -> Option<Style> {
     let s = rng.next_u64();
     let phase = rng.range(0.0, std::f64::consts::PI);
-    let wood = |seed: u64| {
-        mat(
-            noise(0.35, 6, seed),
-            [0.35, 0.2, 0.1],
-            [0.6, 0.42, 0.25],
-            WOOD,
-        )
-    };
-    let fabric = |c: [f64; 3], seed: u64| {
-        mat(
-            noise(0.12, 5, seed),
-            c,
-            [c[0] * 0.5, c[1] * 0.5, c[2] * 0.5],
-            FABRIC,
-        )
-    };
-    let painting = |k: f64| {
-        mat(
-            Texture::ZonePlate {
-                k,
-                center: [0.4, 0.3],
-            },
-            [0.05, 0.05, 0.08],
-            [0.9, 0.85, 0.7],
-            GLASS,
-        )
-    };
-    let rug = |size: f64| {
-        mat(
-            Texture::Checker { size },
-            [0.6, 0.1, 0.1],
-            [0.9, 0.8, 0.6],
-            FABRIC,
-        )
-    };
-    match name {
-        "room0" => Some(Style {
-            size: [6.5, 5.0, 2.7],
-            walls: [
-                mat(
-                    noise(0.8, 7, s),
-                    [0.55, 0.55, 0.5],
-                    [0.8, 0.78, 0.72],
-                    CONCRETE,
-                ),
-                mat(
-                    Texture::Stripes {
-                        period: 0.027,
-                        angle: 0.0,
-                    },
-                    [0.25, 0.35, 0.55],
-                    [0.75, 0.8, 0.85],
-                    PLASTER,
-                ),
-                mat(
-                    Texture::Glyphs {
-                        cell: 0.04,
-                        seed: s ^ 1,
-                    },
-                    [0.85, 0.85, 0.8],
-                    [0.08, 0.08, 0.1],
-                    PLASTER,
-                ),
-                mat(
-                    Texture::Stripes {
-                        period: 0.3,
-                        angle: std::f64::consts::FRAC_PI_2,
-                    },
-                    [0.7, 0.6, 0.45],
-                    [0.8, 0.72, 0.58],
-                    CONCRETE,
-                ),
-            ],
-            floor: mat(
-                Texture::Checker { size: 0.3 },
-                [0.3, 0.22, 0.15],
-                [0.55, 0.45, 0.32],
-                CONCRETE,
-            ),
-            ceiling: mat(
-                noise(1.5, 4, s ^ 2),
-                [0.85, 0.85, 0.85],
-                [0.95, 0.95, 0.95],
-                PLASTER,
-            ),
-            items: vec![
-                Item {
-                    category: "sofa",
-                    placement: Placement::Wall,
-                    half_depth: 0.45,
-                    parts: vec![
-                        (
-                            boxed([0.0, 0.0, 0.22], [1.0, 0.45, 0.22]),
-                            fabric([0.2, 0.3, 0.5], s ^ 3),
-                        ),
-                        (
-                            boxed([0.0, 0.33, 0.6], [1.0, 0.12, 0.2]),
-                            fabric([0.2, 0.3, 0.5], s ^ 4),
-                        ),
-                    ],
-                },
-                Item {
-                    category: "armchair",
-                    placement: Placement::Free,
-                    half_depth: 0.4,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.23], [0.4, 0.4, 0.23]),
-                        fabric([0.6, 0.3, 0.15], s ^ 5),
-                    )],
-                },
-                Item {
-                    category: "coffee_table",
-                    placement: Placement::Free,
-                    half_depth: 0.35,
-                    parts: table(
-                        [0.6, 0.35, 0.0],
-                        0.45,
-                        0.025,
-                        wood(s ^ 6),
-                        mat(Texture::Solid, [0.1, 0.1, 0.1], [0.1, 0.1, 0.1], METAL),
-                    ),
-                },
-                Item {
-                    category: "shelf",
-                    placement: Placement::Wall,
-                    half_depth: 0.2,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.95], [0.5, 0.2, 0.95]),
-                        mat(
-                            Texture::Glyphs {
-                                cell: 0.05,
-                                seed: s ^ 7,
-                            },
-                            [0.5, 0.35, 0.2],
-                            [0.9, 0.85, 0.6],
-                            WOOD,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "floor_lamp",
-                    placement: Placement::Free,
-                    half_depth: 0.2,
-                    parts: vec![
-                        (
-                            Shape::Cylinder {
-                                base: [0.0, 0.0, 0.0],
-                                radius: 0.03,
-                                height: 1.4,
-                            },
-                            mat(Texture::Solid, [0.7, 0.7, 0.72], [0.7, 0.7, 0.72], METAL),
-                        ),
-                        (
-                            Shape::Cylinder {
-                                base: [0.0, 0.0, 1.4],
-                                radius: 0.2,
-                                height: 0.3,
-                            },
-                            mat(
-                                Texture::Stripes {
-                                    period: 0.02,
-                                    angle: 0.0,
-                                },
-                                [0.95, 0.9, 0.75],
-                                [0.7, 0.6, 0.4],
-                                FABRIC,
-                            ),
-                        ),
-                    ],
-                },
-                Item {
-                    category: "rug",
-                    placement: Placement::Free,
-                    half_depth: 0.6,
-                    parts: vec![(boxed([0.0, 0.0, 0.005], [0.8, 0.6, 0.005]), rug(0.012))],
-                },
-                Item {
-                    category: "plant_pot",
-                    placement: Placement::Free,
-                    half_depth: 0.2,
-                    parts: vec![(
-                        Shape::Cylinder {
-                            base: [0.0, 0.0, 0.0],
-                            radius: 0.18,
-                            height: 0.5,
-                        },
-                        mat(
-                            noise(0.05, 5, s ^ 8),
-                            [0.6, 0.3, 0.2],
-                            [0.3, 0.5, 0.2],
-                            CONCRETE,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "painting",
-                    placement: Placement::OnWall { z: 1.5 },
-                    half_depth: 0.01,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.0], [0.45, 0.01, 0.35]),
-                        painting(400.0 + 100.0 * phase),
-                    )],
-                },
-                Item {
-                    category: "painting",
-                    placement: Placement::OnWall { z: 1.6 },
-                    half_depth: 0.01,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.0], [0.3, 0.01, 0.4]),
-                        mat(
-                            Texture::Checker { size: 0.015 },
-                            [0.1, 0.1, 0.1],
-                            [0.9, 0.9, 0.9],
-                            GLASS,
-                        ),
-                    )],
-                },
-            ],
-        }),
-        "room1" => Some(Style {
-            size: [5.2, 4.4, 2.6],
-            walls: [
-                mat(
-                    Texture::Stripes {
-                        period: 0.04,
-                        angle: 0.785,
-                    },
-                    [0.6, 0.5, 0.6],
-                    [0.85, 0.8, 0.85],
-                    PLASTER,
-                ),
-                mat(
-                    noise(0.6, 7, s),
-                    [0.5, 0.6, 0.55],
-                    [0.75, 0.85, 0.8],
-                    PLASTER,
-                ),
-                mat(
-                    Texture::Checker { size: 0.1 },
-                    [0.7, 0.7, 0.65],
-                    [0.85, 0.85, 0.8],
-                    CONCRETE,
-                ),
-                mat(
-                    Texture::Glyphs {
-                        cell: 0.06,
-                        seed: s ^ 9,
-                    },
-                    [0.9, 0.88, 0.8],
-                    [0.2, 0.15, 0.1],
-                    PLASTER,
-                ),
-            ],
-            floor: mat(
-                Texture::Stripes {
-                    period: 0.18,
-                    angle: 0.0,
-                },
-                [0.45, 0.3, 0.18],
-                [0.55, 0.38, 0.24],
+    let spec = STYLES.iter().find(|spec| spec.name == name)?;
+    Some(spec.build(s, phase))
+}
+
+/// `texture` with the style seed `s` XORed into its seed, if it has one.
+fn seeded(texture: &Texture, s: u64) -> Texture {
+    match *texture {
+        Texture::Noise {
+            period,
+            octaves,
+            seed,
+        } => noise(period, octaves, s ^ seed),
+        Texture::Glyphs { cell, seed } => Texture::Glyphs {
+            cell,
+            seed: s ^ seed,
+        },
+        ref other => other.clone(),
+    }
+}
+
+impl MaterialSpec {
+    /// The material, with style seed `s` and painting phase `phase`.
+    fn build(&self, s: u64, phase: f64) -> Material {
+        match *self {
+            MaterialSpec::Plain {
+                ref texture,
+                color_a,
+                color_b,
+                radio,
+            } => mat(seeded(texture, s), color_a, color_b, radio),
+            MaterialSpec::Wood { seed } => mat(
+                noise(0.35, 6, s ^ seed),
+                [0.35, 0.2, 0.1],
+                [0.6, 0.42, 0.25],
                 WOOD,
             ),
-            ceiling: mat(Texture::Solid, [0.9, 0.9, 0.9], [0.9, 0.9, 0.9], PLASTER),
-            items: vec![
-                Item {
-                    category: "bed",
-                    placement: Placement::Wall,
-                    half_depth: 1.0,
-                    parts: vec![
-                        (
-                            boxed([0.0, 0.0, 0.25], [0.8, 1.0, 0.25]),
-                            fabric([0.8, 0.8, 0.85], s ^ 10),
-                        ),
-                        (boxed([0.0, 0.95, 0.7], [0.8, 0.05, 0.2]), wood(s ^ 11)),
-                    ],
-                },
-                Item {
-                    category: "nightstand",
-                    placement: Placement::Wall,
-                    half_depth: 0.2,
-                    parts: vec![(boxed([0.0, 0.0, 0.27], [0.22, 0.2, 0.27]), wood(s ^ 12))],
-                },
-                Item {
-                    category: "nightstand",
-                    placement: Placement::Wall,
-                    half_depth: 0.2,
-                    parts: vec![(boxed([0.0, 0.0, 0.27], [0.22, 0.2, 0.27]), wood(s ^ 13))],
-                },
-                Item {
-                    category: "wardrobe",
-                    placement: Placement::Wall,
-                    half_depth: 0.3,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 1.0], [0.6, 0.3, 1.0]),
-                        mat(
-                            Texture::Stripes {
-                                period: 0.025,
-                                angle: std::f64::consts::FRAC_PI_2,
-                            },
-                            [0.75, 0.75, 0.7],
-                            [0.55, 0.5, 0.45],
-                            WOOD,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "desk",
-                    placement: Placement::Wall,
-                    half_depth: 0.3,
-                    parts: table(
-                        [0.6, 0.3, 0.0],
-                        0.75,
-                        0.025,
-                        mat(
-                            noise(0.2, 6, s ^ 14),
-                            [0.9, 0.9, 0.9],
-                            [0.6, 0.6, 0.65],
-                            WOOD,
-                        ),
-                        mat(Texture::Solid, [0.2, 0.2, 0.2], [0.2, 0.2, 0.2], METAL),
-                    ),
-                },
-                Item {
-                    category: "chair",
-                    placement: Placement::Free,
-                    half_depth: 0.25,
-                    parts: vec![
-                        (
-                            boxed([0.0, 0.0, 0.23], [0.23, 0.23, 0.23]),
-                            fabric([0.2, 0.5, 0.3], s ^ 15),
-                        ),
-                        (
-                            boxed([0.0, 0.2, 0.65], [0.23, 0.03, 0.2]),
-                            fabric([0.2, 0.5, 0.3], s ^ 16),
-                        ),
-                    ],
-                },
-                Item {
-                    category: "rug",
-                    placement: Placement::Free,
-                    half_depth: 0.5,
-                    parts: vec![(boxed([0.0, 0.0, 0.005], [0.7, 0.5, 0.005]), rug(0.014))],
-                },
-                Item {
-                    category: "poster",
-                    placement: Placement::OnWall { z: 1.55 },
-                    half_depth: 0.01,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.0], [0.35, 0.01, 0.5]),
-                        painting(600.0 + 100.0 * phase),
-                    )],
-                },
-            ],
-        }),
-        "office0" => Some(Style {
-            size: [7.5, 6.0, 2.9],
-            walls: [
-                mat(
-                    Texture::Checker { size: 0.02 },
-                    [0.6, 0.6, 0.6],
-                    [0.8, 0.8, 0.8],
-                    GLASS,
-                ),
-                mat(
-                    noise(1.0, 8, s),
-                    [0.7, 0.7, 0.68],
-                    [0.85, 0.85, 0.82],
-                    CONCRETE,
-                ),
-                mat(
-                    Texture::Stripes {
-                        period: 0.5,
-                        angle: std::f64::consts::FRAC_PI_2,
-                    },
-                    [0.65, 0.65, 0.7],
-                    [0.8, 0.8, 0.85],
-                    PLASTER,
-                ),
-                mat(
-                    Texture::Glyphs {
-                        cell: 0.035,
-                        seed: s ^ 17,
-                    },
-                    [0.88, 0.88, 0.9],
-                    [0.15, 0.2, 0.35],
-                    PLASTER,
-                ),
-            ],
-            floor: mat(
-                noise(0.25, 7, s ^ 18),
-                [0.25, 0.27, 0.3],
-                [0.45, 0.47, 0.5],
-                CONCRETE,
+            MaterialSpec::Fabric { color: c, seed } => mat(
+                noise(0.12, 5, s ^ seed),
+                c,
+                [c[0] * 0.5, c[1] * 0.5, c[2] * 0.5],
+                FABRIC,
             ),
-            ceiling: mat(
-                Texture::Checker { size: 0.6 },
-                [0.92, 0.92, 0.92],
-                [0.8, 0.8, 0.8],
-                PLASTER,
+            MaterialSpec::Painting { k_base } => mat(
+                Texture::ZonePlate {
+                    k: k_base + 100.0 * phase,
+                    center: [0.4, 0.3],
+                },
+                [0.05, 0.05, 0.08],
+                [0.9, 0.85, 0.7],
+                GLASS,
             ),
-            items: vec![
-                Item {
-                    category: "desk",
-                    placement: Placement::Wall,
-                    half_depth: 0.4,
-                    parts: table(
-                        [0.8, 0.4, 0.0],
-                        0.74,
-                        0.03,
-                        mat(
-                            Texture::Stripes {
-                                period: 0.03,
-                                angle: 0.0,
-                            },
-                            [0.7, 0.6, 0.5],
-                            [0.5, 0.4, 0.3],
-                            WOOD,
-                        ),
-                        mat(Texture::Solid, [0.6, 0.6, 0.6], [0.6, 0.6, 0.6], METAL),
-                    ),
-                },
-                Item {
-                    category: "desk",
-                    placement: Placement::Wall,
-                    half_depth: 0.4,
-                    parts: table(
-                        [0.8, 0.4, 0.0],
-                        0.74,
-                        0.03,
-                        mat(
-                            noise(0.3, 6, s ^ 19),
-                            [0.9, 0.9, 0.88],
-                            [0.6, 0.6, 0.58],
-                            WOOD,
-                        ),
-                        mat(Texture::Solid, [0.6, 0.6, 0.6], [0.6, 0.6, 0.6], METAL),
-                    ),
-                },
-                Item {
-                    category: "cabinet",
-                    placement: Placement::Wall,
-                    half_depth: 0.25,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.65], [0.45, 0.25, 0.65]),
-                        mat(
-                            Texture::Stripes {
-                                period: 0.022,
-                                angle: 0.0,
-                            },
-                            [0.5, 0.52, 0.55],
-                            [0.3, 0.32, 0.35],
-                            METAL,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "cabinet",
-                    placement: Placement::Wall,
-                    half_depth: 0.25,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.9], [0.4, 0.25, 0.9]),
-                        mat(
-                            Texture::Glyphs {
-                                cell: 0.045,
-                                seed: s ^ 20,
-                            },
-                            [0.8, 0.75, 0.6],
-                            [0.2, 0.2, 0.2],
-                            METAL,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "round_table",
-                    placement: Placement::Free,
-                    half_depth: 0.5,
-                    parts: vec![
-                        (
-                            Shape::Cylinder {
-                                base: [0.0, 0.0, 0.7],
-                                radius: 0.5,
-                                height: 0.04,
-                            },
-                            mat(
-                                Texture::ZonePlate {
-                                    k: 500.0,
-                                    center: [0.0, 0.0],
-                                },
-                                [0.3, 0.2, 0.1],
-                                [0.8, 0.7, 0.5],
-                                WOOD,
-                            ),
-                        ),
-                        (
-                            Shape::Cylinder {
-                                base: [0.0, 0.0, 0.0],
-                                radius: 0.05,
-                                height: 0.7,
-                            },
-                            mat(
-                                Texture::Solid,
-                                [0.15, 0.15, 0.15],
-                                [0.15, 0.15, 0.15],
-                                METAL,
-                            ),
-                        ),
-                    ],
-                },
-                Item {
-                    category: "stool",
-                    placement: Placement::Free,
-                    half_depth: 0.2,
-                    parts: vec![(
-                        Shape::Cylinder {
-                            base: [0.0, 0.0, 0.0],
-                            radius: 0.18,
-                            height: 0.45,
-                        },
-                        fabric([0.7, 0.2, 0.2], s ^ 21),
-                    )],
-                },
-                Item {
-                    category: "stool",
-                    placement: Placement::Free,
-                    half_depth: 0.2,
-                    parts: vec![(
-                        Shape::Cylinder {
-                            base: [0.0, 0.0, 0.0],
-                            radius: 0.18,
-                            height: 0.45,
-                        },
-                        fabric([0.2, 0.2, 0.7], s ^ 22),
-                    )],
-                },
-                Item {
-                    category: "pillar",
-                    placement: Placement::Free,
-                    half_depth: 0.25,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 1.45], [0.25, 0.25, 1.45]),
-                        mat(
-                            noise(0.15, 6, s ^ 23),
-                            [0.6, 0.6, 0.6],
-                            [0.8, 0.8, 0.8],
-                            CONCRETE,
-                        ),
-                    )],
-                },
-                Item {
-                    category: "whiteboard",
-                    placement: Placement::OnWall { z: 1.5 },
-                    half_depth: 0.01,
-                    parts: vec![(
-                        boxed([0.0, 0.0, 0.0], [0.8, 0.01, 0.5]),
-                        mat(
-                            Texture::Glyphs {
-                                cell: 0.025,
-                                seed: s ^ 24,
-                            },
-                            [0.95, 0.95, 0.95],
-                            [0.1, 0.1, 0.5],
-                            GLASS,
-                        ),
-                    )],
-                },
-            ],
-        }),
-        _ => None,
+            MaterialSpec::Rug { size } => mat(
+                Texture::Checker { size },
+                [0.6, 0.1, 0.1],
+                [0.9, 0.8, 0.6],
+                FABRIC,
+            ),
+        }
+    }
+}
+
+impl PartsSpec {
+    /// The item's shapes and materials, in its own frame.
+    fn build(&self, s: u64, phase: f64) -> Vec<(Shape, Material)> {
+        match self {
+            PartsSpec::Pieces(pieces) => pieces
+                .iter()
+                .map(|(shape, m)| (shape.clone(), m.build(s, phase)))
+                .collect(),
+            PartsSpec::Table(t) => table_parts(
+                t.top,
+                t.height,
+                t.leg_r,
+                t.top_m.build(s, phase),
+                t.leg_m.build(s, phase),
+            ),
+        }
+    }
+}
+
+impl StyleSpec {
+    /// The style, with style seed `s` and painting phase `phase`.
+    fn build(&self, s: u64, phase: f64) -> Style {
+        Style {
+            size: self.size,
+            walls: self.walls.each_ref().map(|m| m.build(s, phase)),
+            floor: self.floor.build(s, phase),
+            ceiling: self.ceiling.build(s, phase),
+            items: self
+                .items
+                .iter()
+                .map(|item| Item {
+                    category: item.category,
+                    placement: item.placement,
+                    half_depth: item.half_depth,
+                    parts: item.parts.build(s, phase),
+                })
+                .collect(),
+        }
     }
 }
 

@@ -167,6 +167,52 @@ fn face_uv(p: DVec3, axis: usize) -> DVec2 {
     }
 }
 
+/// First intersection with t in (t_min, t_max) of the ray o + t d with the upright cylinder of
+/// `radius` and `height` standing on `base`: (t, normal, texture coordinates).
+fn intersect_cylinder(
+    base: DVec3,
+    radius: f64,
+    height: f64,
+    o: DVec3,
+    d: DVec3,
+    t_min: f64,
+    t_max: f64,
+) -> Option<(f64, DVec3, DVec2)> {
+    let lo = o - base;
+    let mut best: Option<(f64, DVec3, DVec2)> = None;
+    // Side: |(lo + t d)_xy| = r.
+    let a = d.x * d.x + d.y * d.y;
+    if a > EPS {
+        let bb = 2.0 * (lo.x * d.x + lo.y * d.y);
+        let cc = lo.x * lo.x + lo.y * lo.y - radius * radius;
+        let disc = bb * bb - 4.0 * a * cc;
+        if disc >= 0.0 {
+            let t = (-bb - disc.sqrt()) / (2.0 * a);
+            if t > t_min && t < t_max {
+                let p = lo + d * t;
+                if p.z >= 0.0 && p.z <= height {
+                    let n = DVec3::new(p.x, p.y, 0.0) / radius;
+                    let uv = DVec2::new(p.y.atan2(p.x) * radius, p.z);
+                    best = Some((t, n, uv));
+                }
+            }
+        }
+    }
+    // Caps.
+    if d.z.abs() > EPS {
+        for (z, nz) in [(0.0, -1.0), (height, 1.0)] {
+            let t = (z - lo.z) / d.z;
+            if t > t_min && t < t_max && best.is_none_or(|(bt, _, _)| t < bt) {
+                let p = lo + d * t;
+                if p.x * p.x + p.y * p.y <= radius * radius && nz * d.z < 0.0 {
+                    best = Some((t, DVec3::new(0.0, 0.0, nz), DVec2::new(p.x, p.y)));
+                }
+            }
+        }
+    }
+    best
+}
+
 impl Shape {
     /// First intersection with t in (t_min, t_max) of the ray o + t d.
     pub fn intersect(
@@ -221,42 +267,7 @@ impl Shape {
                 base,
                 radius,
                 height,
-            } => {
-                let b = DVec3::from(base);
-                let lo = o - b;
-                let mut best: Option<(f64, DVec3, DVec2)> = None;
-                // Side: |(lo + t d)_xy| = r.
-                let a = d.x * d.x + d.y * d.y;
-                if a > EPS {
-                    let bb = 2.0 * (lo.x * d.x + lo.y * d.y);
-                    let cc = lo.x * lo.x + lo.y * lo.y - radius * radius;
-                    let disc = bb * bb - 4.0 * a * cc;
-                    if disc >= 0.0 {
-                        let t = (-bb - disc.sqrt()) / (2.0 * a);
-                        if t > t_min && t < t_max {
-                            let p = lo + d * t;
-                            if p.z >= 0.0 && p.z <= height {
-                                let n = DVec3::new(p.x, p.y, 0.0) / radius;
-                                let uv = DVec2::new(p.y.atan2(p.x) * radius, p.z);
-                                best = Some((t, n, uv));
-                            }
-                        }
-                    }
-                }
-                // Caps.
-                if d.z.abs() > EPS {
-                    for (z, nz) in [(0.0, -1.0), (height, 1.0)] {
-                        let t = (z - lo.z) / d.z;
-                        if t > t_min && t < t_max && best.is_none_or(|(bt, _, _)| t < bt) {
-                            let p = lo + d * t;
-                            if p.x * p.x + p.y * p.y <= radius * radius && nz * d.z < 0.0 {
-                                best = Some((t, DVec3::new(0.0, 0.0, nz), DVec2::new(p.x, p.y)));
-                            }
-                        }
-                    }
-                }
-                best
-            }
+            } => intersect_cylinder(DVec3::from(base), radius, height, o, d, t_min, t_max),
         }
     }
 

@@ -96,6 +96,58 @@ fn pose_matrix(p: &splat::lie::Pose) -> DMat4 {
 
 /// Builds the scene of run directory `run`.
 pub fn run_scene(run: &Path, opts: &ExportOptions) -> anyhow::Result<RunScene> {
+    let all = read_map(run)?;
+    let gaussians = select(&all, opts.min_opacity, opts.max_gaussians);
+    let mut notes = Vec::new();
+    let est = read_estimate(run)?;
+    let poses: Vec<DMat4> = est.trajectory.poses.iter().map(pose_matrix).collect();
+    let frame = source_frame(run, &poses);
+    let mut polylines = vec![Polyline {
+        name: "trajectory/estimate".into(),
+        points: poses.iter().map(translation).collect(),
+        color: [1.0, 0.85, 0.1, 1.0],
+    }];
+    let seq = run_sequence(run, opts.sequence.as_deref())?;
+    let mut cameras = Vec::new();
+    match &seq {
+        Some(seq) => {
+            match ground_truth_line(seq, frame, poses.len()) {
+                Some(line) => polylines.push(line),
+                None => {
+                    notes.push("the sequence has no ground truth: no ground-truth line".into())
+                }
+            }
+            cameras = keyframe_cameras(run, seq, &poses, &mut notes)?;
+        }
+        None => notes.push(
+            "the run's sequence was not found (give --sequence): no keyframe cameras, no ground truth".into(),
+        ),
+    }
+
+    let (markers, walls) = radio_parts(run, &all)?;
+    let extras = run_extras(run, all.len(), opts)?;
+    if extras.get("metrics").is_none() {
+        notes.push(
+            "no metrics.json in the run (run `mipslam eval SEQ RUN` first to embed metrics)".into(),
+        );
+    }
+    Ok(RunScene {
+        scene: MapScene {
+            gaussians,
+            frame,
+            polylines,
+            cameras,
+            markers,
+            walls,
+            extras,
+        },
+        total_gaussians: all.len(),
+        notes,
+    })
+}
+
+/// The run's `map.ply`, refused when a Gaussian holds NaN or infinite values.
+fn read_map(run: &Path) -> anyhow::Result<splat::gaussians::Gaussians> {
     if !run.is_dir() {
         bail!("{}: not a run directory", run.display());
     }
@@ -116,12 +168,14 @@ pub fn run_scene(run: &Path, opts: &ExportOptions) -> anyhow::Result<RunScene> {
             all.len()
         );
     }
-    let gaussians = select(&all, opts.min_opacity, opts.max_gaussians);
-    let mut notes = Vec::new();
-    let est = read_estimate(run)?;
-    let poses: Vec<DMat4> = est.trajectory.poses.iter().map(pose_matrix).collect();
+    Ok(all)
+}
+
+/// The frame of the run's poses: the z-up world for a fused run or a trajectory that does not
+/// start at the identity, else the first camera's.
+fn source_frame(run: &Path, poses: &[DMat4]) -> SourceFrame {
     let fused = run.join("alignment.json").is_file();
-    let frame = if fused
+    if fused
         || poses
             .first()
             .is_some_and(|p| !p.abs_diff_eq(DMat4::IDENTITY, 1e-9))
@@ -129,70 +183,83 @@ pub fn run_scene(run: &Path, opts: &ExportOptions) -> anyhow::Result<RunScene> {
         SourceFrame::ZUpWorld
     } else {
         SourceFrame::FirstCamera
-    };
-    let mut polylines = vec![Polyline {
-        name: "trajectory/estimate".into(),
-        points: poses.iter().map(translation).collect(),
-        color: [1.0, 0.85, 0.1, 1.0],
-    }];
-    let seq = run_sequence(run, opts.sequence.as_deref())?;
-    let mut cameras = Vec::new();
-    match &seq {
-        Some(seq) => {
-            if let Some(gt) = seq.poses() {
-                let base = match frame {
-                    SourceFrame::ZUpWorld => DMat4::IDENTITY,
-                    SourceFrame::FirstCamera => gt.first().copied().unwrap_or(DMat4::IDENTITY).inverse(),
-                };
-                polylines.push(Polyline {
-                    name: "trajectory/ground-truth".into(),
-                    points: gt.iter().take(poses.len()).map(|m| translation(&(base * *m))).collect(),
-                    color: [0.1, 0.8, 0.2, 1.0],
-                });
-            } else {
-                notes.push("the sequence has no ground truth: no ground-truth line".into());
-            }
-            let kf_path = run.join("keyframes.txt");
-            let frames: Vec<usize> = if kf_path.is_file() {
-                let text = std::fs::read_to_string(&kf_path)
-                    .with_context(|| format!("reading {}", kf_path.display()))?;
-                text.lines()
-                    .enumerate()
-                    .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
-                    .map(|(i, l)| {
-                        l.trim().parse::<usize>().with_context(|| {
-                            format!("{} line {}: not a frame index", kf_path.display(), i + 1)
-                        })
-                    })
-                    .collect::<anyhow::Result<_>>()?
-            } else {
-                notes.push("no keyframes.txt: no keyframe cameras".into());
-                Vec::new()
-            };
-            for f in frames {
-                let c2w = *poses.get(f).with_context(|| {
-                    format!("{}: keyframe {f} beyond the {} poses", kf_path.display(), poses.len())
-                })?;
-                cameras.push(KeyframeCamera {
-                    name: format!("keyframe/{f:06}"),
-                    frame: f,
-                    c2w,
-                    intrinsics: seq.intrinsics,
-                });
-            }
-        }
-        None => notes.push(
-            "the run's sequence was not found (give --sequence): no keyframe cameras, no ground truth".into(),
-        ),
     }
+}
 
-    let (markers, walls) = radio_parts(run, &all)?;
+/// The sequence's ground-truth trajectory (its first `n` poses) in `frame`, when it has one.
+fn ground_truth_line(seq: &Sequence, frame: SourceFrame, n: usize) -> Option<Polyline> {
+    let gt = seq.poses()?;
+    let base = match frame {
+        SourceFrame::ZUpWorld => DMat4::IDENTITY,
+        SourceFrame::FirstCamera => gt.first().copied().unwrap_or(DMat4::IDENTITY).inverse(),
+    };
+    Some(Polyline {
+        name: "trajectory/ground-truth".into(),
+        points: gt
+            .iter()
+            .take(n)
+            .map(|m| translation(&(base * *m)))
+            .collect(),
+        color: [0.1, 0.8, 0.2, 1.0],
+    })
+}
+
+/// A camera per keyframe of the run's `keyframes.txt` (none, with a note, without one).
+fn keyframe_cameras(
+    run: &Path,
+    seq: &Sequence,
+    poses: &[DMat4],
+    notes: &mut Vec<String>,
+) -> anyhow::Result<Vec<KeyframeCamera>> {
+    let kf_path = run.join("keyframes.txt");
+    let frames: Vec<usize> = if kf_path.is_file() {
+        let text = std::fs::read_to_string(&kf_path)
+            .with_context(|| format!("reading {}", kf_path.display()))?;
+        text.lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
+            .map(|(i, l)| {
+                l.trim().parse::<usize>().with_context(|| {
+                    format!("{} line {}: not a frame index", kf_path.display(), i + 1)
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    } else {
+        notes.push("no keyframes.txt: no keyframe cameras".into());
+        Vec::new()
+    };
+    let mut cameras = Vec::new();
+    for f in frames {
+        let c2w = *poses.get(f).with_context(|| {
+            format!(
+                "{}: keyframe {f} beyond the {} poses",
+                kf_path.display(),
+                poses.len()
+            )
+        })?;
+        cameras.push(KeyframeCamera {
+            name: format!("keyframe/{f:06}"),
+            frame: f,
+            c2w,
+            intrinsics: seq.intrinsics,
+        });
+    }
+    Ok(cameras)
+}
+
+/// The scene's metadata: the run, the export options, the run's metrics files and the
+/// alignment's transform, covariance and error (`gaussians_in_map`: map.ply's count).
+fn run_extras(
+    run: &Path,
+    gaussians_in_map: usize,
+    opts: &ExportOptions,
+) -> anyhow::Result<serde_json::Map<String, Value>> {
     let mut extras = serde_json::Map::new();
     extras.insert("run".into(), Value::from(run.display().to_string()));
     extras.insert(
         "export".into(),
         serde_json::json!({
-            "gaussians_in_map": all.len(),
+            "gaussians_in_map": gaussians_in_map,
             "min_opacity": opts.min_opacity,
             "max_gaussians": opts.max_gaussians,
         }),
@@ -214,24 +281,7 @@ pub fn run_scene(run: &Path, opts: &ExportOptions) -> anyhow::Result<RunScene> {
             .collect();
         extras.insert("alignment".into(), Value::Object(small));
     }
-    if extras.get("metrics").is_none() {
-        notes.push(
-            "no metrics.json in the run (run `mipslam eval SEQ RUN` first to embed metrics)".into(),
-        );
-    }
-    Ok(RunScene {
-        scene: MapScene {
-            gaussians,
-            frame,
-            polylines,
-            cameras,
-            markers,
-            walls,
-            extras,
-        },
-        total_gaussians: all.len(),
-        notes,
-    })
+    Ok(extras)
 }
 
 fn point(v: &Value) -> Option<[f64; 3]> {

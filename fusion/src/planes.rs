@@ -76,11 +76,21 @@ impl FittedPlane {
     }
 }
 
-fn lcg(state: &mut u64) -> u64 {
-    *state = state
-        .wrapping_mul(6_364_136_223_846_793_005)
-        .wrapping_add(1_442_695_040_888_963_407);
-    *state >> 33
+/// The RANSAC's sample draws: the workspace's LCG ([`splat::rng::Lcg`]) seeded from the fit's
+/// seed, whose top 31 bits pick the points.
+struct SampleDraws(splat::rng::Lcg);
+
+impl SampleDraws {
+    fn new(seed: u64) -> Self {
+        Self(splat::rng::Lcg::new(
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+        ))
+    }
+
+    /// A draw in `0..k`.
+    fn below(&mut self, k: u64) -> usize {
+        (self.0.next_u31() % k) as usize
+    }
 }
 
 /// Least-squares plane of `pts`: (plane, rms, centroid, normal std, offset std).
@@ -113,7 +123,7 @@ pub fn fit_planes(points: &[Vector3<f64>], params: &PlaneFitParams) -> Vec<Fitte
     let mut remaining: Vec<Vector3<f64>> = points.to_vec();
     let min_inliers = ((params.min_fraction * points.len() as f64).ceil() as usize).max(30);
     let mut out = Vec::new();
-    let mut state = params.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut draws = SampleDraws::new(params.seed);
     while out.len() < params.max_planes && remaining.len() >= min_inliers {
         let step = (remaining.len() / params.score_sample.max(1)).max(1);
         let sample: Vec<&Vector3<f64>> = remaining.iter().step_by(step).collect();
@@ -121,9 +131,9 @@ pub fn fit_planes(points: &[Vector3<f64>], params: &PlaneFitParams) -> Vec<Fitte
         let mut best: Option<(usize, Plane)> = None;
         for _ in 0..params.hypotheses {
             let k = remaining.len() as u64;
-            let a = remaining[(lcg(&mut state) % k) as usize];
-            let b = remaining[(lcg(&mut state) % k) as usize];
-            let c = remaining[(lcg(&mut state) % k) as usize];
+            let a = remaining[draws.below(k)];
+            let b = remaining[draws.below(k)];
+            let c = remaining[draws.below(k)];
             let n = (b - a).cross(&(c - a));
             if n.norm() < 1e-6 {
                 continue;

@@ -3,6 +3,7 @@
 //! the metrics of the run (agent position RMSE over time, OSPA and GOSPA of the VA map against
 //! the true VAs, detected / missed / false VAs).
 
+use anyhow::Context;
 use datasets_synth::radio::RadioDataset;
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use radio::measurement::{Anchor, Aoa, Frame, Measurement, Measurements};
@@ -161,7 +162,7 @@ pub fn run_filter(
                 measurements: &f.measurements,
                 displacement: None,
             })
-            .map_err(|e| anyhow::anyhow!("frame {}: {e}", f.frame))?;
+            .with_context(|| format!("frame {}", f.frame))?;
         step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         last_t = f.timestamp;
         progress(i, &rep);
@@ -548,7 +549,7 @@ pub fn extracted_measurements(
             .collect();
         let mpcs = extractor
             .extract_frames(&cfr, ds.noise_variance)
-            .map_err(|e| anyhow::anyhow!("base station {bs}: {e}"))?;
+            .with_context(|| format!("base station {bs}"))?;
         for (f, list) in mpcs.into_iter().enumerate() {
             per_frame[f].extend(list.iter().map(|m| m.to_measurement(bs)));
         }

@@ -100,7 +100,7 @@ pub struct Measurements {
 /// Why a measurement file could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum MeasurementError {
-    /// The file could not be read or written.
+    /// The file could not be read.
     #[error("{path}: {cause}")]
     Io {
         /// File.
@@ -205,52 +205,8 @@ impl Measurements {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        if raw.format != FORMAT {
-            return Err(invalid(
-                path,
-                "format",
-                format!("is {:?}, expected {FORMAT:?}", raw.format),
-            ));
-        }
-        if raw.version != 1 {
-            return Err(invalid(
-                path,
-                "version",
-                format!("{} is not supported (1)", raw.version),
-            ));
-        }
-        if raw.dimension != 2 && raw.dimension != 3 {
-            return Err(invalid(
-                path,
-                "dimension",
-                format!("{} (must be 2 or 3)", raw.dimension),
-            ));
-        }
-        if raw.anchors.is_empty() {
-            return Err(invalid(path, "anchors", "no physical anchor".into()));
-        }
-        let mut anchors = Vec::new();
-        for (i, a) in raw.anchors.iter().enumerate() {
-            let loc = format!("anchor {i}");
-            if a.position.len() != raw.dimension && a.position.len() != 3 {
-                return Err(invalid(
-                    path,
-                    &loc,
-                    format!("position has {} components", a.position.len()),
-                ));
-            }
-            let mut p = [0.0; 3];
-            for (k, v) in a.position.iter().enumerate() {
-                p[k] = finite(path, &loc, "position", *v)?;
-            }
-            if anchors.iter().any(|b: &Anchor| b.id == a.id) {
-                return Err(invalid(path, &loc, format!("duplicate id {}", a.id)));
-            }
-            anchors.push(Anchor {
-                id: a.id,
-                position: DVec3::from(p),
-            });
-        }
+        check_header(&raw, path)?;
+        let anchors = parse_anchors(&raw, path)?;
         let mut frames = Vec::with_capacity(raw.frames.len());
         let mut last_t = f64::NEG_INFINITY;
         for f in &raw.frames {
@@ -260,100 +216,18 @@ impl Measurements {
                 return Err(invalid(path, &floc, "timestamps go backwards".into()));
             }
             last_t = timestamp;
-            let orientation = match &f.orientation {
-                None => None,
-                Some(q) => {
-                    if q.len() != 4 {
-                        return Err(invalid(path, &floc, "orientation needs 4 numbers".into()));
-                    }
-                    let mut v = [0.0; 4];
-                    for k in 0..4 {
-                        v[k] = finite(path, &floc, "orientation", q[k])?;
-                    }
-                    let q = DQuat::from_array(v);
-                    let n = q.length();
-                    if !(0.9..1.1).contains(&n) {
-                        return Err(invalid(
-                            path,
-                            &floc,
-                            format!("orientation quaternion has norm {n}"),
-                        ));
-                    }
-                    Some(if (n - 1.0).abs() > 1e-12 {
-                        q.normalize()
-                    } else {
-                        q
-                    })
-                }
-            };
+            let orientation = parse_orientation(f.orientation.as_deref(), path, &floc)?;
             let mut measurements = Vec::with_capacity(f.measurements.len());
             for (j, m) in f.measurements.iter().enumerate() {
                 let loc = format!("frame {}, measurement {j}", f.frame);
-                let pa = anchors.iter().position(|a| a.id == m.pa).ok_or_else(|| {
-                    let ids: Vec<String> = anchors.iter().map(|a| a.id.to_string()).collect();
-                    invalid(
-                        path,
-                        &loc,
-                        format!("unknown pa id {} (anchors: {})", m.pa, ids.join(", ")),
-                    )
-                })?;
-                let distance = finite(path, &loc, "distance", m.distance)?;
-                if distance < 0.0 {
-                    return Err(invalid(path, &loc, format!("negative distance {distance}")));
-                }
-                let var_distance = finite(path, &loc, "var_distance", m.var_distance)?;
-                if var_distance <= 0.0 {
-                    return Err(invalid(
-                        path,
-                        &loc,
-                        format!("var_distance {var_distance} ≤ 0"),
-                    ));
-                }
-                let given = [m.az, m.el, m.var_az, m.var_el];
-                let n_given = given.iter().filter(|v| v.is_some()).count();
-                let aoa = match n_given {
-                    0 => None,
-                    4 => {
-                        if raw.dimension == 2 {
-                            return Err(invalid(path, &loc, "angles in a 2D file".into()));
-                        }
-                        if orientation.is_none() {
-                            return Err(invalid(
-                                path,
-                                &loc,
-                                "angles given but the frame has no orientation".into(),
-                            ));
-                        }
-                        let a = Aoa {
-                            az: finite(path, &loc, "az", m.az)?,
-                            el: finite(path, &loc, "el", m.el)?,
-                            var_az: finite(path, &loc, "var_az", m.var_az)?,
-                            var_el: finite(path, &loc, "var_el", m.var_el)?,
-                        };
-                        if a.var_az <= 0.0 || a.var_el <= 0.0 {
-                            return Err(invalid(path, &loc, "angle variance ≤ 0".into()));
-                        }
-                        Some(a)
-                    }
-                    _ => {
-                        return Err(invalid(
-                            path,
-                            &loc,
-                            "give all of az, el, var_az, var_el or none".into(),
-                        ));
-                    }
+                let has_orientation = orientation.is_some();
+                let ctx = MeasurementCtx {
+                    path,
+                    loc: &loc,
+                    dimension: raw.dimension,
+                    has_orientation,
                 };
-                let amplitude = match m.amplitude {
-                    None => None,
-                    Some(a) => Some(finite(path, &loc, "amplitude", Some(a))?),
-                };
-                measurements.push(Measurement {
-                    pa,
-                    distance,
-                    var_distance,
-                    aoa,
-                    amplitude,
-                });
+                measurements.push(ctx.parse(m, &anchors)?);
             }
             frames.push(Frame {
                 frame: f.frame,
@@ -369,7 +243,8 @@ impl Measurements {
         })
     }
 
-    /// The file text (pretty JSON).
+    /// The file text (pretty JSON). Radio writes no files: the caller stores it (the
+    /// command-line program through its atomic writer).
     pub fn to_json(&self) -> String {
         let raw = RawFile {
             format: FORMAT.into(),
@@ -414,20 +289,184 @@ impl Measurements {
         };
         serde_json::to_string_pretty(&raw).unwrap_or_default()
     }
-
-    /// Writes the file through a temporary name and a rename.
-    pub fn write(&self, path: &Path) -> Result<(), MeasurementError> {
-        write_atomic(path, self.to_json().as_bytes()).map_err(|source| MeasurementError::Io {
-            path: path.to_path_buf(),
-            cause: source,
-        })
-    }
 }
 
-/// Writes `bytes` to a hidden temporary sibling of `path`, then renames it into place (the
-/// project's one atomic writer, [`datasets_synth::files::write_atomic`]).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    datasets_synth::files::write_atomic(path, bytes).map_err(std::io::Error::other)
+/// Refuses a file whose format, version or dimension is not this one, or without anchors.
+fn check_header(raw: &RawFile, path: &Path) -> Result<(), MeasurementError> {
+    if raw.format != FORMAT {
+        return Err(invalid(
+            path,
+            "format",
+            format!("is {:?}, expected {FORMAT:?}", raw.format),
+        ));
+    }
+    if raw.version != 1 {
+        return Err(invalid(
+            path,
+            "version",
+            format!("{} is not supported (1)", raw.version),
+        ));
+    }
+    if raw.dimension != 2 && raw.dimension != 3 {
+        return Err(invalid(
+            path,
+            "dimension",
+            format!("{} (must be 2 or 3)", raw.dimension),
+        ));
+    }
+    if raw.anchors.is_empty() {
+        return Err(invalid(path, "anchors", "no physical anchor".into()));
+    }
+    Ok(())
+}
+
+/// The physical anchors: finite positions of the file's dimension (or 3), distinct ids.
+fn parse_anchors(raw: &RawFile, path: &Path) -> Result<Vec<Anchor>, MeasurementError> {
+    let mut anchors = Vec::new();
+    for (i, a) in raw.anchors.iter().enumerate() {
+        let loc = format!("anchor {i}");
+        if a.position.len() != raw.dimension && a.position.len() != 3 {
+            return Err(invalid(
+                path,
+                &loc,
+                format!("position has {} components", a.position.len()),
+            ));
+        }
+        let mut p = [0.0; 3];
+        for (k, v) in a.position.iter().enumerate() {
+            p[k] = finite(path, &loc, "position", *v)?;
+        }
+        if anchors.iter().any(|b: &Anchor| b.id == a.id) {
+            return Err(invalid(path, &loc, format!("duplicate id {}", a.id)));
+        }
+        anchors.push(Anchor {
+            id: a.id,
+            position: DVec3::from(p),
+        });
+    }
+    Ok(anchors)
+}
+
+/// A frame's orientation: 4 finite numbers of norm within 10 % of 1, normalised.
+fn parse_orientation(
+    q: Option<&[Option<f64>]>,
+    path: &Path,
+    floc: &str,
+) -> Result<Option<DQuat>, MeasurementError> {
+    let Some(q) = q else {
+        return Ok(None);
+    };
+    if q.len() != 4 {
+        return Err(invalid(path, floc, "orientation needs 4 numbers".into()));
+    }
+    let mut v = [0.0; 4];
+    for k in 0..4 {
+        v[k] = finite(path, floc, "orientation", q[k])?;
+    }
+    let q = DQuat::from_array(v);
+    let n = q.length();
+    if !(0.9..1.1).contains(&n) {
+        return Err(invalid(
+            path,
+            floc,
+            format!("orientation quaternion has norm {n}"),
+        ));
+    }
+    Ok(Some(if (n - 1.0).abs() > 1e-12 {
+        q.normalize()
+    } else {
+        q
+    }))
+}
+
+/// Where one measurement sits (for its errors) and what its frame allows.
+struct MeasurementCtx<'a> {
+    path: &'a Path,
+    loc: &'a str,
+    dimension: usize,
+    has_orientation: bool,
+}
+
+impl MeasurementCtx<'_> {
+    /// One measurement: a known anchor id, a finite non-negative distance with a positive
+    /// variance, all four angle fields or none, a finite amplitude when given.
+    fn parse(
+        &self,
+        m: &RawMeasurement,
+        anchors: &[Anchor],
+    ) -> Result<Measurement, MeasurementError> {
+        let (path, loc) = (self.path, self.loc);
+        let pa = anchors.iter().position(|a| a.id == m.pa).ok_or_else(|| {
+            let ids: Vec<String> = anchors.iter().map(|a| a.id.to_string()).collect();
+            invalid(
+                path,
+                loc,
+                format!("unknown pa id {} (anchors: {})", m.pa, ids.join(", ")),
+            )
+        })?;
+        let distance = finite(path, loc, "distance", m.distance)?;
+        if distance < 0.0 {
+            return Err(invalid(path, loc, format!("negative distance {distance}")));
+        }
+        let var_distance = finite(path, loc, "var_distance", m.var_distance)?;
+        if var_distance <= 0.0 {
+            return Err(invalid(
+                path,
+                loc,
+                format!("var_distance {var_distance} ≤ 0"),
+            ));
+        }
+        let aoa = self.parse_aoa(m)?;
+        let amplitude = match m.amplitude {
+            None => None,
+            Some(a) => Some(finite(path, loc, "amplitude", Some(a))?),
+        };
+        Ok(Measurement {
+            pa,
+            distance,
+            var_distance,
+            aoa,
+            amplitude,
+        })
+    }
+
+    /// The angle of arrival: all of az, el, var_az, var_el (finite, positive variances, in a 3D
+    /// file, in a frame with an orientation) or none.
+    fn parse_aoa(&self, m: &RawMeasurement) -> Result<Option<Aoa>, MeasurementError> {
+        let (path, loc) = (self.path, self.loc);
+        let given = [m.az, m.el, m.var_az, m.var_el];
+        let n_given = given.iter().filter(|v| v.is_some()).count();
+        match n_given {
+            0 => Ok(None),
+            4 => {
+                if self.dimension == 2 {
+                    return Err(invalid(path, loc, "angles in a 2D file".into()));
+                }
+                if !self.has_orientation {
+                    return Err(invalid(
+                        path,
+                        loc,
+                        "angles given but the frame has no orientation".into(),
+                    ));
+                }
+                let a = Aoa {
+                    az: finite(path, loc, "az", m.az)?,
+                    el: finite(path, loc, "el", m.el)?,
+                    var_az: finite(path, loc, "var_az", m.var_az)?,
+                    var_el: finite(path, loc, "var_el", m.var_el)?,
+                };
+                if a.var_az <= 0.0 || a.var_el <= 0.0 {
+                    return Err(invalid(path, loc, "angle variance ≤ 0".into()));
+                }
+                Ok(Some(a))
+            }
+            _ => Err(invalid(
+                path,
+                loc,
+                "give all of az, el, var_az, var_el or none".into(),
+            )),
+        }
+    }
 }
 
 /// Unit direction in the body frame for an angle of arrival (see the module doc).

@@ -222,153 +222,230 @@ pub fn load_reference(
     path: &Path,
     particles: usize,
 ) -> Result<(Scenario, BpParams), ScenarioError> {
-    let err = |message: String| ScenarioError::File {
-        path: path.display().to_string(),
-        message,
+    let r = ReferenceFile::read(path)?;
+    let (pas, vas) = r.anchors()?;
+    let trajectory = r.trajectory()?;
+    let measurements = r.measurements(trajectory.len())?;
+    let pm = r.prior_mean()?;
+    let roi = r.param("regionOfInterestSize")?;
+    let stats = r.stats(roi)?;
+    let params = r.params(particles, roi)?;
+    let scenario = Scenario {
+        pas,
+        vas,
+        prior: AgentPrior {
+            position: DVec3::new(pm[0], pm[1], 0.0),
+            position_radius: r.param("UniformRadius_pos")?,
+            velocity: DVec3::new(pm[2], pm[3], 0.0),
+            velocity_radius: r.param("UniformRadius_vel")?,
+        },
+        trajectory,
+        measurements,
+        dt: r.param("scanTime")?,
+        stats: Some(stats),
     };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
-    let num = |x: &serde_json::Value, what: &str| -> Result<f64, ScenarioError> {
+    Ok((scenario, params))
+}
+
+/// The parsed JSON of a reference scenario export, with the accessors of its parts (each error
+/// names the file and the field).
+struct ReferenceFile {
+    path: String,
+    v: serde_json::Value,
+}
+
+impl ReferenceFile {
+    fn read(path: &Path) -> Result<Self, ScenarioError> {
+        let mut r = Self {
+            path: path.display().to_string(),
+            v: serde_json::Value::Null,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| r.err(e.to_string()))?;
+        r.v = serde_json::from_str(&text).map_err(|e| r.err(e.to_string()))?;
+        Ok(r)
+    }
+
+    fn err(&self, message: String) -> ScenarioError {
+        ScenarioError::File {
+            path: self.path.clone(),
+            message,
+        }
+    }
+
+    fn num(&self, x: &serde_json::Value, what: &str) -> Result<f64, ScenarioError> {
         x.as_f64()
-            .ok_or_else(|| err(format!("{what} is not a number")))
-    };
-    let point = |x: &serde_json::Value, what: &str| -> Result<DVec3, ScenarioError> {
+            .ok_or_else(|| self.err(format!("{what} is not a number")))
+    }
+
+    /// A 2D point `[x, y, ...]` (z = 0).
+    fn point(&self, x: &serde_json::Value, what: &str) -> Result<DVec3, ScenarioError> {
         let a = x
             .as_array()
-            .ok_or_else(|| err(format!("{what} is not an array")))?;
+            .ok_or_else(|| self.err(format!("{what} is not an array")))?;
         if a.len() < 2 {
-            return Err(err(format!("{what} has {} components", a.len())));
+            return Err(self.err(format!("{what} has {} components", a.len())));
         }
-        Ok(DVec3::new(num(&a[0], what)?, num(&a[1], what)?, 0.0))
-    };
-    let sensors = v["sensors"]
-        .as_array()
-        .ok_or_else(|| err("no sensors".into()))?;
-    let mut pas = Vec::new();
-    let mut vas = Vec::new();
-    for (s, sensor) in sensors.iter().enumerate() {
-        pas.push(point(&sensor["pa"], &format!("sensors[{s}].pa"))?);
-        let list = sensor["vas"]
+        Ok(DVec3::new(
+            self.num(&a[0], what)?,
+            self.num(&a[1], what)?,
+            0.0,
+        ))
+    }
+
+    /// `parameters.<name>`.
+    fn param(&self, name: &str) -> Result<f64, ScenarioError> {
+        self.num(&self.v["parameters"][name], &format!("parameters.{name}"))
+    }
+
+    /// The PAs and their VAs (`sensors[s].pa`, `sensors[s].vas[i].pos`).
+    fn anchors(&self) -> Result<(Vec<DVec3>, Vec<Vec<DVec3>>), ScenarioError> {
+        let sensors = self.v["sensors"]
             .as_array()
-            .ok_or_else(|| err(format!("sensors[{s}].vas")))?;
-        vas.push(
-            list.iter()
-                .enumerate()
-                .map(|(i, va)| point(&va["pos"], &format!("sensors[{s}].vas[{i}].pos")))
-                .collect::<Result<Vec<_>, _>>()?,
-        );
+            .ok_or_else(|| self.err("no sensors".into()))?;
+        let mut pas = Vec::new();
+        let mut vas = Vec::new();
+        for (s, sensor) in sensors.iter().enumerate() {
+            pas.push(self.point(&sensor["pa"], &format!("sensors[{s}].pa"))?);
+            let list = sensor["vas"]
+                .as_array()
+                .ok_or_else(|| self.err(format!("sensors[{s}].vas")))?;
+            vas.push(
+                list.iter()
+                    .enumerate()
+                    .map(|(i, va)| self.point(&va["pos"], &format!("sensors[{s}].vas[{i}].pos")))
+                    .collect::<Result<Vec<_>, _>>()?,
+            );
+        }
+        Ok((pas, vas))
     }
-    let traj = v["true_trajectory"]
-        .as_array()
-        .ok_or_else(|| err("no true_trajectory".into()))?;
-    let trajectory = traj
-        .iter()
-        .enumerate()
-        .map(|(k, p)| point(p, &format!("true_trajectory[{k}]")))
-        .collect::<Result<Vec<_>, _>>()?;
-    let ranges = v["measurements"]["ranges"]
-        .as_array()
-        .ok_or_else(|| err("no ranges".into()))?;
-    let vars = v["measurements"]["variances"]
-        .as_array()
-        .ok_or_else(|| err("no variances".into()))?;
-    if ranges.len() != trajectory.len() || vars.len() != trajectory.len() {
-        return Err(err(format!(
-            "{} range steps, {} variance steps, {} trajectory steps",
-            ranges.len(),
-            vars.len(),
-            trajectory.len()
-        )));
+
+    /// `true_trajectory`.
+    fn trajectory(&self) -> Result<Vec<DVec3>, ScenarioError> {
+        let traj = self.v["true_trajectory"]
+            .as_array()
+            .ok_or_else(|| self.err("no true_trajectory".into()))?;
+        traj.iter()
+            .enumerate()
+            .map(|(k, p)| self.point(p, &format!("true_trajectory[{k}]")))
+            .collect::<Result<Vec<_>, _>>()
     }
-    let mut measurements = Vec::with_capacity(ranges.len());
-    for (k, (rs, vs)) in ranges.iter().zip(vars).enumerate() {
-        let rs = rs.as_array().ok_or_else(|| err(format!("ranges[{k}]")))?;
+
+    /// The range measurements of every step (`measurements.ranges[k][j]` with
+    /// `measurements.variances[k][j]`, PA `j`), as many steps as the trajectory.
+    fn measurements(&self, steps: usize) -> Result<Vec<Vec<Measurement>>, ScenarioError> {
+        let v = &self.v;
+        let ranges = v["measurements"]["ranges"]
+            .as_array()
+            .ok_or_else(|| self.err("no ranges".into()))?;
+        let vars = v["measurements"]["variances"]
+            .as_array()
+            .ok_or_else(|| self.err("no variances".into()))?;
+        if ranges.len() != steps || vars.len() != steps {
+            return Err(self.err(format!(
+                "{} range steps, {} variance steps, {} trajectory steps",
+                ranges.len(),
+                vars.len(),
+                steps
+            )));
+        }
+        let mut measurements = Vec::with_capacity(ranges.len());
+        for (k, (rs, vs)) in ranges.iter().zip(vars).enumerate() {
+            measurements.push(self.step_measurements(k, rs, vs)?);
+        }
+        Ok(measurements)
+    }
+
+    /// Step `k`'s ranges `rs` and variances `vs`, one list per PA.
+    fn step_measurements(
+        &self,
+        k: usize,
+        rs: &serde_json::Value,
+        vs: &serde_json::Value,
+    ) -> Result<Vec<Measurement>, ScenarioError> {
+        let rs = rs
+            .as_array()
+            .ok_or_else(|| self.err(format!("ranges[{k}]")))?;
         let vs = vs
             .as_array()
-            .ok_or_else(|| err(format!("variances[{k}]")))?;
+            .ok_or_else(|| self.err(format!("variances[{k}]")))?;
         let mut list = Vec::new();
         for (j, (r, var)) in rs.iter().zip(vs).enumerate() {
             let empty = Vec::new();
             let r = r.as_array().unwrap_or(&empty);
             let var = var.as_array().unwrap_or(&empty);
             if r.len() != var.len() {
-                return Err(err(format!(
+                return Err(self.err(format!(
                     "step {k}, PA {j}: ranges and variances differ in length"
                 )));
             }
             for (d, vv) in r.iter().zip(var) {
                 list.push(Measurement {
                     pa: j,
-                    distance: num(d, &format!("ranges[{k}][{j}]"))?,
-                    var_distance: num(vv, &format!("variances[{k}][{j}]"))?,
+                    distance: self.num(d, &format!("ranges[{k}][{j}]"))?,
+                    var_distance: self.num(vv, &format!("variances[{k}][{j}]"))?,
                     aoa: None,
                     amplitude: None,
                 });
             }
         }
-        measurements.push(list);
+        Ok(list)
     }
-    let par = &v["parameters"];
-    let f = |name: &str| -> Result<f64, ScenarioError> {
-        num(&par[name], &format!("parameters.{name}"))
-    };
-    let prior_mean = par["priorMean"]
-        .as_array()
-        .ok_or_else(|| err("no priorMean".into()))?;
-    let pm: Vec<f64> = prior_mean
-        .iter()
-        .map(|x| {
-            x.as_f64()
-                .or_else(|| x.as_array().and_then(|a| a.first()?.as_f64()))
+
+    /// `parameters.priorMean`: at least 4 numbers (position x, y, velocity x, y), each a number
+    /// or a one-element array.
+    fn prior_mean(&self) -> Result<Vec<f64>, ScenarioError> {
+        let prior_mean = self.v["parameters"]["priorMean"]
+            .as_array()
+            .ok_or_else(|| self.err("no priorMean".into()))?;
+        let pm: Vec<f64> = prior_mean
+            .iter()
+            .map(|x| {
+                x.as_f64()
+                    .or_else(|| x.as_array().and_then(|a| a.first()?.as_f64()))
+            })
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| self.err("priorMean is not numeric".into()))?;
+        if pm.len() < 4 {
+            return Err(self.err("priorMean needs 4 numbers".into()));
+        }
+        Ok(pm)
+    }
+
+    /// How the reference drew its measurements (clutter up to the region of interest `roi`).
+    fn stats(&self, roi: f64) -> Result<MeasurementStats, ScenarioError> {
+        let model = &self.v["measurement_model"];
+        Ok(MeasurementStats {
+            range_std: self.num(
+                &model["range_noise_std_generation"],
+                "measurement_model.range_noise_std_generation",
+            )?,
+            detection_probability: self.param("detectionProbability")?,
+            clutter_mean: self.param("meanNumberOfClutter")?,
+            max_distance: roi,
+            var_true: self.param("measurementVarianceLHF")?,
+            var_clutter: self.param("measurementVariance")?,
         })
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| err("priorMean is not numeric".into()))?;
-    if pm.len() < 4 {
-        return Err(err("priorMean needs 4 numbers".into()));
     }
-    let roi = f("regionOfInterestSize")?;
-    let model = &v["measurement_model"];
-    let stats = MeasurementStats {
-        range_std: num(
-            &model["range_noise_std_generation"],
-            "measurement_model.range_noise_std_generation",
-        )?,
-        detection_probability: f("detectionProbability")?,
-        clutter_mean: f("meanNumberOfClutter")?,
-        max_distance: roi,
-        var_true: f("measurementVarianceLHF")?,
-        var_clutter: f("measurementVariance")?,
-    };
-    let params = BpParams {
-        particles,
-        detection_probability: f("detectionProbability")?,
-        survival_probability: f("survivalProbability")?,
-        clutter_mean: f("meanNumberOfClutter")?,
-        max_distance: roi,
-        roi_half_size: roi,
-        undetected_mean: f("meanNumberOfUndetectedAnchors")?,
-        birth_mean: f("meanNumberOfBirth")?,
-        driving_noise_std: f("drivingNoiseVariance")?.sqrt(),
-        anchor_noise_std: f("anchorRegularNoiseVariance")?.sqrt(),
-        detection_threshold: f("detectionThreshold")?,
-        prune_threshold: f("unreliabilityThreshold")?,
-        ..BpParams::default()
-    };
-    let scenario = Scenario {
-        pas,
-        vas,
-        prior: AgentPrior {
-            position: DVec3::new(pm[0], pm[1], 0.0),
-            position_radius: f("UniformRadius_pos")?,
-            velocity: DVec3::new(pm[2], pm[3], 0.0),
-            velocity_radius: f("UniformRadius_vel")?,
-        },
-        trajectory,
-        measurements,
-        dt: f("scanTime")?,
-        stats: Some(stats),
-    };
-    Ok((scenario, params))
+
+    /// The reference's filter parameters, with `particles` per belief.
+    fn params(&self, particles: usize, roi: f64) -> Result<BpParams, ScenarioError> {
+        let f = |name: &str| self.param(name);
+        Ok(BpParams {
+            particles,
+            detection_probability: f("detectionProbability")?,
+            survival_probability: f("survivalProbability")?,
+            clutter_mean: f("meanNumberOfClutter")?,
+            max_distance: roi,
+            roi_half_size: roi,
+            undetected_mean: f("meanNumberOfUndetectedAnchors")?,
+            birth_mean: f("meanNumberOfBirth")?,
+            driving_noise_std: f("drivingNoiseVariance")?.sqrt(),
+            anchor_noise_std: f("anchorRegularNoiseVariance")?.sqrt(),
+            detection_threshold: f("detectionThreshold")?,
+            prune_threshold: f("unreliabilityThreshold")?,
+            ..BpParams::default()
+        })
+    }
 }
 
 /// Scores of a run.

@@ -44,7 +44,7 @@ fn round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("m.json");
     let m = sample();
-    m.write(&path).unwrap();
+    datasets_synth::files::write_atomic(&path, m.to_json().as_bytes()).unwrap();
     let back = Measurements::read(&path).unwrap();
     assert_eq!(back, m);
     // Nothing but the file itself is left in the folder.

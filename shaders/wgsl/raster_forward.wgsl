@@ -194,12 +194,10 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
 // out_aux: α-weighted depth, final transmittance, index of the last contributing entry + 1.
 @compute @workgroup_size(TILE, TILE)
 fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let tile = wg.y * cam.size.z + wg.x;
-    let px = wg.x * TILE + lid.x;
-    let py = wg.y * TILE + lid.y;
-    if (px >= cam.size.x || py >= cam.size.y) { return; }
-    let range = ranges[tile];
-    let pix = vec2<f32>(f32(px), f32(py));
+    let tp = tile_pixel(wg, lid, cam.size);
+    if (!tp.inside) { return; }
+    let range = ranges[tp.tile];
+    let pix = tp.pix;
     var t = 1.0;
     var color = vec3<f32>(0.0);
     var depth = 0.0;
@@ -225,7 +223,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         t = t_next;
         last = k + 1u;
     }
-    let o = py * cam.size.x + px;
+    let o = tp.py * cam.size.x + tp.px;
     out_rgba[o] = vec4<f32>(color, alpha_acc);
     out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
 }

@@ -83,12 +83,10 @@ fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 
 @compute @workgroup_size(TILE, TILE)
 fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let tile = wg.y * cam.size.z + wg.x;
-    let px = wg.x * TILE + lid.x;
-    let py = wg.y * TILE + lid.y;
-    if (px >= cam.size.x || py >= cam.size.y) { return; }
-    let range = ranges[tile];
-    let pix = vec2<f32>(f32(px), f32(py));
+    let tp = tile_pixel(wg, lid, cam.size);
+    if (!tp.inside) { return; }
+    let range = ranges[tp.tile];
+    let pix = tp.pix;
     var t = 1.0;
     var dta = vec3<f32>(0.0);
     var dtb = vec3<f32>(0.0);
@@ -137,7 +135,7 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         dtb = dtb * (1.0 - alpha) - t * dab;
         t = t_next;
     }
-    let o = (py * cam.size.x + px) * OUT_ROWS;
+    let o = (tp.py * cam.size.x + tp.px) * OUT_ROWS;
     out_jac[o] = vec4<f32>(jra, 0.0);
     out_jac[o + 1u] = vec4<f32>(jrb, 0.0);
     out_jac[o + 2u] = vec4<f32>(jga, 0.0);

@@ -16,6 +16,7 @@ pub mod optim;
 pub mod pgo;
 pub mod ply;
 pub mod raster;
+pub mod rng;
 pub mod slam;
 pub mod spectral;
 pub mod track;

@@ -309,17 +309,79 @@ pub fn frequency_depth(
     if px == 0 || py == 0 {
         return (0.0, grad);
     }
-    let mut planner = FftPlanner::<f64>::new();
-    let fwd = planner.plan_fft_forward(p);
-    let inv = planner.plan_fft_inverse(p);
-    let hann: Vec<f64> = (0..p)
-        .map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * (i as f64 + 0.5) / p as f64).cos())
-        .collect();
-    let win = |i: usize, j: usize| hann[i] * hann[j];
-    let k_bins = (p * p - 1) as f64;
-    let eps = 1e-6;
-    // 2D DFT of a p×p real patch (rows then columns), in place.
-    let dft2 = |buf: &mut [Complex64], plan: &std::sync::Arc<dyn rustfft::Fft<f64>>| {
+    let dft = PatchDft::new(p);
+    let image = PatchImages { depth, target, w };
+    let mut patches = Vec::new();
+    for by in 0..py {
+        for bx in 0..px {
+            if let Some(q) = dft.spectra(&image, bx * p, by * p, params.complexity_power) {
+                patches.push(q);
+            }
+        }
+    }
+    let wsum: f64 = patches.iter().map(|q| q.weight).sum();
+    if patches.is_empty() || wsum <= 0.0 {
+        return (0.0, grad);
+    }
+    let mut loss = 0.0;
+    for q in &patches {
+        dft.accumulate(q, wsum, params.phase_weight, w, &mut loss, &mut grad);
+    }
+    (loss, grad)
+}
+
+/// The depth and target images of [`frequency_depth`] (row-major, `w` wide).
+struct PatchImages<'a> {
+    depth: &'a [f32],
+    target: &'a [f32],
+    w: usize,
+}
+
+/// One patch of [`frequency_depth`]: its corner, complexity weight, normalisation and the
+/// spectra of the render (`f`) and the target (`g`).
+struct DepthPatch {
+    x0: usize,
+    y0: usize,
+    weight: f64,
+    norm: f64,
+    f: Vec<Complex64>,
+    g: Vec<Complex64>,
+}
+
+/// The P × P patch transforms of [`frequency_depth`]: forward and inverse plans and the Hann
+/// window.
+struct PatchDft {
+    p: usize,
+    fwd: std::sync::Arc<dyn rustfft::Fft<f64>>,
+    inv: std::sync::Arc<dyn rustfft::Fft<f64>>,
+    hann: Vec<f64>,
+}
+
+impl PatchDft {
+    const EPS: f64 = 1e-6;
+
+    fn new(p: usize) -> Self {
+        let mut planner = FftPlanner::<f64>::new();
+        let fwd = planner.plan_fft_forward(p);
+        let inv = planner.plan_fft_inverse(p);
+        let hann: Vec<f64> = (0..p)
+            .map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * (i as f64 + 0.5) / p as f64).cos())
+            .collect();
+        Self { p, fwd, inv, hann }
+    }
+
+    fn win(&self, i: usize, j: usize) -> f64 {
+        self.hann[i] * self.hann[j]
+    }
+
+    /// Non-DC bins of a patch.
+    fn k_bins(&self) -> f64 {
+        (self.p * self.p - 1) as f64
+    }
+
+    /// 2D DFT of a p×p real patch (rows then columns), in place.
+    fn dft2(&self, buf: &mut [Complex64], plan: &std::sync::Arc<dyn rustfft::Fft<f64>>) {
+        let p = self.p;
         for r in 0..p {
             plan.process(&mut buf[r * p..(r + 1) * p]);
         }
@@ -333,79 +395,85 @@ pub fn frequency_depth(
                 buf[r * p + c] = col[r];
             }
         }
-    };
-    struct Patch {
+    }
+
+    /// The spectra and weight of the patch with corner (x0, y0); None when a target pixel in it
+    /// is invalid.
+    fn spectra(
+        &self,
+        im: &PatchImages<'_>,
         x0: usize,
         y0: usize,
-        weight: f64,
-        norm: f64,
-        f: Vec<Complex64>,
-        g: Vec<Complex64>,
-    }
-    let mut patches = Vec::new();
-    for by in 0..py {
-        'patch: for bx in 0..px {
-            let (x0, y0) = (bx * p, by * p);
-            let mut src = vec![0.0; p * p];
-            let mut tgt = vec![0.0; p * p];
-            for j in 0..p {
-                for i in 0..p {
-                    let t = target[(y0 + j) * w + x0 + i];
-                    if !(t > 0.0 && t.is_finite()) {
-                        continue 'patch;
-                    }
-                    tgt[j * p + i] = f64::from(t);
-                    src[j * p + i] = f64::from(depth[(y0 + j) * w + x0 + i]);
+        complexity_power: f64,
+    ) -> Option<DepthPatch> {
+        let (p, w) = (self.p, im.w);
+        let k_bins = self.k_bins();
+        let mut src = vec![0.0; p * p];
+        let mut tgt = vec![0.0; p * p];
+        for j in 0..p {
+            for i in 0..p {
+                let t = im.target[(y0 + j) * w + x0 + i];
+                if !(t > 0.0 && t.is_finite()) {
+                    return None;
                 }
+                tgt[j * p + i] = f64::from(t);
+                src[j * p + i] = f64::from(im.depth[(y0 + j) * w + x0 + i]);
             }
-            // Windowed, mean removed (the windowed mean, so that DC is exactly zero before the
-            // window; DC is excluded from the loss anyway).
-            let ms = src.iter().sum::<f64>() / (p * p) as f64;
-            let mt = tgt.iter().sum::<f64>() / (p * p) as f64;
-            let mut f: Vec<Complex64> = (0..p * p)
-                .map(|q| Complex64::new((src[q] - ms) * win(q % p, q / p), 0.0))
-                .collect();
-            let mut g: Vec<Complex64> = (0..p * p)
-                .map(|q| Complex64::new((tgt[q] - mt) * win(q % p, q / p), 0.0))
-                .collect();
-            dft2(&mut f, &fwd);
-            dft2(&mut g, &fwd);
-            let power: f64 = g.iter().skip(1).map(|z| z.norm_sqr()).sum();
-            let entropy = if power > 0.0 {
-                -g.iter()
-                    .skip(1)
-                    .map(|z| z.norm_sqr() / power)
-                    .filter(|q| *q > 0.0)
-                    .map(|q| q * q.ln())
-                    .sum::<f64>()
-                    / k_bins.ln()
-            } else {
-                0.0
-            };
-            let norm = g.iter().skip(1).map(|z| z.norm()).sum::<f64>() / k_bins + eps;
-            patches.push(Patch {
-                x0,
-                y0,
-                weight: entropy.max(0.0).powf(params.complexity_power),
-                norm,
-                f,
-                g,
-            });
         }
+        // Windowed, mean removed (the windowed mean, so that DC is exactly zero before the
+        // window; DC is excluded from the loss anyway).
+        let ms = src.iter().sum::<f64>() / (p * p) as f64;
+        let mt = tgt.iter().sum::<f64>() / (p * p) as f64;
+        let mut f: Vec<Complex64> = (0..p * p)
+            .map(|q| Complex64::new((src[q] - ms) * self.win(q % p, q / p), 0.0))
+            .collect();
+        let mut g: Vec<Complex64> = (0..p * p)
+            .map(|q| Complex64::new((tgt[q] - mt) * self.win(q % p, q / p), 0.0))
+            .collect();
+        self.dft2(&mut f, &self.fwd);
+        self.dft2(&mut g, &self.fwd);
+        let power: f64 = g.iter().skip(1).map(|z| z.norm_sqr()).sum();
+        let entropy = if power > 0.0 {
+            -g.iter()
+                .skip(1)
+                .map(|z| z.norm_sqr() / power)
+                .filter(|q| *q > 0.0)
+                .map(|q| q * q.ln())
+                .sum::<f64>()
+                / k_bins.ln()
+        } else {
+            0.0
+        };
+        let norm = g.iter().skip(1).map(|z| z.norm()).sum::<f64>() / k_bins + Self::EPS;
+        Some(DepthPatch {
+            x0,
+            y0,
+            weight: entropy.max(0.0).powf(complexity_power),
+            norm,
+            f,
+            g,
+        })
     }
-    let wsum: f64 = patches.iter().map(|q| q.weight).sum();
-    if patches.is_empty() || wsum <= 0.0 {
-        return (0.0, grad);
-    }
-    let mut loss = 0.0;
-    for q in &patches {
-        let scale = q.weight / wsum / k_bins / q.norm;
+
+    /// Adds patch `q`'s loss (total weight `wsum`) to `loss` and its gradient with respect to
+    /// the depth to `grad` (`w` wide).
+    fn accumulate(
+        &self,
+        q: &DepthPatch,
+        wsum: f64,
+        phase_weight: f64,
+        w: usize,
+        loss: &mut f64,
+        grad: &mut [f32],
+    ) {
+        let p = self.p;
+        let scale = q.weight / wsum / self.k_bins() / q.norm;
         // Gradient with respect to F (g = ∂L/∂Re F + i ∂L/∂Im F), DC bin excluded.
         let mut gf = vec![Complex64::new(0.0, 0.0); p * p];
         for b in 1..p * p {
             let (fz, gz) = (q.f[b], q.g[b]);
             let (fm, gm) = (fz.norm(), gz.norm());
-            loss += scale * (fm - gm).abs();
+            *loss += scale * (fm - gm).abs();
             if fm > 1e-12 {
                 gf[b] += fz / fm * (scale * (fm - gm).signum() * f64::from(fm != gm));
             }
@@ -413,19 +481,19 @@ pub fn frequency_depth(
                 let u = fz / fm;
                 let v = gz / gm;
                 let cosd = (u * v.conj()).re;
-                let lw = scale * params.phase_weight * gm;
-                loss += lw * (1.0 - cosd);
+                let lw = scale * phase_weight * gm;
+                *loss += lw * (1.0 - cosd);
                 // ∂cos/∂F = (v − cos · u) / |F|.
                 gf[b] -= (v - u * cosd) * (lw / fm);
             }
         }
         // ∂L/∂x = Re(Wᴴ g) for F = W x: the unnormalised inverse DFT.
-        dft2(&mut gf, &inv);
+        self.dft2(&mut gf, &self.inv);
         // Through the window and the mean removal: x̃_q = (x_q − mean(x)) win_q.
         let mut gx = vec![0.0; p * p];
         let mut mean_term = 0.0;
         for r in 0..p * p {
-            let gw = gf[r].re * win(r % p, r / p);
+            let gw = gf[r].re * self.win(r % p, r / p);
             gx[r] = gw;
             mean_term += gw;
         }
@@ -436,5 +504,4 @@ pub fn frequency_depth(
             }
         }
     }
-    (loss, grad)
 }

@@ -74,8 +74,16 @@ struct Element {
     has_list: bool,
 }
 
-/// Reads a 3DGS PLY file's bytes.
-pub fn read(bytes: &[u8]) -> Result<Gaussians, PlyError> {
+/// The parsed header: where the body starts, the `format` line's format (None: no format
+/// line) and the elements.
+struct Header {
+    body: usize,
+    format: Option<String>,
+    elements: Vec<Element>,
+}
+
+/// Parses the header (everything up to `end_header` and its newline).
+fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
     let header_end =
         find(bytes, b"end_header").ok_or_else(|| PlyError::Header("no end_header".into()))?;
     let mut body = header_end + b"end_header".len();
@@ -130,7 +138,15 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, PlyError> {
             }
         }
     }
-    let format = format.ok_or_else(|| PlyError::Header("no format line".into()))?;
+    Ok(Header {
+        body,
+        format,
+        elements,
+    })
+}
+
+/// The `vertex` element: the first element with rows, without list properties.
+fn vertex_element(elements: &[Element]) -> Result<&Element, PlyError> {
     let vi = elements
         .iter()
         .position(|e| e.name == "vertex")
@@ -146,113 +162,180 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, PlyError> {
             "list properties in `vertex` are not supported".into(),
         ));
     }
-    let col = |name: &str| v.props.iter().position(|(n, _)| n == name);
-    let need = |name: &str| {
-        col(name).ok_or_else(|| PlyError::Header(format!("missing property `{name}`")))
-    };
-    let xyz = [need("x")?, need("y")?, need("z")?];
-    let dc = [need("f_dc_0")?, need("f_dc_1")?, need("f_dc_2")?];
-    let op = need("opacity")?;
-    let sc = [need("scale_0")?, need("scale_1")?, need("scale_2")?];
-    let rot = [
-        need("rot_0")?,
-        need("rot_1")?,
-        need("rot_2")?,
-        need("rot_3")?,
-    ];
-    let mut rest = Vec::new();
-    while let Some(c) = col(&format!("f_rest_{}", rest.len())) {
-        rest.push(c);
-    }
-    let n_rest = rest.len();
-    let degree = (0..=4u32)
-        .find(|d| 3 * ((d + 1).pow(2) - 1) as usize == n_rest)
-        .ok_or_else(|| {
-            PlyError::Header(format!("{n_rest} f_rest properties match no SH degree"))
-        })?;
-    let m = (degree as usize + 1).pow(2) - 1;
+    Ok(v)
+}
 
+/// Where each Gaussian parameter sits in a vertex row, and the SH degree the `f_rest_*`
+/// properties give.
+struct Columns {
+    xyz: [usize; 3],
+    dc: [usize; 3],
+    op: usize,
+    sc: [usize; 3],
+    rot: [usize; 4],
+    rest: Vec<usize>,
+    degree: u32,
+    /// SH coefficients per channel beyond degree 0.
+    m: usize,
+}
+
+impl Columns {
+    fn of(v: &Element) -> Result<Self, PlyError> {
+        let col = |name: &str| v.props.iter().position(|(n, _)| n == name);
+        let need = |name: &str| {
+            col(name).ok_or_else(|| PlyError::Header(format!("missing property `{name}`")))
+        };
+        let xyz = [need("x")?, need("y")?, need("z")?];
+        let dc = [need("f_dc_0")?, need("f_dc_1")?, need("f_dc_2")?];
+        let op = need("opacity")?;
+        let sc = [need("scale_0")?, need("scale_1")?, need("scale_2")?];
+        let rot = [
+            need("rot_0")?,
+            need("rot_1")?,
+            need("rot_2")?,
+            need("rot_3")?,
+        ];
+        let mut rest = Vec::new();
+        while let Some(c) = col(&format!("f_rest_{}", rest.len())) {
+            rest.push(c);
+        }
+        let n_rest = rest.len();
+        let degree = (0..=4u32)
+            .find(|d| 3 * ((d + 1).pow(2) - 1) as usize == n_rest)
+            .ok_or_else(|| {
+                PlyError::Header(format!("{n_rest} f_rest properties match no SH degree"))
+            })?;
+        let m = (degree as usize + 1).pow(2) - 1;
+        Ok(Self {
+            xyz,
+            dc,
+            op,
+            sc,
+            rot,
+            rest,
+            degree,
+            m,
+        })
+    }
+}
+
+/// The vertex element `v` of a file's `bytes` whose body starts at `body`.
+#[derive(Clone, Copy)]
+struct VertexBody<'a> {
+    bytes: &'a [u8],
+    body: usize,
+    v: &'a Element,
+}
+
+/// The `n` vertex rows of a little-endian binary body starting at `body`.
+fn binary_rows(vb: VertexBody, rows: &mut Vec<Vec<f64>>) -> Result<(), PlyError> {
+    let VertexBody { bytes, body, v } = vb;
+    let n = v.count;
+    let stride: usize = v.props.iter().map(|(_, t)| t.size()).sum();
+    let offsets: Vec<usize> = v
+        .props
+        .iter()
+        .scan(0, |o, (_, t)| {
+            let cur = *o;
+            *o += t.size();
+            Some(cur)
+        })
+        .collect();
+    let need_bytes = n
+        .checked_mul(stride)
+        .ok_or_else(|| PlyError::Data("size overflow".into()))?;
+    if bytes.len() < body + need_bytes {
+        return Err(PlyError::Data(format!(
+            "file ends after {} of {n} vertices",
+            (bytes.len() - body) / stride.max(1)
+        )));
+    }
+    for r in 0..n {
+        let base = body + r * stride;
+        rows.push(
+            v.props
+                .iter()
+                .zip(&offsets)
+                .map(|((_, t), o)| t.read_le(&bytes[base + o..]))
+                .collect(),
+        );
+    }
+    Ok(())
+}
+
+/// The `n` vertex rows of an ASCII body starting at `body`.
+fn ascii_rows(vb: VertexBody, rows: &mut Vec<Vec<f64>>) -> Result<(), PlyError> {
+    let VertexBody { bytes, body, v } = vb;
+    let n = v.count;
+    let text = std::str::from_utf8(&bytes[body..])
+        .map_err(|_| PlyError::Data("ASCII body is not UTF-8".into()))?;
+    let mut it = text.lines().filter(|l| !l.trim().is_empty());
+    for r in 0..n {
+        let line = it
+            .next()
+            .ok_or_else(|| PlyError::Data(format!("file ends after {r} of {n} vertices")))?;
+        let vals: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
+        let vals = vals.map_err(|e| PlyError::Data(format!("vertex {r}: {e}")))?;
+        if vals.len() != v.props.len() {
+            return Err(PlyError::Data(format!(
+                "vertex {r}: {} values for {} properties",
+                vals.len(),
+                v.props.len()
+            )));
+        }
+        rows.push(vals);
+    }
+    Ok(())
+}
+
+/// The Gaussians of the vertex rows.
+fn gaussians_of(rows: Vec<Vec<f64>>, c: &Columns) -> Gaussians {
+    let mut g = Gaussians {
+        sh_degree: c.degree,
+        ..Default::default()
+    };
+    let m = c.m;
+    for row in rows {
+        let f = |k: usize| row[k] as f32;
+        g.means.push(c.xyz.map(f));
+        g.log_scales.push(c.sc.map(f));
+        g.rotations.push(c.rot.map(f));
+        g.opacity_logits.push(f(c.op));
+        g.sh.extend(c.dc.map(f));
+        for k in 1..=m {
+            for ch in 0..3 {
+                g.sh.push(f(c.rest[ch * m + k - 1]));
+            }
+        }
+    }
+    g
+}
+
+/// Reads a 3DGS PLY file's bytes.
+pub fn read(bytes: &[u8]) -> Result<Gaussians, PlyError> {
+    let Header {
+        body,
+        format,
+        elements,
+    } = parse_header(bytes)?;
+    let format = format.ok_or_else(|| PlyError::Header("no format line".into()))?;
+    let v = vertex_element(&elements)?;
+    let columns = Columns::of(v)?;
     let n = v.count;
     // Every vertex takes at least one byte of the body: a header that claims more vertices than
     // the file has bytes is found out below, without reserving memory for its claim first.
     let mut rows: Vec<Vec<f64>> = Vec::with_capacity(n.min(bytes.len().saturating_sub(body)));
+    let vb = VertexBody { bytes, body, v };
     match format.as_str() {
-        "binary_little_endian" => {
-            let stride: usize = v.props.iter().map(|(_, t)| t.size()).sum();
-            let offsets: Vec<usize> = v
-                .props
-                .iter()
-                .scan(0, |o, (_, t)| {
-                    let cur = *o;
-                    *o += t.size();
-                    Some(cur)
-                })
-                .collect();
-            let need_bytes = n
-                .checked_mul(stride)
-                .ok_or_else(|| PlyError::Data("size overflow".into()))?;
-            if bytes.len() < body + need_bytes {
-                return Err(PlyError::Data(format!(
-                    "file ends after {} of {n} vertices",
-                    (bytes.len() - body) / stride.max(1)
-                )));
-            }
-            for r in 0..n {
-                let base = body + r * stride;
-                rows.push(
-                    v.props
-                        .iter()
-                        .zip(&offsets)
-                        .map(|((_, t), o)| t.read_le(&bytes[base + o..]))
-                        .collect(),
-                );
-            }
-        }
-        "ascii" => {
-            let text = std::str::from_utf8(&bytes[body..])
-                .map_err(|_| PlyError::Data("ASCII body is not UTF-8".into()))?;
-            let mut it = text.lines().filter(|l| !l.trim().is_empty());
-            for r in 0..n {
-                let line = it.next().ok_or_else(|| {
-                    PlyError::Data(format!("file ends after {r} of {n} vertices"))
-                })?;
-                let vals: Result<Vec<f64>, _> =
-                    line.split_whitespace().map(str::parse::<f64>).collect();
-                let vals = vals.map_err(|e| PlyError::Data(format!("vertex {r}: {e}")))?;
-                if vals.len() != v.props.len() {
-                    return Err(PlyError::Data(format!(
-                        "vertex {r}: {} values for {} properties",
-                        vals.len(),
-                        v.props.len()
-                    )));
-                }
-                rows.push(vals);
-            }
-        }
+        "binary_little_endian" => binary_rows(vb, &mut rows)?,
+        "ascii" => ascii_rows(vb, &mut rows)?,
         other => {
             return Err(PlyError::Header(format!(
                 "format `{other}` is not supported (binary_little_endian or ascii)"
             )));
         }
     }
-    let mut g = Gaussians {
-        sh_degree: degree,
-        ..Default::default()
-    };
-    for row in rows {
-        let f = |c: usize| row[c] as f32;
-        g.means.push(xyz.map(f));
-        g.log_scales.push(sc.map(f));
-        g.rotations.push(rot.map(f));
-        g.opacity_logits.push(f(op));
-        g.sh.extend(dc.map(f));
-        for k in 1..=m {
-            for ch in 0..3 {
-                g.sh.push(f(rest[ch * m + k - 1]));
-            }
-        }
-    }
-    Ok(g)
+    Ok(gaussians_of(rows, &columns))
 }
 
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {

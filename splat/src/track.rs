@@ -24,8 +24,8 @@
 use crate::engine::Engine;
 use crate::gaussians::Gaussians;
 use crate::lie::Pose;
-use crate::raster::gpu::GpuRasterError;
-use crate::raster::{Camera, RasterParams};
+use crate::raster::gpu::{GpuRasterError, PoseJacobian};
+use crate::raster::{Camera, RasterParams, RenderOutput};
 use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -340,6 +340,7 @@ pub fn track(
         let (r2, d2) = downsample(rgb, depth, c.width, c.height);
         coarse.push((half_camera(&c), r2, d2));
     }
+    let map = MapRender { engine, g, raster };
     let mut pose = *init;
     let mut renders = 0;
     let mut first_cost = None;
@@ -350,7 +351,7 @@ pub fn track(
             max_iterations,
             ..p.clone()
         };
-        let r = track_level(engine, g, c, raster, o, pose, &lp)?;
+        let r = track_level(&map, c, o, pose, &lp)?;
         renders += r.iterations;
         first_cost.get_or_insert(r.initial_cost);
         level_costs.push((r.initial_cost, r.final_cost, r.iterations));
@@ -376,12 +377,24 @@ pub fn track(
     })
 }
 
+/// What every pyramid level is tracked against: the map and the rasterizer that renders it.
+struct MapRender<'a> {
+    engine: &'a Engine<'a>,
+    g: &'a Gaussians,
+    raster: &'a RasterParams,
+}
+
+impl MapRender<'_> {
+    /// The render seen by `cam` and its per-pixel pose Jacobian.
+    fn render(&self, cam: &Camera) -> Result<(RenderOutput, Vec<PoseJacobian>), GpuRasterError> {
+        self.engine.render_pose_jacobian(self.g, cam, self.raster)
+    }
+}
+
 /// Tracks at one resolution.
 fn track_level(
-    engine: &Engine,
-    g: &Gaussians,
+    map: &MapRender,
     cam: &Camera,
-    raster: &RasterParams,
     obs: &Observation,
     init: &Pose,
     p: &TrackParams,
@@ -392,7 +405,7 @@ fn track_level(
         ..*cam
     };
     let mut pose = *init;
-    let (out, jac) = engine.render_pose_jacobian(g, &at(&pose), raster)?;
+    let (out, jac) = map.render(&at(&pose))?;
     let mut cur = normal_equations(&out, &jac, obs, p);
     let need = p.min_valid_fraction * np as f64;
     if (cur.used as f64) < need {
@@ -433,7 +446,7 @@ fn track_level(
             converged = true;
             break;
         }
-        let (out, jac) = engine.render_pose_jacobian(g, &at(&cand), raster)?;
+        let (out, jac) = map.render(&at(&cand))?;
         iterations += 1;
         let next = normal_equations(&out, &jac, obs, p);
         history.push(TrackStep {

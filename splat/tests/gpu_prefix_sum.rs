@@ -4,13 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use splat::gpu::{GpuContext, PrefixSum};
-
-fn lcg(seed: &mut u64) -> u32 {
-    *seed = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (*seed >> 40) as u32
-}
+use splat::rng::Lcg;
 
 fn context() -> &'static GpuContext {
     match GpuContext::shared_cpu() {
@@ -23,9 +17,9 @@ fn context() -> &'static GpuContext {
 fn exclusive_scan_matches_cpu() {
     let ctx = context();
     let scan = PrefixSum::new(ctx);
-    let mut seed = 7;
+    let mut seed = Lcg::new(7);
     for &n in &[1usize, 2, 255, 511, 512, 513, 1024, 100_003, 300_000] {
-        let data: Vec<u32> = (0..n).map(|_| lcg(&mut seed) % 1000).collect();
+        let data: Vec<u32> = (0..n).map(|_| seed.next_u24() % 1000).collect();
         let buffer = ctx.storage_buffer("data", &data).unwrap();
         let total = scan.scan_in_place(ctx, &buffer, n as u32).unwrap();
         let got: Vec<u32> =

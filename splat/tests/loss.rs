@@ -5,13 +5,7 @@
 use splat::loss::{
     FrequencyLossParams, frequency_depth, l1_depth, l1_expected_depth, l1_rgb, ssim, ssim_map,
 };
-
-fn lcg(s: &mut u64) -> f64 {
-    *s = s
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    ((*s >> 11) as f64) / (1u64 << 53) as f64
-}
+use splat::rng::Lcg;
 
 /// Directional-derivative check: ⟨∇L, v⟩ against (L(x + εv) − L(x − εv)) / 2ε.
 fn check_dir(
@@ -22,10 +16,10 @@ fn check_dir(
     eps: f32,
     tol: f64,
 ) {
-    let mut s = 99u64;
+    let mut s = Lcg::new(99);
     for trial in 0..4 {
         let v: Vec<f32> = (0..x.len())
-            .map(|_| (lcg(&mut s) * 2.0 - 1.0) as f32)
+            .map(|_| (s.uniform() * 2.0 - 1.0) as f32)
             .collect();
         let plus: Vec<f32> = x.iter().zip(&v).map(|(a, b)| a + eps * b).collect();
         let minus: Vec<f32> = x.iter().zip(&v).map(|(a, b)| a - eps * b).collect();
@@ -47,12 +41,12 @@ fn check_dir(
 }
 
 fn image(w: usize, h: usize, seed: u64) -> Vec<[f32; 3]> {
-    let mut s = seed;
+    let mut s = Lcg::new(seed);
     (0..w * h)
         .map(|i| {
             let (x, y) = ((i % w) as f64, (i / w) as f64);
             let base = 0.5 + 0.3 * (x * 0.4).sin() * (y * 0.3).cos();
-            std::array::from_fn(|c| (base + 0.15 * lcg(&mut s) + 0.05 * c as f64) as f32)
+            std::array::from_fn(|c| (base + 0.15 * s.uniform() + 0.05 * c as f64) as f32)
         })
         .collect()
 }
@@ -112,13 +106,13 @@ fn l1_losses() {
 #[test]
 fn expected_depth_l1_gradients() {
     let (w, h) = (13, 9);
-    let mut s = 5u64;
+    let mut s = Lcg::new(5);
     let t: Vec<f32> = (0..w * h)
         .map(|i| {
             if i % 5 == 0 {
                 0.0
             } else {
-                1.0 + lcg(&mut s) as f32
+                1.0 + s.uniform() as f32
             }
         })
         .collect();
@@ -127,12 +121,12 @@ fn expected_depth_l1_gradients() {
             if i % 7 == 0 {
                 0.2
             } else {
-                0.6 + 0.39 * lcg(&mut s) as f32
+                0.6 + 0.39 * s.uniform() as f32
             }
         })
         .collect();
     let d: Vec<f32> = (0..w * h)
-        .map(|i| alpha[i] * (t[i] + 0.3 * (lcg(&mut s) as f32 - 0.5)))
+        .map(|i| alpha[i] * (t[i] + 0.3 * (s.uniform() as f32 - 0.5)))
         .collect();
     let (_, gd, ga) = l1_expected_depth(&d, &alpha, &t, 0.5);
     check_dir(
@@ -208,7 +202,7 @@ fn frequency_loss_and_gradient() {
         patch: 8,
         ..Default::default()
     };
-    let mut s = 5u64;
+    let mut s = Lcg::new(5);
     // Target: a tilted plane with a step and a bump (patches of different complexity).
     let t: Vec<f32> = (0..w * h)
         .map(|i| {
@@ -227,7 +221,7 @@ fn frequency_loss_and_gradient() {
     // ||F| − |G|| within the difference step.
     let d: Vec<f32> = t
         .iter()
-        .map(|v| v + (0.5 * (lcg(&mut s) - 0.5)) as f32)
+        .map(|v| v + (0.5 * (s.uniform() - 0.5)) as f32)
         .collect();
     let (l, g) = frequency_depth(&d, &t, w, h, &params);
     assert!(l > 0.0);

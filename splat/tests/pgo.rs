@@ -12,20 +12,7 @@ use nalgebra::{Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6}
 use splat::lie::{Pose, retract};
 use splat::pgo::{self, LmParams, PoseGraph, Robust, g2o};
 
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
+use splat::rng::Lcg as Rng;
 
 /// Truth: two laps of a 10 m circle with a gentle height wave; 300 poses per lap.
 fn truth(n: usize) -> Vec<Pose> {
@@ -108,7 +95,7 @@ fn rmse(g: &PoseGraph, gt: &[Pose]) -> f64 {
 
 #[test]
 fn noisy_loop_converges_to_within_the_noise() {
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     let n = 600;
     let (mut g, gt) = loop_graph(n, &mut rng);
     let before = rmse(&g, &gt);
@@ -160,7 +147,7 @@ fn noisy_loop_converges_to_within_the_noise() {
 
 #[test]
 fn robust_kernels_downweight_a_wrong_loop_closure() {
-    let mut rng = Rng(5);
+    let mut rng = Rng::new(5);
     let n = 400;
     let (clean, gt) = loop_graph(n, &mut rng);
     let mut reference = clean.clone();
@@ -260,7 +247,7 @@ fn position_priors_with_covariance_anchor_the_graph() {
 
 #[test]
 fn g2o_round_trip_is_the_identity() {
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     let (mut g, _) = loop_graph(320, &mut rng);
     g.vertices[0].fixed = true;
     let text = g2o::write(&g);
@@ -659,7 +646,7 @@ fn a_new_factor_kind_joins_through_the_seam_and_recovers_an_unknown_frame() {
         Translation3::new(2.0, -1.0, 0.5),
         UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4),
     );
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     let mut g = PoseGraph::new();
     for (i, p) in truth.iter().enumerate() {
         g.add_vertex(i, *p).unwrap();

@@ -12,19 +12,7 @@ use splat::raster::cpu::{Gaussians64, backward64, pose_jacobian64, render64};
 use splat::raster::footprint::{dense_box_integral, footprint};
 use splat::raster::{AntiAliasing, Camera, RasterParams};
 
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / (1u64 << 53) as f64
-    }
-    fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.uniform()
-    }
-}
+use splat::rng::Lcg as Rng;
 
 fn camera() -> Camera {
     Camera {
@@ -129,7 +117,7 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
     let cam = camera();
     let npix = (cam.width * cam.height) as usize;
     for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
-        let mut rng = Rng(42);
+        let mut rng = Rng::new(42);
         let g = scene(&mut rng, 12);
         let up = Upstream {
             rgb: (0..npix)
@@ -215,7 +203,7 @@ fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
     let cam = camera();
     let npix = (cam.width * cam.height) as usize;
     for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let g = scene(&mut rng, 12);
         let p = RasterParams::smooth(aa);
         let (_, jac) = pose_jacobian64(&g, &cam, &p).unwrap();
@@ -360,7 +348,7 @@ fn bad_parameters_give_finite_outputs() {
 fn eaa_accuracy_table_against_dense_quadrature() {
     // 300 random 2D Gaussians: σ 0.1–10 px (major), anisotropy up to 20:1, random angle and
     // sub-pixel offset; error = Σ|approx − truth| over the Gaussian's pixels / Σ truth.
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     let modes = [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa];
     let bins = [(0.1, 1.0), (1.0, 3.0), (3.0, 10.0)];
     let mut err = [[0.0f64; 3]; 3];
@@ -391,7 +379,7 @@ fn eaa_accuracy_table_against_dense_quadrature() {
                 let truth = dense_box_integral(d, cov, n);
                 truth_sum += truth;
                 for (m, aa) in modes.iter().enumerate() {
-                    sums[m] += (footprint(*aa, d, cov, None).value - truth).abs();
+                    sums[m] += (footprint(*aa, d, cov, false).value - truth).abs();
                 }
             }
         }

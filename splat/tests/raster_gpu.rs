@@ -11,19 +11,7 @@ use splat::lie::Pose;
 use splat::raster::gpu::GpuRasterizer;
 use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
 
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / (1u64 << 53) as f64
-    }
-    fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.uniform()
-    }
-}
+use splat::rng::Lcg as Rng;
 
 fn context() -> &'static GpuContext {
     GpuContext::shared_cpu().unwrap_or_else(|e| panic!("GPU test needs the lavapipe adapter: {e}"))
@@ -97,7 +85,7 @@ fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
     let ctx = context();
     let r = GpuRasterizer::new(ctx);
     let cam = camera(96, 64);
-    let g = scene(10_000, &cam, &mut Rng(3));
+    let g = scene(10_000, &cam, &mut Rng::new(3));
     for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
         let p = RasterParams {
             aa,
@@ -141,7 +129,7 @@ fn gpu_handles_empty_scenes_and_tiny_images() {
         .render(ctx, &Gaussians::default(), &cam, &RasterParams::default())
         .unwrap();
     assert_eq!(out.rgb, vec![[0.0; 3]]);
-    let mut g = scene(50, &camera(8, 8), &mut Rng(9));
+    let mut g = scene(50, &camera(8, 8), &mut Rng::new(9));
     g.means[0] = [f32::NAN, 0.0, 0.0];
     g.rotations[1] = [0.0; 4];
     let out = r.render(ctx, &g, &cam, &RasterParams::default()).unwrap();
@@ -172,9 +160,9 @@ fn gpu_backward_matches_the_cpu_reference_in_every_mode() {
     let ctx = context();
     let r = GpuRasterizer::new(ctx);
     let cam = camera(96, 64);
-    let g = scene(10_000, &cam, &mut Rng(5));
+    let g = scene(10_000, &cam, &mut Rng::new(5));
     let np = (cam.width * cam.height) as usize;
-    let mut rng = Rng(77);
+    let mut rng = Rng::new(77);
     let d_rgb: Vec<[f32; 3]> = (0..np)
         .map(|_| {
             [
@@ -223,7 +211,7 @@ fn gpu_pose_jacobian_matches_the_cpu_reference_in_every_mode() {
     let ctx = context();
     let r = GpuRasterizer::new(ctx);
     let cam = camera(96, 64);
-    let g = scene(10_000, &cam, &mut Rng(11));
+    let g = scene(10_000, &cam, &mut Rng::new(11));
     for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
         let p = RasterParams {
             aa,

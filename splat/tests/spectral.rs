@@ -110,13 +110,8 @@ fn two_cliques_joined_by_one_edge_are_split_by_the_fiedler_vector() {
 
 #[test]
 fn dense_and_lanczos_agree_on_random_graphs() {
-    let mut s = 99u64;
-    let mut rnd = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut s = splat::rng::Lcg::new(99);
+    let mut rnd = || s.uniform();
     for _trial in 0..5 {
         let n = 200;
         // A ring (connected) plus random chords, random weights.

@@ -163,21 +163,15 @@ fn images(a: ImagesArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs `mipslam eval`.
-pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    if let Some(EvalCommand::Images(a)) = args.images {
-        return images(a);
-    }
-    let (Some(seq_path), Some(run)) = (args.seq, args.run) else {
-        bail!("usage: mipslam eval SEQ RUN [options] (or mipslam eval images A B)");
-    };
+/// The evaluation's options from the flags (checked).
+fn options(args: &EvalArgs) -> anyhow::Result<EvalOptions> {
     if args.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         bail!("--scales must be positive");
     }
-    let opts = EvalOptions {
+    Ok(EvalOptions {
         align: args.align.parse().map_err(anyhow::Error::msg)?,
         every: args.every.max(1),
-        scales: args.scales,
+        scales: args.scales.clone(),
         trajectory_only: args.trajectory_only,
         max_diff: args.max_diff,
         rpe_delta: args.rpe_delta,
@@ -188,7 +182,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             "cpu" => false,
             other => bail!("--renderer {other}: expected gpu or cpu"),
         },
+    })
+}
+
+/// Runs `mipslam eval`.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    if let Some(EvalCommand::Images(a)) = args.images {
+        return images(a);
+    }
+    let (Some(seq_path), Some(run)) = (args.seq.clone(), args.run.clone()) else {
+        bail!("usage: mipslam eval SEQ RUN [options] (or mipslam eval images A B)");
     };
+    let opts = options(&args)?;
     let seq =
         Sequence::open(&seq_path).with_context(|| format!("opening {}", seq_path.display()))?;
     let out_dir = match args.out {
@@ -201,6 +206,28 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     };
     let (m, outputs) = eval::evaluate(&seq, &run, &opts)?;
     eval::write_outputs(&out_dir, &outputs)?;
+    print_metrics(&m, &opts);
+    let scores = trajectory_scores(&seq, &run, &opts)?;
+    if !scores.is_empty() {
+        let table = eval::segments::table(&scores);
+        println!("{table}");
+        write_scores(&out_dir, &scores, &table)?;
+    }
+    println!(
+        "eval: wrote {} (metrics.json, metrics.csv, plots/{}) in {:.1} s",
+        out_dir.display(),
+        if scores.is_empty() {
+            ""
+        } else {
+            ", trajectories.json, trajectories.md"
+        },
+        m.seconds
+    );
+    Ok(())
+}
+
+/// Prints the trajectory and rendering metrics.
+fn print_metrics(m: &eval::Metrics, opts: &EvalOptions) {
     println!(
         "eval: {} pairs ({:?} alignment, scale {:.4})",
         m.pairs,
@@ -242,10 +269,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             );
         }
     }
-    // A fused run's trajectories side by side, and every trajectory over the degraded
-    // segments of the sequence.
+}
+
+/// A fused run's trajectories side by side, and every trajectory over the degraded segments
+/// of the sequence.
+fn trajectory_scores(
+    seq: &Sequence,
+    run: &Path,
+    opts: &EvalOptions,
+) -> anyhow::Result<Vec<eval::segments::TrajectoryScore>> {
     let mut scores = if run.is_dir() {
-        eval::segments::score_run(&seq, &run, opts.max_diff)?
+        eval::segments::score_run(seq, run, opts.max_diff)?
     } else {
         Vec::new()
     };
@@ -255,7 +289,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         && let Some(gt) = seq.poses()
     {
         let gt: Vec<_> = gt.iter().map(eval::to_pose).collect();
-        let est = eval::read_estimate(&run)?;
+        let est = eval::read_estimate(run)?;
         if est.timestamped {
             let e: Vec<_> = est
                 .trajectory
@@ -265,7 +299,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 .zip(est.trajectory.poses.iter().copied())
                 .collect();
             let truth = eval::segments::GroundTruth {
-                seq: &seq,
+                seq,
                 poses: &gt,
                 segments: &segments,
                 max_diff: opts.max_diff,
@@ -275,29 +309,24 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             )?);
         }
     }
-    if !scores.is_empty() {
-        let table = eval::segments::table(&scores);
-        println!("{table}");
-        files::write_atomic(
-            &out_dir.join("trajectories.json"),
-            serde_json::to_string_pretty(&serde_json::json!({
-                "protocol": "ATE RMSE of positions per trajectory; the alignment (none or SE(3) Umeyama) is computed over all associated frames, then the errors are split by the degraded segments of degraded.json",
-                "scores": scores,
-            }))?
-            .as_bytes(),
-        )?;
-        files::write_atomic(&out_dir.join("trajectories.md"), table.as_bytes())?;
-    }
-    println!(
-        "eval: wrote {} (metrics.json, metrics.csv, plots/{}) in {:.1} s",
-        out_dir.display(),
-        if scores.is_empty() {
-            ""
-        } else {
-            ", trajectories.json, trajectories.md"
-        },
-        m.seconds
-    );
+    Ok(scores)
+}
+
+/// `trajectories.json` and `trajectories.md`.
+fn write_scores(
+    out_dir: &Path,
+    scores: &[eval::segments::TrajectoryScore],
+    table: &str,
+) -> anyhow::Result<()> {
+    files::write_atomic(
+        &out_dir.join("trajectories.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "protocol": "ATE RMSE of positions per trajectory; the alignment (none or SE(3) Umeyama) is computed over all associated frames, then the errors are split by the degraded segments of degraded.json",
+            "scores": scores,
+        }))?
+        .as_bytes(),
+    )?;
+    files::write_atomic(&out_dir.join("trajectories.md"), table.as_bytes())?;
     Ok(())
 }
 

@@ -5,12 +5,12 @@
 
 use crate::cli::radio::RadioArgs;
 use anyhow::Context;
+use datasets_synth::files::write_atomic;
 use datasets_synth::radio::RadioDataset;
 use fusion::radio_baselines::{
     FingerprintOptions, error_and_peb_plot, fingerprint, peb_per_frame, peb_summary,
 };
 use glam::DMat4;
-use radio::measurement::write_atomic;
 use serde_json::json;
 use std::time::Instant;
 

@@ -304,6 +304,7 @@ fn render(r: RenderArgs) -> anyhow::Result<()> {
         cx: r.cx.unwrap_or((f64::from(width) - 1.0) / 2.0),
         cy: r.cy.unwrap_or((f64::from(height) - 1.0) / 2.0),
     };
+    // `validate` reports a String (no error type): its text is kept.
     k.validate().map_err(|m| anyhow::anyhow!("camera: {m}"))?;
     if r.spp == 0 || r.spp > 64 {
         bail!("--spp {} must be in 1..=64", r.spp);

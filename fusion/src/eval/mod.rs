@@ -4,14 +4,15 @@
 
 pub mod image;
 pub mod plot;
+mod renders;
 pub mod segments;
 pub mod trajectory;
 
 use anyhow::{Context, bail};
 use datasets_synth::sequence::{Sequence, read_traj, read_tum_trajectory};
-use datasets_synth::{Intrinsics, RenderOptions, files};
+use datasets_synth::{Intrinsics, files};
 use serde::Serialize;
-use splat::raster::{AntiAliasing, Camera, RasterParams};
+use splat::raster::{AntiAliasing, Camera};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trajectory::{Alignment, Pose, Stats, Trajectory};
@@ -23,6 +24,13 @@ pub fn to_pose(m: &glam::DMat4) -> Pose {
         nalgebra::Translation3::new(t.x, t.y, t.z),
         nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
     )
+}
+
+/// `p` as 16 row-major numbers of its 4×4 matrix (the layout of Replica's `traj.txt` and of
+/// the 4×4 matrices in our JSON files).
+pub fn row_major(p: &Pose) -> [f64; 16] {
+    let m = p.to_homogeneous();
+    std::array::from_fn(|k| m[(k / 4, k % 4)])
 }
 
 /// The rasterizer's camera for intrinsics `k` at camera-to-world pose `c2w`.
@@ -228,6 +236,50 @@ pub fn evaluate(
 ) -> anyhow::Result<(Metrics, Outputs)> {
     let start = Instant::now();
     let est = read_estimate(run)?;
+    let gt_poses = ground_truth_poses(seq)?;
+    let gt_stamps: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
+    let (pairs, association) = associate(seq, &est, &gt_poses, &gt_stamps, opts)?;
+    let (errors, sim) = trajectory::ate(&est.trajectory.poses, &gt_poses, &pairs, opts.align)?;
+    let ate = Stats::of(&errors);
+    let ate_keyframes = keyframe_ate(run, &pairs, &errors)?;
+    // RPE on the estimate in ground-truth scale.
+    let scaled: Vec<Pose> = est
+        .trajectory
+        .poses
+        .iter()
+        .map(|p| Pose::from_parts((p.translation.vector * sim.scale).into(), p.rotation))
+        .collect();
+    let (rt, rr) = trajectory::rpe(&scaled, &gt_poses, &pairs, opts.rpe_delta);
+
+    let mut plots = Vec::new();
+    let rendered_frames: Vec<(usize, usize)> =
+        pairs.iter().copied().step_by(opts.every.max(1)).collect();
+    let rendering = if opts.trajectory_only {
+        Vec::new()
+    } else {
+        renders::render_metrics(seq, run, &est, &sim, &rendered_frames, opts, &mut plots)?
+    };
+    plots.extend(trajectory_plots(
+        &pairs, &gt_poses, &gt_stamps, &est, &sim, &errors,
+    ));
+    let metrics = Metrics {
+        protocol: protocol_json(seq, &est, &association, &rendered_frames, opts),
+        pairs: pairs.len(),
+        ate,
+        ate_keyframes,
+        rpe_translation_m: Stats::of(&rt),
+        rpe_rotation_deg: Stats::of(&rr),
+        alignment: alignment_json(&sim),
+        rendering,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_string_pretty(&metrics)? + "\n";
+    let csv = per_frame_csv(&metrics, &pairs, &errors, &gt_stamps);
+    Ok((metrics, Outputs { json, csv, plots }))
+}
+
+/// The ground-truth camera-to-world pose of every frame of `seq`.
+fn ground_truth_poses(seq: &Sequence) -> anyhow::Result<Vec<Pose>> {
     let mut gt_poses = Vec::with_capacity(seq.len());
     for f in &seq.frames {
         gt_poses.push(to_pose(&f.c2w.with_context(|| {
@@ -238,10 +290,21 @@ pub fn evaluate(
             )
         })?));
     }
-    let gt_stamps: Vec<f64> = seq.frames.iter().map(|f| f.timestamp).collect();
-    let (pairs, association) = if est.timestamped {
+    Ok(gt_poses)
+}
+
+/// The estimate's poses paired with the ground truth's (estimate index, ground-truth index),
+/// by time for a timestamped estimate, else by index; with the rule's description.
+fn associate(
+    seq: &Sequence,
+    est: &Estimate,
+    gt_poses: &[Pose],
+    gt_stamps: &[f64],
+    opts: &EvalOptions,
+) -> anyhow::Result<(Vec<(usize, usize)>, String)> {
+    Ok(if est.timestamped {
         (
-            trajectory::associate_by_time(&est.trajectory.stamps, &gt_stamps, opts.max_diff)?,
+            trajectory::associate_by_time(&est.trajectory.stamps, gt_stamps, opts.max_diff)?,
             format!(
                 "timestamps, greedy closest-first within {} s",
                 opts.max_diff
@@ -259,177 +322,53 @@ pub fn evaluate(
             (0..gt_poses.len()).map(|i| (i, i)).collect(),
             "frame index".to_owned(),
         )
-    };
-    let (errors, sim) = trajectory::ate(&est.trajectory.poses, &gt_poses, &pairs, opts.align)?;
-    let ate = Stats::of(&errors);
+    })
+}
+
+/// The ATE over the keyframes listed in RUN/keyframes.txt, when there is one.
+fn keyframe_ate(
+    run: &Path,
+    pairs: &[(usize, usize)],
+    errors: &[f64],
+) -> anyhow::Result<Option<Stats>> {
     let keyframes_path = run.join("keyframes.txt");
-    let ate_keyframes = if run.is_dir() && keyframes_path.is_file() {
-        let text = files::read_text(&keyframes_path)?;
-        let mut kf = std::collections::BTreeSet::new();
-        for (i, l) in text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
-        {
-            kf.insert(l.trim().parse::<usize>().with_context(|| {
-                format!(
-                    "{} line {}: not a frame index",
-                    keyframes_path.display(),
-                    i + 1
-                )
-            })?);
-        }
-        let sel: Vec<f64> = pairs
-            .iter()
-            .zip(&errors)
-            .filter(|((_, g), _)| kf.contains(g))
-            .map(|(_, e)| *e)
-            .collect();
-        Some(Stats::of(&sel))
-    } else {
-        None
-    };
-    // RPE on the estimate in ground-truth scale.
-    let scaled: Vec<Pose> = est
-        .trajectory
-        .poses
-        .iter()
-        .map(|p| Pose::from_parts((p.translation.vector * sim.scale).into(), p.rotation))
-        .collect();
-    let (rt, rr) = trajectory::rpe(&scaled, &gt_poses, &pairs, opts.rpe_delta);
-
-    let mut rendering = Vec::new();
-    let mut plots = Vec::new();
-    let rendered_frames: Vec<(usize, usize)> =
-        pairs.iter().copied().step_by(opts.every.max(1)).collect();
-    if !opts.trajectory_only {
-        let map_path = if run.is_dir() {
-            run.join("map.ply")
-        } else {
-            run.with_file_name("map.ply")
-        };
-        if !map_path.is_file() {
-            bail!(
-                "{} not found (use --trajectory-only to evaluate the trajectory alone)",
-                map_path.display()
-            );
-        }
-        let bytes =
-            std::fs::read(&map_path).with_context(|| format!("reading {}", map_path.display()))?;
-        let map =
-            splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))?;
-        let scene = seq.scene()?;
-        let gpu = if opts.gpu {
-            let ctx = splat::gpu::GpuContext::for_process()
-                .context("GPU context for the map renders (--renderer cpu avoids it)")?;
-            let r = splat::raster::gpu::GpuRasterizer::new(&ctx);
-            Some((ctx, r))
-        } else {
-            None
-        };
-        if scene.is_none() && opts.scales.iter().any(|s| (*s - 1.0).abs() > 1e-12) {
-            bail!(
-                "{}: no scene.json, so ground truth exists only at scale 1 (use --scales 1)",
-                seq.root.display()
-            );
-        }
-        let spp = opts.spp;
-        for &s in &opts.scales {
-            let k = scaled_intrinsics(&seq.intrinsics, s);
-            let mut frames = Vec::new();
-            let mut grid_rows = Vec::new();
-            for &(ei, gi) in &rendered_frames {
-                let (gt_rgb, gt_depth) = match &scene {
-                    Some(sc) => {
-                        let v = datasets_synth::render(
-                            sc,
-                            &k,
-                            &seq.frames[gi].c2w.unwrap_or_default(),
-                            &RenderOptions {
-                                spp,
-                                seed: sc.seed,
-                                jitter: true,
-                            },
-                        );
-                        (v.rgb, v.depth)
-                    }
-                    None => {
-                        let f = seq.frame(gi)?;
-                        (f.rgb, f.depth)
-                    }
-                };
-                let cam = camera_at(&k, &est.trajectory.poses[ei]);
-                let params = RasterParams {
-                    aa: opts.aa,
-                    ..Default::default()
-                };
-                let out = match &gpu {
-                    Some((ctx, r)) => r.render(ctx, &map, &cam, &params)?,
-                    None => splat::raster::cpu::render(&map, &cam, &params)?,
-                };
-                let depth: Vec<f32> = out
-                    .depth
-                    .iter()
-                    .zip(&out.alpha)
-                    .map(|(d, a)| {
-                        if *a > 1e-6 {
-                            d / a * sim.scale as f32
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect();
-                let mask: Vec<bool> = gt_depth.iter().map(|d| *d > 0.0).collect();
-                let (w, h) = (k.width as usize, k.height as usize);
-                let (est8, gt8) = (image::stored(&out.rgb), image::stored(&gt_rgb));
-                frames.push(FrameMetrics {
-                    frame: gi,
-                    psnr: image::psnr8(&est8, &gt8, None),
-                    psnr_masked: image::psnr8(&est8, &gt8, Some(&mask)),
-                    ssim: image::ssim8(&est8, &gt8, w, h).unwrap_or(f64::NAN),
-                    psnr_linear: image::psnr(&out.rgb, &gt_rgb, None),
-                    ssim_linear: image::ssim(&out.rgb, &gt_rgb, w, h).unwrap_or(f64::NAN),
-                    depth_l1_cm: image::depth_l1_cm(&depth, &gt_depth).0,
-                });
-                if grid_rows.len() < 3 {
-                    grid_rows.push((format!("frame {gi}"), gt_rgb, out.rgb));
-                }
-            }
-            let mean = |f: &dyn Fn(&FrameMetrics) -> f64| {
-                let v: Vec<f64> = frames.iter().map(f).filter(|x| x.is_finite()).collect();
-                if v.is_empty() {
-                    f64::NAN
-                } else {
-                    v.iter().sum::<f64>() / v.len() as f64
-                }
-            };
-            plots.push((
-                format!("renders_scale{s}.png"),
-                plot::png(&plot::comparison_grid(
-                    &format!(
-                        "Renders at scale {s} ({}x{} px, {:?}) against ground truth",
-                        k.width, k.height, opts.aa
-                    ),
-                    &grid_rows,
-                    k.width,
-                    k.height,
-                )),
-            ));
-            rendering.push(ScaleMetrics {
-                scale: s,
-                width: k.width,
-                height: k.height,
-                psnr: mean(&|f| f.psnr),
-                psnr_masked: mean(&|f| f.psnr_masked),
-                ssim: mean(&|f| f.ssim),
-                psnr_linear: mean(&|f| f.psnr_linear),
-                ssim_linear: mean(&|f| f.ssim_linear),
-                depth_l1_cm: mean(&|f| f.depth_l1_cm),
-                frames,
-            });
-        }
+    if !(run.is_dir() && keyframes_path.is_file()) {
+        return Ok(None);
     }
+    let text = files::read_text(&keyframes_path)?;
+    let mut kf = std::collections::BTreeSet::new();
+    for (i, l) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
+    {
+        kf.insert(l.trim().parse::<usize>().with_context(|| {
+            format!(
+                "{} line {}: not a frame index",
+                keyframes_path.display(),
+                i + 1
+            )
+        })?);
+    }
+    let sel: Vec<f64> = pairs
+        .iter()
+        .zip(errors)
+        .filter(|((_, g), _)| kf.contains(g))
+        .map(|(_, e)| *e)
+        .collect();
+    Ok(Some(Stats::of(&sel)))
+}
 
+/// The trajectory plots: the top view of both trajectories and the ATE over time.
+fn trajectory_plots(
+    pairs: &[(usize, usize)],
+    gt_poses: &[Pose],
+    gt_stamps: &[f64],
+    est: &Estimate,
+    sim: &trajectory::Similarity,
+    errors: &[f64],
+) -> Vec<(String, Vec<u8>)> {
+    let mut plots = Vec::new();
     // Plots: top view and ATE over time.
     let top_gt: Vec<(f64, f64)> = pairs
         .iter()
@@ -462,7 +401,7 @@ pub fn evaluate(
     ));
     let ate_t: Vec<(f64, f64)> = pairs
         .iter()
-        .zip(&errors)
+        .zip(errors)
         .map(|(&(_, g), e)| (gt_stamps[g], *e))
         .collect();
     plots.push((
@@ -480,8 +419,18 @@ pub fn evaluate(
             360,
         )),
     ));
+    plots
+}
 
-    let protocol = serde_json::json!({
+/// The evaluation protocol stated beside the numbers.
+fn protocol_json(
+    seq: &Sequence,
+    est: &Estimate,
+    association: &str,
+    rendered_frames: &[(usize, usize)],
+    opts: &EvalOptions,
+) -> serde_json::Value {
+    serde_json::json!({
         "software": format!("mipslam {}", env!("CARGO_PKG_VERSION")),
         "sequence": seq.root.display().to_string(),
         "estimate": est.path.display().to_string(),
@@ -501,27 +450,17 @@ pub fn evaluate(
         "ssim": "Wang et al. 2004, 11x11 Gaussian window sigma 1.5, K1 0.01, K2 0.03, L 1, valid window positions, mean over positions and RGB channels, on the stored 8-bit sRGB images scaled to [0,1]; ssim_linear on linear-light floats",
         "depth": "L1 of expected depth (alpha-normalised, times the alignment scale) vs ground-truth z-depth over pixels with ground-truth depth > 0, cm",
         "intrinsics_at_scale": "w = round(W s), h = round(H s), f = F s, c = (C + 0.5) s - 0.5",
-    });
+    })
+}
+
+/// The similarity found by the alignment: rotation (row-major), translation, scale.
+fn alignment_json(sim: &trajectory::Similarity) -> serde_json::Value {
     let r = sim.rotation.matrix();
-    let alignment = serde_json::json!({
+    serde_json::json!({
         "rotation_row_major": [r[(0,0)], r[(0,1)], r[(0,2)], r[(1,0)], r[(1,1)], r[(1,2)], r[(2,0)], r[(2,1)], r[(2,2)]],
         "translation": [sim.translation.x, sim.translation.y, sim.translation.z],
         "scale": sim.scale,
-    });
-    let metrics = Metrics {
-        protocol,
-        pairs: pairs.len(),
-        ate,
-        ate_keyframes,
-        rpe_translation_m: Stats::of(&rt),
-        rpe_rotation_deg: Stats::of(&rr),
-        alignment,
-        rendering,
-        seconds: start.elapsed().as_secs_f64(),
-    };
-    let json = serde_json::to_string_pretty(&metrics)? + "\n";
-    let csv = per_frame_csv(&metrics, &pairs, &errors, &gt_stamps);
-    Ok((metrics, Outputs { json, csv, plots }))
+    })
 }
 
 fn spp_text(spp: u32) -> String {

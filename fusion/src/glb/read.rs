@@ -139,6 +139,31 @@ impl File<'_> {
         n: usize,
         allowed: &[u32],
     ) -> Result<Vec<f64>, ReadError> {
+        let (a, v, stride, size) = self.checked_accessor(index, what, n, allowed)?;
+        let count = a.count;
+        let base = (v.byte_offset + a.byte_offset) as usize;
+        let mut out = Vec::with_capacity(count as usize * n);
+        for e in 0..count as usize {
+            let at = base + e * stride as usize;
+            for c in 0..n {
+                let o = at + c * size as usize;
+                let b = &self.bin[o..o + size as usize];
+                out.push(component(b, a.component_type, a.normalized));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Accessor `index` with its bufferView, element stride and component size (bytes), once
+    /// its type, component type and extent are checked against the semantic (`n` components,
+    /// `allowed` component types) and the binary chunk.
+    fn checked_accessor(
+        &self,
+        index: usize,
+        what: &str,
+        n: usize,
+        allowed: &[u32],
+    ) -> Result<(&AccessorJ, &ViewJ, u64, u64), ReadError> {
         let a = self
             .doc
             .accessors
@@ -219,45 +244,36 @@ impl File<'_> {
                 self.bin.len()
             )));
         }
-        let base = (v.byte_offset + a.byte_offset) as usize;
-        let mut out = Vec::with_capacity(count as usize * n);
-        for e in 0..count as usize {
-            let at = base + e * stride as usize;
-            for c in 0..n {
-                let o = at + c * size as usize;
-                let b = &self.bin[o..o + size as usize];
-                let x = match a.component_type {
-                    5126 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                    5120 => {
-                        let i = f64::from(b[0] as i8);
-                        if a.normalized {
-                            (i / 127.0).max(-1.0)
-                        } else {
-                            i
-                        }
-                    }
-                    5121 => {
-                        let i = f64::from(b[0]);
-                        if a.normalized { i / 255.0 } else { i }
-                    }
-                    5122 => {
-                        let i = f64::from(i16::from_le_bytes([b[0], b[1]]));
-                        if a.normalized {
-                            (i / 32767.0).max(-1.0)
-                        } else {
-                            i
-                        }
-                    }
-                    5123 => {
-                        let i = f64::from(u16::from_le_bytes([b[0], b[1]]));
-                        if a.normalized { i / 65535.0 } else { i }
-                    }
-                    _ => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                };
-                out.push(x);
+        Ok((a, v, stride, size))
+    }
+}
+
+/// One component of type `component_type` from its little-endian bytes `b`, normalized
+/// integers mapped to [0, 1] or [−1, 1].
+fn component(b: &[u8], component_type: u32, normalized: bool) -> f64 {
+    match component_type {
+        5126 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        5120 => {
+            let i = f64::from(b[0] as i8);
+            if normalized { (i / 127.0).max(-1.0) } else { i }
+        }
+        5121 => {
+            let i = f64::from(b[0]);
+            if normalized { i / 255.0 } else { i }
+        }
+        5122 => {
+            let i = f64::from(i16::from_le_bytes([b[0], b[1]]));
+            if normalized {
+                (i / 32767.0).max(-1.0)
+            } else {
+                i
             }
         }
-        Ok(out)
+        5123 => {
+            let i = f64::from(u16::from_le_bytes([b[0], b[1]]));
+            if normalized { i / 65535.0 } else { i }
+        }
+        _ => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
     }
 }
 
@@ -277,6 +293,31 @@ fn node_matrix(n: &NodeJ) -> DMat4 {
 /// when mipslam wrote it (scene `extras.mipslam.frame_to_gltf` undone), else glTF's scene frame
 /// turned z-up ((x, y, z)_glTF ↦ (x, −z, y)).
 pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
+    let glb = container(bytes)?;
+    let doc = document(&glb)?;
+    let bin: &[u8] = glb.bin.as_deref().unwrap_or(&[]);
+    if let Some(b) = doc.buffers.first()
+        && b.byte_length > bin.len() as u64
+    {
+        return Err(invalid(format!(
+            "buffer 0 declares {} bytes, the binary chunk holds {} (truncated?)",
+            b.byte_length,
+            bin.len()
+        )));
+    }
+    let file = File { doc, bin };
+    let doc = &file.doc;
+    let scene_index = doc.scene.unwrap_or(0);
+    let scene = doc
+        .scenes
+        .get(scene_index)
+        .ok_or_else(|| invalid(format!("scene {scene_index} does not exist")))?;
+    let out_of_gltf = frame_to_gltf(scene)?.inverse();
+    scene_gaussians(&file, scene, &out_of_gltf)
+}
+
+/// The GLB container of `bytes`, its header checked.
+fn container(bytes: &[u8]) -> Result<gltf::binary::Glb<'_>, ReadError> {
     if bytes.len() < 20 {
         return Err(ReadError::Container(format!(
             "{} bytes is shorter than a GLB header",
@@ -301,8 +342,11 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
             bytes.len()
         )));
     }
-    let glb = gltf::binary::Glb::from_slice(&bytes[..length])
-        .map_err(|e| ReadError::Container(e.to_string()))?;
+    gltf::binary::Glb::from_slice(&bytes[..length]).map_err(|e| ReadError::Container(e.to_string()))
+}
+
+/// The JSON document of `glb`, with the extensions it requires and its buffer 0 checked.
+fn document(glb: &gltf::binary::Glb<'_>) -> Result<Doc, ReadError> {
     let doc: Doc = serde_json::from_slice(&glb.json).map_err(|e| ReadError::Json(e.to_string()))?;
     for r in &doc.extensions_required {
         if r != EXTENSION {
@@ -318,24 +362,12 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
             "buffer 0 has a uri: only self-contained .glb files are read",
         ));
     }
-    let bin: &[u8] = glb.bin.as_deref().unwrap_or(&[]);
-    if let Some(b) = doc.buffers.first()
-        && b.byte_length > bin.len() as u64
-    {
-        return Err(invalid(format!(
-            "buffer 0 declares {} bytes, the binary chunk holds {} (truncated?)",
-            b.byte_length,
-            bin.len()
-        )));
-    }
-    let file = File { doc, bin };
-    let doc = &file.doc;
-    let scene_index = doc.scene.unwrap_or(0);
-    let scene = doc
-        .scenes
-        .get(scene_index)
-        .ok_or_else(|| invalid(format!("scene {scene_index} does not exist")))?;
-    let frame_to_gltf = scene
+    Ok(doc)
+}
+
+/// The scene's frame_to_gltf (mipslam's extras), else the z-up world's.
+fn frame_to_gltf(scene: &SceneJ) -> Result<DMat4, ReadError> {
+    Ok(scene
         .extras
         .as_ref()
         .and_then(|e| e.pointer("/mipslam/frame_to_gltf"))
@@ -348,9 +380,17 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
             Ok(DMat4::from_cols_array(&a))
         })
         .transpose()?
-        .unwrap_or(super::SourceFrame::ZUpWorld.to_gltf());
-    let out_of_gltf = frame_to_gltf.inverse();
+        .unwrap_or(super::SourceFrame::ZUpWorld.to_gltf()))
+}
 
+/// The Gaussians of every extension primitive of the scene's node tree, mapped by
+/// `out_of_gltf` out of glTF's frame.
+fn scene_gaussians(
+    file: &File,
+    scene: &SceneJ,
+    out_of_gltf: &DMat4,
+) -> Result<Gaussians, ReadError> {
+    let doc = &file.doc;
     // Depth-first over the scene graph, with a visited set against cycles.
     let mut out = Gaussians::default();
     let mut any = false;
@@ -377,31 +417,7 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
                 .meshes
                 .get(mi)
                 .ok_or_else(|| invalid(format!("mesh {mi} does not exist")))?;
-            for (pi, p) in mesh.primitives.iter().enumerate() {
-                if !p.extensions.contains_key(EXTENSION) {
-                    continue;
-                }
-                let what = format!("meshes[{mi}].primitives[{pi}]");
-                if p.mode != 0 {
-                    return Err(invalid(format!(
-                        "{what}: mode {} (the extension requires POINTS, 0)",
-                        p.mode
-                    )));
-                }
-                let g = primitive(&file, p, &what)?;
-                let transformed = transform(g, &(out_of_gltf * world), &what)?;
-                if any && transformed.sh_degree != out.sh_degree {
-                    return Err(invalid(format!(
-                        "{what}: SH degree {} differs from an earlier primitive's {}",
-                        transformed.sh_degree, out.sh_degree
-                    )));
-                }
-                if !any {
-                    out.sh_degree = transformed.sh_degree;
-                }
-                out.extend(&transformed);
-                any = true;
-            }
+            add_mesh(file, mi, mesh, &(*out_of_gltf * world), &mut out, &mut any)?;
         }
         for &c in node.children.iter().rev() {
             stack.push((c, world));
@@ -411,6 +427,44 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians, ReadError> {
         return Err(ReadError::NoGaussians);
     }
     Ok(out)
+}
+
+/// Adds the Gaussians of mesh `mi`'s extension primitives, mapped by `m`, to `out` (`any`:
+/// whether a primitive was added before).
+fn add_mesh(
+    file: &File,
+    mi: usize,
+    mesh: &MeshJ,
+    m: &DMat4,
+    out: &mut Gaussians,
+    any: &mut bool,
+) -> Result<(), ReadError> {
+    for (pi, p) in mesh.primitives.iter().enumerate() {
+        if !p.extensions.contains_key(EXTENSION) {
+            continue;
+        }
+        let what = format!("meshes[{mi}].primitives[{pi}]");
+        if p.mode != 0 {
+            return Err(invalid(format!(
+                "{what}: mode {} (the extension requires POINTS, 0)",
+                p.mode
+            )));
+        }
+        let g = primitive(file, p, &what)?;
+        let transformed = transform(g, m, &what)?;
+        if *any && transformed.sh_degree != out.sh_degree {
+            return Err(invalid(format!(
+                "{what}: SH degree {} differs from an earlier primitive's {}",
+                transformed.sh_degree, out.sh_degree
+            )));
+        }
+        if !*any {
+            out.sh_degree = transformed.sh_degree;
+        }
+        out.extend(&transformed);
+        *any = true;
+    }
+    Ok(())
 }
 
 const FLOAT: u32 = 5126;

@@ -455,89 +455,149 @@ pub fn write(scene: &MapScene) -> Result<Vec<u8>, WriteError> {
         data: Vec::new(),
     };
     let (gp, extension_attributes) = gaussian_primitive(&mut bin, g);
-    let mut children = Vec::new();
-
-    let mut lines = Vec::new();
-    for pl in scene.polylines.iter().filter(|p| p.points.len() >= 2) {
-        let v: Vec<f32> = pl.points.iter().flat_map(f32s).collect();
-        let pos = bin.floats(&format!("{}/POSITION", pl.name), &v, Type::Vec3, true);
-        lines.push((pl, pos));
-    }
-    let mut walls = Vec::new();
-    for w in &scene.walls {
-        let v: Vec<f32> = w.corners.iter().flat_map(f32s).collect();
-        let pos = bin.floats(&format!("{}/POSITION", w.name), &v, Type::Vec3, true);
-        let idx = bin.indices(&format!("{}/indices", w.name), &[0, 1, 2, 0, 2, 3]);
-        walls.push((w, pos, idx));
-    }
-    let marker_position = if scene.markers.is_empty() {
-        None
-    } else {
-        Some(bin.floats("marker/POSITION", &[0.0; 3], Type::Vec3, true))
-    };
+    let accessors = SceneAccessors::write(&mut bin, scene);
     let data = std::mem::take(&mut bin.data);
     drop(bin);
 
     let gaussian_mesh = mesh(&mut root, "gaussians", gp);
     let mut gn = node("gaussians");
     gn.mesh = Some(gaussian_mesh);
-    children.push(root.push(gn));
-    for (pl, pos) in lines {
-        let mat = material(&mut root, &pl.name, pl.color);
-        let m = mesh(
-            &mut root,
-            &pl.name,
-            primitive(pos, Mode::LineStrip, None, Some(mat)),
-        );
-        let mut n = node(&pl.name);
-        n.mesh = Some(m);
-        children.push(root.push(n));
-    }
-    for c in &scene.cameras {
-        let n = camera_node(&mut root, c)?;
-        children.push(root.push(n));
-    }
-    if let Some(pos) = marker_position {
-        let mut meshes = BTreeMap::new();
-        for m in &scene.markers {
-            let (label, color) = match m.kind {
-                MarkerKind::BaseStation => ("base-station", [1.0, 0.1, 0.1, 1.0]),
-                MarkerKind::VirtualAnchor => ("virtual-anchor", [0.1, 0.3, 1.0, 1.0]),
-            };
-            let mesh_index = *meshes.entry(label).or_insert_with(|| {
-                let mat = material(&mut root, label, color);
-                mesh(
-                    &mut root,
-                    label,
-                    primitive(pos, Mode::Points, None, Some(mat)),
-                )
-            });
-            let mut n = node(&m.name);
-            n.mesh = Some(mesh_index);
-            n.translation = Some(f32s(&m.position));
-            let mut extras = m.extras.clone();
-            if let Value::Object(o) = &mut extras {
-                o.insert("kind".into(), Value::from(label));
-            }
-            n.extras = raw(&extras)?;
-            children.push(root.push(n));
+    let mut children = vec![root.push(gn)];
+    accessors.push_nodes(&mut root, scene, &mut children)?;
+    push_scene(&mut root, scene, children, data.len())?;
+    let value = gltf_json(&root, gaussian_mesh, extension_attributes)?;
+    let text = serde_json::to_vec(&value).map_err(|e| WriteError::Json(e.to_string()))?;
+    let glb = gltf::binary::Glb {
+        header: gltf::binary::Header {
+            magic: *b"glTF",
+            version: 2,
+            length: 0,
+        },
+        json: text.into(),
+        bin: Some(data.into()),
+    };
+    glb.to_vec().map_err(|e| WriteError::Json(e.to_string()))
+}
+
+/// The accessors of the scene's polylines, walls and markers in the binary chunk.
+struct SceneAccessors<'s> {
+    lines: Vec<(&'s Polyline, Index<Accessor>)>,
+    walls: Vec<(&'s Wall, Index<Accessor>, Index<Accessor>)>,
+    /// The one point every marker's mesh draws (None without markers).
+    marker_position: Option<Index<Accessor>>,
+}
+
+impl<'s> SceneAccessors<'s> {
+    /// Writes the vertices (and the walls' indices) into `bin`.
+    fn write(bin: &mut Bin, scene: &'s MapScene) -> Self {
+        let mut lines = Vec::new();
+        for pl in scene.polylines.iter().filter(|p| p.points.len() >= 2) {
+            let v: Vec<f32> = pl.points.iter().flat_map(f32s).collect();
+            let pos = bin.floats(&format!("{}/POSITION", pl.name), &v, Type::Vec3, true);
+            lines.push((pl, pos));
         }
-    }
-    if !walls.is_empty() {
-        let mat = material(&mut root, "wall", [0.95, 0.6, 0.2, 0.35]);
-        for (w, pos, idx) in walls {
-            let m = mesh(
-                &mut root,
-                &w.name,
-                primitive(pos, Mode::Triangles, Some(idx), Some(mat)),
-            );
-            let mut n = node(&w.name);
-            n.mesh = Some(m);
-            n.extras = raw(&w.extras)?;
-            children.push(root.push(n));
+        let mut walls = Vec::new();
+        for w in &scene.walls {
+            let v: Vec<f32> = w.corners.iter().flat_map(f32s).collect();
+            let pos = bin.floats(&format!("{}/POSITION", w.name), &v, Type::Vec3, true);
+            let idx = bin.indices(&format!("{}/indices", w.name), &[0, 1, 2, 0, 2, 3]);
+            walls.push((w, pos, idx));
+        }
+        let marker_position = if scene.markers.is_empty() {
+            None
+        } else {
+            Some(bin.floats("marker/POSITION", &[0.0; 3], Type::Vec3, true))
+        };
+        Self {
+            lines,
+            walls,
+            marker_position,
         }
     }
 
+    /// The nodes of the polylines, the cameras, the markers and the walls, in that order,
+    /// into `children`.
+    fn push_nodes(
+        self,
+        root: &mut Root,
+        scene: &MapScene,
+        children: &mut Vec<Index<json::Node>>,
+    ) -> Result<(), WriteError> {
+        for (pl, pos) in self.lines {
+            let mat = material(root, &pl.name, pl.color);
+            let m = mesh(
+                root,
+                &pl.name,
+                primitive(pos, Mode::LineStrip, None, Some(mat)),
+            );
+            let mut n = node(&pl.name);
+            n.mesh = Some(m);
+            children.push(root.push(n));
+        }
+        for c in &scene.cameras {
+            let n = camera_node(root, c)?;
+            children.push(root.push(n));
+        }
+        if let Some(pos) = self.marker_position {
+            push_markers(root, &scene.markers, pos, children)?;
+        }
+        if !self.walls.is_empty() {
+            let mat = material(root, "wall", [0.95, 0.6, 0.2, 0.35]);
+            for (w, pos, idx) in self.walls {
+                let m = mesh(
+                    root,
+                    &w.name,
+                    primitive(pos, Mode::Triangles, Some(idx), Some(mat)),
+                );
+                let mut n = node(&w.name);
+                n.mesh = Some(m);
+                n.extras = raw(&w.extras)?;
+                children.push(root.push(n));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A node per marker (one mesh per kind, drawing the point `pos`), into `children`.
+fn push_markers(
+    root: &mut Root,
+    markers: &[Marker],
+    pos: Index<Accessor>,
+    children: &mut Vec<Index<json::Node>>,
+) -> Result<(), WriteError> {
+    let mut meshes = BTreeMap::new();
+    for m in markers {
+        let (label, color) = match m.kind {
+            MarkerKind::BaseStation => ("base-station", [1.0, 0.1, 0.1, 1.0]),
+            MarkerKind::VirtualAnchor => ("virtual-anchor", [0.1, 0.3, 1.0, 1.0]),
+        };
+        let mesh_index = *meshes.entry(label).or_insert_with(|| {
+            let mat = material(root, label, color);
+            mesh(root, label, primitive(pos, Mode::Points, None, Some(mat)))
+        });
+        let mut n = node(&m.name);
+        n.mesh = Some(mesh_index);
+        n.translation = Some(f32s(&m.position));
+        let mut extras = m.extras.clone();
+        if let Value::Object(o) = &mut extras {
+            o.insert("kind".into(), Value::from(label));
+        }
+        n.extras = raw(&extras)?;
+        children.push(root.push(n));
+    }
+    Ok(())
+}
+
+/// The top node (the source frame to glTF's) over `children`, the scene with the file's
+/// metadata, and the buffer of `data_len` bytes.
+fn push_scene(
+    root: &mut Root,
+    scene: &MapScene,
+    children: Vec<Index<json::Node>>,
+    data_len: usize,
+) -> Result<(), WriteError> {
+    let g = &scene.gaussians;
     let to_gltf = scene.frame.to_gltf();
     let mut top = node("mipslam");
     top.matrix = Some(column_major(&to_gltf));
@@ -556,7 +616,7 @@ pub fn write(scene: &MapScene) -> Result<Vec<u8>, WriteError> {
         nodes: vec![top],
     });
     root.scene = Some(scene_index);
-    let len = u32::try_from(data.len()).map_err(|_| WriteError::TooLarge("the buffer"))?;
+    let len = u32::try_from(data_len).map_err(|_| WriteError::TooLarge("the buffer"))?;
     root.push(json::Buffer {
         byte_length: USize64(u64::from(len)),
         name: None,
@@ -564,9 +624,17 @@ pub fn write(scene: &MapScene) -> Result<Vec<u8>, WriteError> {
         extensions: None,
         extras: Default::default(),
     });
+    Ok(())
+}
 
-    let mut value =
-        json::serialize::to_value(&root).map_err(|e| WriteError::Json(e.to_string()))?;
+/// The glTF JSON of `root` with what its types cannot express added by key: the Gaussians'
+/// extension attributes and the primitive's extension object.
+fn gltf_json(
+    root: &Root,
+    gaussian_mesh: Index<json::Mesh>,
+    extension_attributes: Vec<(String, Index<Accessor>)>,
+) -> Result<Value, WriteError> {
+    let mut value = json::serialize::to_value(root).map_err(|e| WriteError::Json(e.to_string()))?;
     let prim = &mut value["meshes"][gaussian_mesh.value()]["primitives"][0];
     let Some(attributes) = prim["attributes"].as_object_mut() else {
         return Err(WriteError::Json(
@@ -584,17 +652,7 @@ pub fn write(scene: &MapScene) -> Result<Vec<u8>, WriteError> {
             "sortingMethod": "cameraDistance",
         }
     });
-    let text = serde_json::to_vec(&value).map_err(|e| WriteError::Json(e.to_string()))?;
-    let glb = gltf::binary::Glb {
-        header: gltf::binary::Header {
-            magic: *b"glTF",
-            version: 2,
-            length: 0,
-        },
-        json: text.into(),
-        bin: Some(data.into()),
-    };
-    glb.to_vec().map_err(|e| WriteError::Json(e.to_string()))
+    Ok(value)
 }
 
 /// The corners of the rectangle of plane (unit `normal`, point `centroid`) that covers `points`

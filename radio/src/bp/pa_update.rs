@@ -122,14 +122,7 @@ impl BpSlam {
             state.undetected *= 1.0 - pd;
         }
         // New PVAs.
-        for (m, mm) in models.iter().enumerate() {
-            let vm = v_new[m];
-            let iota = da.iota[m];
-            let r = vm * iota / (vm * iota + 1.0);
-            if r < p.prune_threshold {
-                continue;
-            }
-            let particles = birth_particles(mm, pos, dim, ctx, &mut rng);
+        for (r, particles) in new_pvas(&models, &v_new, &da.iota, pos, ctx, &mut rng) {
             state.pvas.push(Pva {
                 id: self.next_id,
                 particles,
@@ -393,6 +386,30 @@ fn apply_beliefs(
             shuffle2(&mut v.particles, &mut v.weights, rng);
         }
     }
+}
+
+/// The new PVAs of one PA's step, as (existence, particles): one per measurement whose
+/// new-PVA existence `r = v ι / (v ι + 1)` (`v` the new-PVA message input, `ι` the association
+/// output) reaches the prune threshold.
+fn new_pvas(
+    models: &[MeasModel],
+    v_new: &[f64],
+    iota: &[f64],
+    pos: &[DVec3],
+    ctx: &StepCtx<'_>,
+    rng: &mut Rng,
+) -> Vec<(f64, Vec<DVec3>)> {
+    let mut out = Vec::new();
+    for (m, mm) in models.iter().enumerate() {
+        let vm = v_new[m];
+        let iota = iota[m];
+        let r = vm * iota / (vm * iota + 1.0);
+        if r < ctx.p.prune_threshold {
+            continue;
+        }
+        out.push((r, birth_particles(mm, pos, ctx.dim, ctx, rng)));
+    }
+    out
 }
 
 /// A new PVA's particles: the measurement drawn around every agent particle (a ring or a

@@ -21,7 +21,9 @@
 //! [`DUPLICATE_CORRELATION`] cannot be told apart: such a path is reported unresolved
 //! (statistic 0), and the earlier one keeps the energy.
 
-use super::{C64, DUPLICATE_CORRELATION, Extractor, MpcError, Phasors, solve_hermitian};
+use super::phasor::Phasors;
+use super::solve::solve_hermitian;
+use super::{C64, DUPLICATE_CORRELATION, Extractor, MpcError};
 use glam::DVec3;
 
 /// Steering correlation `|s_iᴴ s_j| / ‖s‖²` above which another component is taken to be the

@@ -5,9 +5,11 @@
 //! Adapter choice: `WGPU_ADAPTER_NAME` (substring, case-insensitive) wins; otherwise the
 //! [`AdapterPreference`]. `WGPU_BACKEND` restricts the backends as in wgpu itself.
 
+pub(crate) mod layout;
 mod prefix_sum;
 
-pub use prefix_sum::PrefixSum;
+pub use layout::FieldLayout;
+pub use prefix_sum::{PrefixSum, params_layout as prefix_sum_params_layout};
 
 use std::sync::OnceLock;
 use std::time::Duration;

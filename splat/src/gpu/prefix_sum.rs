@@ -10,7 +10,14 @@ use shaders::PREFIX_SUM_BLOCK;
 struct Params {
     n: u32,
     groups_x: u32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
+}
+
+/// The layout of the scan's uniform (`struct Params` of `prefix_sum.wgsl`).
+pub fn params_layout() -> (usize, Vec<super::FieldLayout>) {
+    let fields = super::layout::field_layouts!(Params; n, groups_x, _pad0, _pad1);
+    (std::mem::size_of::<Params>(), fields)
 }
 
 /// Compiled prefix-sum pipelines.
@@ -81,7 +88,8 @@ impl PrefixSum {
             let params = Params {
                 n: size,
                 groups_x: groups.0,
-                _pad: [0; 2],
+                _pad0: 0,
+                _pad1: 0,
             };
             let uniform = ctx.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("prefix-sum params"),

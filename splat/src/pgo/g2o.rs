@@ -180,13 +180,73 @@ fn planar_information(i3: &Matrix3<f64>) -> Matrix6<f64> {
     m
 }
 
-/// Parses a g2o file (SE(3) or SE(2)); returns the graph and what was repaired or noticed.
-pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadReport), G2oError> {
-    let mut graph = PoseGraph::new();
-    let mut report = ReadReport::default();
-    let mut edges = Vec::new();
-    let mut fixed = Vec::new();
-    let (mut se3, mut se2) = (None::<usize>, None::<usize>);
+/// An edge record as read: line, vertex ids, measurement, information.
+type EdgeRecord = (usize, usize, usize, Pose, Matrix6<f64>);
+
+/// What the first pass over the lines collects: the vertices (already in the graph), the edge
+/// and FIX records (resolved once every vertex is known), and the first line of each pose
+/// kind.
+struct Records {
+    graph: PoseGraph,
+    edges: Vec<EdgeRecord>,
+    fixed: Vec<(usize, usize)>,
+    se3: Option<usize>,
+    se2: Option<usize>,
+}
+
+impl Records {
+    /// A `VERTEX_SE3:QUAT` or `VERTEX_SE2` record.
+    fn vertex(&mut self, line: usize, tag: &str, rest: &[&str]) -> Result<(), G2oError> {
+        let Some((&vid, rest)) = rest.split_first() else {
+            return Err(err(line, format!("{tag} without an id")));
+        };
+        let pose = if tag == "VERTEX_SE2" {
+            self.se2.get_or_insert(line);
+            let v = numbers(line, rest, 3, tag)?;
+            planar_pose(v[0], v[1], v[2])
+        } else {
+            self.se3.get_or_insert(line);
+            let v = numbers(line, rest, 7, tag)?;
+            pose_from(line, &v)?
+        };
+        self.graph
+            .add_vertex(id(line, vid)?, pose)
+            .map_err(|e| err(line, e.to_string()))?;
+        Ok(())
+    }
+
+    /// An `EDGE_SE3:QUAT` or `EDGE_SE2` record.
+    fn edge(&mut self, line: usize, tag: &str, rest: &[&str]) -> Result<(), G2oError> {
+        if rest.len() < 2 {
+            return Err(err(line, format!("{tag} without vertex ids")));
+        }
+        let (a, b) = (id(line, rest[0])?, id(line, rest[1])?);
+        let (z, info) = if tag == "EDGE_SE2" {
+            self.se2.get_or_insert(line);
+            let v = numbers(line, &rest[2..], 9, tag)?;
+            (
+                planar_pose(v[0], v[1], v[2]),
+                planar_information(&info_upper::<3>(&v[3..])),
+            )
+        } else {
+            self.se3.get_or_insert(line);
+            let v = numbers(line, &rest[2..], 28, tag)?;
+            (pose_from(line, &v)?, info_upper::<6>(&v[7..]))
+        };
+        self.edges.push((line, a, b, z, info));
+        Ok(())
+    }
+}
+
+/// The first pass: every record of the file, vertices added to the graph.
+fn parse_records(text: &str) -> Result<Records, G2oError> {
+    let mut rec = Records {
+        graph: PoseGraph::new(),
+        edges: Vec::new(),
+        fixed: Vec::new(),
+        se3: None,
+        se2: None,
+    };
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let parts: Vec<&str> = raw.split_whitespace().collect();
@@ -197,45 +257,11 @@ pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadRepor
             continue;
         }
         match tag {
-            "VERTEX_SE3:QUAT" | "VERTEX_SE2" => {
-                let Some((&vid, rest)) = rest.split_first() else {
-                    return Err(err(line, format!("{tag} without an id")));
-                };
-                let pose = if tag == "VERTEX_SE2" {
-                    se2.get_or_insert(line);
-                    let v = numbers(line, rest, 3, tag)?;
-                    planar_pose(v[0], v[1], v[2])
-                } else {
-                    se3.get_or_insert(line);
-                    let v = numbers(line, rest, 7, tag)?;
-                    pose_from(line, &v)?
-                };
-                graph
-                    .add_vertex(id(line, vid)?, pose)
-                    .map_err(|e| err(line, e.to_string()))?;
-            }
-            "EDGE_SE3:QUAT" | "EDGE_SE2" => {
-                if rest.len() < 2 {
-                    return Err(err(line, format!("{tag} without vertex ids")));
-                }
-                let (a, b) = (id(line, rest[0])?, id(line, rest[1])?);
-                let (z, info) = if tag == "EDGE_SE2" {
-                    se2.get_or_insert(line);
-                    let v = numbers(line, &rest[2..], 9, tag)?;
-                    (
-                        planar_pose(v[0], v[1], v[2]),
-                        planar_information(&info_upper::<3>(&v[3..])),
-                    )
-                } else {
-                    se3.get_or_insert(line);
-                    let v = numbers(line, &rest[2..], 28, tag)?;
-                    (pose_from(line, &v)?, info_upper::<6>(&v[7..]))
-                };
-                edges.push((line, a, b, z, info));
-            }
+            "VERTEX_SE3:QUAT" | "VERTEX_SE2" => rec.vertex(line, tag, rest)?,
+            "EDGE_SE3:QUAT" | "EDGE_SE2" => rec.edge(line, tag, rest)?,
             "FIX" => {
                 for s in rest {
-                    fixed.push((line, id(line, s)?));
+                    rec.fixed.push((line, id(line, s)?));
                 }
             }
             other => {
@@ -246,13 +272,17 @@ pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadRepor
             }
         }
     }
-    if let (Some(a), Some(b)) = (se3, se2) {
-        return Err(err(
-            a.max(b),
-            format!("the file mixes SE(3) records (line {a}) and SE(2) records (line {b})"),
-        ));
-    }
-    report.planar = se2.is_some();
+    Ok(rec)
+}
+
+/// Adds the edge records to `graph`, repairing (or, when strict, refusing) information
+/// matrices that are not SPD and noting repeated vertex pairs.
+fn add_edges(
+    graph: &mut PoseGraph,
+    edges: Vec<EdgeRecord>,
+    opts: &ReadOptions,
+    report: &mut ReadReport,
+) -> Result<(), G2oError> {
     let mut seen = HashSet::new();
     for (line, a, b, z, mut info) in edges {
         let ia = graph
@@ -283,12 +313,11 @@ pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadRepor
             .add_edge(ia, ib, z, info, opts.robust)
             .map_err(|e: PgoError| err(line, e.to_string()))?;
     }
-    for (line, f) in fixed {
-        let i = graph
-            .index_of(f)
-            .ok_or_else(|| err(line, format!("FIX of unknown vertex {f}")))?;
-        graph.vertices[i].fixed = true;
-    }
+    Ok(())
+}
+
+/// The report's warnings about repaired matrices and repeated edges.
+fn add_warnings(report: &mut ReadReport) {
     if !report.repaired.is_empty() {
         report.warnings.push(format!(
             "{} information matrices were not positive definite (lines {}): repaired to the nearest SPD matrix by eigenvalue clamping (--strict refuses them)",
@@ -303,6 +332,33 @@ pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadRepor
             lines_text(&report.duplicates)
         ));
     }
+}
+
+/// Parses a g2o file (SE(3) or SE(2)); returns the graph and what was repaired or noticed.
+pub fn read_with(text: &str, opts: &ReadOptions) -> Result<(PoseGraph, ReadReport), G2oError> {
+    let mut report = ReadReport::default();
+    let Records {
+        mut graph,
+        edges,
+        fixed,
+        se3,
+        se2,
+    } = parse_records(text)?;
+    if let (Some(a), Some(b)) = (se3, se2) {
+        return Err(err(
+            a.max(b),
+            format!("the file mixes SE(3) records (line {a}) and SE(2) records (line {b})"),
+        ));
+    }
+    report.planar = se2.is_some();
+    add_edges(&mut graph, edges, opts, &mut report)?;
+    for (line, f) in fixed {
+        let i = graph
+            .index_of(f)
+            .ok_or_else(|| err(line, format!("FIX of unknown vertex {f}")))?;
+        graph.vertices[i].fixed = true;
+    }
+    add_warnings(&mut report);
     Ok((graph, report))
 }
 

@@ -129,36 +129,25 @@ fn mean_diag(m: &nalgebra::Matrix6<f64>, off: usize) -> f64 {
     ((m[(off, off)] + m[(off + 1, off + 1)] + m[(off + 2, off + 2)]) / 3.0).max(1e-12)
 }
 
-/// Chordal (rotation-first) initialisation; anchors keep their poses.
-pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
-    let n = graph.vertices.len();
-    let anchor_list = anchors(graph);
-    let mut is_anchor = vec![false; n];
-    for &a in &anchor_list {
-        is_anchor[a] = true;
-    }
-    // Unknown index of each non-anchor vertex.
-    let mut var = vec![usize::MAX; n];
-    let mut m = 0;
-    for v in 0..n {
-        if !is_anchor[v] {
-            var[v] = m;
-            m += 1;
-        }
-    }
-    if m == 0 {
-        return Ok(());
-    }
-    // Rotations, row by row: unknown x_v = (row r of R_v)ᵀ ∈ ℝ³; residual x_j − Zᵀ x_i.
+/// The rotation of vertex `v` as a matrix.
+fn rotation_of(g: &PoseGraph, v: usize) -> Matrix3<f64> {
+    g.vertices[v]
+        .pose
+        .rotation
+        .to_rotation_matrix()
+        .into_inner()
+}
+
+/// The normal equations of the chordal rotation relaxation, row by row: unknown
+/// x_v = (row r of R_v)ᵀ ∈ ℝ³ of each non-anchor vertex (`var`, `m` of them), residual
+/// x_j − Zᵀ x_i; the three rows share the matrix and have one right-hand-side column each.
+fn chordal_rotation_system(
+    graph: &PoseGraph,
+    var: &[usize],
+    m: usize,
+) -> (HashMap<(usize, usize), f64>, Mat<f64>) {
     let mut h: HashMap<(usize, usize), f64> = HashMap::new();
     let mut rhs = Mat::<f64>::zeros(3 * m, 3);
-    let rot = |v: usize, g: &PoseGraph| {
-        g.vertices[v]
-            .pose
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
-    };
     for e in &graph.edges {
         let w = mean_diag(&e.information, 3);
         let zt = e
@@ -176,7 +165,7 @@ pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
                     (usize::MAX, _) => {}
                     (ia, usize::MAX) => {
                         // Known x_b moves to the right-hand side, for each row r of R_b.
-                        let rb = rot(*b, graph);
+                        let rb = rotation_of(graph, *b);
                         for r in 0..3 {
                             let xb = Vector3::new(rb[(r, 0)], rb[(r, 1)], rb[(r, 2)]);
                             let c = hab * xb;
@@ -196,11 +185,22 @@ pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
             }
         }
     }
-    let x = solve(3 * m, &h, rhs)?;
+    (h, rhs)
+}
+
+/// Every vertex's rotation: the anchors' own, the others' relaxed solution `x` projected onto
+/// SO(3) by SVD.
+fn project_rotations(
+    graph: &PoseGraph,
+    x: &Mat<f64>,
+    is_anchor: &[bool],
+    var: &[usize],
+) -> Result<Vec<Matrix3<f64>>, PgoError> {
+    let n = graph.vertices.len();
     let mut rotations = vec![Matrix3::identity(); n];
     for v in 0..n {
         if is_anchor[v] {
-            rotations[v] = rot(v, graph);
+            rotations[v] = rotation_of(graph, v);
             continue;
         }
         let i = var[v];
@@ -215,7 +215,17 @@ pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
         d[(2, 2)] = (u * vt).determinant().signum();
         rotations[v] = u * d * vt;
     }
-    // Translations: t_j − t_i = R_i t_ij, per axis the same weighted Laplacian.
+    Ok(rotations)
+}
+
+/// The normal equations of the translations given the rotations: t_j − t_i = R_i t_ij, per
+/// axis the same weighted Laplacian (one right-hand-side column per axis).
+fn translation_system(
+    graph: &PoseGraph,
+    rotations: &[Matrix3<f64>],
+    var: &[usize],
+    m: usize,
+) -> (HashMap<(usize, usize), f64>, Mat<f64>) {
     let mut h: HashMap<(usize, usize), f64> = HashMap::new();
     let mut rhs = Mat::<f64>::zeros(m, 3);
     for e in &graph.edges {
@@ -241,6 +251,33 @@ pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
             }
         }
     }
+    (h, rhs)
+}
+
+/// Chordal (rotation-first) initialisation; anchors keep their poses.
+pub fn init_chordal(graph: &mut PoseGraph) -> Result<(), PgoError> {
+    let n = graph.vertices.len();
+    let anchor_list = anchors(graph);
+    let mut is_anchor = vec![false; n];
+    for &a in &anchor_list {
+        is_anchor[a] = true;
+    }
+    // Unknown index of each non-anchor vertex.
+    let mut var = vec![usize::MAX; n];
+    let mut m = 0;
+    for v in 0..n {
+        if !is_anchor[v] {
+            var[v] = m;
+            m += 1;
+        }
+    }
+    if m == 0 {
+        return Ok(());
+    }
+    let (h, rhs) = chordal_rotation_system(graph, &var, m);
+    let x = solve(3 * m, &h, rhs)?;
+    let rotations = project_rotations(graph, &x, &is_anchor, &var)?;
+    let (h, rhs) = translation_system(graph, &rotations, &var, m);
     let t = solve(m, &h, rhs)?;
     for v in 0..n {
         if is_anchor[v] {

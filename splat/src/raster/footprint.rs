@@ -13,8 +13,8 @@
 //!   moment-matched: Σ + I/12 (a unit box has variance 1/12 per axis) with the amplitude
 //!   √(det Σ / det(Σ + I/12)) that keeps the integral; one exponential, like Point's cost;
 //! - *thin or sub-pixel* (minor σ < 0.6 px): the Gaussian is a 1D Gaussian along e₁ blurred by
-//!   N(0, λ₂) along e₂. K Gauss–Hermite nodes ξₖ (K = 5) sample the
-//!   minor axis; along the major axis each node's line c + t √λ₁ e₁ crosses the pixel box on a
+//!   N(0, λ₂) along e₂. Five Gauss–Legendre nodes in the probability variable Φ(w/√λ₂) sample
+//!   the minor axis where the pixel box is; along the major axis each node's line c + t √λ₁ e₁ crosses the pixel box on a
 //!   chord [t_in, t_out], whose Gaussian mass Φ(t_out) − Φ(t_in) is exact:
 //!
 //!   ∫_pixel G = 2π √det Σ · Σₖ wₖ [Φ(t_out,k) − Φ(t_in,k)].
@@ -319,34 +319,35 @@ fn eaa_thin(d: [f64; 2], cov: [f64; 3]) -> Footprint {
 
 /// EAA: the pixel-footprint integral, by regime. A Gaussian whose minor σ is at least
 /// [`EAA_WIDE`] is smooth over the pixel: the box is moment-matched (Σ + I/12 with the
-/// amplitude √(det Σ / det(Σ + I/12))), one exponential. A thinner one gets K nodes across its
-/// minor axis (K = 5; `k` forces it) and, along its major axis, the exact
-/// Gaussian mass of each node's line inside the pixel box.
-pub fn eaa_adaptive(d: [f64; 2], cov: [f64; 3], k: Option<usize>) -> Footprint {
+/// amplitude √(det Σ / det(Σ + I/12))), one exponential. A thinner one gets 5 Gauss–Legendre
+/// nodes across its minor axis and, along its major axis, the exact Gaussian mass of each node's
+/// line inside the pixel box. `quadrature_only` takes the thin regime's quadrature for every
+/// Gaussian (no regime switch, so the value is smooth in the covariance: finite-difference tests).
+pub fn eaa_adaptive(d: [f64; 2], cov: [f64; 3], quadrature_only: bool) -> Footprint {
     let [a, b, c] = cov;
     let det = a * c - b * b;
     if det <= 0.0 || !det.is_finite() {
         return Footprint::default();
     }
     let l2 = 0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt();
-    if l2 >= EAA_WIDE * EAA_WIDE && k.is_none() {
+    if l2 >= EAA_WIDE * EAA_WIDE && !quadrature_only {
         return dilated(d, cov, BOX_VARIANCE, true);
     }
-    let _ = k;
     eaa_thin(d, cov)
 }
 
-/// The footprint of a 2D Gaussian at offset d = pixel centre − μ under `aa`.
+/// The footprint of a 2D Gaussian at offset d = pixel centre − μ under `aa`
+/// (`eaa_quadrature_only`: see [`eaa_adaptive`]; Point and Mip ignore it).
 pub fn footprint(
     aa: AntiAliasing,
     d: [f64; 2],
     cov: [f64; 3],
-    eaa_nodes: Option<usize>,
+    eaa_quadrature_only: bool,
 ) -> Footprint {
     match aa {
         AntiAliasing::Point => dilated(d, cov, POINT_DILATION, false),
         AntiAliasing::Mip => dilated(d, cov, MIP_FILTER, true),
-        AntiAliasing::Eaa => eaa_adaptive(d, cov, eaa_nodes),
+        AntiAliasing::Eaa => eaa_adaptive(d, cov, eaa_quadrature_only),
     }
 }
 
@@ -403,14 +404,14 @@ mod tests {
     use super::*;
 
     fn check_grad(aa: AntiAliasing, d: [f64; 2], cov: [f64; 3]) {
-        let f = footprint(aa, d, cov, Some(5));
+        let f = footprint(aa, d, cov, true);
         let h = 1e-6;
         for k in 0..2 {
             let (mut p, mut m) = (d, d);
             p[k] += h;
             m[k] -= h;
-            let num = (footprint(aa, p, cov, Some(5)).value - footprint(aa, m, cov, Some(5)).value)
-                / (2.0 * h);
+            let num =
+                (footprint(aa, p, cov, true).value - footprint(aa, m, cov, true).value) / (2.0 * h);
             assert!(
                 (num - f.d_offset[k]).abs() <= 1e-6 + 1e-4 * num.abs(),
                 "{aa:?} d{k}: {num} vs {}",
@@ -421,8 +422,8 @@ mod tests {
             let (mut p, mut m) = (cov, cov);
             p[k] += h;
             m[k] -= h;
-            let num = (footprint(aa, d, p, Some(5)).value - footprint(aa, d, m, Some(5)).value)
-                / (2.0 * h);
+            let num =
+                (footprint(aa, d, p, true).value - footprint(aa, d, m, true).value) / (2.0 * h);
             assert!(
                 (num - f.d_cov[k]).abs() <= 1e-6 + 1e-4 * num.abs(),
                 "{aa:?} cov{k} at {cov:?} {d:?}: {num} vs {}",
@@ -454,7 +455,7 @@ mod tests {
         for s in [0.1f64, 0.3, 0.7, 4.0] {
             let cov = [s * s, 0.0, s * s];
             for d in [[0.0, 0.0], [0.4, -0.3], [1.2, 0.2]] {
-                let e = eaa_adaptive(d, cov, None).value;
+                let e = eaa_adaptive(d, cov, false).value;
                 let t = dense_box_integral(d, cov, 400);
                 assert!(
                     (e - t).abs() < 0.03 * t.max(1e-2),

@@ -39,7 +39,8 @@ impl std::str::FromStr for AntiAliasing {
     }
 }
 
-/// Thresholds and options of the rasterizer (the same in every implementation).
+/// Thresholds and options of the rasterizer (the same in every implementation, except
+/// [`RasterParams::eaa_quadrature_only`], which only the CPU reference reads).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RasterParams {
     /// Anti-aliasing mode.
@@ -52,8 +53,11 @@ pub struct RasterParams {
     pub t_min: f64,
     /// Gaussians with camera depth below this are culled, metres.
     pub near: f64,
-    /// Fixed EAA node count (1, 3, 5, 7 or 9) instead of the adaptive choice.
-    pub eaa_nodes: Option<usize>,
+    /// CPU reference only ([`cpu`]; the WGSL kernels ignore it and always choose the EAA regime
+    /// per Gaussian): evaluate every EAA footprint with the thin regime's 5-node quadrature,
+    /// never the wide regime's moment-matched box, so the render has no regime switch and is
+    /// smooth in every parameter (finite-difference tests). Off by default.
+    pub eaa_quadrature_only: bool,
 }
 
 impl Default for RasterParams {
@@ -64,14 +68,14 @@ impl Default for RasterParams {
             alpha_max: 0.99,
             t_min: 1e-4,
             near: 0.01,
-            eaa_nodes: None,
+            eaa_quadrature_only: false,
         }
     }
 }
 
 impl RasterParams {
-    /// Parameters for finite-difference tests: no thresholds, so the image is smooth in every
-    /// parameter.
+    /// Parameters for finite-difference tests of the CPU reference: no thresholds and EAA by
+    /// quadrature only, so the image is smooth in every parameter.
     pub fn smooth(aa: AntiAliasing) -> Self {
         Self {
             aa,
@@ -79,7 +83,7 @@ impl RasterParams {
             alpha_max: 1.0,
             t_min: 0.0,
             near: 0.01,
-            eaa_nodes: Some(5),
+            eaa_quadrature_only: true,
         }
     }
 }

@@ -1,0 +1,291 @@
+//! Tests of the mapping: refinement, pose refinement and detail densification.
+
+use super::*;
+use crate::engine::Engine;
+use crate::loss;
+use crate::raster::RasterParams;
+use nalgebra::UnitQuaternion;
+
+fn camera() -> Camera {
+    Camera {
+        width: 40,
+        height: 30,
+        fx: 40.0,
+        fy: 40.0,
+        cx: 20.0,
+        cy: 15.0,
+        world_to_camera: Pose::identity(),
+    }
+}
+
+/// A grid of small Gaussians on the plane z = 2 with a checkered colour.
+fn wall(n: usize, jitter: f32) -> GaussianMap {
+    let mut g = Gaussians::default();
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = (
+                (i as f32 / (n - 1) as f32 - 0.5) * 2.4,
+                (j as f32 / (n - 1) as f32 - 0.5) * 1.8,
+            );
+            let c = if (i + j) % 2 == 0 { 0.9 } else { 0.1 };
+            g.push(
+                [x, y, 2.0],
+                [(0.06f32).ln(); 3],
+                [1.0, 0.0, 0.0, 0.0],
+                2.0,
+                [c, (c + jitter).min(1.0), 1.0 - c],
+            );
+        }
+    }
+    let anchors = (0..g.len() as u32).map(|i| i % 3).collect();
+    GaussianMap {
+        gaussians: g,
+        anchors,
+    }
+}
+
+/// Keyframes of `truth` rendered from cameras at x = `xs` (identity rotation), with the
+/// rendered expected depth as their measurement.
+fn views_along_x(
+    truth: &GaussianMap,
+    xs: &[f64],
+    cam: &Camera,
+    raster: &RasterParams,
+) -> Vec<Keyframe> {
+    xs.iter()
+        .enumerate()
+        .map(|(k, &x)| {
+            let c2w = Pose::from_parts(
+                nalgebra::Translation3::new(x, 0.0, 0.0),
+                UnitQuaternion::identity(),
+            );
+            let out = Engine::Cpu
+                .render(&truth.gaussians, &camera_at(cam, &c2w), raster)
+                .unwrap();
+            let depth = (0..out.alpha.len())
+                .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
+                .collect();
+            Keyframe {
+                frame: k,
+                c2w,
+                rgb: out.rgb,
+                depth,
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn refinement_lowers_the_loss_and_repeats_exactly() {
+    let cam = camera();
+    let raster = RasterParams::default();
+    let truth = wall(9, 0.0);
+    let views = views_along_x(&truth, &[-0.1, 0.1], &cam, &raster);
+    let p = MapParams {
+        refine_pose_lr: [0.0; 2],
+        ..MapParams::default()
+    };
+    let loss_of = |m: &GaussianMap| -> f64 {
+        views
+            .iter()
+            .map(|kf| {
+                let out = Engine::Cpu
+                    .render(&m.gaussians, &camera_at(&cam, &kf.c2w), &raster)
+                    .unwrap();
+                loss::l1_rgb(&out.rgb, &kf.rgb, None).0
+            })
+            .sum()
+    };
+    let start = wall(9, 0.08);
+    let run = || {
+        let mut m = start.clone();
+        let mut trace = Vec::new();
+        let mut kfs = views.clone();
+        let r = refine(
+            &Engine::Cpu,
+            &mut m,
+            &mut kfs,
+            &cam,
+            &raster,
+            &p,
+            100,
+            |i, l| trace.push((i, l)),
+        )
+        .unwrap();
+        assert_eq!(trace.len(), 100);
+        assert_eq!(kfs, views, "poses fixed at zero rates");
+        (m, r)
+    };
+    let (a, ra) = run();
+    let (b, rb) = run();
+    assert_eq!(a, b, "seeded: two refinements agree exactly");
+    assert_eq!(ra, rb);
+    assert_eq!(
+        a.gaussians.len(),
+        start.gaussians.len() + ra.detail_added - ra.pruned
+    );
+    assert_eq!(a.anchors.len(), a.gaussians.len());
+    let (l0, l1) = (loss_of(&start), loss_of(&a));
+    println!("colour L1 {l0:.4} -> {l1:.4}");
+    assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
+}
+
+#[test]
+fn refinement_with_poses_pulls_a_displaced_keyframe_back() {
+    let cam = camera();
+    let raster = RasterParams::default();
+    // A checkered wall at 2 m and a smaller one at 1 m: parallax, so that a sideways shift
+    // of the camera is not a turn.
+    let mut truth = wall(9, 0.0);
+    let near = wall(5, 0.3);
+    for (i, m) in near.gaussians.means.iter().enumerate() {
+        truth.gaussians.push(
+            [0.25 * m[0], 0.25 * m[1], 1.0],
+            [(0.02f32).ln(); 3],
+            [1.0, 0.0, 0.0, 0.0],
+            3.0,
+            [0.2, 0.8 * (i % 2) as f32, 0.5],
+        );
+    }
+    truth.anchors.resize(truth.gaussians.len(), 0);
+    let at = |x: f64| {
+        Pose::from_parts(
+            nalgebra::Translation3::new(x, 0.0, 0.0),
+            UnitQuaternion::identity(),
+        )
+    };
+    let mut views = views_along_x(&truth, &[-0.1, 0.1, 0.0], &cam, &raster);
+    // Keyframe 1 estimated 1 cm off; the map is the truth.
+    views[1].c2w = at(0.11);
+    let p = MapParams {
+        refine_pose_lr: [2e-3, 2e-3],
+        refine_detail_rounds: 0,
+        ..MapParams::default()
+    };
+    let mut m = truth.clone();
+    refine(
+        &Engine::Cpu,
+        &mut m,
+        &mut views,
+        &cam,
+        &raster,
+        &p,
+        150,
+        |_, _| {},
+    )
+    .unwrap();
+    let err = (views[1].c2w.translation.vector - at(0.1).translation.vector).norm();
+    println!("keyframe 1: 10 mm -> {:.2} mm", 1000.0 * err);
+    assert!(err < 0.004, "{:.2} mm", 1000.0 * err);
+    assert_eq!(views[0].c2w, at(-0.1), "keyframe 0 holds the gauge");
+}
+
+#[test]
+fn detail_densification_fills_the_blurred_texture_once() {
+    let cam = camera();
+    let raster = RasterParams::default();
+    // The truth: a fine checker of one-pixel Gaussians; the map: the same wall, coarse.
+    let truth = wall(21, 0.0);
+    let c2w = Pose::identity();
+    let out = Engine::Cpu
+        .render(&truth.gaussians, &camera_at(&cam, &c2w), &raster)
+        .unwrap();
+    let depth: Vec<f32> = (0..out.alpha.len())
+        .map(|i| {
+            if out.alpha[i] > 0.5 {
+                out.depth[i] / out.alpha[i]
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let kf = Keyframe {
+        frame: 0,
+        c2w,
+        rgb: out.rgb,
+        depth,
+    };
+    // The map: the wall at half the sampling, blurred to its mean colour.
+    let mut coarse = wall(11, 0.0);
+    for l in &mut coarse.gaussians.log_scales {
+        *l = [(0.12f32).ln(); 3];
+    }
+    coarse.gaussians.sh.fill(0.0);
+    let p = MapParams {
+        detail_flatten: 0.1,
+        detail_scale: 0.5,
+        detail_error: 0.04,
+        ..MapParams::default()
+    };
+    let render = |m: &GaussianMap| {
+        Engine::Cpu
+            .render(&m.gaussians, &camera_at(&cam, &kf.c2w), &raster)
+            .unwrap()
+    };
+    let before = render(&coarse);
+    let mut m = coarse.clone();
+    let added = densify_detail(&mut m, 5, &kf, &before, &cam, &p);
+    let n0 = coarse.gaussians.len();
+    assert!(added > 300, "{added} added");
+    assert_eq!(m.gaussians.len(), n0 + added);
+    assert_eq!(m.anchors.len(), m.gaussians.len());
+    assert!(m.anchors[n0..].iter().all(|&a| a == 5));
+    // Every new Gaussian sits on the wall (z = 2), its normal on the z axis; all but those
+    // on the image border (no neighbouring depths) are flattened along it.
+    let mut flat = 0;
+    for i in n0..m.gaussians.len() {
+        assert!((m.gaussians.means[i][2] - 2.0).abs() < 1e-3);
+        let q = m.gaussians.rotations[i];
+        let r = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            f64::from(q[0]),
+            f64::from(q[1]),
+            f64::from(q[2]),
+            f64::from(q[3]),
+        ));
+        assert!((r * Vector3::z()).z.abs() > 0.999);
+        let s = m.gaussians.log_scales[i];
+        if (s[2] - s[0] - (0.1f32).ln()).abs() < 1e-4 {
+            flat += 1;
+        } else {
+            assert_eq!(s[2], s[0]);
+        }
+    }
+    assert!(flat + 2 * (40 + 30) >= added, "{flat} of {added} flattened");
+    // A second round finds the pixels taken.
+    let again = densify_detail(&mut m, 5, &kf, &before, &cam, &p);
+    assert!(
+        again * 10 < added,
+        "second round added {again} after {added}"
+    );
+    // What it is for: the same refinement reaches a lower error with the detail round.
+    let refined = |rounds: usize| {
+        let mut m = coarse.clone();
+        let q = MapParams {
+            refine_detail_rounds: rounds,
+            ..p.clone()
+        };
+        let mut kfs = vec![kf.clone()];
+        let r = refine(
+            &Engine::Cpu,
+            &mut m,
+            &mut kfs,
+            &cam,
+            &raster,
+            &q,
+            40,
+            |_, _| {},
+        )
+        .unwrap();
+        (
+            loss::l1_rgb(&render(&m).rgb, &kf.rgb, None).0,
+            r.detail_added,
+        )
+    };
+    let ((plain, n_plain), (detail, n_detail)) = (refined(0), refined(1));
+    println!(
+        "colour L1 after 40 steps: {plain:.4} without, {detail:.4} with {n_detail} detail Gaussians"
+    );
+    assert_eq!(n_plain, 0);
+    assert!(n_detail > 300);
+    assert!(detail < 0.7 * plain, "{plain:.4} without, {detail:.4} with");
+}

@@ -1,0 +1,679 @@
+//! The WGSL rasterizer driven through wgpu: the forward pass (`raster_forward.wgsl`), the
+//! backward pass (`raster_backward.wgsl`) and the forward-mode pose Jacobian
+//! (`raster_jacobian.wgsl`).
+//!
+//! project (counting the entries of every tile with atomics) → prefix sums of the per-Gaussian
+//! and the per-tile counts (one read-back: the entry count sizes the entry buffer) → emit
+//! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
+//! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
+//! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
+//! → pack each sorted entry's Gaussian into a record of four vec4s → composite, one workgroup per
+//! 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
+//! constant), so each carries only its own footprint code. Results match [`super::cpu`] (f64) to
+//! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
+
+use super::{Camera, RasterError, RasterParams, RenderOutput};
+use crate::gaussians::Gaussians;
+use crate::gpu::{GpuContext, GpuError, PrefixSum, dispatch_grid};
+
+mod records;
+
+pub use records::{
+    CAMERA_BYTES, ENTRY_BYTES, GAUSSIAN_BYTES, GRAD_FLOATS, GRAD2D_FLOATS, GROUP_1D, PIXEL_BYTES,
+    PIXEL_JACOBIAN_ROWS, POSE_JACOBIAN_ROWS, PROJECTED_BYTES, RECORD_BYTES, TILE, camera_layout,
+    gaussian_layout,
+};
+use records::{CameraUniform, mode_index, pack_gaussians};
+
+/// Errors of the GPU rasterizer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuRasterError {
+    /// Bad input.
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+    /// The device failed or cannot hold the scene.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+}
+
+/// Wall time of each forward stage (with a wait after each, so the stages do not overlap).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ForwardTimings {
+    /// Uploads and projection.
+    pub project_ms: f64,
+    /// Prefix sum and the read-back of the entry count.
+    pub scan_ms: f64,
+    /// Emit and the per-tile sort.
+    pub sort_ms: f64,
+    /// Tile ranges and compositing.
+    pub raster_ms: f64,
+    /// Reading the images back.
+    pub readback_ms: f64,
+    /// Tile entries (Gaussian–tile pairs).
+    pub entries: u32,
+    /// Dispatches of emit and sort.
+    pub sort_dispatches: usize,
+}
+
+/// Compiled forward pipelines.
+#[derive(Debug)]
+pub struct GpuRasterizer {
+    layout0: wgpu::BindGroupLayout,
+    layout1: wgpu::BindGroupLayout,
+    project: wgpu::ComputePipeline,
+    emit: wgpu::ComputePipeline,
+    tile_sort: wgpu::ComputePipeline,
+    gather_records: wgpu::ComputePipeline,
+    rasterize: [wgpu::ComputePipeline; 3],
+    layout_bwd: wgpu::BindGroupLayout,
+    backward_tiles: [wgpu::ComputePipeline; 3],
+    reduce_entries: wgpu::ComputePipeline,
+    project_backward: wgpu::ComputePipeline,
+    layout_jac: wgpu::BindGroupLayout,
+    project_pose_jacobian: wgpu::ComputePipeline,
+    rasterize_pose_jacobian: [wgpu::ComputePipeline; 3],
+    scan: PrefixSum,
+}
+
+/// Per-pixel pose Jacobian of a render (rows r, g, b, α-weighted depth, α; columns [ρ, φ], the
+/// convention of [`super::cpu::pose_jacobian64`]).
+pub type PoseJacobian = [[f32; 6]; 5];
+
+/// What the backward pass needs from a forward pass.
+#[derive(Debug)]
+pub struct ForwardState {
+    cam_buf: wgpu::Buffer,
+    gauss_buf: wgpu::Buffer,
+    proj_buf: wgpu::Buffer,
+    counts_buf: wgpu::Buffer,
+    entries_buf: wgpu::Buffer,
+    ranges_buf: wgpu::Buffer,
+    aux_buf: wgpu::Buffer,
+    records_buf: wgpu::Buffer,
+    mode: u32,
+    n: u32,
+    entries: u32,
+    tiles: (u32, u32),
+    pixels: u64,
+    sh_len: usize,
+    sh_total: usize,
+}
+
+/// The workgroup grid of a kernel with one invocation per item of `count` items, in groups of
+/// `GROUP_1D` (at least one group).
+fn groups_1d(ctx: &GpuContext, count: u32) -> (u32, u32) {
+    let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
+    dispatch_grid(count.div_ceil(GROUP_1D).max(1), max_dim)
+}
+
+/// Records one compute pass with `groups` bound from slot 0 and the dispatches in order
+/// (pipeline, workgroups x × y), and submits it.
+fn submit_passes(
+    ctx: &GpuContext,
+    label: &str,
+    groups: &[&wgpu::BindGroup],
+    dispatches: &[(&wgpu::ComputePipeline, (u32, u32))],
+) {
+    let mut enc = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some(label),
+            timestamp_writes: None,
+        });
+        for (i, g) in groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, *g, &[]);
+        }
+        for (pipeline, (x, y)) in dispatches {
+            pass.set_pipeline(pipeline);
+            pass.dispatch_workgroups(*x, *y, 1);
+        }
+    }
+    ctx.queue.submit([enc.finish()]);
+}
+
+/// Stage timing of the forward pass: when `timed`, waits for the device after each stage and
+/// records the wall time since the previous stage ended.
+struct StageClock {
+    timed: bool,
+    clock: std::time::Instant,
+}
+
+impl StageClock {
+    fn start(timed: bool) -> Self {
+        Self {
+            timed,
+            clock: std::time::Instant::now(),
+        }
+    }
+
+    /// Ends a stage, writing its milliseconds into `slot` (when timed).
+    fn lap(&mut self, slot: &mut f64, ctx: &GpuContext) -> Result<(), GpuError> {
+        if self.timed {
+            ctx.wait()?;
+            *slot = self.clock.elapsed().as_secs_f64() * 1e3;
+            self.clock = std::time::Instant::now();
+        }
+        Ok(())
+    }
+}
+
+/// The buffers of a forward pass that exist before the entry count is known.
+struct FrameBuffers {
+    cam: wgpu::Buffer,
+    gauss: wgpu::Buffer,
+    proj: wgpu::Buffer,
+    counts: wgpu::Buffer,
+    ranges: wgpu::Buffer,
+    rgba: wgpu::Buffer,
+    aux: wgpu::Buffer,
+    tile_count: wgpu::Buffer,
+    tile_fill: wgpu::Buffer,
+    /// Stands in for the entry, record and scratch buffers before they exist.
+    placeholder: wgpu::Buffer,
+    n_tiles: usize,
+}
+
+impl FrameBuffers {
+    /// Uploads the uniform and the Gaussians and allocates the per-Gaussian, per-tile and
+    /// per-pixel buffers of `n` Gaussians on a `tiles` grid of `pixels` pixels.
+    fn new(
+        ctx: &GpuContext,
+        uni: &CameraUniform,
+        gpu_g: &[records::GaussianGpu],
+        n: u32,
+        tiles: (u32, u32),
+        pixels: u64,
+    ) -> Result<Self, GpuError> {
+        let (tiles_x, tiles_y) = tiles;
+        let cam = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("camera"),
+            size: std::mem::size_of::<CameraUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        ctx.queue.write_buffer(&cam, 0, bytemuck::bytes_of(uni));
+        let gauss = ctx.storage_buffer("gaussians", gpu_g)?;
+        ctx.check_binding("projected Gaussians", u64::from(n.max(1)) * PROJECTED_BYTES)?;
+        let proj = ctx.storage_buffer::<u8>(
+            "projected",
+            &vec![0u8; (u64::from(n.max(1)) * PROJECTED_BYTES) as usize],
+        )?;
+        let counts = ctx.storage_buffer::<u32>("tile counts", &vec![0; n.max(1) as usize])?;
+        let ranges =
+            ctx.storage_buffer::<u32>("tile ranges", &vec![0; 2 * (tiles_x * tiles_y) as usize])?;
+        ctx.check_binding("output image", pixels * PIXEL_BYTES)?;
+        let rgba = ctx.storage_buffer::<f32>("rgba", &vec![0.0; 4 * pixels as usize])?;
+        let aux = ctx.storage_buffer::<f32>("aux", &vec![0.0; 4 * pixels as usize])?;
+        let n_tiles = (tiles_x * tiles_y) as usize;
+        let tile_count = ctx.storage_buffer::<u32>("tile counts", &vec![0; n_tiles])?;
+        let tile_fill = ctx.storage_buffer::<u32>("tile fill", &vec![0; n_tiles])?;
+        let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
+        Ok(Self {
+            cam,
+            gauss,
+            proj,
+            counts,
+            ranges,
+            rgba,
+            aux,
+            tile_count,
+            tile_fill,
+            placeholder,
+            n_tiles,
+        })
+    }
+}
+
+/// The sorted entries, their records and the bind groups that composite them.
+struct SortedEntries {
+    entries: wgpu::Buffer,
+    records: wgpu::Buffer,
+    /// Kept alive with the bind group that holds it.
+    _scratch: wgpu::Buffer,
+    bind0: wgpu::BindGroup,
+    bind1: wgpu::BindGroup,
+}
+
+/// Reads the composited images (rgba, aux) back, as bytes.
+fn read_images(
+    ctx: &GpuContext,
+    b: &FrameBuffers,
+    pixels: u64,
+) -> Result<(Vec<u8>, Vec<u8>), GpuError> {
+    let rgba = ctx.read_buffer(&b.rgba, pixels * PIXEL_BYTES)?;
+    let aux = ctx.read_buffer(&b.aux, pixels * PIXEL_BYTES)?;
+    Ok((rgba, aux))
+}
+
+/// The render from the read-back rgba and aux images.
+fn render_output(
+    rgba: &[u8],
+    aux: &[u8],
+    w: u32,
+    h: u32,
+    pixels: u64,
+    invalid: usize,
+) -> RenderOutput {
+    let rgba: &[f32] = bytemuck::cast_slice(rgba);
+    let aux: &[f32] = bytemuck::cast_slice(aux);
+    let p = pixels as usize;
+    RenderOutput {
+        width: w,
+        height: h,
+        rgb: (0..p)
+            .map(|i| [rgba[4 * i], rgba[4 * i + 1], rgba[4 * i + 2]])
+            .collect(),
+        depth: (0..p).map(|i| aux[4 * i]).collect(),
+        alpha: (0..p).map(|i| rgba[4 * i + 3]).collect(),
+        invalid,
+    }
+}
+
+impl GpuRasterizer {
+    /// Builds the pipelines.
+    pub fn new(ctx: &GpuContext) -> Self {
+        use wgpu::BufferBindingType::{Storage, Uniform};
+        let rw = Storage { read_only: false };
+        let layout0 = ctx.bind_group_layout(
+            "raster-forward",
+            &[
+                Uniform,
+                Storage { read_only: true },
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+                rw,
+            ],
+        );
+        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw, rw]);
+        let module = ctx.shader_module(shaders::RASTER_FORWARD);
+        let layouts = [&layout0, &layout1];
+        let ro = Storage { read_only: true };
+        let layout_bwd = ctx.bind_group_layout(
+            "raster-backward",
+            &[Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw, ro],
+        );
+        let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
+        let bl = [&layout_bwd];
+        let per_mode = |m: &wgpu::ShaderModule, entry: &str, l: &[&wgpu::BindGroupLayout]| {
+            [0.0, 1.0, 2.0]
+                .map(|mode| ctx.compute_pipeline_specialized(m, entry, l, &[("AA_MODE", mode)]))
+        };
+        let layout_jac =
+            ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw, ro]);
+        let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
+        let jl = [&layout_jac];
+        Self {
+            project_pose_jacobian: ctx.compute_pipeline_with(&jac, "project_pose_jacobian", &jl),
+            rasterize_pose_jacobian: per_mode(&jac, "rasterize_pose_jacobian", &jl),
+            layout_jac,
+            backward_tiles: per_mode(&bwd, "backward_tiles", &bl),
+            reduce_entries: ctx.compute_pipeline_with(&bwd, "reduce_entries", &bl),
+            project_backward: ctx.compute_pipeline_with(&bwd, "project_backward", &bl),
+            layout_bwd,
+            project: ctx.compute_pipeline_with(&module, "project", &layouts),
+            emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
+            tile_sort: ctx.compute_pipeline_with(&module, "tile_sort", &layouts),
+            gather_records: ctx.compute_pipeline_with(&module, "gather_records", &layouts),
+            rasterize: per_mode(&module, "rasterize", &layouts),
+            scan: PrefixSum::new(ctx),
+            layout0,
+            layout1,
+        }
+    }
+
+    /// Renders on the GPU.
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+    ) -> Result<RenderOutput, GpuRasterError> {
+        self.forward(ctx, g, cam, params, false).map(|r| r.0)
+    }
+
+    /// Renders and, when `timed`, waits after each stage to measure it.
+    pub fn render_timed(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+        timed: bool,
+    ) -> Result<(RenderOutput, ForwardTimings), GpuRasterError> {
+        self.forward(ctx, g, cam, params, timed).map(|r| (r.0, r.1))
+    }
+
+    /// The forward pass, keeping what the backward pass needs.
+    pub fn forward(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+        timed: bool,
+    ) -> Result<(RenderOutput, ForwardTimings, ForwardState), GpuRasterError> {
+        let mut tm = ForwardTimings::default();
+        let mut clock = StageClock::start(timed);
+        g.validate().map_err(RasterError::Inconsistent)?;
+        cam.validate()?;
+        let n = g.len() as u32;
+        let (w, h) = (cam.width, cam.height);
+        let tiles = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let pixels = u64::from(w) * u64::from(h);
+        let mut uni = CameraUniform::new(cam, params, n, tiles);
+        let gpu_g = pack_gaussians(g);
+        let bufs = FrameBuffers::new(ctx, &uni, &gpu_g, n, tiles, pixels)?;
+
+        // 1. Project and count the entries of every Gaussian and every tile.
+        let k = self.project_and_count(ctx, &bufs, n, &mut clock, &mut tm)?;
+
+        // 2. Emit into the tile segments, sort every segment, composite.
+        let sorted = self.sort_entries(ctx, &bufs, &mut uni, n, k, &mut clock, &mut tm)?;
+        submit_passes(
+            ctx,
+            "raster",
+            &[&sorted.bind0, &sorted.bind1],
+            &[(
+                &self.rasterize[mode_index(params.aa) as usize],
+                (tiles.0, tiles.1),
+            )],
+        );
+        clock.lap(&mut tm.raster_ms, ctx)?;
+        let (rgba, aux) = read_images(ctx, &bufs, pixels)?;
+        clock.lap(&mut tm.readback_ms, ctx)?;
+        let out = render_output(&rgba, &aux, w, h, pixels, g.invalid_count());
+        let state = ForwardState {
+            cam_buf: bufs.cam,
+            gauss_buf: bufs.gauss,
+            proj_buf: bufs.proj,
+            counts_buf: bufs.counts,
+            entries_buf: sorted.entries,
+            ranges_buf: bufs.ranges,
+            aux_buf: bufs.aux,
+            records_buf: sorted.records,
+            mode: mode_index(params.aa),
+            n,
+            entries: k,
+            tiles,
+            pixels,
+            sh_len: g.sh_len(),
+            sh_total: g.sh.len(),
+        };
+        Ok((out, tm, state))
+    }
+
+    /// The forward bind group (group 0) over `b` with `entries` and `records`.
+    fn bind_forward(
+        &self,
+        ctx: &GpuContext,
+        b: &FrameBuffers,
+        entries: &wgpu::Buffer,
+        records: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        let bufs = [
+            &b.cam, &b.gauss, &b.proj, &b.counts, entries, &b.ranges, &b.rgba, &b.aux, records,
+        ];
+        ctx.bind_buffers("raster", &self.layout0, &bufs)
+    }
+
+    /// The tile bind group (group 1) over `b` with the sort's `scratch`.
+    fn bind_tiles(
+        &self,
+        ctx: &GpuContext,
+        b: &FrameBuffers,
+        scratch: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        ctx.bind_buffers(
+            "raster tiles",
+            &self.layout1,
+            &[&b.tile_count, &b.tile_fill, scratch],
+        )
+    }
+
+    /// Projects the Gaussians, counting the entries of every Gaussian and every tile, and turns
+    /// both counts into offsets by prefix sums; returns the entry count (read back).
+    fn project_and_count(
+        &self,
+        ctx: &GpuContext,
+        b: &FrameBuffers,
+        n: u32,
+        clock: &mut StageClock,
+        tm: &mut ForwardTimings,
+    ) -> Result<u32, GpuRasterError> {
+        let b1 = self.bind_tiles(ctx, b, &b.placeholder);
+        let b0 = self.bind_forward(ctx, b, &b.placeholder, &b.placeholder);
+        submit_passes(
+            ctx,
+            "project",
+            &[&b0, &b1],
+            &[(&self.project, groups_1d(ctx, n))],
+        );
+        clock.lap(&mut tm.project_ms, ctx)?;
+        let total = self.scan.scan_in_place(ctx, &b.counts, n.max(1))?;
+        let k = u32::from_le_bytes(
+            ctx.read_buffer(&total, 4)?[..4]
+                .try_into()
+                .unwrap_or([0; 4]),
+        );
+        self.scan
+            .scan_in_place(ctx, &b.tile_count, b.n_tiles as u32)?;
+        clock.lap(&mut tm.scan_ms, ctx)?;
+        tm.entries = k;
+        Ok(k)
+    }
+
+    /// Emits the `k` entries into their tile segments, sorts every segment and gathers each
+    /// entry's record (after updating the uniform's entry count).
+    #[allow(clippy::too_many_arguments)]
+    fn sort_entries(
+        &self,
+        ctx: &GpuContext,
+        b: &FrameBuffers,
+        uni: &mut CameraUniform,
+        n: u32,
+        k: u32,
+        clock: &mut StageClock,
+        tm: &mut ForwardTimings,
+    ) -> Result<SortedEntries, GpuRasterError> {
+        let dev = &ctx.device;
+        ctx.check_binding("tile entries", u64::from(k.max(1)) * ENTRY_BYTES)?;
+        let entries = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("entries"),
+            size: u64::from(k.max(1)) * ENTRY_BYTES,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        ctx.check_binding("entry records", u64::from(k.max(1)) * RECORD_BYTES)?;
+        let records = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("records"),
+            size: u64::from(k.max(1)) * RECORD_BYTES,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        uni.counts[2] = 0;
+        uni.counts[3] = k;
+        ctx.queue.write_buffer(&b.cam, 0, bytemuck::bytes_of(uni));
+        tm.sort_dispatches = 3;
+        let scratch = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sort scratch"),
+            size: u64::from(k.max(1)) * ENTRY_BYTES,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let bind0 = self.bind_forward(ctx, b, &entries, &records);
+        let bind1 = self.bind_tiles(ctx, b, &scratch);
+        let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
+        let groups_n = groups_1d(ctx, n);
+        let groups_t = dispatch_grid(b.n_tiles.div_ceil(GROUP_1D as usize).max(1) as u32, max_dim);
+        let groups_k = groups_1d(ctx, k);
+        submit_passes(
+            ctx,
+            "sort",
+            &[&bind0, &bind1],
+            &[
+                (&self.emit, groups_n),
+                (&self.tile_sort, groups_t),
+                (&self.gather_records, groups_k),
+            ],
+        );
+        clock.lap(&mut tm.sort_ms, ctx)?;
+        Ok(SortedEntries {
+            entries,
+            records,
+            _scratch: scratch,
+            bind0,
+            bind1,
+        })
+    }
+
+    /// Gradients of L given ∂L/∂rgb, ∂L/∂depth and ∂L/∂alpha per pixel, for the scene and camera
+    /// of `state`'s forward pass.
+    pub fn backward(
+        &self,
+        ctx: &GpuContext,
+        state: &ForwardState,
+        d_rgb: &[[f32; 3]],
+        d_depth: &[f32],
+        d_alpha: &[f32],
+    ) -> Result<super::Gradients, GpuRasterError> {
+        let p = state.pixels as usize;
+        for len in [d_rgb.len(), d_depth.len(), d_alpha.len()] {
+            if len != p {
+                return Err(RasterError::GradientSize(len, p).into());
+            }
+        }
+        let up: Vec<[f32; 4]> = (0..p)
+            .map(|i| [d_rgb[i][0], d_rgb[i][1], d_rgb[i][2], d_depth[i]])
+            .collect();
+        let up_buf = ctx.storage_buffer("upstream", &up)?;
+        let upa_buf = ctx.storage_buffer("upstream alpha", d_alpha)?;
+        let nv = GRAD2D_FLOATS as u64;
+        ctx.check_binding("entry partials", u64::from(state.entries.max(1)) * nv * 4)?;
+        let partials = ctx.storage_buffer::<f32>(
+            "partials",
+            &vec![0.0; (u64::from(state.entries.max(1)) * nv) as usize],
+        )?;
+        let n1 = state.n.max(1) as usize;
+        let grads2d = ctx.storage_buffer::<f32>("grads2d", &vec![0.0; n1 * GRAD2D_FLOATS])?;
+        let grads_out = ctx.storage_buffer::<f32>("grads", &vec![0.0; n1 * GRAD_FLOATS])?;
+        let bufs = [
+            &state.cam_buf,
+            &state.gauss_buf,
+            &state.proj_buf,
+            &state.counts_buf,
+            &state.entries_buf,
+            &state.ranges_buf,
+            &state.aux_buf,
+            &up_buf,
+            &upa_buf,
+            &partials,
+            &grads2d,
+            &grads_out,
+            &state.records_buf,
+        ];
+        let bind = ctx.bind_buffers("raster-backward", &self.layout_bwd, &bufs);
+        let groups_n = groups_1d(ctx, state.n);
+        submit_passes(
+            ctx,
+            "backward",
+            &[&bind],
+            &[
+                (&self.backward_tiles[state.mode as usize], state.tiles),
+                (&self.reduce_entries, groups_n),
+                (&self.project_backward, groups_n),
+            ],
+        );
+        let bytes = ctx.read_buffer(&grads_out, (n1 * GRAD_FLOATS * 4) as u64)?;
+        let v: &[f32] = bytemuck::cast_slice(&bytes);
+        let n = state.n as usize;
+        let mut grads = super::Gradients {
+            means: vec![[0.0; 3]; n],
+            log_scales: vec![[0.0; 3]; n],
+            rotations: vec![[0.0; 4]; n],
+            opacity_logits: vec![0.0; n],
+            sh: vec![0.0; state.sh_total],
+            pose: [0.0; 6],
+        };
+        for i in 0..n {
+            let o = &v[i * GRAD_FLOATS..(i + 1) * GRAD_FLOATS];
+            let f = |k: usize| f64::from(o[k]);
+            grads.means[i] = [f(0), f(1), f(2)];
+            grads.log_scales[i] = [f(3), f(4), f(5)];
+            grads.rotations[i] = [f(6), f(7), f(8), f(9)];
+            grads.opacity_logits[i] = f(10);
+            for c in 0..3 {
+                grads.sh[i * state.sh_len + c] = f(11 + c);
+            }
+            // The pose gradient: per-Gaussian shares summed in f64, in index order.
+            for k in 0..6 {
+                grads.pose[k] += f(14 + k);
+            }
+        }
+        Ok(grads)
+    }
+
+    /// The per-pixel pose Jacobian of the render of `state`'s forward pass (Gauss–Newton
+    /// tracking), by forward-mode differentiation of the compositing.
+    pub fn pose_jacobian(
+        &self,
+        ctx: &GpuContext,
+        state: &ForwardState,
+    ) -> Result<Vec<PoseJacobian>, GpuRasterError> {
+        let n1 = u64::from(state.n.max(1));
+        ctx.check_binding(
+            "pose Jacobian of the projections",
+            n1 * POSE_JACOBIAN_ROWS * 16,
+        )?;
+        ctx.check_binding(
+            "per-pixel pose Jacobian",
+            state.pixels * PIXEL_JACOBIAN_ROWS * 16,
+        )?;
+        let pose_jac = ctx.storage_buffer::<f32>(
+            "pose jacobian",
+            &vec![0.0; (n1 * POSE_JACOBIAN_ROWS * 4) as usize],
+        )?;
+        let out = ctx.storage_buffer::<f32>(
+            "pixel jacobian",
+            &vec![0.0; (state.pixels * PIXEL_JACOBIAN_ROWS * 4) as usize],
+        )?;
+        let bufs = [
+            &state.cam_buf,
+            &state.gauss_buf,
+            &state.proj_buf,
+            &state.entries_buf,
+            &state.ranges_buf,
+            &pose_jac,
+            &out,
+            &state.records_buf,
+        ];
+        let bind = ctx.bind_buffers("raster-jacobian", &self.layout_jac, &bufs);
+        submit_passes(
+            ctx,
+            "pose jacobian",
+            &[&bind],
+            &[
+                (&self.project_pose_jacobian, groups_1d(ctx, state.n)),
+                (
+                    &self.rasterize_pose_jacobian[state.mode as usize],
+                    state.tiles,
+                ),
+            ],
+        );
+        let bytes = ctx.read_buffer(&out, state.pixels * PIXEL_JACOBIAN_ROWS * 16)?;
+        let v: &[f32] = bytemuck::cast_slice(&bytes);
+        let row = (PIXEL_JACOBIAN_ROWS * 4) as usize;
+        Ok((0..state.pixels as usize)
+            .map(|i| {
+                let o = &v[i * row..i * row + row];
+                std::array::from_fn(|r| std::array::from_fn(|k| o[(2 * r + k / 3) * 4 + k % 3]))
+            })
+            .collect())
+    }
+}

@@ -1,0 +1,148 @@
+//! The parameters of a SLAM run ([`SlamConfig`], with the back end's [`BackendParams`]), as
+//! read from and written to `config.json`.
+
+use crate::map::MapParams;
+use crate::raster::{AntiAliasing, RasterParams};
+use crate::track::TrackParams;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BackendParams {
+    /// Run the back end at all (false: odometry + mapping only, the SA-PGO ablation).
+    pub enabled: bool,
+    /// Loop candidates must be at least this many keyframes older than the new one.
+    pub loop_min_gap: usize,
+    /// ... within this distance, metres,
+    pub loop_max_distance: f64,
+    /// ... and this rotation, degrees,
+    pub loop_max_angle_deg: f64,
+    /// ... and at least this covisible.
+    pub loop_min_overlap: f64,
+    /// The verification submap is the map as it stood this many keyframes after the old
+    /// keyframe: every Gaussian anchored to a keyframe up to i + `submap_lead`. (Only the
+    /// Gaussians anchored near i would be too few: a keyframe anchors only what it added, the
+    /// parts of its view the map missed; at 300×170 on room0 such submaps covered 3–4% of the
+    /// new view at 0.9 covisibility.)
+    pub submap_lead: usize,
+    /// Verification: the tracked fraction of the image must reach this,
+    pub verify_min_valid: f64,
+    /// ... and the final mean robust cost per used pixel must stay below this (a pixel's four
+    /// residuals at 1σ cost 2; tracking against the full map ends near 2.5–3.5 on room0).
+    pub verify_max_cost: f64,
+    /// ... or below this many times keyframe j's own tracking cost against the map, whichever
+    /// is larger: the cost per pixel grows with the sensor's noise (room0 160×91 with depth
+    /// noise 0.006·z²: own costs 3.9–5.1, consistent loops 3.6–4.6, all refused by the
+    /// absolute limit alone).
+    pub verify_cost_ratio: f64,
+    /// Odometry edge standard deviations: translation (m), rotation (degrees).
+    pub odometry_sigma: [f64; 2],
+    /// Loop edge standard deviations: translation (m), rotation (degrees).
+    pub loop_sigma: [f64; 2],
+    /// Threshold τ of the connectivity check on κ = λ₂ / λ₂(chain of the same size) (1: as
+    /// connected as an evenly trusted odometry chain).
+    pub tau: f64,
+    /// Huber threshold of the external position priors, in standard deviations.
+    pub prior_huber: f64,
+}
+
+impl Default for BackendParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            loop_min_gap: 8,
+            loop_max_distance: 0.6,
+            loop_max_angle_deg: 40.0,
+            loop_min_overlap: 0.3,
+            submap_lead: 2,
+            verify_min_valid: 0.3,
+            verify_max_cost: 4.0,
+            verify_cost_ratio: 1.25,
+            odometry_sigma: [0.003, 0.15],
+            loop_sigma: [0.005, 0.25],
+            tau: 0.8,
+            prior_huber: 3.0,
+        }
+    }
+}
+
+/// Every parameter of a SLAM run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlamConfig {
+    /// Anti-aliasing mode of every render, written `eaa`, `mip` or `point`.
+    #[serde(with = "aa_name")]
+    pub aa: AntiAliasing,
+    /// A keyframe every this many frames.
+    pub keyframe_every: usize,
+    /// ... or sooner, when the covisibility with the last keyframe drops below this.
+    pub keyframe_min_overlap: f64,
+    /// Pixel stride of the first keyframe's back-projection.
+    pub init_stride: u32,
+    /// Frames with less valid depth than this fraction are neither tracked nor mapped.
+    pub min_valid_depth: f64,
+    /// A tracked frame whose final cost per used pixel exceeds this many times the median of
+    /// the last ten good frames' (and at least `poor_track_min`) is poor: not made a keyframe
+    /// (its pose is suspect, mapping it would spoil the map). Dark frames (room0 160×91) cost
+    /// 39 against about 1.
+    pub poor_track_factor: f64,
+    /// See `poor_track_factor`.
+    pub poor_track_min: f64,
+    /// ... as is one that used less than this fraction of the image.
+    pub poor_track_valid: f64,
+    /// Tracking.
+    pub track: TrackParams,
+    /// Mapping.
+    pub map: MapParams,
+    /// Back end.
+    pub backend: BackendParams,
+}
+
+impl Default for SlamConfig {
+    fn default() -> Self {
+        Self {
+            aa: AntiAliasing::Eaa,
+            keyframe_every: 5,
+            keyframe_min_overlap: 0.7,
+            init_stride: 2,
+            min_valid_depth: 0.05,
+            poor_track_factor: 4.0,
+            poor_track_min: 1.0,
+            poor_track_valid: 0.2,
+            track: TrackParams::default(),
+            map: MapParams::default(),
+            backend: BackendParams::default(),
+        }
+    }
+}
+
+impl SlamConfig {
+    /// Rasterizer parameters for the configured mode.
+    pub fn raster(&self) -> RasterParams {
+        RasterParams {
+            aa: self.aa,
+            ..Default::default()
+        }
+    }
+}
+
+/// The anti-aliasing mode as its lower-case name in configuration files (`eaa`, `mip`,
+/// `point`); reading accepts what [`AntiAliasing`]'s `FromStr` accepts.
+mod aa_name {
+    use crate::raster::AntiAliasing;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(aa: &AntiAliasing, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(match aa {
+            AntiAliasing::Eaa => "eaa",
+            AntiAliasing::Mip => "mip",
+            AntiAliasing::Point => "point",
+        })
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<AntiAliasing, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse()
+            .map_err(|e: String| serde::de::Error::custom(format!("aa: {e}")))
+    }
+}

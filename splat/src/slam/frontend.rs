@@ -1,0 +1,368 @@
+//! The front end: every frame is checked, tracked against the map from the constant-velocity
+//! prediction (or held when it cannot be), attached to the last keyframe, and made a keyframe
+//! when it is due or its covisibility with the last keyframe drops; a keyframe densifies the
+//! map, optimises the window of the keyframes that overlap it most, and prunes.
+
+use super::{FrameLog, KeyframeCorrection, Slam, SlamError};
+use crate::engine::Engine;
+use crate::lie::Pose;
+use crate::map::{self, Keyframe};
+use crate::track::{self, Observation, TrackError};
+use std::time::Instant;
+
+/// The log of frame `frame` before anything happened to it.
+fn empty_log(frame: usize) -> FrameLog {
+    FrameLog {
+        frame,
+        keyframe: false,
+        track_iterations: 0,
+        track_cost: [0.0; 2],
+        track_levels: Vec::new(),
+        track_valid: 0.0,
+        converged: false,
+        track_ms: 0.0,
+        map_ms: 0.0,
+        backend_ms: 0.0,
+        gaussians: 0,
+        mapping: None,
+        notes: Vec::new(),
+        tracked: false,
+        poor: false,
+        track_cost_used: 0.0,
+    }
+}
+
+/// `pose` as `correct` corrects it (a finite correction, renormalised, noted in `log`), or
+/// `pose` itself.
+fn corrected(
+    pose: Pose,
+    depth: &[f32],
+    correct: &mut KeyframeCorrection<'_>,
+    log: &mut FrameLog,
+) -> Pose {
+    let Some(p) = correct(&pose, depth).filter(|p| {
+        p.translation.vector.iter().all(|v| v.is_finite())
+            && p.rotation.coords.iter().all(|v| v.is_finite())
+    }) else {
+        return pose;
+    };
+    let p = track::renormalized(&p);
+    let d = pose.inverse() * p;
+    log.notes.push(format!(
+        "pose corrected by {:.2} mm, {:.3} deg",
+        1e3 * d.translation.vector.norm(),
+        d.rotation.angle().to_degrees()
+    ));
+    p
+}
+
+impl Slam {
+    /// Processes the next frame (sequence index `frame`).
+    pub fn process(
+        &mut self,
+        engine: &Engine,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+    ) -> Result<&FrameLog, SlamError> {
+        self.process_corrected(engine, frame, rgb, depth, &mut |_, _| None)
+    }
+
+    /// [`Slam::process`], with `correct` asked for every tracked frame's pose before it is
+    /// kept: given the tracked camera-to-world pose and the frame's depth (0 where invalid),
+    /// an outside source (e.g. planes known in the SLAM frame) may return a better pose. A
+    /// keyframe's Gaussians are then placed, and the window optimised, from that pose; a
+    /// correction made only after mapping would leave the map where the tracker put it, and
+    /// the frames tracked against the map would follow the map, not the keyframes. Frames
+    /// that are not mapped (between keyframes, or poorly tracked, as in the dark) are held by
+    /// it too.
+    pub fn process_corrected(
+        &mut self,
+        engine: &Engine,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+        correct: &mut KeyframeCorrection<'_>,
+    ) -> Result<&FrameLog, SlamError> {
+        let depth = self.checked_depth(frame, rgb, depth)?;
+        let np = (self.cam.width * self.cam.height) as usize;
+        let valid_depth = depth.iter().filter(|z| **z > 0.0).count() as f64 / np as f64;
+        let mut log = empty_log(frame);
+        let obs_ok = valid_depth >= self.config.min_valid_depth;
+        if self.poses.is_empty() {
+            if !obs_ok {
+                return Err(SlamError::Frame {
+                    frame,
+                    message: format!(
+                        "the first frame needs valid depth ({:.1}% valid)",
+                        100.0 * valid_depth
+                    ),
+                });
+            }
+            self.poses.push(self.origin);
+            self.frame_ids.push(frame);
+            self.attach.push((0, Pose::identity()));
+            self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
+            log.gaussians = self.map.gaussians.len();
+            log.tracked = true;
+            self.log.push(log);
+            return Ok(self.log.last().expect("just pushed"));
+        }
+
+        // Tracking from the constant-velocity prediction.
+        let n = self.poses.len();
+        let pred = if n >= 2 {
+            track::predict_constant_velocity(&self.poses[n - 2], &self.poses[n - 1])
+        } else {
+            self.poses[n - 1]
+        };
+        let t0 = Instant::now();
+        let (pose, tracked) = if obs_ok {
+            self.track_frame(engine, rgb, &depth, &pred, correct, &mut log)?
+        } else {
+            log.notes.push(format!(
+                "only {:.1}% valid depth: kept the constant-velocity prediction, not mapped",
+                100.0 * valid_depth
+            ));
+            (pred, false)
+        };
+        log.track_ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.poses.push(pose);
+        self.frame_ids.push(frame);
+        let last_kf = self.keyframes.len() - 1;
+        self.attach.push((
+            last_kf,
+            track::renormalized(&(self.keyframes[last_kf].c2w.inverse() * pose)),
+        ));
+
+        log.tracked = tracked;
+        if tracked && !log.poor && self.is_keyframe_due(frame, &pose, &depth, &mut log) {
+            self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
+            let kf = self.keyframes.len() - 1;
+            *self.attach.last_mut().expect("pushed") = (kf, Pose::identity());
+        }
+        log.gaussians = self.map.gaussians.len();
+        self.log.push(log);
+        Ok(self.log.last().expect("just pushed"))
+    }
+
+    /// Checks frame `frame`'s sizes and colours; returns its depth with every invalid value
+    /// (non-finite or not positive) set to 0.
+    fn checked_depth(
+        &self,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+    ) -> Result<Vec<f32>, SlamError> {
+        let np = (self.cam.width * self.cam.height) as usize;
+        let bad = |message: String| SlamError::Frame { frame, message };
+        if rgb.len() != np || depth.len() != np {
+            return Err(bad(format!(
+                "{} colour and {} depth pixels, the camera has {np}",
+                rgb.len(),
+                depth.len()
+            )));
+        }
+        if let Some(i) = rgb.iter().position(|c| !c.iter().all(|v| v.is_finite())) {
+            return Err(bad(format!("non-finite colour at pixel {i}")));
+        }
+        Ok(depth
+            .iter()
+            .map(|z| if z.is_finite() && *z > 0.0 { *z } else { 0.0 })
+            .collect())
+    }
+
+    /// Tracks a frame against the map from the prediction `pred`, applies `correct` and judges
+    /// the result (poor tracking is marked in `log`); returns the pose and whether tracking
+    /// produced it (a lost frame holds the last pose: extrapolating a lost camera only takes it
+    /// further).
+    fn track_frame(
+        &self,
+        engine: &Engine,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+        pred: &Pose,
+        correct: &mut KeyframeCorrection<'_>,
+        log: &mut FrameLog,
+    ) -> Result<(Pose, bool), SlamError> {
+        let obs = Observation { rgb, depth };
+        match track::track(
+            engine,
+            &self.map.gaussians,
+            &self.cam,
+            &self.raster,
+            &obs,
+            &pred.inverse(),
+            &self.config.track,
+        ) {
+            Ok(r) => {
+                let tracked = track::renormalized(&r.world_to_camera.inverse());
+                let pose = corrected(tracked, depth, correct, log);
+                log.track_iterations = r.iterations;
+                log.track_cost = [r.initial_cost, r.final_cost];
+                log.track_levels = r.levels.iter().map(|l| [l.0, l.1, l.2 as f64]).collect();
+                log.track_valid = r.valid_fraction;
+                log.converged = r.converged;
+                log.track_cost_used = r.final_cost_used;
+                let limit = self.poor_track_limit();
+                if r.final_cost_used > limit || r.valid_fraction < self.config.poor_track_valid {
+                    log.poor = true;
+                    log.notes.push(format!(
+                        "poor tracking (cost per used pixel {:.2}, limit {:.2}; {:.0}% of the image used): not mapped",
+                        r.final_cost_used,
+                        limit,
+                        100.0 * r.valid_fraction
+                    ));
+                }
+                Ok((pose, true))
+            }
+            Err(TrackError::Render(e)) => Err(e.into()),
+            Err(e) => {
+                log.notes
+                    .push(format!("not tracked ({e}); kept the last pose"));
+                Ok((*self.poses.last().expect("a frame before"), false))
+            }
+        }
+    }
+
+    /// The final cost per used pixel above which a tracked frame is poor: `poor_track_factor`
+    /// times the median of the last ten good frames' (at least `poor_track_min`; none before
+    /// there are good frames).
+    fn poor_track_limit(&self) -> f64 {
+        let mut recent: Vec<f64> = self
+            .log
+            .iter()
+            .rev()
+            .filter(|l| l.tracked && !l.poor && l.track_cost_used > 0.0)
+            .take(10)
+            .map(|l| l.track_cost_used)
+            .collect();
+        recent.sort_by(f64::total_cmp);
+        recent.get(recent.len() / 2).map_or(f64::INFINITY, |m| {
+            (m * self.config.poor_track_factor).max(self.config.poor_track_min)
+        })
+    }
+
+    /// The keyframe decision for a well tracked frame at `pose`: `keyframe_every` frames after
+    /// the last keyframe, or sooner when its covisibility with it drops below
+    /// `keyframe_min_overlap` (noted in `log`).
+    fn is_keyframe_due(
+        &self,
+        frame: usize,
+        pose: &Pose,
+        depth: &[f32],
+        log: &mut FrameLog,
+    ) -> bool {
+        let last = &self.keyframes[self.keyframes.len() - 1];
+        if frame.saturating_sub(last.frame) >= self.config.keyframe_every {
+            return true;
+        }
+        if self.config.keyframe_min_overlap > 0.0 {
+            let ov = map::overlap(pose, depth, last, &self.cam);
+            if ov < self.config.keyframe_min_overlap {
+                log.notes
+                    .push(format!("keyframe by covisibility ({ov:.2} with the last)"));
+                return true;
+            }
+        }
+        false
+    }
+
+    /// The earlier keyframes by their covisibility with `kf`, most first (ties: the most
+    /// recent first): the candidates of its mapping window.
+    fn window_candidates(&self, kf: &Keyframe) -> Vec<(f64, usize)> {
+        let mut scored: Vec<(f64, usize)> = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .map(|(i, k)| (map::overlap(&kf.c2w, &kf.depth, k, &self.cam), i))
+            .collect();
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+        scored
+    }
+
+    /// Makes the frame just pushed (pose last in `poses`) keyframe `keyframes.len()`: densifies
+    /// the map where it misses the frame, optimises the window, prunes, and adds the keyframe to
+    /// the pose graph (which runs the back end).
+    fn add_keyframe(
+        &mut self,
+        engine: &Engine,
+        frame: usize,
+        rgb: &[[f32; 3]],
+        depth: &[f32],
+        log: &mut FrameLog,
+    ) -> Result<(), SlamError> {
+        let t0 = Instant::now();
+        let c2w = *self.poses.last().expect("pose pushed first");
+        let kf = Keyframe {
+            frame,
+            c2w,
+            rgb: rgb.to_vec(),
+            depth: depth.to_vec(),
+        };
+        let index = self.keyframes.len();
+        let p = self.config.map.clone();
+        let first = index == 0;
+        let render = if first {
+            None
+        } else {
+            Some(engine.render(
+                &self.map.gaussians,
+                &map::camera_at(&self.cam, &c2w),
+                &self.raster,
+            )?)
+        };
+        let mut dp = p.clone();
+        if first {
+            dp.densify_stride = self.config.init_stride;
+        }
+        let added = map::densify(
+            &mut self.map,
+            index as u32,
+            &kf,
+            render.as_ref(),
+            &self.cam,
+            &dp,
+        );
+        // The window: this keyframe and the earlier ones that overlap it most (ties: recent).
+        let scored = self.window_candidates(&kf);
+        self.keyframes.push(kf);
+        let mut window: Vec<&Keyframe> = vec![&self.keyframes[index]];
+        window.extend(
+            scored
+                .iter()
+                .take(p.window.saturating_sub(1))
+                .map(|(_, i)| &self.keyframes[*i]),
+        );
+        let iterations = if first {
+            p.first_iterations
+        } else {
+            p.iterations
+        };
+        let (first_loss, last_loss) = map::optimize_window(
+            engine,
+            &mut self.map,
+            &window,
+            &self.cam,
+            &self.raster,
+            &p,
+            iterations,
+        )?;
+        let wlen = window.len();
+        let pruned = map::prune(&mut self.map, &p);
+        log.keyframe = true;
+        log.mapping = Some(map::MapReport {
+            added,
+            pruned,
+            iterations,
+            first_loss,
+            last_loss,
+            window: wlen,
+        });
+        log.map_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if index > 0 {
+            self.add_to_graph(engine, index, &c2w, log)?;
+        }
+        Ok(())
+    }
+}
