@@ -227,3 +227,37 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     out_rgba[o] = vec4<f32>(color, alpha_acc);
     out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
 }
+
+// The naive baseline of `mipslam bench raster` (never used to render a map): the textbook
+// per-pixel loop over every entry of the pixel's tile, in the same sorted records, with the
+// Point footprint evaluated for every (pixel, entry) pair: no per-entry culling and no stop at
+// saturation. Its rate in pairs per second is what lavapipe gives for the plainest form of the
+// work, the yardstick for `rasterize`'s rate on the same entries.
+@compute @workgroup_size(TILE, TILE)
+fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tp = tile_pixel(wg, lid, cam.size);
+    if (!tp.inside) { return; }
+    let range = ranges[tp.tile];
+    var t = 1.0;
+    var color = vec3<f32>(0.0);
+    var depth = 0.0;
+    var alpha_acc = 0.0;
+    var last = range.x;
+    for (var k = range.x; k < range.y; k++) {
+        let a = records[RECORD_VEC4S * k];
+        let o = records[RECORD_VEC4S * k + 1u].w;
+        let b = records[RECORD_VEC4S * k + 2u];
+        let raw = o * dilated(tp.pix - a.xy, b.xyz, b.w, POINT_DILATION, false);
+        if (!(raw >= cam.thresholds.x)) { continue; }
+        let alpha = min(raw, cam.thresholds.y);
+        let c = records[RECORD_VEC4S * k + 3u];
+        color += c.xyz * (alpha * t);
+        depth += c.w * (alpha * t);
+        alpha_acc += alpha * t;
+        t = t * (1.0 - alpha);
+        last = k + 1u;
+    }
+    let o = tp.py * cam.size.x + tp.px;
+    out_rgba[o] = vec4<f32>(color, alpha_acc);
+    out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
+}

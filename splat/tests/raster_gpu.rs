@@ -121,6 +121,35 @@ fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
 }
 
 #[test]
+fn naive_baseline_kernel_matches_the_cpu_reference() {
+    // The bench's yardstick (every pair evaluated, no culling, no stop at saturation) renders
+    // the Point image of the f64 reference without the saturation stop; with the stop on, it
+    // evaluates every pair the real kernel skips and so it stays the slower of the two loops.
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(96, 64);
+    let g = scene(10_000, &cam, &mut Rng::new(21));
+    let p = RasterParams {
+        aa: AntiAliasing::Point,
+        t_min: 0.0,
+        ..Default::default()
+    };
+    let c = cpu::render(&g, &cam, &p).unwrap();
+    let (o, tm) = r.render_naive_baseline(ctx, &g, &cam, &p, true).unwrap();
+    let rgb_c: Vec<f32> = c.rgb.iter().flatten().copied().collect();
+    let rgb_g: Vec<f32> = o.rgb.iter().flatten().copied().collect();
+    let (dc, dd, da) = (
+        max_diff(&rgb_c, &rgb_g),
+        max_diff(&c.depth, &o.depth),
+        max_diff(&c.alpha, &o.alpha),
+    );
+    println!("naive baseline: rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; {tm:?}");
+    assert!(tm.entries > 0 && tm.raster_ms > 0.0, "{tm:?}");
+    assert!(dc < 1e-4 && da < 1e-4, "rgb {dc}, alpha {da}");
+    assert!(dd < 6e-4, "depth {dd}");
+}
+
+#[test]
 fn gpu_handles_empty_scenes_and_tiny_images() {
     let ctx = context();
     let r = GpuRasterizer::new(ctx);

@@ -232,6 +232,7 @@ fn every_entry_point_has_the_hosts_workgroup_size() {
         ("raster_forward.wgsl", "tile_sort", Some(one_d)),
         ("raster_forward.wgsl", "gather_records", Some(one_d)),
         ("raster_forward.wgsl", "rasterize", Some(tile)),
+        ("raster_forward.wgsl", "rasterize_naive", Some(tile)),
         ("raster_backward.wgsl", "backward_tiles", None),
         ("raster_backward.wgsl", "reduce_entries", Some(one_d)),
         ("raster_backward.wgsl", "project_backward", Some(one_d)),

@@ -322,11 +322,22 @@ impl Bench<'_> {
         // Every pixel of a tile visits every entry of its tile: the compositing loop's rate
         // in (pixel, entry) pairs, most of them culled before the footprint.
         let tile = f64::from(splat::raster::gpu::TILE).powi(2);
+        let pairs = f64::from(tm.entries) * tile;
         println!(
             "{:>27} compositing: {:.1} M (pixel, entry) pairs, {:.0} M pairs/s",
             "",
-            f64::from(tm.entries) * tile / 1e6,
-            f64::from(tm.entries) * tile / (tm.raster_ms.max(1e-9) * 1e3)
+            pairs / 1e6,
+            pairs / (tm.raster_ms.max(1e-9) * 1e3)
+        );
+        // The naive loop over the same entries (its first call compiles the kernel).
+        self.r.render_naive_baseline(self.ctx, g, cam, p, false)?;
+        let (_, nb) = self.r.render_naive_baseline(self.ctx, g, cam, p, true)?;
+        println!(
+            "{:>27} naive baseline (Point footprint on every pair, no culling, no saturation stop): composite {:.1} ms, {:.0} M pairs/s; the kernel's loop {:.2}x its time",
+            "",
+            nb.raster_ms,
+            pairs / (nb.raster_ms.max(1e-9) * 1e3),
+            tm.raster_ms / nb.raster_ms.max(1e-9)
         );
         Ok(())
     }

@@ -16,6 +16,7 @@ use super::{Camera, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::Gaussians;
 use crate::gpu::{GpuContext, GpuError, PrefixSum, dispatch_grid};
 
+mod baseline;
 mod records;
 
 pub use records::{
@@ -359,6 +360,20 @@ impl GpuRasterizer {
         params: &RasterParams,
         timed: bool,
     ) -> Result<(RenderOutput, ForwardTimings, ForwardState), GpuRasterError> {
+        let composite = &self.rasterize[mode_index(params.aa) as usize];
+        self.forward_with(ctx, g, cam, params, timed, composite)
+    }
+
+    /// [`Self::forward`] with `composite` as the compositing kernel.
+    fn forward_with(
+        &self,
+        ctx: &GpuContext,
+        g: &Gaussians,
+        cam: &Camera,
+        params: &RasterParams,
+        timed: bool,
+        composite: &wgpu::ComputePipeline,
+    ) -> Result<(RenderOutput, ForwardTimings, ForwardState), GpuRasterError> {
         let mut tm = ForwardTimings::default();
         let mut clock = StageClock::start(timed);
         g.validate().map_err(RasterError::Inconsistent)?;
@@ -380,10 +395,7 @@ impl GpuRasterizer {
             ctx,
             "raster",
             &[&sorted.bind0, &sorted.bind1],
-            &[(
-                &self.rasterize[mode_index(params.aa) as usize],
-                (tiles.0, tiles.1),
-            )],
+            &[(composite, (tiles.0, tiles.1))],
         );
         clock.lap(&mut tm.raster_ms, ctx)?;
         let (rgba, aux) = read_images(ctx, &bufs, pixels)?;
