@@ -80,6 +80,20 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// Largest |difference| of two renders: (rgb, depth, alpha).
+fn image_diffs(
+    a: &splat::raster::RenderOutput,
+    b: &splat::raster::RenderOutput,
+) -> (f32, f32, f32) {
+    let rgb =
+        |r: &splat::raster::RenderOutput| r.rgb.iter().flatten().copied().collect::<Vec<f32>>();
+    (
+        max_diff(&rgb(a), &rgb(b)),
+        max_diff(&a.depth, &b.depth),
+        max_diff(&a.alpha, &b.alpha),
+    )
+}
+
 #[test]
 fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
     let ctx = context();
@@ -99,13 +113,7 @@ fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
         let gpu_ms = t.elapsed().as_secs_f64() * 1e3;
         let (_, tm) = r.render_timed(ctx, &g, &cam, &p, true).unwrap();
         println!("{aa:?} stages: {tm:?}");
-        let rgb_c: Vec<f32> = c.rgb.iter().flatten().copied().collect();
-        let rgb_g: Vec<f32> = o.rgb.iter().flatten().copied().collect();
-        let (dc, dd, da) = (
-            max_diff(&rgb_c, &rgb_g),
-            max_diff(&c.depth, &o.depth),
-            max_diff(&c.alpha, &o.alpha),
-        );
+        let (dc, dd, da) = image_diffs(&c, &o);
         println!(
             "{aa:?}: max |diff| rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; GPU {gpu_ms:.1} ms"
         );
@@ -136,13 +144,7 @@ fn naive_baseline_kernel_matches_the_cpu_reference() {
     };
     let c = cpu::render(&g, &cam, &p).unwrap();
     let (o, tm) = r.render_naive_baseline(ctx, &g, &cam, &p, true).unwrap();
-    let rgb_c: Vec<f32> = c.rgb.iter().flatten().copied().collect();
-    let rgb_g: Vec<f32> = o.rgb.iter().flatten().copied().collect();
-    let (dc, dd, da) = (
-        max_diff(&rgb_c, &rgb_g),
-        max_diff(&c.depth, &o.depth),
-        max_diff(&c.alpha, &o.alpha),
-    );
+    let (dc, dd, da) = image_diffs(&c, &o);
     println!("naive baseline: rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; {tm:?}");
     assert!(tm.entries > 0 && tm.raster_ms > 0.0, "{tm:?}");
     assert!(dc < 1e-4 && da < 1e-4, "rgb {dc}, alpha {da}");

@@ -56,7 +56,7 @@ fn apply_overrides(p: &BpParams, overrides: &[String]) -> anyhow::Result<BpParam
             .with_context(|| format!("--param {o}: {value:?} is not a number or boolean"))?;
         map.insert(name.to_string(), parsed);
     }
-    crate::cli::radio::with_overrides(p, &map, "--param")
+    fusion::overrides::with_overrides(p, &map, "--param")
 }
 
 /// OSPA per PA in the reference's convention: c, p, against all true VAs including the PA, with

@@ -9,7 +9,6 @@ use fusion::run::radio::RadioOptions;
 use std::path::{Path, PathBuf};
 
 pub use fusion::run::memory::peak_rss_mib;
-pub use fusion::run::radio::with_overrides;
 
 /// Arguments of `mipslam radio`.
 #[derive(Debug, Args)]

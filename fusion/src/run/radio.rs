@@ -73,17 +73,7 @@ pub fn read_params(path: Option<&Path>) -> anyhow::Result<BpParams> {
             path.display()
         );
     };
-    with_overrides(&BpParams::indoor_3d(), u, &path.display().to_string())
-}
-
-/// `base` with the fields of `overrides` replaced, each by its `BpParams` name
-/// ([`crate::overrides::with_overrides`]).
-pub fn with_overrides(
-    base: &BpParams,
-    overrides: &serde_json::Map<String, serde_json::Value>,
-    source: &str,
-) -> anyhow::Result<BpParams> {
-    crate::overrides::with_overrides(base, overrides, source)
+    crate::overrides::with_overrides(&BpParams::indoor_3d(), u, &path.display().to_string())
 }
 
 /// The sequence's ground-truth poses and its radio channel.
