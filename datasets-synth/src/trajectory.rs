@@ -156,22 +156,56 @@ pub fn generate(
 ) -> Result<Vec<DMat4>, TrajectoryError> {
     let attempts = 200;
     let mut last = String::from("no attempt");
-    for attempt in 0..attempts {
-        let mut rng = Rng::new(seed, 0x7_4A1 + attempt as u64);
-        match attempt_path(scene, frames, &mut rng, opts) {
-            Ok(poses) => match check(scene, &poses, opts) {
-                Ok(()) => return Ok(poses),
+    // The plain draws first (every sequence they can make stays as it was); a long walk that
+    // none of them gets through (each extra leg is another chance of a dead end or a gaze
+    // swing faster than the turn-rate limit) is drawn again by patient walks: a dead end
+    // backs off one waypoint, and the gaze follows its target at most at 3/4 of the limit.
+    for patient in [false, true] {
+        for attempt in 0..attempts {
+            let stream = if patient { 0x9A71_0000 } else { 0x7_4A1 } + attempt as u64;
+            let mut rng = Rng::new(seed, stream);
+            match attempt_path(scene, frames, &mut rng, opts, patient) {
+                Ok(poses) => match check(scene, &poses, opts) {
+                    Ok(()) => return Ok(poses),
+                    Err(e) => last = e,
+                },
                 Err(e) => last = e,
-            },
-            Err(e) => last = e,
+            }
         }
     }
     Err(TrajectoryError {
         scene: scene.name.clone(),
         frames,
-        attempts,
+        attempts: 2 * attempts,
         last,
     })
+}
+
+/// The look direction of every frame of a patient walk: turning from the last towards its
+/// target by at most `rate` radians per frame.
+fn gaze(positions: &[DVec3], targets: &[DVec3], rate: f64) -> Vec<DVec3> {
+    let mut out: Vec<DVec3> = Vec::with_capacity(positions.len());
+    for (p, t) in positions.iter().zip(targets) {
+        let want = (*t - *p).normalize();
+        let dir = match out.last() {
+            Some(prev) => {
+                let angle = prev.angle_between(want);
+                if angle > rate {
+                    let axis = prev.cross(want);
+                    if axis.length() > 1e-12 {
+                        glam::DQuat::from_axis_angle(axis.normalize(), rate) * *prev
+                    } else {
+                        want
+                    }
+                } else {
+                    want
+                }
+            }
+            None => want,
+        };
+        out.push(dir.normalize());
+    }
+    out
 }
 
 fn free_point(scene: &Scene, rng: &mut Rng, opts: &TrajectoryOptions) -> Option<DVec3> {
@@ -212,6 +246,7 @@ fn attempt_path(
     frames: usize,
     rng: &mut Rng,
     opts: &TrajectoryOptions,
+    patient: bool,
 ) -> Result<Vec<DMat4>, String> {
     let forward = if opts.revisit {
         frames.div_ceil(2)
@@ -239,6 +274,7 @@ fn attempt_path(
             total < length * 1.3 + 0.5 || way.len() < 4
         }
     };
+    let mut backoffs = 0;
     while unfinished(&way, total) {
         let last = *way.last().unwrap_or(&DVec3::ZERO);
         let mut next = None;
@@ -260,7 +296,15 @@ fn attempt_path(
             next = Some(p);
             break;
         }
-        let p = next.ok_or("no reachable next waypoint")?;
+        let Some(p) = next else {
+            if patient && way.len() > 1 && backoffs < 1000 {
+                backoffs += 1;
+                let dropped = way.pop().unwrap_or(last);
+                total -= (dropped - way[way.len() - 1]).length();
+                continue;
+            }
+            return Err("no reachable next waypoint".into());
+        };
         total += (p - last).length();
         way.push(p);
         if way.len() > 10_000 {
@@ -313,6 +357,7 @@ fn attempt_path(
         let end = arc[forward - 1].max(1e-9);
         arc.iter_mut().for_each(|a| *a *= total_len / end);
     }
+    let (mut positions, mut looked_at) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
     for f in 0..frames {
         let t = f as f64 * dt;
         let s = arc[if f < forward { f } else { frames - 1 - f }];
@@ -323,7 +368,15 @@ fn attempt_path(
         if (target - p).length() < 0.3 {
             return Err(format!("frame {f}: target too close"));
         }
-        poses.push(look_at(p, target, DVec3::Z, jroll.at(t)));
+        positions.push(p);
+        looked_at.push(target);
+    }
+    if patient {
+        let dirs = gaze(&positions, &looked_at, 0.75 * opts.max_turn_rate * dt);
+        looked_at = positions.iter().zip(dirs).map(|(p, d)| *p + d).collect();
+    }
+    for (f, (p, target)) in positions.iter().zip(&looked_at).enumerate() {
+        poses.push(look_at(*p, *target, DVec3::Z, jroll.at(f as f64 * dt)));
     }
     Ok(poses)
 }

@@ -318,3 +318,28 @@ fn supersampling_removes_aliasing_and_converges() {
     }
     assert!(errors[4] < 0.03 * mean, "errors {errors:?}, mean {mean}");
 }
+
+#[test]
+fn a_long_walk_is_drawn_where_the_plain_draws_meet_a_dead_end() {
+    // 2000 frames at 30 fps walk about 17 m: more legs than one plain draw gets through within
+    // the turn-rate limit (room0 seed 1 failed every plain draw, at a dead end). The patient
+    // draws back off a dead end and turn the gaze no faster than the limit allows; every frame
+    // passes the same checks, and a short walk is what it was (the plain draws come first).
+    let opts = TrajectoryOptions::default();
+    for (name, seed) in [("room0", 1), ("office0", 2)] {
+        let scene = Scene::preset(name, seed).unwrap();
+        let poses = trajectory::generate(&scene, 2000, seed, &opts).unwrap();
+        assert_eq!(poses.len(), 2000);
+        trajectory::check(&scene, &poses, &opts).unwrap();
+        let path: f64 = poses
+            .windows(2)
+            .map(|w| (translation(&w[1]) - translation(&w[0])).length())
+            .sum();
+        assert!(path > 14.0, "{name}/{seed}: path {path:.1} m");
+        let max_turn = poses
+            .windows(2)
+            .map(|w| rotation_angle_between(&w[0], &w[1]) * opts.fps)
+            .fold(0.0f64, f64::max);
+        assert!(max_turn < opts.max_turn_rate, "{name}/{seed}: {max_turn}");
+    }
+}

@@ -325,7 +325,9 @@ mod tests {
         let mut g = splat::gaussians::Gaussians::default();
         g.means.push([1.0, 0.0, 2.0]);
         g.rotations.push([1.0, 0.0, 0.0, 0.0]);
-        let s = Slam::restore(c, cam, g, |_| Err("no keyframes".into())).expect("restore");
+        let none =
+            |_: usize| -> Result<splat::map::KeyframeImages, String> { Err("no keyframes".into()) };
+        let s = Slam::restore(c, cam, g, std::sync::Arc::new(none)).expect("restore");
         let t = Isometry3::from_parts(
             nalgebra::Translation3::new(1.0, 2.0, 3.0),
             UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),

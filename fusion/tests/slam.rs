@@ -300,3 +300,76 @@ fn max_gaussians_bounds_the_map() {
         text(&o)
     );
 }
+
+#[test]
+fn max_keyframe_images_bounds_the_images_in_memory_and_changes_nothing() {
+    // Keyframes every 2 frames: 10 frames give 5 keyframes. Bounded at 1, the others' images
+    // are read again from the sequence for every window, covisibility check, loop
+    // verification and refinement step, and the run (and a resumed one) ends byte-identical
+    // to the unbounded run.
+    let tmp = tempfile::tempdir().unwrap();
+    let seq = tmp.path().join("seq");
+    synth(&seq, 10);
+    let cfg = tmp.path().join("kf2.json");
+    std::fs::write(
+        &cfg,
+        r#"{"keyframe_every": 2, "map": {"iterations": 8, "first_iterations": 40}}"#,
+    )
+    .unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut args = vec![
+            "slam",
+            seq.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+        ];
+        args.extend_from_slice(&["--quiet", "--config", cfg.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        let o = mipslam(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        dir
+    };
+    let full = run("full", &[]);
+    let bounded = run("bounded", &["--max-keyframe-images", "1"]);
+    let memory = |dir: &Path| -> serde_json::Value {
+        let t = std::fs::read_to_string(dir.join("timings.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&t).unwrap()["memory"].clone()
+    };
+    let (mf, mb) = (memory(&full), memory(&bounded));
+    assert!(mf["keyframes"].as_u64().unwrap() >= 4, "{mf}");
+    assert_eq!(mf["keyframes_with_images"], mf["keyframes"], "{mf}");
+    assert_eq!(mf["keyframe_image_reads"], 0, "{mf}");
+    assert_eq!(mb["keyframes_with_images"], 1, "{mb}");
+    assert!(mb["keyframe_image_reads"].as_u64().unwrap() > 10, "{mb}");
+    assert!(
+        mb["keyframe_images_mib"].as_f64().unwrap() * 4.0
+            < mf["keyframe_images_mib"].as_f64().unwrap(),
+        "{mb} {mf}"
+    );
+    // Interrupted at 6 frames and resumed under its bound.
+    let resumed = run("resumed", &["--max-keyframe-images", "1", "--frames", "6"]);
+    let o = mipslam(&[
+        "slam",
+        seq.to_str().unwrap(),
+        "--resume",
+        resumed.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    for dir in [&bounded, &resumed] {
+        for f in [
+            "traj_est.txt",
+            "traj_est_tum.txt",
+            "map.ply",
+            "keyframes.txt",
+        ] {
+            assert_eq!(
+                std::fs::read(full.join(f)).unwrap(),
+                std::fs::read(dir.join(f)).unwrap(),
+                "{} differs from the unbounded run's",
+                dir.join(f).display()
+            );
+        }
+    }
+    assert_eq!(memory(&resumed)["keyframes_with_images"], 1);
+}

@@ -30,6 +30,12 @@ pub struct RunArgs {
     /// No progress bar (log lines instead).
     #[arg(long)]
     pub quiet: bool,
+    /// Keep the images of at most N keyframes in memory (overrides `map.max_keyframe_images`;
+    /// 16 bytes per pixel each, 13 MB at 1200x680): the others are read again from the
+    /// sequence when a window, a covisibility check or the final refinement needs them. The
+    /// results are the same; the reads cost time.
+    #[arg(long)]
+    pub max_keyframe_images: Option<usize>,
 }
 
 /// The command's own flags that feed [`RunOptions`] (their help differs per command).
@@ -58,6 +64,7 @@ impl RunArgs {
             resume: own.resume.clone(),
             checkpoint_every: own.checkpoint_every,
             max_gaussians: own.max_gaussians,
+            max_keyframe_images: self.max_keyframe_images,
             aa: self.aa.clone(),
             frames: self.frames,
             config: own.config.clone(),

@@ -29,8 +29,7 @@ impl Fusion<'_> {
             set += self.set_plane_factors(&a, frame)?;
         }
         let c = &self.config;
-        // The keyframes' frame indices only: cloning the keyframes would copy their images.
-        let frames: Vec<usize> = self.slam.keyframes().iter().map(|kf| kf.frame).collect();
+        let frames: Vec<usize> = self.slam.keyframes().frames().to_vec();
         for (k, &frame_k) in frames.iter().enumerate() {
             if !c.radio_factors {
                 break;
@@ -118,18 +117,27 @@ impl Fusion<'_> {
     ) -> Result<usize, FuseError> {
         let p = self.plane_factor_params();
         while self.keyframe_planes.len() < self.slam.keyframes().len() {
-            let kf = &self.slam.keyframes()[self.keyframe_planes.len()];
+            let kf = self
+                .slam
+                .keyframe(self.keyframe_planes.len())
+                .map_err(|e| FuseError::Slam {
+                    frame,
+                    message: e.to_string(),
+                })?;
             self.keyframe_planes
-                .push(pf::keyframe_planes(self.slam.cam(), &kf.depth, &p));
+                .push(pf::keyframe_planes(self.slam.cam(), kf.depth(), &p));
         }
         let rot_drift = self.config.visual_rotation_drift_deg_per_m.to_radians();
         for k in self.landmarks_seen..self.slam.keyframes().len() {
-            let kf = &self.slam.keyframes()[k];
-            let s_path = self.path.get(kf.frame).copied().unwrap_or(0.0);
+            let (frame_k, c2w) = (
+                self.slam.keyframes().frame(k),
+                self.slam.keyframes().pose(k),
+            );
+            let s_path = self.path.get(frame_k).copied().unwrap_or(0.0);
             pf::new_landmarks(
                 k,
                 &self.keyframe_planes[k],
-                &kf.c2w,
+                &c2w,
                 &mut self.plane_landmarks,
                 rot_drift * s_path,
                 self.config.visual_drift_rate * s_path,
@@ -141,22 +149,22 @@ impl Fusion<'_> {
         let (mut total, mut with_offset, mut worst_offset, mut worst_angle) =
             (0, 0, 0.0f64, 0.0f64);
         for k in 1..self.slam.keyframes().len() {
-            let kf = &self.slam.keyframes()[k];
+            let c2w = self.slam.keyframes().pose(k);
             let out = pf::factors_for(
                 k,
                 &self.keyframe_planes[k],
-                &kf.c2w,
+                &c2w,
                 &self.plane_landmarks,
                 axes.as_ref(),
                 &p,
             );
             for f in &out {
-                let n = kf.c2w.rotation * Vector3::from(f.observed_normal);
+                let n = c2w.rotation * Vector3::from(f.observed_normal);
                 let r = Vector3::from(f.reference_normal);
                 worst_angle = worst_angle.max(n.dot(&r).min(1.0).acos());
                 if let Some(d) = f.reference_offset {
                     with_offset += 1;
-                    let seen = f.observed_offset + n.dot(&kf.c2w.translation.vector);
+                    let seen = f.observed_offset + n.dot(&c2w.translation.vector);
                     worst_offset = worst_offset.max((seen - d).abs());
                 }
             }

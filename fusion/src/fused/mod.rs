@@ -383,7 +383,7 @@ impl<'m> Fusion<'m> {
         if self.filter.is_some() {
             self.realign(last)?;
         }
-        self.all_depth_planes = self.fit_depth_planes(f64::INFINITY);
+        self.all_depth_planes = self.fit_depth_planes(f64::INFINITY)?;
         Ok(())
     }
 

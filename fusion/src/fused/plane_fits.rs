@@ -1,7 +1,7 @@
 //! The planes the fused run fits: the Gaussian map's, the early keyframes' measured depth's
 //! (the alignment's up and wall directions), and the VA ↔ depth-plane pairs.
 
-use super::{Fusion, mat3};
+use super::{FuseError, Fusion, mat3};
 use crate::align::{DirectionPair, PlanePair};
 use crate::plane_factors as pf;
 use crate::planes::{self, FittedPlane, PlaneFitParams};
@@ -65,34 +65,33 @@ impl Fusion<'_> {
 
     /// Fits planes to the measured depth of the keyframes within `window` metres of path from
     /// the start (visual frame, at the keyframes' current poses).
-    pub fn fit_depth_planes(&self, window: f64) -> Vec<FittedPlane> {
+    pub fn fit_depth_planes(&self, window: f64) -> Result<Vec<FittedPlane>, FuseError> {
         let cam = self.slam.cam();
         let (w, h) = (cam.width as usize, cam.height as usize);
-        let kfs: Vec<&splat::map::Keyframe> = self.window_keyframes(window).collect();
+        let kfs: Vec<usize> = self.window_keyframes(window).collect();
         if kfs.is_empty() || w * h == 0 {
-            return Vec::new();
+            return Ok(Vec::new());
         }
         let per = (self.config.depth_plane_points / kfs.len()).max(1);
         let mut pts = Vec::new();
-        for kf in &kfs {
+        for &k in &kfs {
+            let kf = self.slam.keyframe(k).map_err(|e| FuseError::Slam {
+                frame: self.slam.keyframes().frame(k),
+                message: e.to_string(),
+            })?;
             pts.extend(
-                pf::camera_points(cam, &kf.depth, per)
+                pf::camera_points(cam, kf.depth(), per)
                     .into_iter()
                     .map(|p| (kf.c2w * Point3::from(p)).coords),
             );
         }
-        planes::fit_planes(&pts, &self.plane_params())
+        Ok(planes::fit_planes(&pts, &self.plane_params()))
     }
 
-    /// The keyframes within `window` metres of path from the start.
-    pub(super) fn window_keyframes(
-        &self,
-        window: f64,
-    ) -> impl Iterator<Item = &splat::map::Keyframe> {
-        self.slam
-            .keyframes()
-            .iter()
-            .filter(move |kf| self.path.get(kf.frame).is_some_and(|s| *s <= window))
+    /// The keyframes (indices) within `window` metres of path from the start.
+    pub(super) fn window_keyframes(&self, window: f64) -> impl Iterator<Item = usize> + '_ {
+        let frames = self.slam.keyframes().frames();
+        (0..frames.len()).filter(move |&k| self.path.get(frames[k]).is_some_and(|s| *s <= window))
     }
 
     /// The plane fit's options from the configuration.

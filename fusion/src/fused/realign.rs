@@ -29,7 +29,7 @@ impl Fusion<'_> {
     /// starts the filter).
     pub(super) fn realign(&mut self, frame: usize) -> Result<(), FuseError> {
         let t0 = Instant::now();
-        self.refit_planes();
+        self.refit_planes()?;
         // The start: the visual origin of frame 0 is the known start position.
         let c = &self.config;
         let mut points = vec![PointPair {
@@ -60,16 +60,18 @@ impl Fusion<'_> {
 
     /// Refits the map's planes, and the depth planes of the start window when its keyframes
     /// (or their poses) changed.
-    fn refit_planes(&mut self) {
+    fn refit_planes(&mut self) -> Result<(), FuseError> {
         self.fit_map_planes();
+        let kfs = self.slam.keyframes();
         let window: Vec<(usize, Pose)> = self
             .window_keyframes(self.config.plane_window)
-            .map(|kf| (kf.frame, kf.c2w))
+            .map(|k| (kfs.frame(k), kfs.pose(k)))
             .collect();
         if window != self.depth_planes_of {
-            self.depth_planes = self.fit_depth_planes(self.config.plane_window);
+            self.depth_planes = self.fit_depth_planes(self.config.plane_window)?;
             self.depth_planes_of = window;
         }
+        Ok(())
     }
 
     /// The base stations located from line-of-sight paths: a point pair for each located from

@@ -325,11 +325,15 @@ fn slam_targets(_work: &Path) -> anyhow::Result<Vec<Target>> {
         parse: Box::new(move |b| {
             let c: splat::slam::Checkpoint =
                 serde_json::from_slice(b).map_err(|e| e.to_string())?;
-            splat::slam::Slam::restore(c, cam, Default::default(), |_| {
-                Ok((vec![[0.5; 3]; np], vec![1.0; np]))
-            })
-            .map(|_| ())
-            .map_err(|e| e.to_string())
+            let images = move |_: usize| {
+                Ok(splat::map::KeyframeImages {
+                    rgb: vec![[0.5; 3]; np],
+                    depth: vec![1.0; np],
+                })
+            };
+            splat::slam::Slam::restore(c, cam, Default::default(), std::sync::Arc::new(images))
+                .map(|_| ())
+                .map_err(|e| e.to_string())
         }),
     });
     Ok(out)

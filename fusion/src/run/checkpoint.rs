@@ -8,8 +8,10 @@
 
 use anyhow::{Context, bail};
 use datasets_synth::{Sequence, files};
+use splat::map::{ImageSource, KeyframeImages};
 use splat::slam::{Checkpoint, Slam};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 const CHECKPOINT_PREFIX: &str = "checkpoint-";
 
@@ -140,13 +142,22 @@ pub fn restore_slam(cp: &Path, cam: splat::raster::Camera, seq: &Sequence) -> an
         .with_context(|| format!("reading {}", cp.join("map.ply").display()))?;
     let g = splat::ply::read(&bytes)
         .with_context(|| format!("parsing {}", cp.join("map.ply").display()))?;
-    // The loader's error is a String (the type `Slam::restore` takes): its text is kept.
-    Slam::restore(c, cam, g, |f| {
+    Slam::restore(c, cam, g, sequence_images(seq)).with_context(|| cp.display().to_string())
+}
+
+/// The keyframe image source of a run on `seq`: a frame's colour and depth read again from its
+/// files, decoded as the run's loop decodes them (the error, a String, keeps the reader's
+/// text, which names the file).
+pub fn sequence_images(seq: &Sequence) -> Arc<dyn ImageSource> {
+    let seq = seq.clone();
+    Arc::new(move |f: usize| {
         seq.frame(f)
-            .map(|fr| (fr.rgb, fr.depth))
+            .map(|fr| KeyframeImages {
+                rgb: fr.rgb,
+                depth: fr.depth,
+            })
             .map_err(|e| e.to_string())
     })
-    .with_context(|| cp.display().to_string())
 }
 
 /// Refuses a checkpoint's manifest (`at`) whose format tag is not the expected one

@@ -6,7 +6,7 @@
 
 use super::RunOptions;
 use super::checkpoint::{
-    check_manifest_origin, latest_checkpoint, refuse_existing_run, restore_slam,
+    check_manifest_origin, latest_checkpoint, refuse_existing_run, restore_slam, sequence_images,
     write_checkpoint_with, write_json,
 };
 use super::memory::MemoryLog;
@@ -102,6 +102,9 @@ fn configs(a: &FuseOptions) -> anyhow::Result<Configs> {
     }
     if let Some(n) = a.run.max_gaussians {
         slam.map.max_gaussians = n;
+    }
+    if let Some(n) = a.run.max_keyframe_images {
+        slam.map.max_keyframe_images = n;
     }
     let mut fuse = file.fusion.unwrap_or_default();
     if a.no_radio_factors {
@@ -219,7 +222,7 @@ fn check_manifest(cp: &Path, m: &FuseManifest, now: &FuseManifest, n: usize) -> 
     }
     if m.configuration != now.configuration {
         bail!(
-            "{}: the run was made with another configuration than these flags give (--config, --aa, --particles, --pfa, --no-radio-factors, --no-visual-orientation, --no-plane-factors): resume with the run's own flags (its config.json holds them)",
+            "{}: the run was made with another configuration than these flags give (--config, --aa, --max-gaussians, --max-keyframe-images, --particles, --pfa, --no-radio-factors, --no-visual-orientation, --no-plane-factors): resume with the run's own flags (its config.json holds them)",
             at.display()
         );
     }
@@ -352,7 +355,8 @@ fn start_fusion<'m>(
                 .with_context(|| cp.display().to_string())?
         }
         None => {
-            let slam = Slam::new(cfg.slam.clone(), cam)?;
+            let mut slam = Slam::new(cfg.slam.clone(), cam)?;
+            slam.set_image_source(sequence_images(&inputs.seq));
             Fusion::new(
                 cfg.fuse.clone(),
                 slam,

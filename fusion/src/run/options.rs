@@ -18,6 +18,9 @@ pub struct RunOptions {
     pub checkpoint_every: usize,
     /// Bound on the map's Gaussians (overrides the SLAM configuration's `map.max_gaussians`).
     pub max_gaussians: Option<usize>,
+    /// Bound on the keyframes whose images stay in memory (overrides the SLAM configuration's
+    /// `map.max_keyframe_images`; the others are read again from the sequence).
+    pub max_keyframe_images: Option<usize>,
     /// Anti-aliasing mode: eaa, mip or point (overrides the config file).
     pub aa: Option<String>,
     /// Process only the first N frames.

@@ -11,7 +11,7 @@
 
 use super::RunOptions;
 use super::checkpoint::{
-    check_manifest_origin, latest_checkpoint, refuse_existing_run, restore_slam,
+    check_manifest_origin, latest_checkpoint, refuse_existing_run, restore_slam, sequence_images,
     write_checkpoint_with, write_json,
 };
 use super::memory::{MemoryLog, peak_rss_mib};
@@ -74,6 +74,9 @@ fn load_config(a: &SlamOptions) -> anyhow::Result<SlamConfig> {
     if let Some(n) = a.run.max_gaussians {
         c.map.max_gaussians = n;
     }
+    if let Some(n) = a.run.max_keyframe_images {
+        c.map.max_keyframe_images = n;
+    }
     Ok(c)
 }
 
@@ -130,8 +133,9 @@ fn write_logs(dir: &Path, s: &Slam) -> anyhow::Result<()> {
     )?;
     let kfs: String = s
         .keyframes()
+        .frames()
         .iter()
-        .map(|k| format!("{}\n", k.frame))
+        .map(|f| format!("{f}\n"))
         .collect();
     files::write_atomic(&dir.join("keyframes.txt"), kfs.as_bytes())?;
     Ok(())
@@ -283,9 +287,13 @@ fn resume_run(
     cam: splat::raster::Camera,
     manifest: &mut Manifest,
 ) -> anyhow::Result<(PathBuf, Slam)> {
-    if a.run.config.is_some() || a.run.aa.is_some() || a.run.max_gaussians.is_some() {
+    if a.run.config.is_some()
+        || a.run.aa.is_some()
+        || a.run.max_gaussians.is_some()
+        || a.run.max_keyframe_images.is_some()
+    {
         bail!(
-            "--resume continues with the run's own configuration: drop --config/--aa/--max-gaussians"
+            "--resume continues with the run's own configuration: drop --config/--aa/--max-gaussians/--max-keyframe-images"
         );
     }
     let (cp, m): (_, Manifest) = latest_checkpoint(run)?;
@@ -308,6 +316,7 @@ fn fresh_run(
     refuse_existing_run(&dir)?;
     let config = load_config(a)?;
     let mut s = Slam::new(config, cam)?;
+    s.set_image_source(sequence_images(seq));
     if a.start_from_gt {
         let m = seq.frames[0].c2w.with_context(|| {
             format!(

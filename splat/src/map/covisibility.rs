@@ -31,7 +31,7 @@ pub fn overlap(a_c2w: &Pose, a_depth: &[f32], b: &Keyframe, cam: &Camera) -> f64
                 continue;
             }
             let zb = f64::from(
-                b.depth[(y.round() as usize).min(h - 1) * w + (x.round() as usize).min(w - 1)],
+                b.depth()[(y.round() as usize).min(h - 1) * w + (x.round() as usize).min(w - 1)],
             );
             if zb > 0.0 && (zb - q.z).abs() < (0.1 * q.z).max(0.05) {
                 hit += 1;

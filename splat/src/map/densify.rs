@@ -24,22 +24,22 @@ pub fn densify(
     cam: &Camera,
     p: &MapParams,
 ) -> usize {
-    let np = kf.depth.len();
-    let valid = |i: usize| kf.depth[i].is_finite() && kf.depth[i] > 0.0;
+    let np = kf.depth().len();
+    let valid = |i: usize| kf.depth()[i].is_finite() && kf.depth()[i] > 0.0;
     let mask: Vec<bool> = match render {
         None => (0..np).map(valid).collect(),
         Some(r) => {
             let expected = |i: usize| r.depth[i] / r.alpha[i].max(1e-6);
             let errors: Vec<f32> = (0..np)
                 .filter(|&i| valid(i) && r.alpha[i] >= p.densify_alpha)
-                .map(|i| (expected(i) - kf.depth[i]).abs())
+                .map(|i| (expected(i) - kf.depth()[i]).abs())
                 .collect();
             let thr = p
                 .densify_depth_error
                 .max(p.densify_depth_median * median(errors));
             (0..np)
                 .map(|i| {
-                    valid(i) && (r.alpha[i] < p.densify_alpha || expected(i) - kf.depth[i] > thr)
+                    valid(i) && (r.alpha[i] < p.densify_alpha || expected(i) - kf.depth()[i] > thr)
                 })
                 .collect()
         }
@@ -56,7 +56,7 @@ pub fn densify(
         .collect();
     for i in within_room(candidates, p.room(before)) {
         let (u, v) = (i % w, i / w);
-        let z = f64::from(kf.depth[i]);
+        let z = f64::from(kf.depth()[i]);
         let pw = kf.c2w * Point3::from(unproject(cam, u, v, z));
         let s = (z / cam.fx.min(cam.fy) * stride as f64 * f64::from(p.init_scale)).ln() as f32;
         map.gaussians.push(
@@ -64,7 +64,7 @@ pub fn densify(
             [s; 3],
             [1.0, 0.0, 0.0, 0.0],
             logit,
-            kf.rgb[i],
+            kf.rgb()[i],
         );
     }
     let added = map.gaussians.len() - before;

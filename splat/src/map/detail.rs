@@ -33,11 +33,11 @@ pub fn densify_detail(
 ) -> usize {
     let (w, h) = (cam.width as usize, cam.height as usize);
     let np = w * h;
-    if kf.depth.len() != np || render.rgb.len() != np {
+    if kf.depth().len() != np || render.rgb.len() != np {
         return 0;
     }
     let z_at = |u: usize, v: usize| {
-        let z = kf.depth[v * w + u];
+        let z = kf.depth()[v * w + u];
         (z.is_finite() && z > 0.0).then_some(f64::from(z))
     };
     let back = |u: usize, v: usize, z: f64| unproject(cam, u, v, z);
@@ -62,7 +62,7 @@ pub fn densify_detail(
         }
     }
     let local = (p.detail_ssim > 0.0 && w >= 11 && h >= 11)
-        .then(|| loss::ssim_map(&render.rgb, &kf.rgb, w, h));
+        .then(|| loss::ssim_map(&render.rgb, kf.rgb(), w, h));
     let logit = (p.new_opacity / (1.0 - p.new_opacity)).ln();
     let rot = kf.c2w.rotation;
     let before = map.gaussians.len();
@@ -70,7 +70,7 @@ pub fn densify_detail(
     let wanted: Vec<(usize, f64)> = (0..np)
         .filter_map(|i| {
             let err = (0..3)
-                .map(|c| (render.rgb[i][c] - kf.rgb[i][c]).abs())
+                .map(|c| (render.rgb[i][c] - kf.rgb()[i][c]).abs())
                 .sum::<f32>()
                 / 3.0;
             let faint = local
@@ -112,7 +112,7 @@ pub fn densify_detail(
             scales,
             q,
             logit,
-            kf.rgb[i],
+            kf.rgb()[i],
         );
     }
     let added = map.gaussians.len() - before;

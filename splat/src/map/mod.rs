@@ -19,7 +19,7 @@
 //!   pixel where the colour is still off and no Gaussian lies on that pixel's surface).
 //!
 //! One module per step (densify, detail, prune, covisibility, objective, window, refine,
-//! anchors), re-exported here.
+//! anchors) and the keyframe store (`store`: poses always, images bounded), re-exported here.
 
 mod anchors;
 mod covisibility;
@@ -28,6 +28,7 @@ mod detail;
 mod objective;
 mod prune;
 mod refine;
+mod store;
 mod window;
 
 pub use anchors::apply_corrections;
@@ -36,7 +37,8 @@ pub use densify::densify;
 pub use detail::densify_detail;
 pub use objective::mapping_loss;
 pub use prune::prune;
-pub use refine::{RefineReport, refine};
+pub use refine::{MapError, RefineReport, refine};
+pub use store::{ImageSource, ImagesError, KeyframeImages, KeyframeStore};
 pub use window::optimize_window;
 
 use crate::gaussians::Gaussians;
@@ -44,6 +46,7 @@ use crate::lie::Pose;
 use crate::raster::Camera;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Mapping parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,6 +128,11 @@ pub struct MapParams {
     /// that asked for one. About 250 bytes per Gaussian with its optimiser state and
     /// gradients, so 1M Gaussians hold about 250 MB.
     pub max_gaussians: usize,
+    /// The keyframe images' bound (0: none): the images (16 bytes per pixel) of at most this
+    /// many keyframes stay in memory, the least recently used others read again from the
+    /// sequence when needed ([`KeyframeStore`]). The run's results do not change; each read
+    /// costs a decode of the frame's files (the covisibility checks read every keyframe's).
+    pub max_keyframe_images: usize,
 }
 
 /// At most `room` of `candidates`, evenly spread over them (all when they fit).
@@ -179,21 +187,43 @@ impl Default for MapParams {
             detail_scale: 0.35,
             detail_flatten: 0.2,
             max_gaussians: 0,
+            max_keyframe_images: 0,
         }
     }
 }
 
-/// A keyframe: its frame, its current pose estimate and its observation.
+/// A keyframe: its frame, its current pose estimate and its observation (shared with the
+/// [`KeyframeStore`] that holds it).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Keyframe {
     /// Frame index in the sequence.
     pub frame: usize,
     /// Camera-to-world estimate.
     pub c2w: Pose,
+    /// Colour and depth.
+    pub images: Arc<KeyframeImages>,
+}
+
+impl Keyframe {
+    /// A keyframe of frame `frame` at `c2w` observing `rgb` (linear) and `depth` (metres, ≤ 0
+    /// invalid).
+    pub fn new(frame: usize, c2w: Pose, rgb: Vec<[f32; 3]>, depth: Vec<f32>) -> Self {
+        Self {
+            frame,
+            c2w,
+            images: Arc::new(KeyframeImages { rgb, depth }),
+        }
+    }
+
     /// Linear RGB.
-    pub rgb: Vec<[f32; 3]>,
+    pub fn rgb(&self) -> &[[f32; 3]] {
+        &self.images.rgb
+    }
+
     /// Depth, metres (≤ 0: invalid).
-    pub depth: Vec<f32>,
+    pub fn depth(&self) -> &[f32] {
+        &self.images.depth
+    }
 }
 
 /// The Gaussians and the keyframe each is anchored to.

@@ -12,7 +12,7 @@ use crate::raster::{Camera, RasterParams, RenderOutput};
 /// The mapping loss of one keyframe view and its upstream gradients.
 pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstream {
     let (w, h) = (out.width as usize, out.height as usize);
-    let (l1, g1) = loss::l1_rgb(&out.rgb, &kf.rgb, None);
+    let (l1, g1) = loss::l1_rgb(&out.rgb, kf.rgb(), None);
     let ls = p.ssim_weight;
     let (mut total, mut d_rgb) = ((1.0 - ls) * l1, g1);
     for g in &mut d_rgb {
@@ -21,7 +21,7 @@ pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstrea
         }
     }
     if ls > 0.0 && w >= 11 && h >= 11 {
-        let (s, gs) = loss::ssim(&out.rgb, &kf.rgb, w, h);
+        let (s, gs) = loss::ssim(&out.rgb, kf.rgb(), w, h);
         total += ls * s;
         for (g, s) in d_rgb.iter_mut().zip(&gs) {
             for c in 0..3 {
@@ -29,13 +29,15 @@ pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstrea
             }
         }
     }
-    let (ld, gd, ga) = loss::l1_expected_depth(&out.depth, &out.alpha, &kf.depth, 0.5);
+    let (ld, gd, ga) = loss::l1_expected_depth(&out.depth, &out.alpha, kf.depth(), 0.5);
     total += p.depth_weight * ld;
     let mut d_depth: Vec<f32> = gd.iter().map(|v| v * p.depth_weight as f32).collect();
     let mut d_alpha: Vec<f32> = ga.iter().map(|v| v * p.depth_weight as f32).collect();
     // Coverage: where the sensor saw a surface, the map should be opaque.
     if p.coverage_weight > 0.0 {
-        let valid: Vec<usize> = (0..kf.depth.len()).filter(|&i| kf.depth[i] > 0.0).collect();
+        let valid: Vec<usize> = (0..kf.depth().len())
+            .filter(|&i| kf.depth()[i] > 0.0)
+            .collect();
         let s = 1.0 / valid.len().max(1) as f64;
         for &i in &valid {
             total += p.coverage_weight * s * f64::from(1.0 - out.alpha[i]).max(0.0);
@@ -43,7 +45,7 @@ pub fn mapping_loss(out: &RenderOutput, kf: &Keyframe, p: &MapParams) -> Upstrea
         }
     }
     if p.frequency_weight > 0.0 {
-        let (lf, gf) = loss::frequency_depth(&out.depth, &kf.depth, w, h, &Default::default());
+        let (lf, gf) = loss::frequency_depth(&out.depth, kf.depth(), w, h, &Default::default());
         total += p.frequency_weight * lf;
         for (d, g) in d_depth.iter_mut().zip(&gf) {
             *d += (p.frequency_weight as f32) * g;

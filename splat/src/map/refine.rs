@@ -2,7 +2,8 @@
 //! decaying rates, detail densification rounds and (optionally) the keyframe poses.
 
 use super::objective::{learning_rates, view_step};
-use super::{GaussianMap, Keyframe, MapParams, camera_at, densify_detail, prune};
+use super::store::ImagesError;
+use super::{GaussianMap, KeyframeStore, MapParams, camera_at, densify_detail, prune};
 use crate::engine::Engine;
 use crate::optim::{GaussianAdam, PoseAdam};
 use crate::raster::gpu::GpuRasterError;
@@ -34,13 +35,13 @@ use serde::{Deserialize, Serialize};
 pub fn refine(
     engine: &Engine,
     map: &mut GaussianMap,
-    keyframes: &mut [Keyframe],
+    keyframes: &mut KeyframeStore,
     cam: &Camera,
     raster: &RasterParams,
     p: &MapParams,
     iterations: usize,
     mut progress: impl FnMut(usize, f64),
-) -> Result<RefineReport, GpuRasterError> {
+) -> Result<RefineReport, MapError> {
     let mut report = RefineReport {
         steps: iterations,
         ..Default::default()
@@ -64,22 +65,25 @@ pub fn refine(
     let mut pose_adam: Vec<PoseAdam> = (0..n).map(|_| PoseAdam::new(lr_t, lr_r)).collect();
     for it in 0..iterations {
         if it % n == 0 && (it / n) % 2 == 1 && (it / n) / 2 < p.refine_detail_rounds {
-            for (k, kf) in keyframes.iter().enumerate() {
+            for k in 0..n {
+                let kf = keyframes.get(k)?;
                 let out = engine.render(&map.gaussians, &camera_at(cam, &kf.c2w), raster)?;
-                report.detail_added += densify_detail(map, k as u32, kf, &out, cam, p);
+                report.detail_added += densify_detail(map, k as u32, &kf, &out, cam, p);
             }
             adam.grow(&map.gaussians);
         }
         let f = p.refine_lr_decay.powf(it as f32 / iterations as f32);
         adam.lr = base.scaled(f);
         let k = order[it];
-        let (l, d_pose) = view_step(engine, map, &mut adam, &keyframes[k], cam, raster, p)?;
+        let kf = keyframes.get(k)?;
+        let (l, d_pose) = view_step(engine, map, &mut adam, &kf, cam, raster, p)?;
         if k > 0 && (lr_t > 0.0 || lr_r > 0.0) {
             // The backward pass's ∂L/∂ξ is for T_cw ← exp(ξ) T_cw.
             pose_adam[k].lr = [lr_t * f, lr_r * f];
             let xi = pose_adam[k].step(&d_pose);
             let step = crate::track::left_step(&nalgebra::Vector6::from(xi));
-            keyframes[k].c2w = (step * keyframes[k].c2w.inverse()).inverse();
+            let c2w = &mut keyframes.poses_mut()[k];
+            *c2w = (step * c2w.inverse()).inverse();
         }
         if it == 0 {
             report.first_loss = l;
@@ -89,6 +93,17 @@ pub fn refine(
     }
     report.pruned = prune(map, p);
     Ok(report)
+}
+
+/// Why [`refine`] (or another pass over stored keyframes) stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum MapError {
+    /// The renderer failed.
+    #[error(transparent)]
+    Render(#[from] GpuRasterError),
+    /// A keyframe's images could not be read again.
+    #[error(transparent)]
+    Images(#[from] ImagesError),
 }
 
 /// What [`refine`] did.

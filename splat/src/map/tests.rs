@@ -65,12 +65,7 @@ fn views_along_x(
             let depth = (0..out.alpha.len())
                 .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
                 .collect();
-            Keyframe {
-                frame: k,
-                c2w,
-                rgb: out.rgb,
-                depth,
-            }
+            Keyframe::new(k, c2w, out.rgb, depth)
         })
         .collect()
 }
@@ -92,15 +87,24 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
                 let out = Engine::Cpu
                     .render(&m.gaussians, &camera_at(&cam, &kf.c2w), &raster)
                     .unwrap();
-                loss::l1_rgb(&out.rgb, &kf.rgb, None).0
+                loss::l1_rgb(&out.rgb, kf.rgb(), None).0
             })
             .sum()
     };
     let start = wall(9, 0.08);
-    let run = || {
+    // `bound`: the images of at most that many keyframes in memory (0: all), the others read
+    // again from a source that gives the views' images.
+    let run = |bound: usize| {
         let mut m = start.clone();
         let mut trace = Vec::new();
-        let mut kfs = views.clone();
+        let mut kfs = KeyframeStore::new(bound);
+        let source = views.clone();
+        kfs.set_source(std::sync::Arc::new(move |f: usize| {
+            Ok((*source[f].images).clone())
+        }));
+        for v in &views {
+            kfs.push(v.clone());
+        }
         let r = refine(
             &Engine::Cpu,
             &mut m,
@@ -113,13 +117,20 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
         )
         .unwrap();
         assert_eq!(trace.len(), 100);
-        assert_eq!(kfs, views, "poses fixed at zero rates");
-        (m, r)
+        let poses: Vec<Pose> = views.iter().map(|v| v.c2w).collect();
+        assert_eq!(kfs.poses(), &poses[..], "poses fixed at zero rates");
+        assert!(bound == 0 || kfs.resident_count() <= bound);
+        (m, r, kfs.reloads())
     };
-    let (a, ra) = run();
-    let (b, rb) = run();
+    let (a, ra, _) = run(0);
+    let (b, rb, _) = run(0);
     assert_eq!(a, b, "seeded: two refinements agree exactly");
     assert_eq!(ra, rb);
+    // One keyframe's images in memory: every other step reads them again, and the result is
+    // the same to the bit.
+    let (c, rc, reads) = run(1);
+    assert_eq!((&a, &ra), (&c, &rc), "a bounded store refines identically");
+    assert!(reads >= 40, "{reads} reads");
     assert_eq!(
         a.gaussians.len(),
         start.gaussians.len() + ra.detail_added - ra.pruned
@@ -163,10 +174,11 @@ fn refinement_with_poses_pulls_a_displaced_keyframe_back() {
         ..MapParams::default()
     };
     let mut m = truth.clone();
+    let mut store = KeyframeStore::from(views);
     refine(
         &Engine::Cpu,
         &mut m,
-        &mut views,
+        &mut store,
         &cam,
         &raster,
         &p,
@@ -174,10 +186,10 @@ fn refinement_with_poses_pulls_a_displaced_keyframe_back() {
         |_, _| {},
     )
     .unwrap();
-    let err = (views[1].c2w.translation.vector - at(0.1).translation.vector).norm();
+    let err = (store.pose(1).translation.vector - at(0.1).translation.vector).norm();
     println!("keyframe 1: 10 mm -> {:.2} mm", 1000.0 * err);
     assert!(err < 0.004, "{:.2} mm", 1000.0 * err);
-    assert_eq!(views[0].c2w, at(-0.1), "keyframe 0 holds the gauge");
+    assert_eq!(store.pose(0), at(-0.1), "keyframe 0 holds the gauge");
 }
 
 #[test]
@@ -199,12 +211,7 @@ fn detail_densification_fills_the_blurred_texture_once() {
             }
         })
         .collect();
-    let kf = Keyframe {
-        frame: 0,
-        c2w,
-        rgb: out.rgb,
-        depth,
-    };
+    let kf = Keyframe::new(0, c2w, out.rgb, depth);
     // The map: the wall at half the sampling, blurred to its mean colour.
     let mut coarse = wall(11, 0.0);
     for l in &mut coarse.gaussians.log_scales {
@@ -264,7 +271,7 @@ fn detail_densification_fills_the_blurred_texture_once() {
             refine_detail_rounds: rounds,
             ..p.clone()
         };
-        let mut kfs = vec![kf.clone()];
+        let mut kfs = KeyframeStore::from(vec![kf.clone()]);
         let r = refine(
             &Engine::Cpu,
             &mut m,
@@ -277,7 +284,7 @@ fn detail_densification_fills_the_blurred_texture_once() {
         )
         .unwrap();
         (
-            loss::l1_rgb(&render(&m).rgb, &kf.rgb, None).0,
+            loss::l1_rgb(&render(&m).rgb, kf.rgb(), None).0,
             r.detail_added,
         )
     };

@@ -45,7 +45,7 @@ impl Slam {
         c2w: &Pose,
         log: &mut FrameLog,
     ) -> Result<(), SlamError> {
-        let z = self.keyframes[index - 1].c2w.inverse() * c2w;
+        let z = self.keyframes.pose(index - 1).inverse() * c2w;
         self.edges.push(Edge {
             from: index - 1,
             to: index,
@@ -63,8 +63,8 @@ impl Slam {
     /// The back end on new keyframe `j`: loop detection and verification, and SA-PGO when a
     /// loop was verified.
     fn backend(&mut self, engine: &Engine, j: usize, log: &mut FrameLog) -> Result<(), SlamError> {
-        let poses: Vec<Pose> = self.keyframes.iter().map(|k| k.c2w).collect();
-        let found = self.loop_candidates(j, &poses);
+        let poses: Vec<Pose> = self.keyframes.poses().to_vec();
+        let found = self.loop_candidates(j, &poses)?;
         if !self.verify_candidates(engine, j, &found, &poses, log)? {
             return Ok(());
         }
@@ -74,9 +74,10 @@ impl Slam {
     /// Loop candidates of keyframe `j`: the keyframes at least `loop_min_gap` older, within
     /// `loop_max_distance` and `loop_max_angle_deg` of it and at least `loop_min_overlap`
     /// covisible, as (covisibility, keyframe), most covisible first (ties: the older first).
-    fn loop_candidates(&self, j: usize, poses: &[Pose]) -> Vec<(f64, usize)> {
+    fn loop_candidates(&self, j: usize, poses: &[Pose]) -> Result<Vec<(f64, usize)>, SlamError> {
         let b = &self.config.backend;
         let mut found = Vec::new();
+        let kj = self.keyframe(j)?;
         for i in 0..j.saturating_sub(b.loop_min_gap.max(1) - 1) {
             if j - i < b.loop_min_gap {
                 continue;
@@ -87,15 +88,14 @@ impl Slam {
             {
                 continue;
             }
-            let kj = &self.keyframes[j];
-            let ov = map::overlap(&kj.c2w, &kj.depth, &self.keyframes[i], &self.cam);
+            let ov = map::overlap(&kj.c2w, kj.depth(), &self.keyframe(i)?, &self.cam);
             if ov < b.loop_min_overlap {
                 continue;
             }
             found.push((ov, i));
         }
         found.sort_by(|a, c| c.0.total_cmp(&a.0).then(a.1.cmp(&c.1)));
-        found
+        Ok(found)
     }
 
     /// Verifies the two best loop candidates of keyframe `j`, logging each verdict and adding
@@ -146,10 +146,10 @@ impl Slam {
         if sub.is_empty() {
             return Ok((None, format!("loop {i}-{j}: empty submap")));
         }
-        let kf = &self.keyframes[j];
+        let kf = self.keyframe(j)?;
         let obs = Observation {
-            rgb: &kf.rgb,
-            depth: &kf.depth,
+            rgb: kf.rgb(),
+            depth: kf.depth(),
         };
         // The submap lives in keyframe i's frame as currently estimated: express j's current
         // estimate there through the stored poses.
@@ -347,8 +347,8 @@ impl Slam {
     fn apply_correction(&mut self, graph: &PoseGraph, poses: &[Pose]) {
         let new: Vec<Pose> = graph.vertices.iter().map(|v| v.pose).collect();
         map::apply_corrections(&mut self.map, poses, &new);
-        for (k, p) in self.keyframes.iter_mut().zip(&new) {
-            k.c2w = track::renormalized(p);
+        for (k, p) in self.keyframes.poses_mut().iter_mut().zip(&new) {
+            *k = track::renormalized(p);
         }
         for (f, (a, rel)) in self.attach.iter().enumerate() {
             self.poses[f] = track::renormalized(&(new[*a] * rel));
@@ -357,7 +357,7 @@ impl Slam {
 
     /// Keyframe `k`'s own tracking cost per used pixel (0 when it was not tracked).
     fn tracking_cost(&self, k: usize) -> f64 {
-        let frame = self.keyframes[k].frame;
+        let frame = self.keyframes.frame(k);
         self.log
             .iter()
             .find(|l| l.frame == frame)
@@ -377,7 +377,7 @@ impl Slam {
             return Ok(());
         };
         let j = self.keyframes.len() - 1;
-        let poses: Vec<Pose> = self.keyframes.iter().map(|k| k.c2w).collect();
+        let poses: Vec<Pose> = self.keyframes.poses().to_vec();
         let t0 = Instant::now();
         self.optimise(engine, j, &mut log, &poses)?;
         log.backend_ms += t0.elapsed().as_secs_f64() * 1e3;

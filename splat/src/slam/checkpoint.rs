@@ -6,9 +6,10 @@ use super::{
     Edge, FrameLog, KeyframePlane, KeyframePrior, Slam, SlamConfig, SlamError, pose_from_array,
     pose_to_array,
 };
-use crate::map::{GaussianMap, Keyframe};
+use crate::map::{GaussianMap, ImageSource, Keyframe};
 use crate::raster::Camera;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Everything of a [`Slam`] but the keyframe images (re-read from the sequence on resume) and
 /// the map (stored beside it as PLY).
@@ -54,8 +55,10 @@ impl Slam {
             config: self.config.clone(),
             keyframes: self
                 .keyframes
+                .frames()
                 .iter()
-                .map(|k| (k.frame, pose_to_array(&k.c2w)))
+                .zip(self.keyframes.poses())
+                .map(|(f, p)| (*f, pose_to_array(p)))
                 .collect(),
             poses: self.poses.iter().map(pose_to_array).collect(),
             frame_ids: self.frame_ids.clone(),
@@ -74,13 +77,15 @@ impl Slam {
         }
     }
 
-    /// Rebuilds the state from a checkpoint, its map, and a loader of keyframe observations
-    /// (frame index → colour, depth).
+    /// Rebuilds the state from a checkpoint, its map, and the source of the keyframes' images
+    /// (frame index → colour, depth), which stays the run's image source
+    /// ([`Slam::set_image_source`]); under `map.max_keyframe_images` only that many keyframes'
+    /// images stay in memory as they are read.
     pub fn restore(
         c: Checkpoint,
         cam: Camera,
         gaussians: crate::gaussians::Gaussians,
-        mut load: impl FnMut(usize) -> Result<(Vec<[f32; 3]>, Vec<f32>), String>,
+        source: Arc<dyn ImageSource>,
     ) -> Result<Self, SlamError> {
         if c.format != CHECKPOINT_FORMAT {
             return Err(SlamError::Checkpoint(format!(
@@ -101,18 +106,14 @@ impl Slam {
             ));
         }
         let mut s = Slam::new(c.config, cam)?;
+        s.set_image_source(source);
         for (frame, p) in &c.keyframes {
-            let (rgb, depth) = load(*frame).map_err(SlamError::Checkpoint)?;
-            let depth = depth
-                .iter()
-                .map(|z| if z.is_finite() && *z > 0.0 { *z } else { 0.0 })
-                .collect();
-            s.keyframes.push(Keyframe {
-                frame: *frame,
-                c2w: pose_from_array(p),
-                rgb,
-                depth,
-            });
+            let im = s
+                .keyframes
+                .source_load(*frame)
+                .map_err(SlamError::Checkpoint)?;
+            s.keyframes
+                .push(Keyframe::new(*frame, pose_from_array(p), im.rgb, im.depth));
         }
         s.map = GaussianMap {
             gaussians,

@@ -152,7 +152,7 @@ impl Slam {
         let a = self.attach[f].0;
         self.attach[f] = (
             a,
-            track::renormalized(&(self.keyframes[a].c2w.inverse() * p)),
+            track::renormalized(&(self.keyframes.pose(a).inverse() * p)),
         );
         true
     }

@@ -84,6 +84,12 @@ impl Slam {
         depth: &[f32],
         correct: &mut KeyframeCorrection<'_>,
     ) -> Result<&FrameLog, SlamError> {
+        let bound = self.config.map.max_keyframe_images;
+        if bound > 0 && !self.keyframes.has_source() {
+            return Err(SlamError::Config(format!(
+                "map.max_keyframe_images {bound} needs a source to read the keyframe images it gives up again (Slam::set_image_source)"
+            )));
+        }
         let depth = self.checked_depth(frame, rgb, depth)?;
         let np = (self.cam.width * self.cam.height) as usize;
         let valid_depth = depth.iter().filter(|z| **z > 0.0).count() as f64 / np as f64;
@@ -132,11 +138,11 @@ impl Slam {
         let last_kf = self.keyframes.len() - 1;
         self.attach.push((
             last_kf,
-            track::renormalized(&(self.keyframes[last_kf].c2w.inverse() * pose)),
+            track::renormalized(&(self.keyframes.pose(last_kf).inverse() * pose)),
         ));
 
         log.tracked = tracked;
-        if tracked && !log.poor && self.is_keyframe_due(frame, &pose, &depth, &mut log) {
+        if tracked && !log.poor && self.is_keyframe_due(frame, &pose, &depth, &mut log)? {
             self.add_keyframe(engine, frame, rgb, &depth, &mut log)?;
             let kf = self.keyframes.len() - 1;
             *self.attach.last_mut().expect("pushed") = (kf, Pose::identity());
@@ -252,33 +258,32 @@ impl Slam {
         pose: &Pose,
         depth: &[f32],
         log: &mut FrameLog,
-    ) -> bool {
-        let last = &self.keyframes[self.keyframes.len() - 1];
-        if frame.saturating_sub(last.frame) >= self.config.keyframe_every {
-            return true;
+    ) -> Result<bool, SlamError> {
+        let last = self.keyframes.len() - 1;
+        if frame.saturating_sub(self.keyframes.frame(last)) >= self.config.keyframe_every {
+            return Ok(true);
         }
         if self.config.keyframe_min_overlap > 0.0 {
-            let ov = map::overlap(pose, depth, last, &self.cam);
+            let ov = map::overlap(pose, depth, &self.keyframe(last)?, &self.cam);
             if ov < self.config.keyframe_min_overlap {
                 log.notes
                     .push(format!("keyframe by covisibility ({ov:.2} with the last)"));
-                return true;
+                return Ok(true);
             }
         }
-        false
+        Ok(false)
     }
 
     /// The earlier keyframes by their covisibility with `kf`, most first (ties: the most
     /// recent first): the candidates of its mapping window.
-    fn window_candidates(&self, kf: &Keyframe) -> Vec<(f64, usize)> {
-        let mut scored: Vec<(f64, usize)> = self
-            .keyframes
-            .iter()
-            .enumerate()
-            .map(|(i, k)| (map::overlap(&kf.c2w, &kf.depth, k, &self.cam), i))
-            .collect();
+    fn window_candidates(&self, kf: &Keyframe) -> Result<Vec<(f64, usize)>, SlamError> {
+        let mut scored = Vec::with_capacity(self.keyframes.len());
+        for i in 0..self.keyframes.len() {
+            let k = self.keyframe(i)?;
+            scored.push((map::overlap(&kf.c2w, kf.depth(), &k, &self.cam), i));
+        }
         scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
-        scored
+        Ok(scored)
     }
 
     /// Makes the frame just pushed (pose last in `poses`) keyframe `keyframes.len()`: densifies
@@ -294,12 +299,7 @@ impl Slam {
     ) -> Result<(), SlamError> {
         let t0 = Instant::now();
         let c2w = *self.poses.last().expect("pose pushed first");
-        let kf = Keyframe {
-            frame,
-            c2w,
-            rgb: rgb.to_vec(),
-            depth: depth.to_vec(),
-        };
+        let kf = Keyframe::new(frame, c2w, rgb.to_vec(), depth.to_vec());
         let index = self.keyframes.len();
         let p = self.config.map.clone();
         let first = index == 0;
@@ -325,15 +325,13 @@ impl Slam {
             &dp,
         );
         // The window: this keyframe and the earlier ones that overlap it most (ties: recent).
-        let scored = self.window_candidates(&kf);
-        self.keyframes.push(kf);
-        let mut window: Vec<&Keyframe> = vec![&self.keyframes[index]];
-        window.extend(
-            scored
-                .iter()
-                .take(p.window.saturating_sub(1))
-                .map(|(_, i)| &self.keyframes[*i]),
-        );
+        let scored = self.window_candidates(&kf)?;
+        self.keyframes.push(kf.clone());
+        let mut window: Vec<Keyframe> = vec![kf];
+        for (_, i) in scored.iter().take(p.window.saturating_sub(1)) {
+            window.push(self.keyframe(*i)?);
+        }
+        let window: Vec<&Keyframe> = window.iter().collect();
         let iterations = if first {
             p.first_iterations
         } else {

@@ -42,13 +42,14 @@ pub use external::{KeyframePlane, KeyframePrior};
 
 use crate::engine::Engine;
 use crate::lie::Pose;
-use crate::map::{self, GaussianMap, Keyframe};
+use crate::map::{self, GaussianMap, ImageSource, Keyframe, KeyframeStore};
 use crate::pgo::PgoError;
 use crate::raster::gpu::GpuRasterError;
 use crate::raster::{Camera, RasterParams};
 use crate::track;
 use nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Errors of the pipeline.
 #[derive(Debug, thiserror::Error)]
@@ -79,6 +80,18 @@ pub enum SlamError {
     /// A checkpoint could not be used.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// A keyframe's images could not be read again (a bounded keyframe store).
+    #[error(transparent)]
+    Images(#[from] map::ImagesError),
+}
+
+impl From<map::MapError> for SlamError {
+    fn from(e: map::MapError) -> Self {
+        match e {
+            map::MapError::Render(e) => Self::Render(e),
+            map::MapError::Images(e) => Self::Images(e),
+        }
+    }
 }
 
 /// What happened to one frame.
@@ -160,6 +173,33 @@ pub fn pose_from_array(a: &[f64; 7]) -> Pose {
     Pose::from_parts(Translation3::new(a[0], a[1], a[2]), q)
 }
 
+/// An image source whose images are checked for the camera's size and whose invalid depth
+/// (non-finite or not positive) reads 0, as [`Slam::process`] keeps a keyframe's.
+struct CheckedSource {
+    inner: Arc<dyn ImageSource>,
+    np: usize,
+}
+
+impl ImageSource for CheckedSource {
+    fn load(&self, frame: usize) -> Result<map::KeyframeImages, String> {
+        let mut im = self.inner.load(frame)?;
+        if im.rgb.len() != self.np || im.depth.len() != self.np {
+            return Err(format!(
+                "{} colour and {} depth pixels, the camera has {}",
+                im.rgb.len(),
+                im.depth.len(),
+                self.np
+            ));
+        }
+        for z in &mut im.depth {
+            if !(z.is_finite() && *z > 0.0) {
+                *z = 0.0;
+            }
+        }
+        Ok(im)
+    }
+}
+
 /// The pipeline's state.
 #[derive(Debug, Clone)]
 pub struct Slam {
@@ -170,8 +210,8 @@ pub struct Slam {
     raster: RasterParams,
     /// The map.
     map: GaussianMap,
-    /// Keyframes.
-    keyframes: Vec<Keyframe>,
+    /// Keyframes (poses, and images bounded by `map.max_keyframe_images`).
+    keyframes: KeyframeStore,
     /// Camera-to-world estimate of every processed frame.
     poses: Vec<Pose>,
     /// Sequence index of every processed frame.
@@ -204,12 +244,13 @@ impl Slam {
                 "keyframe_every must be at least 1".into(),
             ));
         }
+        let keyframes = KeyframeStore::new(config.map.max_keyframe_images);
         Ok(Self {
             config,
             cam,
             raster,
             map: GaussianMap::default(),
-            keyframes: Vec::new(),
+            keyframes,
             poses: Vec::new(),
             frame_ids: Vec::new(),
             attach: Vec::new(),
@@ -242,9 +283,23 @@ impl Slam {
         &self.map
     }
 
-    /// Keyframes.
-    pub fn keyframes(&self) -> &[Keyframe] {
+    /// Keyframes: frames and poses ([`KeyframeStore::get`] gives one with its images).
+    pub fn keyframes(&self) -> &KeyframeStore {
         &self.keyframes
+    }
+
+    /// Keyframe `k` with its images (read again from the image source if given up).
+    pub fn keyframe(&self, k: usize) -> Result<Keyframe, SlamError> {
+        Ok(self.keyframes.get(k)?)
+    }
+
+    /// Where the keyframe images given up under `map.max_keyframe_images` are read again:
+    /// the sequence the frames come from, decoded as they were given to [`Slam::process`].
+    /// Without it the bound is not applied (every keyframe's images stay).
+    pub fn set_image_source(&mut self, source: Arc<dyn ImageSource>) {
+        let np = (self.cam.width * self.cam.height) as usize;
+        self.keyframes
+            .set_source(Arc::new(CheckedSource { inner: source, np }));
     }
 
     /// Camera-to-world estimate of every processed frame.
@@ -300,8 +355,8 @@ impl Slam {
         for p in &mut self.poses {
             *p = t * *p;
         }
-        for k in &mut self.keyframes {
-            k.c2w = t * k.c2w;
+        for k in self.keyframes.poses_mut() {
+            *k = t * *k;
         }
         self.origin = t * self.origin;
         let g = &mut self.map.gaussians;
@@ -338,7 +393,7 @@ impl Slam {
         progress: impl FnMut(usize, f64),
     ) -> Result<map::RefineReport, SlamError> {
         let iterations = self.refine_steps();
-        let before: Vec<Pose> = self.keyframes.iter().map(|k| k.c2w).collect();
+        let before: Vec<Pose> = self.keyframes.poses().to_vec();
         let r = map::refine(
             engine,
             &mut self.map,
@@ -352,12 +407,12 @@ impl Slam {
         // Keyframe poses refined with the map carry their frames along.
         if self.config.map.refine_pose_lr.iter().any(|lr| *lr > 0.0) {
             let mut moved = 0.0f64;
-            for (k, b) in self.keyframes.iter_mut().zip(&before) {
-                k.c2w = track::renormalized(&k.c2w);
-                moved = moved.max((k.c2w.translation.vector - b.translation.vector).norm());
+            for (k, b) in self.keyframes.poses_mut().iter_mut().zip(&before) {
+                *k = track::renormalized(k);
+                moved = moved.max((k.translation.vector - b.translation.vector).norm());
             }
             for (f, (a, rel)) in self.attach.iter().enumerate() {
-                self.poses[f] = track::renormalized(&(self.keyframes[*a].c2w * rel));
+                self.poses[f] = track::renormalized(&(self.keyframes.pose(*a) * rel));
             }
             self.backend_log.push(format!(
                 "final refinement: keyframe poses refined, moved up to {:.3} mm",
