@@ -269,6 +269,16 @@ fn print_metrics(m: &eval::Metrics, opts: &EvalOptions) {
             );
         }
     }
+    if let Some(o) = &m.map_depth_offset {
+        println!(
+            "  map depth at frame {}: Gaussian centres {:+.2} % (median; quartiles {:+.2} / {:+.2} %) behind the measured surface, {} Gaussians",
+            o.frame,
+            100.0 * o.median,
+            100.0 * o.p25,
+            100.0 * o.p75,
+            o.gaussians
+        );
+    }
 }
 
 /// A fused run's trajectories side by side, and every trajectory over the degraded segments

@@ -3,6 +3,7 @@
 //! several resolutions, plots, and the `metrics.json` that states the protocol with the numbers.
 
 pub mod image;
+pub mod map_depth;
 pub mod plot;
 mod renders;
 pub mod segments;
@@ -199,6 +200,9 @@ pub struct Metrics {
     pub alignment: serde_json::Value,
     /// Rendering metrics per scale (empty with --trajectory-only).
     pub rendering: Vec<ScaleMetrics>,
+    /// Where the map's Gaussians sit against the first associated frame's measured depth
+    /// (None with --trajectory-only or when none projects onto it).
+    pub map_depth_offset: Option<map_depth::MapDepthOffset>,
     /// Wall time, seconds.
     pub seconds: f64,
 }
@@ -254,10 +258,11 @@ pub fn evaluate(
     let mut plots = Vec::new();
     let rendered_frames: Vec<(usize, usize)> =
         pairs.iter().copied().step_by(opts.every.max(1)).collect();
-    let rendering = if opts.trajectory_only {
-        Vec::new()
+    let (rendering, map_depth_offset) = if opts.trajectory_only {
+        (Vec::new(), None)
     } else {
-        renders::render_metrics(seq, run, &est, &sim, &rendered_frames, opts, &mut plots)?
+        let r = renders::render_metrics(seq, run, &est, &sim, &rendered_frames, opts, &mut plots)?;
+        (r, first_frame_depth_offset(seq, run, &est, &pairs)?)
     };
     plots.extend(trajectory_plots(
         &pairs, &gt_poses, &gt_stamps, &est, &sim, &errors,
@@ -271,11 +276,36 @@ pub fn evaluate(
         rpe_rotation_deg: Stats::of(&rr),
         alignment: alignment_json(&sim),
         rendering,
+        map_depth_offset,
         seconds: start.elapsed().as_secs_f64(),
     };
     let json = serde_json::to_string_pretty(&metrics)? + "\n";
     let csv = per_frame_csv(&metrics, &pairs, &errors, &gt_stamps);
     Ok((metrics, Outputs { json, csv, plots }))
+}
+
+/// [`map_depth::map_depth_offset`] of the run's map at the first associated frame (its
+/// estimated pose, its measured depth).
+fn first_frame_depth_offset(
+    seq: &Sequence,
+    run: &Path,
+    est: &Estimate,
+    pairs: &[(usize, usize)],
+) -> anyhow::Result<Option<map_depth::MapDepthOffset>> {
+    let Some(&(e, g)) = pairs.first() else {
+        return Ok(None);
+    };
+    let path = renders::map_path(run);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let map = splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))?;
+    let frame = seq.frame(g)?;
+    Ok(map_depth::map_depth_offset(
+        &map,
+        &est.trajectory.poses[e],
+        &seq.intrinsics,
+        &frame.depth,
+        g,
+    ))
 }
 
 /// The ground-truth camera-to-world pose of every frame of `seq`.

@@ -49,6 +49,15 @@ pub(super) fn render_metrics(
     Ok(rendering)
 }
 
+/// The run's map: RUN/map.ply, or map.ply beside a trajectory file.
+pub(super) fn map_path(run: &Path) -> std::path::PathBuf {
+    if run.is_dir() {
+        run.join("map.ply")
+    } else {
+        run.with_file_name("map.ply")
+    }
+}
+
 impl<'a> MapRenders<'a> {
     /// Reads the run's map and the sequence's scene and sets up the rasterizer.
     fn open(
@@ -58,11 +67,7 @@ impl<'a> MapRenders<'a> {
         sim: &'a Similarity,
         opts: &'a EvalOptions,
     ) -> anyhow::Result<Self> {
-        let map_path = if run.is_dir() {
-            run.join("map.ply")
-        } else {
-            run.with_file_name("map.ply")
-        };
+        let map_path = map_path(run);
         if !map_path.is_file() {
             bail!(
                 "{} not found (use --trajectory-only to evaluate the trajectory alone)",
