@@ -55,7 +55,7 @@ pub fn map_depth_offset(
     let mut offsets: Vec<f64> = Vec::new();
     for m in &map.means {
         let q = w2c * Point3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]));
-        if !(q.z > 0.0) {
+        if q.z.is_nan() || q.z <= 0.0 {
             continue;
         }
         let (u, v) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
