@@ -261,8 +261,10 @@ pub fn evaluate(
     let (rendering, map_depth_offset) = if opts.trajectory_only {
         (Vec::new(), None)
     } else {
-        let r = renders::render_metrics(seq, run, &est, &sim, &rendered_frames, opts, &mut plots)?;
-        (r, first_frame_depth_offset(seq, run, &est, &pairs)?)
+        let map = renders::read_map(run)?;
+        let offset = first_frame_depth_offset(seq, &map, &est, &pairs)?;
+        let r = renders::render_metrics(seq, map, &est, &sim, &rendered_frames, opts, &mut plots)?;
+        (r, offset)
     };
     plots.extend(trajectory_plots(
         &pairs, &gt_poses, &gt_stamps, &est, &sim, &errors,
@@ -284,23 +286,20 @@ pub fn evaluate(
     Ok((metrics, Outputs { json, csv, plots }))
 }
 
-/// [`map_depth::map_depth_offset`] of the run's map at the first associated frame (its
+/// [`map_depth::map_depth_offset`] of the run's map `map` at the first associated frame (its
 /// estimated pose, its measured depth).
 fn first_frame_depth_offset(
     seq: &Sequence,
-    run: &Path,
+    map: &splat::gaussians::Gaussians,
     est: &Estimate,
     pairs: &[(usize, usize)],
 ) -> anyhow::Result<Option<map_depth::MapDepthOffset>> {
     let Some(&(e, g)) = pairs.first() else {
         return Ok(None);
     };
-    let path = renders::map_path(run);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let map = splat::ply::read(&bytes).with_context(|| format!("parsing {}", path.display()))?;
     let frame = seq.frame(g)?;
     Ok(map_depth::map_depth_offset(
-        &map,
+        map,
         &est.trajectory.poses[e],
         &seq.intrinsics,
         &frame.depth,

@@ -32,14 +32,14 @@ struct MapRenders<'a> {
 /// ground-truth index); each scale's comparison grid goes into `plots`.
 pub(super) fn render_metrics(
     seq: &Sequence,
-    run: &Path,
+    map: Gaussians,
     est: &Estimate,
     sim: &Similarity,
     rendered_frames: &[(usize, usize)],
     opts: &EvalOptions,
     plots: &mut Vec<(String, Vec<u8>)>,
 ) -> anyhow::Result<Vec<ScaleMetrics>> {
-    let renders = MapRenders::open(seq, run, est, sim, opts)?;
+    let renders = MapRenders::open(seq, map, est, sim, opts)?;
     let mut rendering = Vec::new();
     for &s in &opts.scales {
         let (metrics, grid) = renders.scale_metrics(s, rendered_frames)?;
@@ -50,34 +50,32 @@ pub(super) fn render_metrics(
 }
 
 /// The run's map: RUN/map.ply, or map.ply beside a trajectory file.
-pub(super) fn map_path(run: &Path) -> std::path::PathBuf {
-    if run.is_dir() {
+pub(super) fn read_map(run: &Path) -> anyhow::Result<Gaussians> {
+    let map_path = if run.is_dir() {
         run.join("map.ply")
     } else {
         run.with_file_name("map.ply")
+    };
+    if !map_path.is_file() {
+        bail!(
+            "{} not found (use --trajectory-only to evaluate the trajectory alone)",
+            map_path.display()
+        );
     }
+    let bytes =
+        std::fs::read(&map_path).with_context(|| format!("reading {}", map_path.display()))?;
+    splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))
 }
 
 impl<'a> MapRenders<'a> {
-    /// Reads the run's map and the sequence's scene and sets up the rasterizer.
+    /// Takes the run's map, reads the sequence's scene and sets up the rasterizer.
     fn open(
         seq: &'a Sequence,
-        run: &Path,
+        map: Gaussians,
         est: &'a Estimate,
         sim: &'a Similarity,
         opts: &'a EvalOptions,
     ) -> anyhow::Result<Self> {
-        let map_path = map_path(run);
-        if !map_path.is_file() {
-            bail!(
-                "{} not found (use --trajectory-only to evaluate the trajectory alone)",
-                map_path.display()
-            );
-        }
-        let bytes =
-            std::fs::read(&map_path).with_context(|| format!("reading {}", map_path.display()))?;
-        let map =
-            splat::ply::read(&bytes).with_context(|| format!("parsing {}", map_path.display()))?;
         let scene = seq.scene()?;
         let gpu = if opts.gpu {
             let ctx = splat::gpu::GpuContext::for_process()

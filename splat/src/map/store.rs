@@ -129,7 +129,7 @@ impl KeyframeStore {
     /// Where given-up images are read again. Without one, every keyframe's images stay.
     pub fn set_source(&mut self, source: Arc<dyn ImageSource>) {
         self.source = Some(source);
-        self.evict(&mut self.resident.lock().unwrap_or_else(|e| e.into_inner()));
+        self.evict(&mut self.lock());
     }
 
     /// Reads frame `frame`'s images from the source.
@@ -195,7 +195,7 @@ impl KeyframeStore {
     pub fn push(&mut self, kf: Keyframe) {
         self.frames.push(kf.frame);
         self.poses.push(kf.c2w);
-        let mut r = self.resident.lock().unwrap_or_else(|e| e.into_inner());
+        let mut r = self.lock();
         r.clock += 1;
         let now = r.clock;
         r.slots.push(Some(kf.images));
@@ -237,18 +237,14 @@ impl KeyframeStore {
         if self.capacity == 0 || self.source.is_none() {
             return;
         }
-        loop {
-            let resident: Vec<usize> = (0..r.slots.len())
+        let mut resident = r.slots.iter().filter(|s| s.is_some()).count();
+        while resident > self.capacity {
+            let oldest = (0..r.slots.len())
                 .filter(|&k| r.slots[k].is_some())
-                .collect();
-            if resident.len() <= self.capacity {
-                return;
-            }
-            let oldest = resident
-                .into_iter()
                 .min_by_key(|&k| r.last_use[k])
                 .expect("more than capacity ≥ 1 resident");
             r.slots[oldest] = None;
+            resident -= 1;
         }
     }
 

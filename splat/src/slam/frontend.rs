@@ -3,7 +3,7 @@
 //! when it is due or its covisibility with the last keyframe drops; a keyframe densifies the
 //! map, optimises the window of the keyframes that overlap it most, and prunes.
 
-use super::{FrameLog, KeyframeCorrection, Slam, SlamError};
+use super::{FrameLog, KeyframeCorrection, Slam, SlamError, zero_invalid_depth};
 use crate::engine::Engine;
 use crate::lie::Pose;
 use crate::map::{self, Keyframe};
@@ -172,10 +172,9 @@ impl Slam {
         if let Some(i) = rgb.iter().position(|c| !c.iter().all(|v| v.is_finite())) {
             return Err(bad(format!("non-finite colour at pixel {i}")));
         }
-        Ok(depth
-            .iter()
-            .map(|z| if z.is_finite() && *z > 0.0 { *z } else { 0.0 })
-            .collect())
+        let mut depth = depth.to_vec();
+        zero_invalid_depth(&mut depth);
+        Ok(depth)
     }
 
     /// Tracks a frame against the map from the prediction `pred`, applies `correct` and judges

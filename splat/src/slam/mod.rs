@@ -173,6 +173,16 @@ pub fn pose_from_array(a: &[f64; 7]) -> Pose {
     Pose::from_parts(Translation3::new(a[0], a[1], a[2]), q)
 }
 
+/// Sets every invalid depth (non-finite or not positive) to 0, the one invalid value a frame's
+/// depth keeps inside the pipeline.
+fn zero_invalid_depth(depth: &mut [f32]) {
+    for z in depth {
+        if !(z.is_finite() && *z > 0.0) {
+            *z = 0.0;
+        }
+    }
+}
+
 /// An image source whose images are checked for the camera's size and whose invalid depth
 /// (non-finite or not positive) reads 0, as [`Slam::process`] keeps a keyframe's.
 struct CheckedSource {
@@ -191,11 +201,7 @@ impl ImageSource for CheckedSource {
                 self.np
             ));
         }
-        for z in &mut im.depth {
-            if !(z.is_finite() && *z > 0.0) {
-                *z = 0.0;
-            }
-        }
+        zero_invalid_depth(&mut im.depth);
         Ok(im)
     }
 }
