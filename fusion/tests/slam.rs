@@ -15,6 +15,10 @@ fn synth(dir: &Path, frames: usize) {
 }
 
 fn synth_seed(dir: &Path, frames: usize, seed: u64) {
+    synth_at(dir, frames, seed, "0.1334");
+}
+
+fn synth_at(dir: &Path, frames: usize, seed: u64, scale: &str) {
     let o = mipslam(&[
         "synth",
         "--preset",
@@ -24,7 +28,7 @@ fn synth_seed(dir: &Path, frames: usize, seed: u64) {
         "--frames",
         &frames.to_string(),
         "--scale",
-        "0.1334",
+        scale,
         "--spp",
         "2",
         "--no-radio",
@@ -372,4 +376,77 @@ fn max_keyframe_images_bounds_the_images_in_memory_and_changes_nothing() {
         }
     }
     assert_eq!(memory(&resumed)["keyframes_with_images"], 1);
+}
+
+/// Loop verification where the map no longer shows the old place (after a long walk its
+/// Gaussians are pruned, re-anchored or fitted again from drifted poses): with the map gone,
+/// the submap check refuses, and the second check, against the old keyframe's own map,
+/// measures the relative pose from an estimate 8 cm and 3° off, to the accuracy of tracking.
+/// Turned off, nothing is verified; a keyframe that does not see the new view is refused.
+#[test]
+fn a_loop_the_map_cannot_show_is_verified_against_the_old_keyframes_own_map() {
+    use splat::lie::Pose;
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    synth(&seq, 11);
+    let run = dir.path().join("run");
+    let o = slam(&seq, &run, &["--no-backend"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let sq = datasets_synth::Sequence::open(&seq).unwrap();
+    let state = std::fs::read_to_string(run.join("checkpoint-000011/state.json")).unwrap();
+    let mut c: splat::slam::Checkpoint = serde_json::from_str(&state).unwrap();
+    c.anchors.clear();
+    let cam = fusion::eval::camera_at(&sq.intrinsics, &Pose::identity());
+    let restore = |c: splat::slam::Checkpoint| {
+        let images = fusion::run::checkpoint::sequence_images(&sq);
+        splat::slam::Slam::restore(c, cam, Default::default(), images).unwrap()
+    };
+    let s = restore(c.clone());
+    // The keyframes at their true poses, the new one's estimate off by 8 cm and 3 degrees.
+    let gt = |k: usize| {
+        let f = s.keyframes().frame(k);
+        fusion::eval::to_pose(&sq.frames[f].c2w.unwrap())
+    };
+    let (i, j) = (0, s.keyframes().len() - 1);
+    assert!(j >= 2, "{} keyframes", j + 1);
+    let mut poses: Vec<Pose> = (0..=j).map(gt).collect();
+    let off = Pose::new(
+        nalgebra::Vector3::new(0.06, -0.04, 0.035),
+        nalgebra::Vector3::new(0.02, 0.045, -0.01),
+    );
+    poses[j] *= off;
+    let truth = gt(i).inverse() * gt(j);
+    let engine = splat::engine::Engine::Cpu;
+    let (z, msg) = s.verify_loop(&engine, i, j, &poses, 0.0).unwrap();
+    assert!(msg.contains("submap is empty: refused"), "{msg}");
+    assert!(msg.contains(&format!("keyframe {i}'s own map")), "{msg}");
+    let z = z.unwrap_or_else(|| panic!("not verified: {msg}"));
+    let e = z.inverse() * truth;
+    let (et, er) = (e.translation.vector.norm(), e.rotation.angle().to_degrees());
+    eprintln!("{msg}: {et} m, {er} deg off");
+    assert!(et < 0.01 && er < 0.3, "{et} m, {er} deg off ({msg})");
+    // Keyframe maps are kept: asking again gives the same measurement to the bit.
+    let (z2, _) = s.verify_loop(&engine, i, j, &poses, 0.0).unwrap();
+    assert_eq!(z2, Some(z));
+
+    // Without the second check the loop stays unverified.
+    let mut off_cfg = c.clone();
+    off_cfg.config.backend.verify_keyframe_iterations = 0;
+    let (z, msg) = restore(off_cfg)
+        .verify_loop(&engine, i, j, &poses, 0.0)
+        .unwrap();
+    assert!(z.is_none() && !msg.contains("own map"), "{msg}");
+
+    // A keyframe's own map placed where it does not see the new view: refused.
+    let mut far = poses.clone();
+    far[i] = poses[j]
+        * Pose::new(
+            nalgebra::Vector3::zeros(),
+            nalgebra::Vector3::new(0.0, 2.5, 0.0),
+        );
+    let (z, msg) = s.verify_loop(&engine, i, j, &far, 0.0).unwrap();
+    assert!(
+        z.is_none(),
+        "verified a loop against a view turned away: {msg}"
+    );
 }

@@ -1,6 +1,7 @@
 //! The back end: each new keyframe joins the pose graph by an odometry edge; older keyframes
 //! close in pose and covisible with it are loop candidates, verified by render-and-compare
-//! against the old part of the map; a verified loop (or external fixes) runs SA-PGO on the
+//! against the old part of the map, or where that is refused against the old keyframe's own
+//! map; a verified loop (or external fixes) runs SA-PGO on the
 //! keyframe graph, and the corrected keyframe poses move their Gaussians and frames.
 //!
 //! One method per step: [`Slam::loop_candidates`] (detection), [`Slam::verify_loop`] and
@@ -10,12 +11,15 @@
 
 use super::{Edge, FrameLog, Slam, SlamError, pose_from_array, pose_to_array};
 use crate::engine::Engine;
+use crate::gaussians::Gaussians;
 use crate::lie::Pose;
 use crate::map;
 use crate::pgo::{LmParams, LmReport, PgoError, PoseGraph, Robust};
 use crate::spectral::{ConnectivityReport, SaPgoParams, sa_pgo};
 use crate::track::{self, Observation, TrackError};
 use nalgebra::Matrix6;
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// The information matrix of standard deviations `sigma`: translation (m), rotation (degrees).
@@ -25,6 +29,38 @@ fn diag_information(sigma: [f64; 2]) -> Matrix6<f64> {
         1.0 / sigma[1].to_radians().powi(2),
     );
     Matrix6::from_diagonal(&nalgebra::Vector6::new(it, it, it, ir, ir, ir))
+}
+
+/// The keyframe maps last built for loop verification ([`Slam::keyframe_map`]), the most
+/// recently used first: derived state, not checkpointed, and a clone of the pipeline starts
+/// without them.
+#[derive(Debug, Default)]
+pub(super) struct KeyframeMaps(Mutex<VecDeque<(usize, Arc<Gaussians>)>>);
+
+impl KeyframeMaps {
+    /// How many are kept.
+    const CAPACITY: usize = 4;
+
+    fn get(&self, keyframe: usize) -> Option<Arc<Gaussians>> {
+        let mut q = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let at = q.iter().position(|(k, _)| *k == keyframe)?;
+        let hit = q.remove(at)?;
+        let m = hit.1.clone();
+        q.push_front(hit);
+        Some(m)
+    }
+
+    fn put(&self, keyframe: usize, map: Arc<Gaussians>) {
+        let mut q = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        q.push_front((keyframe, map));
+        q.truncate(Self::CAPACITY);
+    }
+}
+
+impl Clone for KeyframeMaps {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
 }
 
 /// A failure while building the pose graph.
@@ -127,11 +163,18 @@ impl Slam {
         Ok(closed)
     }
 
-    /// Render-and-compare verification of a loop between keyframes `i` (old) and `j` (new):
-    /// track `j`'s observation against the Gaussians anchored to keyframes up to
-    /// i + `submap_lead` (the old map, without what was added since); `own` is `j`'s own
-    /// tracking cost, the scale of the cost limit. Returns the measured T_i⁻¹ T_j.
-    fn verify_loop(
+    /// Render-and-compare verification of a loop between keyframes `i` (old) and `j` (new),
+    /// tracking `j`'s observation from the current estimate; `own` is `j`'s own tracking cost,
+    /// the scale of the cost limit. Returns the measured T_i⁻¹ T_j and the log line.
+    ///
+    /// First against the submap: the Gaussians anchored to keyframes up to i + `submap_lead`
+    /// (the old map without what was added since). Where that is refused, against keyframe
+    /// i's own map ([`Slam::keyframe_map`]; `verify_keyframe_iterations` 0 turns it off): the
+    /// old submap is the current map cut by anchors, so after a long walk the Gaussians of the
+    /// old place have been pruned, re-added under later anchors or fitted again from drifted
+    /// poses, and the cut covers 10-20% of the new view at a cost of 10-25 even from the true
+    /// pose (2000-frame room1 walk at 80x45), where the keyframe's own map still matches.
+    pub fn verify_loop(
         &self,
         engine: &Engine,
         i: usize,
@@ -140,49 +183,104 @@ impl Slam {
         own: f64,
     ) -> Result<(Option<Pose>, String), SlamError> {
         let b = &self.config.backend;
-        let hi = (i + b.submap_lead) as u32;
-        let keep: Vec<bool> = self.map.anchors.iter().map(|a| *a <= hi).collect();
-        let sub = self.map.gaussians.select(&keep);
-        if sub.is_empty() {
-            return Ok((None, format!("loop {i}-{j}: empty submap")));
-        }
         let kf = self.keyframe(j)?;
         let obs = Observation {
             rgb: kf.rgb(),
             depth: kf.depth(),
         };
-        // The submap lives in keyframe i's frame as currently estimated: express j's current
-        // estimate there through the stored poses.
-        let init = poses[j].inverse();
+        let hi = (i + b.submap_lead) as u32;
+        let keep: Vec<bool> = self.map.anchors.iter().map(|a| *a <= hi).collect();
+        let sub = self.map.gaussians.select(&keep);
+        // The submap lives in the world frame as currently estimated: j's current estimate.
+        let (w2c, msg) = self.verify_against(engine, &sub, &obs, &poses[j].inverse(), own)?;
+        let msg = format!("loop {i}-{j}: submap {msg}");
+        if let Some(w2c) = w2c {
+            return Ok((Some(poses[i].inverse() * w2c.inverse()), msg));
+        }
+        if b.verify_keyframe_iterations == 0 {
+            return Ok((None, msg));
+        }
+        // Keyframe i's map lives in its camera frame: j's current estimate relative to i.
+        let own_map = self.keyframe_map(engine, i)?;
+        let rel = poses[i].inverse() * poses[j];
+        let (w2c, msg2) = self.verify_against(engine, &own_map, &obs, &rel.inverse(), own)?;
+        Ok((
+            w2c.map(|w| w.inverse()),
+            format!("{msg}; keyframe {i}'s own map {msg2}"),
+        ))
+    }
+
+    /// Tracks `obs` against `map` from world-to-camera `init` and judges the result by the
+    /// tracked fraction and the cost limit (`own`: the new keyframe's own tracking cost).
+    /// Returns the tracked world-to-camera when verified, and the verdict's text.
+    fn verify_against(
+        &self,
+        engine: &Engine,
+        map: &Gaussians,
+        obs: &Observation,
+        init: &Pose,
+        own: f64,
+    ) -> Result<(Option<Pose>, String), SlamError> {
+        let b = &self.config.backend;
+        if map.is_empty() {
+            return Ok((None, "is empty: refused".into()));
+        }
         match track::track(
             engine,
-            &sub,
+            map,
             &self.cam,
             &self.raster,
-            &obs,
-            &init,
+            obs,
+            init,
             &self.config.track,
         ) {
             Ok(r) => {
                 let limit = b.verify_max_cost.max(b.verify_cost_ratio * own);
                 let ok = r.valid_fraction >= b.verify_min_valid && r.final_cost_used <= limit;
                 let msg = format!(
-                    "loop {i}-{j}: submap of {} Gaussians, tracked {:.0}% of the image, cost per used pixel {:.3} (limit {:.2}): {}",
-                    sub.len(),
+                    "of {} Gaussians, tracked {:.0}% of the image, cost per used pixel {:.3} (limit {:.2}): {}",
+                    map.len(),
                     100.0 * r.valid_fraction,
                     r.final_cost_used,
                     limit,
                     if ok { "verified" } else { "refused" }
                 );
-                if !ok {
-                    return Ok((None, msg));
-                }
-                let j_in_i = r.world_to_camera.inverse();
-                Ok((Some(poses[i].inverse() * j_in_i), msg))
+                Ok((ok.then_some(r.world_to_camera), msg))
             }
             Err(TrackError::Render(e)) => Err(e.into()),
-            Err(e) => Ok((None, format!("loop {i}-{j}: not tracked ({e})"))),
+            Err(e) => Ok((None, format!("not tracked ({e})"))),
         }
+    }
+
+    /// Keyframe `i`'s own map, in its camera frame: its colour and depth back-projected (every
+    /// `init_stride`-th pixel, as the first keyframe) and fitted to its images for
+    /// `verify_keyframe_iterations` steps. It depends on nothing but the keyframe's images
+    /// and the configuration, so the few kept for the next loops (consecutive keyframes test
+    /// the same old ones) are what a fresh build would give, and a resumed run builds them
+    /// again to the same bits.
+    fn keyframe_map(&self, engine: &Engine, i: usize) -> Result<Arc<Gaussians>, SlamError> {
+        if let Some(m) = self.keyframe_maps.get(i) {
+            return Ok(m);
+        }
+        let mut kf = self.keyframe(i)?;
+        kf.c2w = Pose::identity();
+        let mut p = self.config.map.clone();
+        p.densify_stride = self.config.init_stride;
+        let mut m = map::GaussianMap::default();
+        map::densify(&mut m, 0, &kf, None, &self.cam, &p);
+        let iterations = self.config.backend.verify_keyframe_iterations;
+        map::optimize_window(
+            engine,
+            &mut m,
+            &[&kf],
+            &self.cam,
+            &self.raster,
+            &p,
+            iterations,
+        )?;
+        let m = Arc::new(m.gaussians);
+        self.keyframe_maps.put(i, m.clone());
+        Ok(m)
     }
 
     /// SA-PGO on the keyframe graph (odometry and loop edges, and the external position fixes

@@ -35,6 +35,12 @@ pub struct BackendParams {
     /// noise 0.006·z²: own costs 3.9–5.1, consistent loops 3.6–4.6, all refused by the
     /// absolute limit alone).
     pub verify_cost_ratio: f64,
+    /// Steps fitting keyframe i's own map to its images, the second verification of a loop
+    /// the submap refuses (0: no second verification). On the 2000-frame room1 walk at 80x45
+    /// (checkpoint at 2000 frames, loops 7-14 cm and 2-3 degrees off): 30 steps tracked 20% of
+    /// the new view with the relative pose 3-8 cm off, 100 steps 34-52% and 0.4-5 cm, 200
+    /// steps no better than 100.
+    pub verify_keyframe_iterations: usize,
     /// Odometry edge standard deviations: translation (m), rotation (degrees).
     pub odometry_sigma: [f64; 2],
     /// Loop edge standard deviations: translation (m), rotation (degrees).
@@ -58,6 +64,7 @@ impl Default for BackendParams {
             verify_min_valid: 0.3,
             verify_max_cost: 4.0,
             verify_cost_ratio: 1.25,
+            verify_keyframe_iterations: 100,
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
             tau: 0.8,

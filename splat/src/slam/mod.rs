@@ -237,6 +237,8 @@ pub struct Slam {
     priors: Vec<KeyframePrior>,
     /// External plane observations on keyframes (unary factors of the pose graph).
     planes: Vec<KeyframePlane>,
+    /// Keyframe maps kept for the next loop verifications.
+    keyframe_maps: backend::KeyframeMaps,
 }
 
 impl Slam {
@@ -266,6 +268,7 @@ impl Slam {
             origin: Pose::identity(),
             priors: Vec::new(),
             planes: Vec::new(),
+            keyframe_maps: Default::default(),
         })
     }
 
