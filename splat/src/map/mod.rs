@@ -37,6 +37,7 @@ pub use densify::densify;
 pub use detail::densify_detail;
 pub use objective::mapping_loss;
 pub use prune::prune;
+pub use refine::downsampled;
 pub use refine::{MapError, RefineReport, refine};
 pub use store::{ImageSource, ImagesError, KeyframeImages, KeyframeStore};
 pub use window::optimize_window;
@@ -109,6 +110,17 @@ pub struct MapParams {
     /// frame follows its keyframe); `[0, 0]`: poses fixed. 5e-4 moves room0's keyframes by a
     /// few millimetres and lowers both the trajectory error and the photometric error.
     pub refine_pose_lr: [f32; 2],
+    /// Final refinement: every `refine_coarse_every`-th step (0: none, the default) is followed
+    /// by one more on the same keyframe at 1/`refine_coarse_factor` resolution
+    /// ([`downsampled`]: each block of pixels averaged, as a render at that scale sees it), so
+    /// that the many small detail Gaussians also composite right where several share a pixel.
+    /// It trades full-resolution fidelity for coarse: room0 s1, 40 frames at 300x170, every 2nd
+    /// step: PSNR x1 34.61 -> 34.22 dB, x1/2 33.50 -> 33.61, x1/4 32.10 -> 32.93, depth L1 at
+    /// x1/4 1.45 -> 1.26 cm (160x91: x1 33.68 -> 33.39, x1/4 32.01 -> 32.37 with every 4th
+    /// step taken at x1/4 instead); hence off.
+    pub refine_coarse_every: usize,
+    /// See `refine_coarse_every` (≥ 2).
+    pub refine_coarse_factor: u32,
     /// Detail densification rounds in the final refinement ([`densify_detail`] over every
     /// keyframe), at the starts of its epochs 1, 3, 5, … (0: none).
     pub refine_detail_rounds: usize,
@@ -181,6 +193,8 @@ impl Default for MapParams {
             refine_per_keyframe: 10,
             refine_lr_decay: 0.1,
             refine_pose_lr: [5e-4, 5e-4],
+            refine_coarse_every: 0,
+            refine_coarse_factor: 4,
             refine_detail_rounds: 1,
             detail_error: 0.03,
             detail_ssim: 0.0,

@@ -3,7 +3,7 @@
 
 use super::objective::{learning_rates, view_step};
 use super::store::ImagesError;
-use super::{GaussianMap, KeyframeStore, MapParams, camera_at, densify_detail, prune};
+use super::{GaussianMap, Keyframe, KeyframeStore, MapParams, camera_at, densify_detail, prune};
 use crate::engine::Engine;
 use crate::optim::{GaussianAdam, PoseAdam};
 use crate::raster::gpu::GpuRasterError;
@@ -22,6 +22,8 @@ use serde::{Deserialize, Serialize};
 ///   the same backward pass's pose gradient: photometric bundle adjustment, keyframe 0 fixed
 ///   for the gauge. The poses are composed without renormalising; [`crate::slam::Slam::refine`]
 ///   renormalises them and moves every frame with its keyframe.
+/// - Every `refine_coarse_every`-th step is followed by one on the same keyframe at
+///   1/`refine_coarse_factor` resolution ([`downsampled`]), without a pose step.
 /// - At the starts of epochs 1, 3, … (`refine_detail_rounds` of them) every keyframe in turn is
 ///   rendered and [`densify_detail`]ed, each seeing the previous ones' additions. The new
 ///   Gaussians' Adam moments start at zero under the shared step count, so their first steps
@@ -77,6 +79,13 @@ pub fn refine(
         let k = order[it];
         let kf = keyframes.get(k)?;
         let (l, d_pose) = view_step(engine, map, &mut adam, &kf, cam, raster, p)?;
+        if p.refine_coarse_every > 0
+            && p.refine_coarse_factor >= 2
+            && it % p.refine_coarse_every == p.refine_coarse_every - 1
+        {
+            let (small, small_cam) = downsampled(&kf, cam, p.refine_coarse_factor);
+            view_step(engine, map, &mut adam, &small, &small_cam, raster, p)?;
+        }
         if k > 0 && (lr_t > 0.0 || lr_r > 0.0) {
             // The backward pass's ∂L/∂ξ is for T_cw ← exp(ξ) T_cw.
             pose_adam[k].lr = [lr_t * f, lr_r * f];
@@ -93,6 +102,54 @@ pub fn refine(
     }
     report.pruned = prune(map, p);
     Ok(report)
+}
+
+/// Keyframe `kf` seen by `cam` at 1/`factor` resolution: each `factor`×`factor` block of
+/// pixels (the last partial row and column dropped) averaged in linear colour, its depth the
+/// mean over the block's valid pixels (invalid, 0, where fewer than half are valid), and the
+/// camera of those blocks (the pixel-centre convention kept: cx' = (cx + ½)/factor − ½).
+pub fn downsampled(kf: &Keyframe, cam: &Camera, factor: u32) -> (Keyframe, Camera) {
+    let f = factor.max(1) as usize;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let (sw, sh) = ((w / f).max(1), (h / f).max(1));
+    let s = factor.max(1) as f64;
+    let small_cam = Camera {
+        width: sw as u32,
+        height: sh as u32,
+        fx: cam.fx / s,
+        fy: cam.fy / s,
+        cx: (cam.cx + 0.5) / s - 0.5,
+        cy: (cam.cy + 0.5) / s - 0.5,
+        world_to_camera: cam.world_to_camera,
+    };
+    let mut rgb = vec![[0.0f32; 3]; sw * sh];
+    let mut depth = vec![0.0f32; sw * sh];
+    for v in 0..sh {
+        for u in 0..sw {
+            let (mut c, mut zs, mut nz) = ([0.0f64; 3], 0.0f64, 0usize);
+            let mut n = 0usize;
+            for y in v * f..((v + 1) * f).min(h) {
+                for x in u * f..((u + 1) * f).min(w) {
+                    let i = y * w + x;
+                    for (a, b) in c.iter_mut().zip(kf.rgb()[i]) {
+                        *a += f64::from(b);
+                    }
+                    let z = kf.depth()[i];
+                    if z.is_finite() && z > 0.0 {
+                        zs += f64::from(z);
+                        nz += 1;
+                    }
+                    n += 1;
+                }
+            }
+            let o = v * sw + u;
+            rgb[o] = c.map(|a| (a / n.max(1) as f64) as f32);
+            if 2 * nz >= n && nz > 0 {
+                depth[o] = (zs / nz as f64) as f32;
+            }
+        }
+    }
+    (Keyframe::new(kf.frame, kf.c2w, rgb, depth), small_cam)
 }
 
 /// Why [`refine`] (or another pass over stored keyframes) stopped.

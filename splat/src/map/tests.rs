@@ -94,7 +94,7 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
     let start = wall(9, 0.08);
     // `bound`: the images of at most that many keyframes in memory (0: all), the others read
     // again from a source that gives the views' images.
-    let run = |bound: usize| {
+    let run_with = |bound: usize, p: &MapParams| {
         let mut m = start.clone();
         let mut trace = Vec::new();
         let mut kfs = KeyframeStore::new(bound);
@@ -111,7 +111,7 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
             &mut kfs,
             &cam,
             &raster,
-            &p,
+            p,
             100,
             |i, l| trace.push((i, l)),
         )
@@ -122,6 +122,7 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
         assert!(bound == 0 || kfs.resident_count() <= bound);
         (m, r, kfs.reloads())
     };
+    let run = |bound: usize| run_with(bound, &p);
     let (a, ra, _) = run(0);
     let (b, rb, _) = run(0);
     assert_eq!(a, b, "seeded: two refinements agree exactly");
@@ -139,6 +140,35 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
     let (l0, l1) = (loss_of(&start), loss_of(&a));
     println!("colour L1 {l0:.4} -> {l1:.4}");
     assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
+    // Every other step at half resolution: the full-resolution fit still holds, and the
+    // half-resolution one is better than full-resolution steps alone give.
+    let coarse = MapParams {
+        refine_coarse_every: 2,
+        refine_coarse_factor: 2,
+        ..p.clone()
+    };
+    let (d, _, _) = run_with(0, &coarse);
+    let half_loss = |m: &GaussianMap| -> f64 {
+        views
+            .iter()
+            .map(|kf| {
+                let (small, sc) = downsampled(kf, &cam, 2);
+                let out = Engine::Cpu
+                    .render(&m.gaussians, &camera_at(&sc, &kf.c2w), &raster)
+                    .unwrap();
+                loss::l1_rgb(&out.rgb, small.rgb(), None).0
+            })
+            .sum()
+    };
+    let (ld, ha, hd) = (loss_of(&d), half_loss(&a), half_loss(&d));
+    println!(
+        "with half-resolution steps: colour L1 {ld:.4}; at half resolution {ha:.4} -> {hd:.4}"
+    );
+    assert!(ld < 0.5 * l0, "colour L1 {l0:.4} -> {ld:.4}");
+    assert!(
+        hd < ha,
+        "half-resolution L1 {ha:.4} (full-resolution steps) vs {hd:.4}"
+    );
 }
 
 #[test]
@@ -295,4 +325,69 @@ fn detail_densification_fills_the_blurred_texture_once() {
     assert_eq!(n_plain, 0);
     assert!(n_detail > 300);
     assert!(detail < 0.7 * plain, "{plain:.4} without, {detail:.4} with");
+}
+
+#[test]
+fn a_downsampled_keyframe_averages_its_blocks_and_keeps_the_pixel_centres() {
+    let cam = Camera {
+        width: 9,
+        height: 6,
+        fx: 10.0,
+        fy: 12.0,
+        cx: 4.3,
+        cy: 2.6,
+        world_to_camera: Pose::identity(),
+    };
+    let (w, h) = (9usize, 6usize);
+    let rgb: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| [i as f32, (i % w) as f32 * 0.5, 1.0 - (i / w) as f32 * 0.1])
+        .collect();
+    // Depth: valid everywhere but three pixels of block (0, 0) (one of four valid, fewer than
+    // half: invalid) and one of block (1, 0) (the mean of the other three).
+    let mut depth: Vec<f32> = (0..w * h).map(|i| 1.0 + i as f32 * 0.01).collect();
+    depth[0] = 0.0;
+    depth[1] = f32::NAN;
+    depth[w] = -1.0;
+    depth[2] = 0.0;
+    let kf = Keyframe::new(3, Pose::identity(), rgb.clone(), depth.clone());
+    let (small, sc) = downsampled(&kf, &cam, 2);
+    assert_eq!((sc.width, sc.height), (4, 3));
+    assert_eq!(small.frame, 3);
+    for v in 0..3 {
+        for u in 0..4 {
+            let block: Vec<usize> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                .iter()
+                .map(|(dx, dy)| (2 * v + dy) * w + 2 * u + dx)
+                .collect();
+            for c in 0..3 {
+                let mean = block.iter().map(|&i| f64::from(rgb[i][c])).sum::<f64>() / 4.0;
+                assert!((f64::from(small.rgb()[v * 4 + u][c]) - mean).abs() < 1e-5);
+            }
+            let valid: Vec<f64> = block
+                .iter()
+                .map(|&i| f64::from(depth[i]))
+                .filter(|z| z.is_finite() && *z > 0.0)
+                .collect();
+            let z = f64::from(small.depth()[v * 4 + u]);
+            if valid.len() * 2 >= 4 {
+                let mean = valid.iter().sum::<f64>() / valid.len() as f64;
+                assert!((z - mean).abs() < 1e-5, "block ({u}, {v}): {z} vs {mean}");
+            } else {
+                assert_eq!(z, 0.0, "block ({u}, {v})");
+            }
+        }
+    }
+    assert_eq!(small.depth()[0], 0.0);
+    assert!(small.depth()[1] > 0.0);
+    // A point on the centre of a full-resolution block (the mean of its four pixel centres)
+    // lands on the centre of the coarse pixel.
+    for (u, v) in [(0.0, 0.0), (3.0, 2.0), (1.0, 1.0)] {
+        let (x, y) = (2.0 * u + 0.5, 2.0 * v + 0.5);
+        let p = crate::raster::back_project(cam.fx, cam.fy, cam.cx, cam.cy, x, y, 2.0);
+        let (xs, ys) = (sc.fx * p.x / p.z + sc.cx, sc.fy * p.y / p.z + sc.cy);
+        assert!(
+            (xs - u).abs() < 1e-12 && (ys - v).abs() < 1e-12,
+            "{xs} {ys}"
+        );
+    }
 }
