@@ -140,10 +140,10 @@ fn refinement_lowers_the_loss_and_repeats_exactly() {
     let (l0, l1) = (loss_of(&start), loss_of(&a));
     println!("colour L1 {l0:.4} -> {l1:.4}");
     assert!(l1 < 0.5 * l0, "colour L1 {l0:.4} -> {l1:.4}");
-    // Every other step at half resolution: the full-resolution fit still holds, and the
+    // A half-resolution step after every step: the full-resolution fit still holds, and the
     // half-resolution one is better than full-resolution steps alone give.
     let coarse = MapParams {
-        refine_coarse_every: 2,
+        refine_coarse_every: 1,
         refine_coarse_factor: 2,
         ..p.clone()
     };
