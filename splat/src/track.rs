@@ -264,15 +264,7 @@ fn normal_equations(
 
 /// Halves a camera (pixel-centre convention: cx' = (cx + ½)/2 − ½).
 pub fn half_camera(cam: &Camera) -> Camera {
-    Camera {
-        width: (cam.width / 2).max(1),
-        height: (cam.height / 2).max(1),
-        fx: cam.fx / 2.0,
-        fy: cam.fy / 2.0,
-        cx: (cam.cx + 0.5) / 2.0 - 0.5,
-        cy: (cam.cy + 0.5) / 2.0 - 0.5,
-        world_to_camera: cam.world_to_camera,
-    }
+    cam.downscaled(2)
 }
 
 /// 2×2 box average of colour, and of the valid depths (0 where none of the four is valid).

@@ -107,21 +107,13 @@ pub fn refine(
 /// Keyframe `kf` seen by `cam` at 1/`factor` resolution: each `factor`×`factor` block of
 /// pixels (the last partial row and column dropped) averaged in linear colour, its depth the
 /// mean over the block's valid pixels (invalid, 0, where fewer than half are valid), and the
-/// camera of those blocks (the pixel-centre convention kept: cx' = (cx + ½)/factor − ½).
+/// camera of those blocks ([`Camera::downscaled`]). (The tracker's pyramid,
+/// [`crate::track::downsample`], halves with its own depth rule: any valid pixel counts.)
 pub fn downsampled(kf: &Keyframe, cam: &Camera, factor: u32) -> (Keyframe, Camera) {
     let f = factor.max(1) as usize;
     let (w, h) = (cam.width as usize, cam.height as usize);
-    let (sw, sh) = ((w / f).max(1), (h / f).max(1));
-    let s = factor.max(1) as f64;
-    let small_cam = Camera {
-        width: sw as u32,
-        height: sh as u32,
-        fx: cam.fx / s,
-        fy: cam.fy / s,
-        cx: (cam.cx + 0.5) / s - 0.5,
-        cy: (cam.cy + 0.5) / s - 0.5,
-        world_to_camera: cam.world_to_camera,
-    };
+    let small_cam = cam.downscaled(factor);
+    let (sw, sh) = (small_cam.width as usize, small_cam.height as usize);
     let mut rgb = vec![[0.0f32; 3]; sw * sh];
     let mut depth = vec![0.0f32; sw * sh];
     for v in 0..sh {

@@ -116,6 +116,22 @@ pub fn back_project(fx: f64, fy: f64, cx: f64, cy: f64, u: f64, v: f64, z: f64) 
 }
 
 impl Camera {
+    /// The camera of `factor`×`factor` pixel blocks (the last partial row and column dropped;
+    /// the pixel-centre convention kept: cx' = (cx + ½)/factor − ½).
+    pub fn downscaled(&self, factor: u32) -> Camera {
+        let f = factor.max(1);
+        let s = f64::from(f);
+        Camera {
+            width: (self.width / f).max(1),
+            height: (self.height / f).max(1),
+            fx: self.fx / s,
+            fy: self.fy / s,
+            cx: (self.cx + 0.5) / s - 0.5,
+            cy: (self.cy + 0.5) / s - 0.5,
+            world_to_camera: self.world_to_camera,
+        }
+    }
+
     /// [`back_project`] with this camera's intrinsics (camera frame).
     pub fn unproject(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
         back_project(self.fx, self.fy, self.cx, self.cy, u, v, z)
