@@ -11,8 +11,21 @@
 //! Each residual gets a Huber weight (threshold `huber` in σ units, iteratively reweighted),
 //! the 6×6 normal equations are summed in f64 and solved with Marquardt damping
 //! (H + λ diag H) δ = −g, shortened to at most `max_step`; the step is taken on the left,
-//! T_cw ← exp(δ) T_cw. A step that raises the robust cost over the pixels both poses use (or
-//! loses more than a tenth of them) is refused and λ grows tenfold; an accepted one shrinks it.
+//! T_cw ← exp(δ) T_cw. A step is refused, and λ grows tenfold, when it raises the robust cost
+//! over the pixels both poses use or loses more than a tenth of them; with `full_mean_test`,
+//! also when it raises the mean over all observed pixels with an uncovered one counted at the
+//! Huber threshold (a step can buy a better fit of the pixels it keeps by pushing the ones that
+//! fit badly out of the map's silhouette). An accepted step shrinks λ.
+//!
+//! Two options (off by default) hold the directions the images leave open (a wall seen alone
+//! fixes its distance and the orientation, not the slide along it):
+//! - `rotation_iterations` renders at the coarsest level step the orientation alone first. The
+//!   constant-velocity prediction is far better in position than in orientation (a hand turns
+//!   the camera by a degree between frames and hardly moves it), and an orientation error seen
+//!   on a plain wall looks like a slide: six-DoF steps from it take the slide as well.
+//! - An optional motion prior (`prior_sigma`) on the camera centre and orientation about the
+//!   prediction.
+//!
 //! Tracking stops when a step falls below `tol_translation` and `tol_rotation` (converged:
 //! an accepted one, or an undamped one proposed from the current pose, which is then taken
 //! without a render), or after `max_iterations` renders.
@@ -60,6 +73,18 @@ pub struct TrackParams {
     /// Largest step per iteration: translation (m) and rotation (rad); longer steps are
     /// scaled down (a trust region against leaps into another basin).
     pub max_step: [f64; 2],
+    /// Motion prior: the standard deviation (m, 0: no prior) of the camera centre about the
+    /// predicted one, and (rad, 0: none) of the orientation about the predicted one. It holds the
+    /// directions the images leave open (a plain wall seen alone fixes its distance and the
+    /// orientation, not the slide along it) at the prediction.
+    pub prior_sigma: [f64; 2],
+    /// Renders at the coarsest level (the full resolution without one) that step the
+    /// orientation alone, before the six-DoF steps (0: none).
+    pub rotation_iterations: usize,
+    /// Refuse a step that raises the mean robust cost over all observed pixels, a pixel the
+    /// map does not cover counted at the Huber threshold, as well (not only the cost over the
+    /// pixels both poses use).
+    pub full_mean_test: bool,
 }
 
 impl Default for TrackParams {
@@ -77,6 +102,9 @@ impl Default for TrackParams {
             coarse_levels: 1,
             coarse_iterations: 5,
             max_step: [0.02, 0.035],
+            prior_sigma: [0.0, 0.0],
+            rotation_iterations: 0,
+            full_mean_test: false,
         }
     }
 }
@@ -175,12 +203,16 @@ struct Normal {
     observed: usize,
     /// Robust cost of every pixel (negative: not used).
     pixel_cost: Vec<f32>,
+    /// The motion prior's cost (0 without one).
+    prior_cost: f64,
 }
 
-/// Whether `next` improves on `cur`: the mean robust cost over the pixels both use must not
-/// rise, and `next` must keep at least 90 % of `cur`'s pixels (the pixel sets differ between
-/// poses, so their own means are not comparable: the silhouette border moves with the pose).
-fn improves(cur: &Normal, next: &Normal) -> bool {
+/// Whether `next` improves on `cur`: the robust cost over the pixels both use (the pixel sets
+/// differ between poses, so their own means are not comparable: the silhouette border moves
+/// with the pose) must not rise, nor, with `full_mean_test`, the mean over the observed pixels
+/// with an uncovered one at the Huber threshold (each with the motion prior's cost); and `next`
+/// must keep at least 90 % of `cur`'s pixels.
+fn improves(cur: &Normal, next: &Normal, p: &TrackParams) -> bool {
     let (mut a, mut b, mut n) = (0.0f64, 0.0f64, 0usize);
     for (x, y) in cur.pixel_cost.iter().zip(&next.pixel_cost) {
         if *x >= 0.0 && *y >= 0.0 {
@@ -189,7 +221,39 @@ fn improves(cur: &Normal, next: &Normal) -> bool {
             n += 1;
         }
     }
-    n > 0 && b <= a && (next.used as f64) >= 0.9 * cur.used as f64
+    n > 0
+        && b + next.prior_cost <= a + cur.prior_cost
+        && (next.used as f64) >= 0.9 * cur.used as f64
+        && (!p.full_mean_test
+            || next.mean(p.huber) + next.prior_cost / next.observed.max(1) as f64
+                <= cur.mean(p.huber) + cur.prior_cost / cur.observed.max(1) as f64)
+}
+
+/// Adds the motion prior at `pose` about `prior` (both world-to-camera) to the normal
+/// equations. With the step taken on the left, T ← exp(δ) T, δ = [ρ, φ]: the camera centre
+/// moves by −Rᵀρ, so its offset from the predicted centre, in the camera frame, e_t = R (c −
+/// c_pred), has the residual e_t − ρ; the orientation's, e_r = log(R R_predᵀ), has φ + e_r.
+fn add_prior(n: &mut Normal, pose: &Pose, prior: &Pose, p: &TrackParams) {
+    let [st, sr] = p.prior_sigma;
+    let centre = |q: &Pose| -(q.rotation.inverse() * q.translation.vector);
+    if st > 0.0 {
+        let e = pose.rotation * (centre(pose) - centre(prior));
+        let w = 1.0 / (st * st);
+        for k in 0..3 {
+            n.h[(k, k)] += w;
+            n.g[k] -= w * e[k];
+        }
+        n.prior_cost += 0.5 * w * e.norm_squared();
+    }
+    if sr > 0.0 {
+        let e = (pose.rotation * prior.rotation.inverse()).scaled_axis();
+        let w = 1.0 / (sr * sr);
+        for k in 0..3 {
+            n.h[(k + 3, k + 3)] += w;
+            n.g[k + 3] += w * e[k];
+        }
+        n.prior_cost += 0.5 * w * e.norm_squared();
+    }
 }
 
 impl Normal {
@@ -223,6 +287,7 @@ fn normal_equations(
         cost: 0.0,
         used: 0,
         pixel_cost: vec![-1.0; out.alpha.len()],
+        prior_cost: 0.0,
         observed: obs
             .depth
             .iter()
@@ -338,28 +403,38 @@ pub fn track(
     let mut first_cost = None;
     let mut history = Vec::new();
     let mut level_costs = Vec::new();
-    let mut run = |c: &Camera, o: &Observation, max_iterations: usize, pose: &Pose| {
+    let mut run = |c: &Camera, o: &Observation, max_iterations: usize, pose: &Pose, rot: bool| {
         let lp = TrackParams {
             max_iterations,
             ..p.clone()
         };
-        let r = track_level(&map, c, o, pose, &lp)?;
+        let r = track_level(&map, c, o, pose, init, &lp, rot)?;
         renders += r.iterations;
         first_cost.get_or_insert(r.initial_cost);
         level_costs.push((r.initial_cost, r.final_cost, r.iterations));
         history.extend(r.history.iter().copied());
         Ok::<_, TrackError>(r)
     };
-    for (c, rgb, depth) in coarse.iter().rev() {
+    for (k, (c, rgb, depth)) in coarse.iter().rev().enumerate() {
         let o = Observation { rgb, depth };
+        if k == 0 && p.rotation_iterations > 0 {
+            match run(c, &o, p.rotation_iterations, &pose, true) {
+                Ok(r) => pose = r.world_to_camera,
+                Err(TrackError::NotEnoughOverlap(..)) => {}
+                Err(e) => return Err(e),
+            }
+        }
         // A coarse level that sees too little of the map is skipped: the finer one decides.
-        match run(c, &o, p.coarse_iterations, &pose) {
+        match run(c, &o, p.coarse_iterations, &pose, false) {
             Ok(r) => pose = r.world_to_camera,
             Err(TrackError::NotEnoughOverlap(..)) => {}
             Err(e) => return Err(e),
         }
     }
-    let r = run(cam, obs, p.max_iterations, &pose)?;
+    if coarse.is_empty() && p.rotation_iterations > 0 {
+        pose = run(cam, obs, p.rotation_iterations, &pose, true)?.world_to_camera;
+    }
+    let r = run(cam, obs, p.max_iterations, &pose, false)?;
     Ok(TrackResult {
         iterations: renders,
         initial_cost: first_cost.unwrap_or(r.initial_cost),
@@ -389,7 +464,9 @@ fn track_level(
     cam: &Camera,
     obs: &Observation,
     init: &Pose,
+    prior: &Pose,
     p: &TrackParams,
+    rotation_only: bool,
 ) -> Result<TrackResult, TrackError> {
     let np = (cam.width * cam.height) as usize;
     let at = |pose: &Pose| Camera {
@@ -399,6 +476,7 @@ fn track_level(
     let mut pose = *init;
     let (out, jac) = map.render(&at(&pose))?;
     let mut cur = normal_equations(&out, &jac, obs, p);
+    add_prior(&mut cur, &pose, prior, p);
     let need = p.min_valid_fraction * np as f64;
     if (cur.used as f64) < need {
         return Err(TrackError::NotEnoughOverlap(
@@ -417,7 +495,19 @@ fn track_level(
         for k in 0..6 {
             a[(k, k)] += lambda * cur.h[(k, k)].max(1e-9);
         }
-        let Some(mut delta) = a.cholesky().map(|c| -c.solve(&cur.g)) else {
+        let solved = if rotation_only {
+            let (ar, gr) = (
+                a.fixed_view::<3, 3>(3, 3).into_owned(),
+                cur.g.fixed_rows::<3>(3).into_owned(),
+            );
+            ar.cholesky().map(|c| {
+                let d = -c.solve(&gr);
+                Vector6::new(0.0, 0.0, 0.0, d[0], d[1], d[2])
+            })
+        } else {
+            a.cholesky().map(|c| -c.solve(&cur.g))
+        };
+        let Some(mut delta) = solved else {
             lambda *= 10.0;
             iterations += 1;
             continue;
@@ -440,14 +530,15 @@ fn track_level(
         }
         let (out, jac) = map.render(&at(&cand))?;
         iterations += 1;
-        let next = normal_equations(&out, &jac, obs, p);
+        let mut next = normal_equations(&out, &jac, obs, p);
+        add_prior(&mut next, &cand, prior, p);
         history.push(TrackStep {
             cost: mean(&next),
             accepted: false,
             step_translation: delta.fixed_rows::<3>(0).norm(),
             step_rotation: delta.fixed_rows::<3>(3).norm(),
         });
-        if (next.used as f64) >= need && improves(&cur, &next) {
+        if (next.used as f64) >= need && improves(&cur, &next, p) {
             pose = cand;
             cur = next;
             if let Some(h) = history.last_mut() {
@@ -473,4 +564,280 @@ fn track_level(
         levels: Vec::new(),
         history,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera(world_to_camera: Pose) -> Camera {
+        Camera {
+            width: 40,
+            height: 30,
+            fx: 40.0,
+            fy: 40.0,
+            cx: 20.0,
+            cy: 15.0,
+            world_to_camera,
+        }
+    }
+
+    /// An n × n grid of overlapping Gaussians on the plane z = 2 (up to `relief` behind it),
+    /// wider than the view from near the origin, coloured by `colour(i, j)`.
+    fn wall(n: usize, relief: f32, colour: impl Fn(usize, usize) -> [f32; 3]) -> Gaussians {
+        let mut g = Gaussians::default();
+        let s = 3.0 / (n - 1) as f32;
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (-1.5 + i as f32 * s, -1.1 + j as f32 * s * 0.75);
+                // Distinct depths: overlapping Gaussians at one depth would swap their order
+                // with any step, and the composite with it.
+                let z = 2.0 + relief * ((7 * i + 3 * j) % 11) as f32 / 10.0;
+                g.push(
+                    [x, y, z],
+                    [(0.6 * s).ln(), (0.45 * s).ln(), (0.01f32).ln()],
+                    [1.0, 0.0, 0.0, 0.0],
+                    6.0,
+                    colour(i, j),
+                );
+            }
+        }
+        g
+    }
+
+    fn offset(x: f64, y: f64, z: f64) -> Pose {
+        Pose::from_parts(Translation3::new(x, y, z), UnitQuaternion::identity())
+    }
+
+    /// Tracks the render of `g` at the camera-to-world pose `truth` from the prediction
+    /// `pred` (camera-to-world); returns the estimated camera-to-world pose.
+    fn track_render(g: &Gaussians, truth: &Pose, pred: &Pose, p: &TrackParams) -> Pose {
+        let raster = RasterParams::default();
+        let out = Engine::Cpu
+            .render(g, &camera(truth.inverse()), &raster)
+            .unwrap();
+        let depth: Vec<f32> = (0..out.alpha.len())
+            .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
+            .collect();
+        let obs = Observation {
+            rgb: &out.rgb,
+            depth: &depth,
+        };
+        let r = track(
+            &Engine::Cpu,
+            g,
+            &camera(Pose::identity()),
+            &raster,
+            &obs,
+            &pred.inverse(),
+            p,
+        )
+        .unwrap();
+        r.world_to_camera.inverse()
+    }
+
+    #[test]
+    fn the_motion_priors_gradient_and_hessian_match_finite_differences() {
+        let pose = Pose::from_parts(
+            Translation3::new(0.3, -0.2, 0.5),
+            UnitQuaternion::from_euler_angles(0.2, -0.1, 0.3),
+        );
+        let prior = Pose::from_parts(
+            Translation3::new(0.31, -0.195, 0.49),
+            UnitQuaternion::from_euler_angles(0.21, -0.11, 0.29),
+        );
+        let p = TrackParams {
+            prior_sigma: [0.004, 0.01],
+            ..TrackParams::default()
+        };
+        let at = |d: &Vector6<f64>| {
+            let mut n = Normal {
+                h: Matrix6::zeros(),
+                g: Vector6::zeros(),
+                cost: 0.0,
+                used: 0,
+                observed: 0,
+                pixel_cost: Vec::new(),
+                prior_cost: 0.0,
+            };
+            add_prior(&mut n, &renormalized(&(left_step(d) * pose)), &prior, &p);
+            n
+        };
+        let n0 = at(&Vector6::zeros());
+        assert!(n0.prior_cost > 1.0, "the test needs a prior that costs");
+        let eps = 1e-6;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = eps;
+            let (up, down) = (at(&d), at(&-d));
+            let fd = (up.prior_cost - down.prior_cost) / (2.0 * eps);
+            let tol = 1e-4 * n0.g.norm();
+            assert!(
+                (fd - n0.g[k]).abs() < tol,
+                "gradient {k}: {fd} by differences, {} analytic",
+                n0.g[k]
+            );
+            // Gauss–Newton: the Hessian is JᵀWJ, the gradient's derivative up to terms in the
+            // residual (small here: the offsets are millimetres and hundredths of a radian).
+            let fd_h = (up.g - down.g) / (2.0 * eps);
+            for m in 0..6 {
+                let h = n0.h[(m, k)];
+                assert!(
+                    (fd_h[m] - h).abs() < 0.02 * n0.h[(k, k)].max(n0.h[(m, m)]),
+                    "H[{m},{k}]: {} by differences, {h} analytic",
+                    fd_h[m]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_motion_prior_holds_the_slide_a_plain_wall_leaves_open() {
+        // A plain wall fixes the distance to it, not the slide along it.
+        let g = wall(31, 0.0, |_, _| [0.5, 0.4, 0.3]);
+        let truth = Pose::identity();
+        let pred = offset(0.01, -0.005, 0.02);
+        let p = TrackParams {
+            prior_sigma: [0.002, 0.0],
+            max_iterations: 20,
+            ..TrackParams::default()
+        };
+        let est = track_render(&g, &truth, &pred, &p);
+        let t = est.translation.vector;
+        assert!(
+            t.z.abs() < 1e-3,
+            "distance to the wall not corrected: {t:?}"
+        );
+        assert!(
+            (t.x - 0.01).abs() < 1e-3 && (t.y + 0.005).abs() < 1e-3,
+            "the slide along the wall left the prediction: {t:?}"
+        );
+    }
+
+    #[test]
+    fn the_motion_prior_gives_way_where_the_images_fix_the_pose() {
+        // A checkered wall fixes the slide as well: a prediction 8 mm off along the wall comes
+        // back to the truth, the prior costing under a millimetre.
+        let g = wall(25, 0.03, |i, j| {
+            if (i / 2 + j / 2) % 2 == 0 {
+                [0.9, 0.8, 0.2]
+            } else {
+                [0.1, 0.2, 0.7]
+            }
+        });
+        let truth = offset(0.05, 0.02, 0.0);
+        let pred = offset(0.058, 0.02, 0.004);
+        for prior in [0.0, 0.002] {
+            let p = TrackParams {
+                prior_sigma: [prior, 0.0],
+                max_iterations: 20,
+                ..TrackParams::default()
+            };
+            let est = track_render(&g, &truth, &pred, &p);
+            let e = (est.translation.vector - truth.translation.vector).norm();
+            assert!(e < 1e-3, "prior {prior}: {e} m from the truth");
+        }
+    }
+
+    #[test]
+    fn the_full_mean_test_refuses_a_step_that_sheds_badly_fitting_pixels() {
+        // 20 observed pixels; the step lowers the 18 it keeps a little and drops the two
+        // that cost most out of the silhouette.
+        let normal = |costs: &[f32]| Normal {
+            h: Matrix6::zeros(),
+            g: Vector6::zeros(),
+            cost: costs
+                .iter()
+                .filter(|c| **c >= 0.0)
+                .map(|c| f64::from(*c))
+                .sum(),
+            used: costs.iter().filter(|c| **c >= 0.0).count(),
+            observed: 20,
+            pixel_cost: costs.to_vec(),
+            prior_cost: 0.0,
+        };
+        let mut a = vec![0.5f32; 20];
+        a[0] = 3.0;
+        a[1] = 3.0;
+        let mut b = vec![0.45f32; 20];
+        b[0] = -1.0;
+        b[1] = -1.0;
+        let (cur, next) = (normal(&a), normal(&b));
+        let plain = TrackParams::default();
+        assert!(improves(&cur, &next, &plain), "the common pixels improve");
+        let full = TrackParams {
+            full_mean_test: true,
+            ..plain
+        };
+        assert!(!improves(&cur, &next, &full), "coverage was bought");
+        // A step that keeps every pixel and lowers them passes both.
+        let c = normal(&vec![0.4f32; 20]);
+        assert!(improves(&cur, &c, &full));
+    }
+
+    #[test]
+    fn rotation_steps_come_first_and_hold_the_position() {
+        // A prediction off by 1.5 degrees of yaw, the error a hand makes: the orientation is
+        // stepped alone first (no translation in those steps), then six-DoF steps finish.
+        let g = wall(25, 0.03, |i, j| {
+            if (i / 2 + j / 2) % 2 == 0 {
+                [0.9, 0.8, 0.2]
+            } else {
+                [0.1, 0.2, 0.7]
+            }
+        });
+        let truth = offset(0.02, 0.0, 0.0);
+        let pred = Pose::from_parts(
+            Translation3::new(0.02, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 1.5f64.to_radians(), 0.0),
+        );
+        let raster = RasterParams::default();
+        let out = Engine::Cpu
+            .render(&g, &camera(truth.inverse()), &raster)
+            .unwrap();
+        let depth: Vec<f32> = (0..out.alpha.len())
+            .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
+            .collect();
+        let obs = Observation {
+            rgb: &out.rgb,
+            depth: &depth,
+        };
+        let p = TrackParams {
+            rotation_iterations: 3,
+            coarse_levels: 0,
+            max_iterations: 20,
+            ..TrackParams::default()
+        };
+        // Without a coarse level the rotation steps run at full resolution.
+        let r = track(
+            &Engine::Cpu,
+            &g,
+            &camera(Pose::identity()),
+            &raster,
+            &obs,
+            &pred.inverse(),
+            &p,
+        )
+        .unwrap();
+        assert_eq!(r.levels.len(), 2, "a rotation stage and the six-DoF level");
+        let rot = r.levels[0].2 - 1;
+        assert!(rot >= 1, "the rotation stage stepped");
+        assert!(
+            r.history[..rot].iter().all(|h| h.step_translation == 0.0),
+            "{:?}",
+            r.history
+        );
+        assert!(
+            r.levels[0].1 < r.levels[0].0,
+            "the rotation steps lowered the cost"
+        );
+        let est = r.world_to_camera.inverse();
+        let e = truth.inverse() * est;
+        assert!(
+            e.translation.vector.norm() < 5e-4 && e.rotation.angle() < 0.02f64.to_radians(),
+            "{} m, {} deg from the truth",
+            e.translation.vector.norm(),
+            e.rotation.angle().to_degrees()
+        );
+    }
 }
