@@ -771,7 +771,7 @@ mod tests {
         };
         assert!(!improves(&cur, &next, &full), "coverage was bought");
         // A step that keeps every pixel and lowers them passes both.
-        let c = normal(&vec![0.4f32; 20]);
+        let c = normal(&[0.4f32; 20]);
         assert!(improves(&cur, &c, &full));
     }
 
