@@ -605,13 +605,24 @@ mod tests {
         g
     }
 
+    /// A wall with 3 cm of relief and 2 × 2-Gaussian cells of two colours.
+    fn checkered_wall() -> Gaussians {
+        wall(25, 0.03, |i, j| {
+            if (i / 2 + j / 2) % 2 == 0 {
+                [0.9, 0.8, 0.2]
+            } else {
+                [0.1, 0.2, 0.7]
+            }
+        })
+    }
+
     fn offset(x: f64, y: f64, z: f64) -> Pose {
         Pose::from_parts(Translation3::new(x, y, z), UnitQuaternion::identity())
     }
 
     /// Tracks the render of `g` at the camera-to-world pose `truth` from the prediction
-    /// `pred` (camera-to-world); returns the estimated camera-to-world pose.
-    fn track_render(g: &Gaussians, truth: &Pose, pred: &Pose, p: &TrackParams) -> Pose {
+    /// `pred` (camera-to-world).
+    fn track_render(g: &Gaussians, truth: &Pose, pred: &Pose, p: &TrackParams) -> TrackResult {
         let raster = RasterParams::default();
         let out = Engine::Cpu
             .render(g, &camera(truth.inverse()), &raster)
@@ -623,7 +634,7 @@ mod tests {
             rgb: &out.rgb,
             depth: &depth,
         };
-        let r = track(
+        track(
             &Engine::Cpu,
             g,
             &camera(Pose::identity()),
@@ -632,8 +643,7 @@ mod tests {
             &pred.inverse(),
             p,
         )
-        .unwrap();
-        r.world_to_camera.inverse()
+        .unwrap()
     }
 
     #[test]
@@ -702,7 +712,9 @@ mod tests {
             max_iterations: 20,
             ..TrackParams::default()
         };
-        let est = track_render(&g, &truth, &pred, &p);
+        let est = track_render(&g, &truth, &pred, &p)
+            .world_to_camera
+            .inverse();
         let t = est.translation.vector;
         assert!(
             t.z.abs() < 1e-3,
@@ -718,13 +730,7 @@ mod tests {
     fn the_motion_prior_gives_way_where_the_images_fix_the_pose() {
         // A checkered wall fixes the slide as well: a prediction 8 mm off along the wall comes
         // back to the truth, the prior costing under a millimetre.
-        let g = wall(25, 0.03, |i, j| {
-            if (i / 2 + j / 2) % 2 == 0 {
-                [0.9, 0.8, 0.2]
-            } else {
-                [0.1, 0.2, 0.7]
-            }
-        });
+        let g = checkered_wall();
         let truth = offset(0.05, 0.02, 0.0);
         let pred = offset(0.058, 0.02, 0.004);
         for prior in [0.0, 0.002] {
@@ -733,7 +739,9 @@ mod tests {
                 max_iterations: 20,
                 ..TrackParams::default()
             };
-            let est = track_render(&g, &truth, &pred, &p);
+            let est = track_render(&g, &truth, &pred, &p)
+                .world_to_camera
+                .inverse();
             let e = (est.translation.vector - truth.translation.vector).norm();
             assert!(e < 1e-3, "prior {prior}: {e} m from the truth");
         }
@@ -779,29 +787,12 @@ mod tests {
     fn rotation_steps_come_first_and_hold_the_position() {
         // A prediction off by 1.5 degrees of yaw, the error a hand makes: the orientation is
         // stepped alone first (no translation in those steps), then six-DoF steps finish.
-        let g = wall(25, 0.03, |i, j| {
-            if (i / 2 + j / 2) % 2 == 0 {
-                [0.9, 0.8, 0.2]
-            } else {
-                [0.1, 0.2, 0.7]
-            }
-        });
+        let g = checkered_wall();
         let truth = offset(0.02, 0.0, 0.0);
         let pred = Pose::from_parts(
             Translation3::new(0.02, 0.0, 0.0),
             UnitQuaternion::from_euler_angles(0.0, 1.5f64.to_radians(), 0.0),
         );
-        let raster = RasterParams::default();
-        let out = Engine::Cpu
-            .render(&g, &camera(truth.inverse()), &raster)
-            .unwrap();
-        let depth: Vec<f32> = (0..out.alpha.len())
-            .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
-            .collect();
-        let obs = Observation {
-            rgb: &out.rgb,
-            depth: &depth,
-        };
         let p = TrackParams {
             rotation_iterations: 3,
             coarse_levels: 0,
@@ -809,16 +800,7 @@ mod tests {
             ..TrackParams::default()
         };
         // Without a coarse level the rotation steps run at full resolution.
-        let r = track(
-            &Engine::Cpu,
-            &g,
-            &camera(Pose::identity()),
-            &raster,
-            &obs,
-            &pred.inverse(),
-            &p,
-        )
-        .unwrap();
+        let r = track_render(&g, &truth, &pred, &p);
         assert_eq!(r.levels.len(), 2, "a rotation stage and the six-DoF level");
         let rot = r.levels[0].2 - 1;
         assert!(rot >= 1, "the rotation stage stepped");
