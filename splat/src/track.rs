@@ -224,9 +224,7 @@ fn improves(cur: &Normal, next: &Normal, p: &TrackParams) -> bool {
     n > 0
         && b + next.prior_cost <= a + cur.prior_cost
         && (next.used as f64) >= 0.9 * cur.used as f64
-        && (!p.full_mean_test
-            || next.mean(p.huber) + next.prior_cost / next.observed.max(1) as f64
-                <= cur.mean(p.huber) + cur.prior_cost / cur.observed.max(1) as f64)
+        && (!p.full_mean_test || next.mean_with_prior(p.huber) <= cur.mean_with_prior(p.huber))
 }
 
 /// Adds the motion prior at `pose` about `prior` (both world-to-camera) to the normal
@@ -263,6 +261,11 @@ impl Normal {
     fn mean(&self, huber: f64) -> f64 {
         let miss = 4.0 * 0.5 * huber * huber;
         (self.cost + miss * (self.observed - self.used) as f64) / self.observed.max(1) as f64
+    }
+
+    /// [`Normal::mean`] with the motion prior's cost spread over the observed pixels.
+    fn mean_with_prior(&self, huber: f64) -> f64 {
+        self.mean(huber) + self.prior_cost / self.observed.max(1) as f64
     }
 }
 
@@ -415,24 +418,24 @@ pub fn track(
         history.extend(r.history.iter().copied());
         Ok::<_, TrackError>(r)
     };
-    for (k, (c, rgb, depth)) in coarse.iter().rev().enumerate() {
-        let o = Observation { rgb, depth };
-        if k == 0 && p.rotation_iterations > 0 {
-            match run(c, &o, p.rotation_iterations, &pose, true) {
-                Ok(r) => pose = r.world_to_camera,
-                Err(TrackError::NotEnoughOverlap(..)) => {}
-                Err(e) => return Err(e),
-            }
-        }
-        // A coarse level that sees too little of the map is skipped: the finer one decides.
-        match run(c, &o, p.coarse_iterations, &pose, false) {
+    // The levels, coarsest first; the finest is the observation itself.
+    let levels: Vec<(&Camera, Observation)> = coarse
+        .iter()
+        .rev()
+        .map(|(c, rgb, depth)| (c, Observation { rgb, depth }))
+        .chain(std::iter::once((cam, *obs)))
+        .collect();
+    // Before the finest level's steps: the orientation alone at the coarsest level, then each
+    // coarse level. A stage that sees too little of the map is skipped: the finer one decides.
+    let rotation = (p.rotation_iterations > 0).then_some((0, p.rotation_iterations, true));
+    let coarse_stages = (0..levels.len() - 1).map(|k| (k, p.coarse_iterations, false));
+    for (k, iterations, rot) in rotation.into_iter().chain(coarse_stages) {
+        let (c, o) = &levels[k];
+        match run(c, o, iterations, &pose, rot) {
             Ok(r) => pose = r.world_to_camera,
             Err(TrackError::NotEnoughOverlap(..)) => {}
             Err(e) => return Err(e),
         }
-    }
-    if coarse.is_empty() && p.rotation_iterations > 0 {
-        pose = run(cam, obs, p.rotation_iterations, &pose, true)?.world_to_camera;
     }
     let r = run(cam, obs, p.max_iterations, &pose, false)?;
     Ok(TrackResult {
@@ -570,15 +573,11 @@ fn track_level(
 mod tests {
     use super::*;
 
+    /// The mapping tests' 40 × 30 camera at `world_to_camera`.
     fn camera(world_to_camera: Pose) -> Camera {
         Camera {
-            width: 40,
-            height: 30,
-            fx: 40.0,
-            fy: 40.0,
-            cx: 20.0,
-            cy: 15.0,
             world_to_camera,
+            ..crate::map::tests::camera()
         }
     }
 

@@ -280,4 +280,4 @@ fn unproject(cam: &Camera, u: usize, v: usize, z: f64) -> Vector3<f64> {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

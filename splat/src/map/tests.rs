@@ -6,7 +6,7 @@ use crate::loss;
 use crate::raster::RasterParams;
 use nalgebra::UnitQuaternion;
 
-fn camera() -> Camera {
+pub(crate) fn camera() -> Camera {
     Camera {
         width: 40,
         height: 30,
