@@ -91,6 +91,8 @@ pub struct RunOptions {
     pub params: BpParams,
     /// Radius of the uniform prior ball around the first true position, metres.
     pub prior_radius: f64,
+    /// Half width per axis of the uniform velocity prior about rest, m/s.
+    pub prior_speed: f64,
     /// Standard deviation of the noise put on the true orientation fed to the filter, radians
     /// (the visual tracker's orientation later).
     pub orientation_noise: f64,
@@ -134,7 +136,7 @@ pub fn run_filter(
         position: start,
         position_radius: opts.prior_radius,
         velocity: DVec3::ZERO,
-        velocity_radius: 0.1,
+        velocity_radius: opts.prior_speed,
     };
     // The orientation input is uncertain by `orientation_noise`: every angle measurement inherits
     // it (added in quadrature to the filter's angle floor), or the filter trusts the angles too

@@ -46,6 +46,7 @@ fn filter_and_score(
             ..BpParams::indoor_3d()
         },
         prior_radius: 0.3,
+        prior_speed: 1.0,
         orientation_noise: 0.5f64.to_radians(),
         seed: 1,
     };

@@ -151,6 +151,7 @@ fn radio_driver_writes_the_run_and_tracks_the_agent() {
         frames: None,
         config: None,
         prior_radius: 0.3,
+        prior_speed: 0.1,
         skip: 5,
         min_visible: 5,
         ospa_c: 1.0,

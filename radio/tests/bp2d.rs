@@ -211,9 +211,9 @@ fn reference_scenario() -> (radio::scenario::Scenario, radio::BpParams) {
 }
 
 /// The whole 900-step reference run at the default configuration (10 000 particles, seed 1).
-/// Measured: agent RMSE 11.2 cm with the VA spread floor (default 3), 16.2 cm without it
-/// (`anchor_spread_floor` 0, the earlier default), against the reference's 12.5 cm at 100 000
-/// particles.
+/// Measured: agent RMSE 5.3 cm with the least-squares refinement (the default), 11.2 cm without
+/// it and 16.2 cm without the VA spread floor either, against the reference's 12.5 cm at
+/// 100 000 particles.
 #[test]
 fn reference_scenario_full_run_beats_the_earlier_default() {
     let (scenario, params) = reference_scenario();
@@ -222,8 +222,9 @@ fn reference_scenario_full_run_beats_the_earlier_default() {
         "reference scenario, 900 steps, {} particles: agent RMSE {:.4} m, final {:.4}, detected {:?}",
         params.particles, r.rmse, r.last, r.detected
     );
-    assert!(r.rmse < 0.14, "agent RMSE {} m", r.rmse);
+    assert!(r.rmse < 0.08, "agent RMSE {} m", r.rmse);
     assert!(r.last < 0.5, "final error {} m", r.last);
+    assert!(r.ospa.iter().all(|o| *o < 0.15), "OSPA {:?}", r.ospa);
 }
 
 /// Fresh draw 14 of the reference scenario's measurements (its own statistics): the draw on
@@ -246,4 +247,39 @@ fn a_hard_fresh_draw_keeps_the_agent() {
     );
     assert!(r.rmse < 0.17, "agent RMSE {} m", r.rmse);
     assert!(r.last < 0.5, "final error {} m", r.last);
+}
+
+/// The first 300 steps of the reference scenario at 2000 particles: the default (with the
+/// least-squares refinement) against the landed default before it (`refine_iterations` 0).
+#[test]
+fn the_refinement_beats_the_filter_alone_on_a_short_run() {
+    let (scenario, params) = reference_scenario();
+    let params = BpParams {
+        particles: 2000,
+        ..params
+    };
+    let new = run(&scenario, &params, Some(300), [10.0, 1.0]).unwrap();
+    let old = run(
+        &scenario,
+        &BpParams {
+            refine_iterations: 0,
+            ..params.clone()
+        },
+        Some(300),
+        [10.0, 1.0],
+    )
+    .unwrap();
+    println!(
+        "300 steps, 2000 particles: agent RMSE {:.4} m with the refinement, {:.4} m without; OSPA {:?} / {:?}",
+        new.rmse, old.rmse, new.ospa, old.ospa
+    );
+    // Measured: 6.6 cm and OSPA [0.04, 0.12] m with it; 8.7 cm and [0.60, 0.45] m without.
+    assert!(new.rmse < 0.075, "agent RMSE {} m", new.rmse);
+    assert!(old.rmse > 0.075, "the filter alone: {} m", old.rmse);
+    assert!(new.ospa.iter().all(|o| *o < 0.2), "OSPA {:?}", new.ospa);
+    assert!(
+        old.ospa.iter().all(|o| *o > 0.2),
+        "the filter alone: {:?}",
+        old.ospa
+    );
 }

@@ -50,6 +50,11 @@ pub struct RadioArgs {
     /// Radius of the uniform position prior around the first true position, metres.
     #[arg(long, default_value_t = 0.3)]
     prior_radius: f64,
+    /// Half width per axis of the uniform velocity prior about rest, m/s (wider priors were
+    /// worse on room0 and room1: the driving noise learns a velocity slowly, and until then the
+    /// position drifts with it)
+    #[arg(long, default_value_t = 0.1)]
+    prior_speed: f64,
     /// Frames excluded from the "after convergence" agent RMSE.
     #[arg(long, default_value_t = 20)]
     pub(crate) skip: usize,
@@ -130,6 +135,7 @@ impl RadioArgs {
             frames: self.frames,
             config: self.config.clone(),
             prior_radius: self.prior_radius,
+            prior_speed: self.prior_speed,
             skip: self.skip,
             min_visible: self.min_visible,
             ospa_c: self.ospa_c,

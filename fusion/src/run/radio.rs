@@ -46,6 +46,8 @@ pub struct RadioOptions {
     pub config: Option<PathBuf>,
     /// Radius of the uniform position prior around the first true position, metres.
     pub prior_radius: f64,
+    /// Half width per axis of the uniform velocity prior about rest, m/s.
+    pub prior_speed: f64,
     /// Frames excluded from the "after convergence" agent RMSE.
     pub skip: usize,
     /// True VAs visible in fewer frames are not counted in the map metrics.
@@ -211,6 +213,7 @@ pub fn run(args: &RadioOptions, say: &mut dyn FnMut(&str)) -> anyhow::Result<Rad
     let opts = RunOptions {
         params: params.clone(),
         prior_radius: args.prior_radius,
+        prior_speed: args.prior_speed,
         orientation_noise: args.orientation_noise_deg.to_radians(),
         seed: args.seed,
     };

@@ -35,6 +35,7 @@ mod association;
 mod pa_update;
 mod params;
 mod particles;
+mod refine;
 mod tempering;
 
 pub use association::{Association, associate};
@@ -192,6 +193,19 @@ pub struct BpSlam {
     /// Per-axis standard deviation of the agent's position after the last update, metres.
     #[serde(default)]
     agent_sd: f64,
+    /// The refinement's history and last solution (with `refine_iterations` > 0).
+    #[serde(default)]
+    history: refine::History,
+    /// The physical anchors' positions.
+    #[serde(default)]
+    pa_positions: Vec<DVec3>,
+    /// The prior ball (centre, radius) and velocity centre, for the first-fix proposal.
+    #[serde(default)]
+    prior_centre: DVec3,
+    #[serde(default)]
+    prior_radius: f64,
+    #[serde(default)]
+    prior_velocity: DVec3,
 }
 
 /// Effective per-measurement model quantities.
@@ -298,6 +312,24 @@ impl BpSlam {
             );
         }
         let volume = (2.0 * params.roi_half_size).powi(dimension as i32);
+        // The prior as a Gaussian for the refinement: per-axis variance r²/4 of a uniform disc,
+        // r²/5 of a ball, w²/3 of a uniform velocity box.
+        let history = refine::History {
+            prior_mean: [
+                prior.position.x,
+                prior.position.y,
+                prior.position.z,
+                prior.velocity.x,
+                prior.velocity.y,
+                prior.velocity.z,
+            ],
+            prior_var: [
+                prior.position_radius.powi(2) / if dimension == 3 { 5.0 } else { 4.0 },
+                prior.velocity_radius.powi(2) / 3.0,
+            ],
+            ..Default::default()
+        };
+        let pa_positions = pas.to_vec();
         let pas = pas
             .iter()
             .map(|&a| PaState {
@@ -322,6 +354,11 @@ impl BpSlam {
             step: 0,
             next_id: 1,
             agent_sd: 0.0,
+            history,
+            pa_positions,
+            prior_centre: prior.position,
+            prior_radius: prior.position_radius,
+            prior_velocity: prior.velocity,
         }
         .with_agent_sd())
     }
@@ -432,6 +469,13 @@ impl BpSlam {
         };
         let npa = self.pas.len();
         let mut agent_logw = vec![0.0f64; n];
+        if self.step == 0
+            && ctx.angles
+            && p.first_fix_proposal
+            && let Some(lw) = self.first_fix_proposal(input.measurements, &ctx.rot, input.dt)
+        {
+            agent_logw = lw;
+        }
         let mut report_pvas = Vec::with_capacity(npa);
         let mut report_det = Vec::with_capacity(npa);
         let mut report_da = Vec::with_capacity(npa);
@@ -439,8 +483,10 @@ impl BpSlam {
         // whether any other PVA informed the agent this step.
         let mut pa_terms: Vec<PaTerm> = Vec::with_capacity(npa);
         let mut vas_inform = false;
+        let mut obs = Vec::new();
         for j in 0..npa {
             let out = self.update_pa(j, input.measurements, &ctx, &mut agent_logw);
+            obs.extend(out.obs);
             pa_terms.extend(out.term);
             vas_inform |= out.vas_inform;
             report_da.push(out.da_iterations);
@@ -452,7 +498,18 @@ impl BpSlam {
         {
             agent_logw = self.tempered_update(agent_logw, &pa_terms, ctx.angles, &ctx.rt);
         }
-        let (mp, mv, cov, ess) = self.update_agent(&agent_logw);
+        let (mut mp, mut mv, cov, ess) = self.update_agent(&agent_logw);
+        if p.refine_iterations > 0 {
+            self.history.steps.push(refine::HistStep {
+                dt: input.dt,
+                displacement: input.displacement.map(|d| (d.delta, d.std)),
+                rt: ctx.angles.then_some(ctx.rt),
+                obs,
+            });
+            if let Some((pos, vel)) = self.refine(mp, mv, input.displacement.is_some()) {
+                (mp, mv) = (pos, vel);
+            }
+        }
         let report = StepReport {
             step: self.step,
             position: mp.to_array(),
@@ -556,6 +613,55 @@ impl BpSlam {
             self.pos[i] += self.vel[i] * dt + a * (0.5 * dt * dt);
             self.vel[i] += a * dt;
         }
+    }
+
+    /// The least-squares refinement over the history (see the `refine` module), from the
+    /// filter's estimate `mp`, `mv` of the latest state. The detected VAs' particle clouds are
+    /// shifted onto the solution; the agent's cloud is left as the filter has it (shifting it
+    /// too made new VAs, born around the agent before the shift, inconsistent with it: 5 of 8
+    /// VAs found in the generated room against 8), and the solution's latest state is returned
+    /// (position, velocity) as the estimate.
+    fn refine(&mut self, mp: DVec3, mv: DVec3, odometry: bool) -> Option<(DVec3, DVec3)> {
+        let p = &self.params;
+        let mut vars = Vec::new();
+        for pa in &self.pas {
+            for v in pa.pvas.iter().filter(|v| !v.known) {
+                if v.existence <= p.detection_threshold {
+                    continue;
+                }
+                let (m, c) = weighted_mean_cov(&v.particles, &v.weights);
+                let tr = c[0] + c[4] + c[8];
+                if tr.sqrt() > p.agent_message_max_spread {
+                    continue;
+                }
+                vars.push(refine::VaVar {
+                    id: v.id,
+                    start: m,
+                    prior_var: 100.0 * (tr / self.dim as f64).max(0.01),
+                });
+            }
+        }
+        let sp = refine::SolveParams {
+            dim: self.dim,
+            driving_noise_std: p.driving_noise_std,
+            iterations: p.refine_iterations,
+            window: p.refine_window,
+            huber: p.refine_huber,
+            gate: p.gate_sigma,
+        };
+        let new_state = [mp.x, mp.y, mp.z, mv.x, mv.y, mv.z];
+        let sol = refine::refine(&mut self.history, new_state, &self.pa_positions, &vars, &sp)?;
+        let moved: std::collections::HashMap<u64, DVec3> = sol.vas.into_iter().collect();
+        for pa in &mut self.pas {
+            for v in pa.pvas.iter_mut() {
+                if let Some(a) = moved.get(&v.id) {
+                    let (m, _) = weighted_mean_cov(&v.particles, &v.weights);
+                    let d = *a - m;
+                    v.particles.iter_mut().for_each(|q| *q += d);
+                }
+            }
+        }
+        Some((sol.position, if odometry { mv } else { sol.velocity }))
     }
 
     /// The agent's belief from its log weights: weighted mean position and velocity, position

@@ -6,6 +6,7 @@ use super::association::associate;
 use super::particles::{
     jitter, measure, moments, new_pva_constant, raise_spread, shuffle, shuffle2, weighted_mean_cov,
 };
+use super::refine::Obs;
 use super::tempering::PaTerm;
 use super::{BpParams, BpSlam, MeasModel, Pva, wrap};
 use crate::measurement::{Measurement, aoa_direction};
@@ -43,6 +44,8 @@ pub(super) struct PaOutcome {
     pub da_iterations: usize,
     pub pvas: usize,
     pub detected: usize,
+    /// The measurements associated with a PVA (or the PA) at the refinement's threshold.
+    pub obs: Vec<Obs>,
 }
 
 /// A legacy PVA's prediction.
@@ -100,6 +103,25 @@ impl BpSlam {
             p.da_max_iterations,
             p.da_tolerance,
         );
+        // The associations the refinement keeps.
+        let mut obs = Vec::new();
+        if p.refine_iterations > 0 {
+            for (k, v) in state.pvas.iter().enumerate() {
+                for (m, mm) in models.iter().enumerate() {
+                    let prob = da.probabilities[(m + 1) * nk + k];
+                    if prob >= p.refine_min_probability {
+                        obs.push(Obs {
+                            pa: j,
+                            id: v.id,
+                            z: mm.z,
+                            var: mm.var,
+                            n: mm.n,
+                            prob,
+                        });
+                    }
+                }
+            }
+        }
         // 4. Legacy beliefs (parallel over PVAs): per-particle weights.
         let zeta = &da.zeta;
         let results = legacy_weights(&state.pvas, &preds, &models, zeta, pos, ctx);
@@ -117,7 +139,21 @@ impl BpSlam {
             .iter()
             .zip(&state.pvas)
             .any(|(pr, v)| pr.informs_agent && !v.known);
-        apply_beliefs(&mut state.pvas, &preds, results, agent_logw, ctx, &mut rng);
+        // The PA's own message in the log domain (see `PaTerm::log_message`).
+        let pa_log: Option<Vec<f64>> = term.as_ref().map(|t| {
+            pos.par_iter()
+                .map(|x| t.log_message(*x, pd, ctx.angles, &ctx.rt))
+                .collect()
+        });
+        apply_beliefs(
+            &mut state.pvas,
+            &preds,
+            results,
+            pa_log.as_deref(),
+            agent_logw,
+            ctx,
+            &mut rng,
+        );
         if ctx.births {
             state.undetected *= 1.0 - pd;
         }
@@ -147,6 +183,7 @@ impl BpSlam {
                 .iter()
                 .filter(|v| !v.known && v.existence > p.detection_threshold)
                 .count(),
+            obs,
         }
     }
 }
@@ -335,6 +372,7 @@ fn apply_beliefs(
     pvas: &mut [Pva],
     preds: &[Pred],
     results: Vec<(Vec<f64>, Vec<f64>, f64)>,
+    pa_log: Option<&[f64]>,
     agent_logw: &mut [f64],
     ctx: &StepCtx<'_>,
     rng: &mut Rng,
@@ -347,7 +385,11 @@ fn apply_beliefs(
         let alive = r_pred * mean_w;
         let dead = 1.0 - r_pred;
         v.existence = if v.known { 1.0 } else { alive / (alive + dead) };
-        if preds[k].informs_agent {
+        if let (true, Some(pl)) = (v.known, pa_log) {
+            for (lw, l) in agent_logw.iter_mut().zip(pl) {
+                *lw += l;
+            }
+        } else if preds[k].informs_agent {
             for (lw, wi) in agent_logw.iter_mut().zip(&g) {
                 *lw += (r_pred * wi + dead).max(1e-300).ln();
             }

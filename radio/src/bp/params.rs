@@ -93,6 +93,27 @@ pub struct BpParams {
     /// leaves a cloud that covers the posterior instead of the few prior particles nearest
     /// to it. 0: off (the reference's single update).
     pub tempering_ess: f64,
+    /// At the first step with angles of arrival, draw half the agent particles around the
+    /// positions the measurements imply as lines of sight (importance-weighted, so the
+    /// posterior is unchanged): a prior ball of decimetres holds no particle within the
+    /// millimetres of a line-of-sight fix, and the fix is then lost (false: the prior's draws
+    /// only).
+    pub first_fix_proposal: bool,
+    /// Gauss–Newton iterations per step of the least-squares refinement of the trajectory and
+    /// the detected VAs over the whole history of associated measurements (0: off, the
+    /// reference's filter alone). See the `refine` module: belief propagation counts the agent's
+    /// errors again at every step, which biases the map; the refinement solves the problem
+    /// over the history once and shifts the particle clouds onto the solution.
+    pub refine_iterations: usize,
+    /// A measurement enters the refinement when its marginal association probability with a
+    /// PVA (or the PA) is at least this.
+    pub refine_min_probability: f64,
+    /// States older than this many steps are held at their last solution in the refinement
+    /// (their measurements still inform the VAs); 0: every state is free.
+    pub refine_window: usize,
+    /// Huber threshold of the refinement, in standard deviations of a measurement (beyond
+    /// `gate_sigma` a measurement is left out).
+    pub refine_huber: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
@@ -127,6 +148,11 @@ impl Default for BpParams {
             birth_max_agent_sd: None,
             birth_wait_max_steps: 30,
             tempering_ess: 0.1,
+            first_fix_proposal: true,
+            refine_iterations: 2,
+            refine_min_probability: 0.5,
+            refine_window: 0,
+            refine_huber: 3.0,
             seed: 1,
         }
     }
@@ -175,6 +201,8 @@ impl BpParams {
         self.resample_ess = 1.0;
         self.agent_message_max_spread = f64::INFINITY;
         self.agent_jitter = 0.0;
+        self.refine_iterations = 0;
+        self.first_fix_proposal = false;
         self
     }
 }
