@@ -333,6 +333,7 @@ impl Run<'_> {
                     "covariance": v.covariance,
                     "existence": v.existence,
                     "detected": v.existence > thr,
+                    "retired": v.retired,
                     "born_frame": meas.frames.get(v.born).map(|f| f.frame),
                 })
             })

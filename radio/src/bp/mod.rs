@@ -138,6 +138,11 @@ pub struct VaEstimate {
     pub born: usize,
     /// Whether this is the PA (known position).
     pub is_pa: bool,
+    /// A VA the filter confirmed and has since forgotten (out of view: its PVA's existence
+    /// decayed below the pruning threshold); kept in the map as last estimated (see
+    /// `BpParams::retire_min_steps`).
+    #[serde(default)]
+    pub retired: bool,
 }
 
 /// What one step did.
@@ -170,6 +175,12 @@ struct Pva {
     existence: f64,
     born: usize,
     known: bool,
+    /// Steps with existence above `BpParams::retire_existence` so far.
+    #[serde(default)]
+    detected_steps: usize,
+    /// Existence at the last of those steps.
+    #[serde(default)]
+    confirmed_existence: f64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -206,6 +217,9 @@ pub struct BpSlam {
     prior_radius: f64,
     #[serde(default)]
     prior_velocity: DVec3,
+    /// Confirmed VAs that have left view (see `VaEstimate::retired`).
+    #[serde(default)]
+    retired: Vec<VaEstimate>,
 }
 
 /// Effective per-measurement model quantities.
@@ -340,6 +354,8 @@ impl BpSlam {
                     existence: 1.0,
                     born: 0,
                     known: true,
+                    detected_steps: 0,
+                    confirmed_existence: 1.0,
                 }],
                 undetected: params.undetected_mean / volume,
             })
@@ -359,6 +375,7 @@ impl BpSlam {
             prior_centre: prior.position,
             prior_radius: prior.position_radius,
             prior_velocity: prior.velocity,
+            retired: Vec::new(),
         }
         .with_agent_sd())
     }
@@ -398,7 +415,25 @@ impl BpSlam {
                     existence: v.existence,
                     born: v.born,
                     is_pa: v.known,
+                    retired: false,
                 });
+            }
+        }
+        // The retired VAs that no current detected PVA of their PA has taken up again.
+        let t = self.params.detection_threshold;
+        let d_merge = self.params.retire_merge_distance;
+        let live: Vec<(usize, DVec3)> = out
+            .iter()
+            .filter(|v| !v.is_pa && v.existence > t)
+            .map(|v| (v.pa, DVec3::from(v.position)))
+            .collect();
+        for r in &self.retired {
+            let p = DVec3::from(r.position);
+            if !live
+                .iter()
+                .any(|(pa, x)| *pa == r.pa && x.distance(p) < d_merge)
+            {
+                out.push(r.clone());
             }
         }
         out

@@ -166,13 +166,48 @@ impl BpSlam {
                 existence: r,
                 born: self.step,
                 known: false,
+                detected_steps: 0,
+                confirmed_existence: 0.0,
             });
             self.next_id += 1;
         }
-        // 5. Pruning.
+        // 5. Pruning; a confirmed VA is kept in the map as retired.
+        for v in state.pvas.iter_mut().filter(|v| !v.known) {
+            if v.existence > p.retire_existence {
+                v.detected_steps += 1;
+                v.confirmed_existence = v.existence;
+            }
+        }
+        let mut retired = Vec::new();
+        for v in state.pvas.iter().filter(|v| !v.known) {
+            if v.existence < p.prune_threshold
+                && p.retire_min_steps > 0
+                && v.detected_steps >= p.retire_min_steps
+            {
+                let (m, c) = weighted_mean_cov(&v.particles, &v.weights);
+                retired.push(super::VaEstimate {
+                    pa: j,
+                    id: v.id,
+                    position: m.to_array(),
+                    covariance: c,
+                    existence: v.confirmed_existence,
+                    born: v.born,
+                    is_pa: false,
+                    retired: true,
+                });
+            }
+        }
         state
             .pvas
             .retain(|v| v.known || v.existence >= p.prune_threshold);
+        // A newly retired VA replaces an older retired one at the same place.
+        let d_merge = p.retire_merge_distance;
+        for r in retired {
+            let x = DVec3::from(r.position);
+            self.retired
+                .retain(|o| o.pa != j || DVec3::from(o.position).distance(x) >= d_merge);
+            self.retired.push(r);
+        }
         PaOutcome {
             term,
             vas_inform,

@@ -114,6 +114,17 @@ pub struct BpParams {
     /// Huber threshold of the refinement, in standard deviations of a measurement (beyond
     /// `gate_sigma` a measurement is left out).
     pub refine_huber: f64,
+    /// A PVA confirmed (existence above `retire_existence`) for at least this many steps stays
+    /// in the map as a retired VA when it is pruned (0: forgotten, the reference's behaviour).
+    /// Belief propagation's existence models whether a VA is seen now: a wall that leaves view
+    /// is pruned within a few steps, while for the map it is still there.
+    pub retire_min_steps: usize,
+    /// The existence that counts a step towards `retire_min_steps` (above the detection
+    /// threshold: a ghost PVA that shares a VA's measurements wavers around one half).
+    pub retire_existence: f64,
+    /// A retired VA is not reported while a detected PVA of its PA lies closer than this,
+    /// metres (the VA back in view, estimated again).
+    pub retire_merge_distance: f64,
     /// Seed of every random draw.
     pub seed: u64,
 }
@@ -153,6 +164,9 @@ impl Default for BpParams {
             refine_min_probability: 0.5,
             refine_window: 0,
             refine_huber: 3.0,
+            retire_min_steps: 30,
+            retire_existence: 0.99,
+            retire_merge_distance: 0.3,
             seed: 1,
         }
     }
@@ -203,6 +217,7 @@ impl BpParams {
         self.agent_jitter = 0.0;
         self.refine_iterations = 0;
         self.first_fix_proposal = false;
+        self.retire_min_steps = 0;
         self
     }
 }

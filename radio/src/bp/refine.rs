@@ -162,6 +162,18 @@ impl Problem<'_> {
         2 * self.p.dim
     }
 
+    /// The anchor `ob` measures: its position, and its variable index when it is one (a PA is
+    /// fixed); None when it is neither (a VA not solved for: not detected now, or pruned).
+    fn anchor(&self, ob: &Obs, va: &[DVec3]) -> Option<(DVec3, Option<usize>)> {
+        if ob.id == 0 {
+            return Some((self.pas[ob.pa], None));
+        }
+        if let Some(&i) = self.va_index.get(&ob.id) {
+            return Some((va[i], Some(i)));
+        }
+        None
+    }
+
     /// Cost and (with `build`) the normal equations at `states` / `va`.
     fn linearise(&self, states: &[[f64; 6]], va: &[DVec3], weights: &[Vec<f64>]) -> Normal {
         let dim = self.p.dim;
@@ -280,13 +292,8 @@ impl Problem<'_> {
                 if w == 0.0 {
                     continue;
                 }
-                let (a, vi) = if ob.id == 0 {
-                    (self.pas[ob.pa], None)
-                } else {
-                    match self.va_index.get(&ob.id) {
-                        Some(&i) => (va[i], Some(i)),
-                        None => continue,
-                    }
+                let Some((a, vi)) = self.anchor(ob, va) else {
+                    continue;
                 };
                 if fx.is_none() && vi.is_none() {
                     continue;
@@ -354,13 +361,8 @@ impl Problem<'_> {
                 st.obs
                     .iter()
                     .map(|ob| {
-                        let a = if ob.id == 0 {
-                            self.pas[ob.pa]
-                        } else {
-                            match self.va_index.get(&ob.id) {
-                                Some(&i) => va[i],
-                                None => return 0.0,
-                            }
+                        let Some((a, _)) = self.anchor(ob, va) else {
+                            return 0.0;
                         };
                         let (hm, _) = measure_jac(a, x, st.rt.as_ref().filter(|_| ob.n == 3));
                         let mut q = 0.0;
