@@ -57,11 +57,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .map(|(i, t)| (i, t.distance(pos)))
                     .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
                 println!(
-                    "   pa{} va{:<3} r {:.3} born {:<4} true#{ti} err {:.3} spread {:.3}",
+                    "   pa{} va{:<3} r {:.6} born {:<4} at ({:.2}, {:.2}) true#{ti} err {:.3} spread {:.3}",
                     d.pa,
                     d.id,
                     d.existence,
                     d.born,
+                    pos.x,
+                    pos.y,
                     te,
                     (d.covariance[0] + d.covariance[4]).sqrt()
                 );

@@ -117,7 +117,9 @@ pub struct BpParams {
     /// A PVA confirmed (existence above `retire_existence`) for at least this many steps stays
     /// in the map as a retired VA when it is pruned (0: forgotten, the reference's behaviour).
     /// Belief propagation's existence models whether a VA is seen now: a wall that leaves view
-    /// is pruned within a few steps, while for the map it is still there.
+    /// is pruned within a few steps, while for the map it is still there. On in `indoor_3d`
+    /// (30 steps, one second); off in the 2D default, where every VA stays in view, so a
+    /// confirmed PVA that dies is a ghost (a range-ring intersection), which the map would keep.
     pub retire_min_steps: usize,
     /// The existence that counts a step towards `retire_min_steps` (above the detection
     /// threshold: a ghost PVA that shares a VA's measurements wavers around one half).
@@ -164,7 +166,7 @@ impl Default for BpParams {
             refine_min_probability: 0.5,
             refine_window: 0,
             refine_huber: 3.0,
-            retire_min_steps: 30,
+            retire_min_steps: 0,
             retire_existence: 0.99,
             retire_merge_distance: 0.3,
             seed: 1,
@@ -179,7 +181,8 @@ impl BpParams {
     /// clutter components per frame, P_d 0.9 (an extractor misses weak paths more often than
     /// the 2D reference's 5 %), VA births 0.05 per frame (VAs appear as walls come into view),
     /// model-error floors of 5 mm and 0.01 rad, 2000 particles; VAs born only once the line of
-    /// sight has localised the agent to 2 cm per axis (or after 30 frames, one second).
+    /// sight has localised the agent to 2 cm per axis (or after 30 frames, one second); VAs
+    /// confirmed for a second stay in the map when they leave view.
     pub fn indoor_3d() -> Self {
         Self {
             particles: 2000,
@@ -196,6 +199,7 @@ impl BpParams {
             agent_jitter: 0.5,
             birth_max_agent_sd: Some(0.02),
             birth_wait_max_steps: 30,
+            retire_min_steps: 30,
             ..Self::default()
         }
     }

@@ -641,19 +641,23 @@ mod tests {
         }
     }
 
+    /// The VAs as variables (ids 1, 2, ...), started `offset` off, with a prior of `prior_var`.
+    fn va_vars(vas: &[DVec3], offset: DVec3, prior_var: f64) -> Vec<VaVar> {
+        vas.iter()
+            .enumerate()
+            .map(|(i, a)| VaVar {
+                id: i as u64 + 1,
+                start: *a + offset,
+                prior_var,
+            })
+            .collect()
+    }
+
     /// The arrow elimination against a dense Cholesky solve of the same normal equations.
     #[test]
     fn arrow_solve_matches_a_dense_solve() {
         let (h, pas, vas, truth) = history(12);
-        let vars: Vec<VaVar> = vas
-            .iter()
-            .enumerate()
-            .map(|(i, a)| VaVar {
-                id: i as u64 + 1,
-                start: *a + DVec3::new(0.1, -0.05, 0.02),
-                prior_var: 1.0,
-            })
-            .collect();
+        let vars = va_vars(&vas, DVec3::new(0.1, -0.05, 0.02), 1.0);
         let p = params();
         let prob = Problem {
             h: &h,
@@ -730,15 +734,7 @@ mod tests {
             })
             .collect();
         h.states.pop();
-        let vars: Vec<VaVar> = vas
-            .iter()
-            .enumerate()
-            .map(|(i, a)| VaVar {
-                id: i as u64 + 1,
-                start: *a + DVec3::new(0.3, -0.2, 0.1),
-                prior_var: 100.0,
-            })
-            .collect();
+        let vars = va_vars(&vas, DVec3::new(0.3, -0.2, 0.1), 100.0);
         let last = truth[30];
         let mut guess = last;
         guess[0] += 0.2;
