@@ -228,7 +228,8 @@ fn reference_scenario_full_run_beats_the_earlier_default() {
 }
 
 /// Fresh draw 14 of the reference scenario's measurements (its own statistics): the draw on
-/// which the earlier default did worst of 20 (agent RMSE 19.7 cm; 14.0 cm now).
+/// which an earlier default did worst of 20 (agent RMSE 19.7 cm; 14.0 cm before the
+/// least-squares refinement, 5.7 cm with it).
 #[test]
 fn a_hard_fresh_draw_keeps_the_agent() {
     let (scenario, params) = reference_scenario();
@@ -245,7 +246,7 @@ fn a_hard_fresh_draw_keeps_the_agent() {
         "draw 14, 900 steps: agent RMSE {:.4} m, max {:.4}, final {:.4}, detected {:?}",
         r.rmse, max, r.last, r.detected
     );
-    assert!(r.rmse < 0.17, "agent RMSE {} m", r.rmse);
+    assert!(r.rmse < 0.08, "agent RMSE {} m", r.rmse);
     assert!(r.last < 0.5, "final error {} m", r.last);
 }
 
