@@ -18,7 +18,7 @@
 use glam::{DMat3, DVec3};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use super::wrap;
 
@@ -60,8 +60,8 @@ pub(super) struct History {
     pub steps: Vec<HistStep>,
     /// Solution per state (index 0: before the first step), [p, v].
     pub states: Vec<[f64; 6]>,
-    /// Solution per VA id.
-    pub vas: HashMap<u64, DVec3>,
+    /// Solution per VA id (ordered, so that a checkpoint's bytes do not depend on hashing).
+    pub vas: BTreeMap<u64, DVec3>,
 }
 
 /// A VA variable of one solve: its id, the position the filter holds, and a weak prior.
