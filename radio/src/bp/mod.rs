@@ -207,9 +207,6 @@ pub struct BpSlam {
     /// The refinement's history and last solution (with `refine_iterations` > 0).
     #[serde(default)]
     history: refine::History,
-    /// The physical anchors' positions.
-    #[serde(default)]
-    pa_positions: Vec<DVec3>,
     /// The prior ball (centre, radius) and velocity centre, for the first-fix proposal.
     #[serde(default)]
     prior_centre: DVec3,
@@ -343,7 +340,6 @@ impl BpSlam {
             ],
             ..Default::default()
         };
-        let pa_positions = pas.to_vec();
         let pas = pas
             .iter()
             .map(|&a| PaState {
@@ -371,7 +367,6 @@ impl BpSlam {
             next_id: 1,
             agent_sd: 0.0,
             history,
-            pa_positions,
             prior_centre: prior.position,
             prior_radius: prior.position_radius,
             prior_velocity: prior.velocity,
@@ -650,6 +645,19 @@ impl BpSlam {
         }
     }
 
+    /// The physical anchors' positions (each PA's known PVA, which is never pruned).
+    fn pa_positions(&self) -> Vec<DVec3> {
+        self.pas
+            .iter()
+            .map(|pa| {
+                pa.pvas
+                    .iter()
+                    .find(|v| v.known)
+                    .map_or(DVec3::ZERO, |v| v.particles[0])
+            })
+            .collect()
+    }
+
     /// The least-squares refinement over the history (see the `refine` module), from the
     /// filter's estimate `mp`, `mv` of the latest state. The detected VAs' particle clouds are
     /// shifted onto the solution; the agent's cloud is left as the filter has it (shifting it
@@ -685,14 +693,19 @@ impl BpSlam {
             gate: p.gate_sigma,
         };
         let new_state = [mp.x, mp.y, mp.z, mv.x, mv.y, mv.z];
-        let sol = refine::refine(&mut self.history, new_state, &self.pa_positions, &vars, &sp)?;
-        let moved: std::collections::HashMap<u64, DVec3> = sol.vas.into_iter().collect();
+        let pas = self.pa_positions();
+        let sol = refine::refine(&mut self.history, new_state, &pas, &vars, &sp)?;
+        // Each solved VA's shift from the mean its cloud has (`start`, unchanged since).
+        let shift: std::collections::HashMap<u64, DVec3> = sol
+            .vas
+            .iter()
+            .zip(&vars)
+            .map(|(a, var)| (var.id, *a - var.start))
+            .collect();
         for pa in &mut self.pas {
             for v in pa.pvas.iter_mut() {
-                if let Some(a) = moved.get(&v.id) {
-                    let (m, _) = weighted_mean_cov(&v.particles, &v.weights);
-                    let d = *a - m;
-                    v.particles.iter_mut().for_each(|q| *q += d);
+                if let Some(d) = shift.get(&v.id) {
+                    v.particles.iter_mut().for_each(|q| *q += *d);
                 }
             }
         }

@@ -335,11 +335,12 @@ fn legacy_weights(
         .enumerate()
         .map(|(k, pr)| {
             let v = &pvas[k];
-            let (particles, weights) = if v.known {
-                (&v.particles[..1], &v.weights[..1])
-            } else {
-                (&v.particles[..], &v.weights[..])
-            };
+            if v.known {
+                // The PA's message comes from its `PaTerm` (in the log domain); it has no
+                // weights of its own.
+                return (Vec::new(), Vec::new(), 1.0);
+            }
+            let (particles, weights) = (&v.particles[..], &v.weights[..]);
             let mut w = vec![1.0 - pd; n];
             let mut g = vec![1.0 - pd; n];
             for (m, mm) in models.iter().enumerate() {
@@ -362,7 +363,7 @@ fn legacy_weights(
                     let q = mm.distance2(h);
                     if q < 80.0 { f * (-0.5 * q).exp() } else { 0.0 }
                 };
-                if samples == 1 || particles.len() < n {
+                if samples == 1 {
                     for ((wi, gi), h) in w.iter_mut().zip(g.iter_mut()).zip(&pr.h) {
                         let l = lik(h);
                         *wi += l;
@@ -391,11 +392,7 @@ fn legacy_weights(
                     }
                 }
             }
-            let mean_w = if particles.len() < n {
-                w.iter().sum::<f64>() / n as f64
-            } else {
-                w.iter().zip(weights).map(|(a, b)| a * b).sum::<f64>()
-            };
+            let mean_w = w.iter().zip(weights).map(|(a, b)| a * b).sum::<f64>();
             (w, g, mean_w)
         })
         .collect()
@@ -417,20 +414,20 @@ fn apply_beliefs(
     for (k, (w, g, mean_w)) in results.into_iter().enumerate() {
         let r_pred = preds[k].r_pred;
         let v = &mut pvas[k];
-        let alive = r_pred * mean_w;
-        let dead = 1.0 - r_pred;
-        v.existence = if v.known { 1.0 } else { alive / (alive + dead) };
-        if let (true, Some(pl)) = (v.known, pa_log) {
-            for (lw, l) in agent_logw.iter_mut().zip(pl) {
+        if v.known {
+            // The PA's message, evaluated in the log domain by its `PaTerm`.
+            for (lw, l) in agent_logw.iter_mut().zip(pa_log.unwrap_or_default()) {
                 *lw += l;
             }
-        } else if preds[k].informs_agent {
+            continue;
+        }
+        let alive = r_pred * mean_w;
+        let dead = 1.0 - r_pred;
+        v.existence = alive / (alive + dead);
+        if preds[k].informs_agent {
             for (lw, wi) in agent_logw.iter_mut().zip(&g) {
                 *lw += (r_pred * wi + dead).max(1e-300).ln();
             }
-        }
-        if v.known {
-            continue;
         }
         // Importance weights; resample only when they have degenerated, so that a flat
         // likelihood (a VA not yet observable) does not collapse the cloud by resampling

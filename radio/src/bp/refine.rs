@@ -89,7 +89,8 @@ pub(super) struct SolveParams {
 pub(super) struct Solution {
     pub position: DVec3,
     pub velocity: DVec3,
-    pub vas: Vec<(u64, DVec3)>,
+    /// The VAs' positions, in the order of the `VaVar`s.
+    pub vas: Vec<DVec3>,
 }
 
 /// The measurement (distance, az, el) of a VA at `a` from an agent at `x` and its Jacobian
@@ -174,13 +175,23 @@ impl Problem<'_> {
         None
     }
 
-    /// Cost and (with `build`) the normal equations at `states` / `va`.
-    fn linearise(&self, states: &[[f64; 6]], va: &[DVec3], weights: &[Vec<f64>]) -> Normal {
+    /// Cost and (with `build`) the normal equations at `states` / `va`; without `build` the
+    /// blocks are left empty (a trial step's cost test).
+    fn linearise(
+        &self,
+        states: &[[f64; 6]],
+        va: &[DVec3],
+        weights: &[Vec<f64>],
+        build: bool,
+    ) -> Normal {
         let dim = self.p.dim;
         let s = self.s();
         let nstate = states.len();
-        let nfree = nstate - self.first;
-        let nv = self.vas.len();
+        let (nfree, nv) = if build {
+            (nstate - self.first, self.vas.len())
+        } else {
+            (0, 0)
+        };
         let mut nm = Normal {
             s,
             d: vec![DMatrix::zeros(s, s); nfree],
@@ -208,8 +219,10 @@ impl Problem<'_> {
                 let r = states[0][k] - m;
                 let w = 1.0 / axis_var.max(1e-12);
                 nm.cost += 0.5 * w * r * r;
-                nm.d[f][(k, k)] += w;
-                nm.gx[f * s + k] -= w * r;
+                if build {
+                    nm.d[f][(k, k)] += w;
+                    nm.gx[f * s + k] -= w * r;
+                }
             }
         }
         // Motion between states t and t + 1 (step t).
@@ -248,6 +261,9 @@ impl Problem<'_> {
                     om[1][0] * r[0] + om[1][1] * r[1],
                 ];
                 nm.cost += 0.5 * (r[0] * omr[0] + r[1] * omr[1]);
+                if !build {
+                    continue;
+                }
                 // Index of component c (0: position, 1: velocity) of axis k in a block.
                 let ix = |c: usize| if c == 0 { k } else { dim + k };
                 let jtoj = |ja: &Jac2, jb: &Jac2, c: usize, e: usize| {
@@ -307,6 +323,9 @@ impl Problem<'_> {
                     };
                     let om = w / ob.var[c];
                     nm.cost += 0.5 * om * r * r;
+                    if !build {
+                        continue;
+                    }
                     let ja = jac[c].to_array();
                     // Jx = −Ja.
                     for i in 0..dim {
@@ -338,8 +357,10 @@ impl Problem<'_> {
             let r = va[i] - v.start;
             for k in 0..dim {
                 nm.cost += 0.5 * w * r[k] * r[k];
-                nm.c[(i * dim + k, i * dim + k)] += w;
-                nm.ga[i * dim + k] -= w * r[k];
+                if build {
+                    nm.c[(i * dim + k, i * dim + k)] += w;
+                    nm.ga[i * dim + k] -= w * r[k];
+                }
             }
         }
         nm
@@ -493,7 +514,7 @@ pub(super) fn refine(
     let mut lambda = 1e-6;
     for _ in 0..p.iterations {
         let weights = prob.weights(&states, &va);
-        let nm = prob.linearise(&states, &va, &weights);
+        let nm = prob.linearise(&states, &va, &weights, true);
         let mut accepted = false;
         for _ in 0..4 {
             let Some((dx, da)) = solve(&nm, lambda) else {
@@ -518,7 +539,7 @@ pub(super) fn refine(
                     a
                 })
                 .collect();
-            let cost = prob.linearise(&ts, &tv, &weights).cost;
+            let cost = prob.linearise(&ts, &tv, &weights, false).cost;
             if cost <= nm.cost {
                 states = ts;
                 va = tv;
@@ -541,7 +562,7 @@ pub(super) fn refine(
     Some(Solution {
         position: DVec3::new(last[0], last[1], last[2]),
         velocity: DVec3::new(last[3], last[4], last[5]),
-        vas: vas.iter().map(|v| v.id).zip(va).collect(),
+        vas: va,
     })
 }
 
@@ -680,7 +701,7 @@ mod tests {
             .collect();
         let va: Vec<DVec3> = vars.iter().map(|v| v.start).collect();
         let w = prob.weights(&states, &va);
-        let nm = prob.linearise(&states, &va, &w);
+        let nm = prob.linearise(&states, &va, &w, true);
         let (dx, da) = solve(&nm, 0.0).expect("positive definite");
         // Dense assembly.
         let s = nm.s;
@@ -745,7 +766,7 @@ mod tests {
             "position {:?}",
             sol.position
         );
-        for ((_, a), t) in sol.vas.iter().zip(&vas) {
+        for (a, t) in sol.vas.iter().zip(&vas) {
             assert!(a.distance(*t) < 1e-3, "VA {a:?} against {t:?}");
         }
         assert_eq!(h.states.len(), 31);

@@ -124,11 +124,12 @@ impl BpSlam {
             return None;
         }
         // Candidates: (position, isotropic standard deviation).
+        let pas = self.pa_positions();
         let mut cand: Vec<(DVec3, f64)> = Vec::new();
         for m in measurements {
             let Some(a) = m.aoa else { continue };
             let mm = self.model(m);
-            let anchor = self.pa_positions[m.pa];
+            let anchor = pas[m.pa];
             let x = anchor - *rot * aoa_direction(a.az, a.el) * m.distance;
             let sd = (mm.var[0] + m.distance * m.distance * (mm.var[1] + mm.var[2])).sqrt();
             if (x - centre).length() <= radius + 3.0 * sd {
