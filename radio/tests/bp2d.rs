@@ -284,3 +284,71 @@ fn the_refinement_beats_the_filter_alone_on_a_short_run() {
         old.ospa
     );
 }
+
+/// A VA that comes into view late (after the undetected-VA intensity has decayed to the birth
+/// intensity) is born and detected: its new PVA starts under the prune threshold (about 2e-5
+/// at the reference's birth intensity) and is kept through its first update
+/// (`birth_prune_threshold`), then rises with every detection. With the reference's single
+/// threshold it is never born.
+#[test]
+fn a_va_that_comes_into_view_late_is_born() {
+    use glam::DVec3;
+    let pa = DVec3::new(0.0, 0.0, 0.0);
+    let va = DVec3::new(-3.0, 4.0, 0.0);
+    let start = DVec3::new(2.0, -1.0, 0.0);
+    let velocity = DVec3::new(0.0, 0.5, 0.0);
+    let run_with = |params: BpParams| {
+        let mut f = radio::BpSlam::new(
+            params,
+            2,
+            &[pa],
+            radio::AgentPrior {
+                position: start,
+                position_radius: 0.05,
+                velocity,
+                velocity_radius: 0.01,
+            },
+        )
+        .unwrap();
+        let mut late_detected = Vec::new();
+        for k in 1..=60 {
+            let x = start + velocity * (k as f64 * 0.1);
+            let m = |d: f64| radio::Measurement {
+                pa: 0,
+                distance: d,
+                var_distance: 0.01,
+                aoa: None,
+                amplitude: None,
+            };
+            let mut meas = vec![m(x.distance(pa))];
+            if k > 30 {
+                meas.push(m(x.distance(va)));
+            }
+            f.step(&radio::StepInput {
+                dt: 0.1,
+                orientation: None,
+                measurements: &meas,
+                displacement: None,
+            })
+            .unwrap();
+            late_detected = f
+                .detected()
+                .into_iter()
+                .filter(|v| !v.is_pa && v.born >= 30)
+                .collect::<Vec<_>>();
+        }
+        late_detected
+    };
+    let base = BpParams {
+        particles: 2000,
+        ..BpParams::default()
+    };
+    assert!(base.birth_prune_threshold < base.prune_threshold);
+    let born = run_with(base.clone());
+    assert_eq!(born.len(), 1, "default: {born:?}");
+    let single = run_with(BpParams {
+        birth_prune_threshold: base.prune_threshold,
+        ..base
+    });
+    assert!(single.is_empty(), "single threshold: {single:?}");
+}

@@ -421,12 +421,25 @@ fn top_view(ds: &RadioDataset, filter: &FilterRun, poses: &[DMat4], truth: &[Tru
         mark: Mark::Cross,
     });
     if let Some(d) = filter.detected_over_time.last() {
-        series.push(Series {
-            label: Some("detected VAs".into()),
-            points: d.iter().map(|v| (v.position[0], v.position[1])).collect(),
-            color: plot::COLORS[1],
-            mark: Mark::Cross,
-        });
+        // Detected VAs in view, and those kept in the map after leaving it (retired).
+        for (retired, label, color) in [
+            (false, "detected VAs", plot::COLORS[1]),
+            (true, "retired VAs (left view)", plot::COLORS[3]),
+        ] {
+            let points: Vec<(f64, f64)> = d
+                .iter()
+                .filter(|v| v.retired == retired)
+                .map(|v| (v.position[0], v.position[1]))
+                .collect();
+            if !points.is_empty() {
+                series.push(Series {
+                    label: Some(label.into()),
+                    points,
+                    color,
+                    mark: Mark::Cross,
+                });
+            }
+        }
     }
     series.push(Series {
         label: Some("base stations".into()),

@@ -278,6 +278,7 @@ impl BpSlam {
             p.survival_probability,
             p.detection_threshold,
             p.prune_threshold,
+            p.birth_prune_threshold,
         ];
         if probs.iter().any(|v| !(*v > 0.0 && *v <= 1.0)) {
             return Err(BpError::Params("probabilities must lie in (0, 1]".into()));
@@ -667,7 +668,7 @@ impl BpSlam {
     fn refine(&mut self, mp: DVec3, mv: DVec3, odometry: bool) -> Option<(DVec3, DVec3)> {
         let p = &self.params;
         let mut vars = Vec::new();
-        for pa in &self.pas {
+        for (j, pa) in self.pas.iter().enumerate() {
             for v in pa.pvas.iter().filter(|v| !v.known) {
                 if v.existence <= p.detection_threshold {
                     continue;
@@ -679,6 +680,7 @@ impl BpSlam {
                 }
                 vars.push(refine::VaVar {
                     id: v.id,
+                    pa: j,
                     start: m,
                     prior_var: 100.0 * (tr / self.dim as f64).max(0.01),
                 });
@@ -691,6 +693,9 @@ impl BpSlam {
             window: p.refine_window,
             huber: p.refine_huber,
             gate: p.gate_sigma,
+            reassociate_margin: p.refine_reassociate,
+            swap_every: p.refine_swap_every,
+            swap_gain: p.refine_swap_gain,
         };
         let new_state = [mp.x, mp.y, mp.z, mv.x, mv.y, mv.z];
         let pas = self.pa_positions();

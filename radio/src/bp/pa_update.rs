@@ -197,9 +197,11 @@ impl BpSlam {
                 });
             }
         }
+        // A PVA born this step is kept through its first update (`birth_prune_threshold`).
+        let step = self.step;
         state
             .pvas
-            .retain(|v| v.known || v.existence >= p.prune_threshold);
+            .retain(|v| v.known || v.existence >= p.prune_threshold || v.born == step);
         // A newly retired VA replaces an older retired one at the same place.
         let d_merge = p.retire_merge_distance;
         for r in retired {
@@ -464,7 +466,7 @@ fn apply_beliefs(
 
 /// The new PVAs of one PA's step, as (existence, particles): one per measurement whose
 /// new-PVA existence `r = v ι / (v ι + 1)` (`v` the new-PVA message input, `ι` the association
-/// output) reaches the prune threshold.
+/// output) reaches the birth prune threshold.
 fn new_pvas(
     models: &[MeasModel],
     v_new: &[f64],
@@ -478,7 +480,7 @@ fn new_pvas(
         let vm = v_new[m];
         let iota = iota[m];
         let r = vm * iota / (vm * iota + 1.0);
-        if r < ctx.p.prune_threshold {
+        if r < ctx.p.birth_prune_threshold.min(ctx.p.prune_threshold) {
             continue;
         }
         out.push((r, birth_particles(mm, pos, ctx.dim, ctx, rng)));

@@ -42,6 +42,16 @@ pub struct BpParams {
     pub detection_threshold: f64,
     /// Existence below which a PVA is removed.
     pub prune_threshold: f64,
+    /// Existence below which a new PVA is not created; a PVA born above it is kept through
+    /// its first update whatever its existence, and pruned by `prune_threshold` from then on.
+    /// With a birth intensity as low as the reference scenario's (1e-4 VAs per step over the
+    /// region), a new PVA starts near 2e-5, under the prune threshold, so without this a VA
+    /// whose PVA was lost (a range ring's mirror image that the path later refutes) is never
+    /// born again; a real one then rises by the likelihood ratio (about 80 per detection at
+    /// σ 0.1 m over 30 m of clutter) and passes the prune threshold at its first update,
+    /// while one born from clutter falls by 1 − P_d and goes. Equal to `prune_threshold`:
+    /// the reference's single threshold.
+    pub birth_prune_threshold: f64,
     /// Iterations of the data-association message passing at most.
     pub da_max_iterations: usize,
     /// Convergence of the data association: max |log ζ_new / ζ_old|.
@@ -114,6 +124,19 @@ pub struct BpParams {
     /// Huber threshold of the refinement, in standard deviations of a measurement (beyond
     /// `gate_sigma` a measurement is left out).
     pub refine_huber: f64,
+    /// Before each refinement, a stored measurement moves to another VA of its PA that
+    /// explains it better by this much in squared whitened residual, within the Huber
+    /// threshold (the refinement's `reassociate`: a PVA that took another VA's measurements
+    /// early, or died as a mirror image, leaves its history to the VA that explains it); 0:
+    /// the filter's associations as made.
+    pub refine_reassociate: f64,
+    /// Every this many steps (with `refine_reassociate` on), the refinement looks for two VAs
+    /// of a PA whose measurements the filter swapped where their ranges crossed, and undoes
+    /// the swap when that lowers the pair's robust cost by `refine_swap_gain` (squared
+    /// whitened residuals); 0: never.
+    pub refine_swap_every: usize,
+    /// See `refine_swap_every`.
+    pub refine_swap_gain: f64,
     /// A PVA confirmed (existence above `retire_existence`) for at least this many steps stays
     /// in the map as a retired VA when it is pruned (0: forgotten, the reference's behaviour).
     /// Belief propagation's existence models whether a VA is seen now: a wall that leaves view
@@ -149,6 +172,7 @@ impl Default for BpParams {
             angle_std_floor: 0.0,
             detection_threshold: 0.5,
             prune_threshold: 1e-4,
+            birth_prune_threshold: 1e-7,
             da_max_iterations: 1000,
             da_tolerance: 1e-6,
             gate_sigma: 8.0,
@@ -166,6 +190,9 @@ impl Default for BpParams {
             refine_min_probability: 0.5,
             refine_window: 0,
             refine_huber: 3.0,
+            refine_reassociate: 4.0,
+            refine_swap_every: 25,
+            refine_swap_gain: 25.0,
             retire_min_steps: 0,
             retire_existence: 0.99,
             retire_merge_distance: 0.3,
@@ -222,6 +249,7 @@ impl BpParams {
         self.refine_iterations = 0;
         self.first_fix_proposal = false;
         self.retire_min_steps = 0;
+        self.birth_prune_threshold = self.prune_threshold;
         self
     }
 }

@@ -67,6 +67,8 @@ pub(super) struct History {
 /// A VA variable of one solve: its id, the position the filter holds, and a weak prior.
 pub(super) struct VaVar {
     pub id: u64,
+    /// The PA whose VA it is.
+    pub pa: usize,
     pub start: DVec3,
     /// Variance per axis of the weak prior about `start`.
     pub prior_var: f64,
@@ -83,6 +85,15 @@ pub(super) struct SolveParams {
     pub huber: f64,
     /// Measurements further than this (whitened) are left out of the iteration.
     pub gate: f64,
+    /// A stored measurement of a VA moves to another VA of its PA when the other explains it
+    /// better by at least this much in squared whitened residual (0: never; see
+    /// `reassociate`).
+    pub reassociate_margin: f64,
+    /// Every this many steps, `swap_at_crossings` looks for VAs swapped at a range crossing
+    /// (0: never).
+    pub swap_every: usize,
+    /// The robust-cost gain a swap at a crossing needs.
+    pub swap_gain: f64,
 }
 
 /// The solution: the last state (position, velocity) and the VA positions.
@@ -473,6 +484,268 @@ fn solve(nm: &Normal, lambda: f64) -> Option<(DVector<f64>, DVector<f64>)> {
     Some((dx, da))
 }
 
+/// Squared whitened residual of `ob` from a VA at `a`, the agent at `x`.
+fn residual2(ob: &Obs, a: DVec3, x: DVec3, rt: Option<&DMat3>) -> f64 {
+    let (hm, _) = measure_jac(a, x, rt.filter(|_| ob.n == 3));
+    (0..ob.n)
+        .map(|c| {
+            let r = if c == 1 {
+                wrap(hm[c] - ob.z[c])
+            } else {
+                hm[c] - ob.z[c]
+            };
+            r * r / ob.var[c]
+        })
+        .sum()
+}
+
+/// Moves stored measurements between the VAs of a PA where the current solution says the
+/// filter's association was wrong, and gives a VA the measurements of a PVA that is gone.
+///
+/// The filter associates a measurement once, with what its PVAs were then. In range-only 2D a
+/// PVA can take the measurements of one VA for a hundred steps (the path leaves the two
+/// explanations apart by decimetres), then lose them to a PVA born for that VA and move to
+/// another: its history then mixes two VAs, and the solution is held between them (draw 7 of
+/// `mipslam bench radio --draws` lost a VA so at 2000 particles). And a PVA that converged to a range ring's mirror image and
+/// died leaves the measurements it took unused, while the VA born again for them lacks them.
+///
+/// So each stored measurement of a VA (not of the PA) is scored, at the current solution,
+/// against every VA of its PA being solved (squared whitened residual e²), and the best one
+/// within the Huber threshold is tried. When no other measurement of the same step belongs to
+/// that VA, the measurement moves if it beats its own VA by `reassociate_margin` (its own VA
+/// counts as infinitely far when it is no longer solved); when one does, the two swap if that
+/// lowers their summed e² by the margin (two VAs whose ranges crossed, where the filter
+/// swapped their PVAs). The moves are kept in the history.
+fn reassociate(
+    h: &mut History,
+    states: &[[f64; 6]],
+    vas: &[VaVar],
+    va: &[DVec3],
+    p: &SolveParams,
+) {
+    let index: HashMap<u64, usize> = vas.iter().enumerate().map(|(i, v)| (v.id, i)).collect();
+    let accept = p.huber * p.huber;
+    for (t, st) in h.steps.iter_mut().enumerate() {
+        let Some(s) = states.get(t + 1) else {
+            break;
+        };
+        let x = DVec3::new(s[0], s[1], s[2]);
+        let score = |ob: &Obs, id: u64| {
+            index
+                .get(&id)
+                .filter(|_| id != 0)
+                .map_or(f64::INFINITY, |&i| residual2(ob, va[i], x, st.rt.as_ref()))
+        };
+        for o in 0..st.obs.len() {
+            let ob = &st.obs[o];
+            if ob.id == 0 {
+                continue;
+            }
+            let own = score(ob, ob.id);
+            let best = vas
+                .iter()
+                .filter(|v| v.pa == ob.pa && v.id != ob.id)
+                .map(|v| (v.id, score(ob, v.id)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let Some((id, e)) = best.filter(|b| b.1 <= accept) else {
+                continue;
+            };
+            // The measurement of this step that holds `id`, if any: the two swap when that
+            // lowers the pair's cost by the margin (a range crossing of two VAs), otherwise
+            // the move needs `id` free.
+            let holder = (0..st.obs.len()).find(|&q| st.obs[q].pa == ob.pa && st.obs[q].id == id);
+            match holder {
+                None if e + p.reassociate_margin < own => st.obs[o].id = id,
+                Some(q) => {
+                    let (own_id, other) = (ob.id, &st.obs[q]);
+                    let now = own + score(other, id);
+                    let swapped = e + score(other, own_id);
+                    if swapped + p.reassociate_margin < now {
+                        st.obs[o].id = id;
+                        st.obs[q].id = own_id;
+                    }
+                }
+                None => {}
+            }
+        }
+    }
+}
+
+/// Robust cost of one measurement of squared whitened residual `e2`: Huber at `p.huber`,
+/// constant beyond the gate (the iteration leaves such a measurement out), times `prob`.
+fn robust_cost(e2: f64, prob: f64, p: &SolveParams) -> f64 {
+    let e = e2.sqrt().min(p.gate);
+    let rho = if e <= p.huber {
+        e * e
+    } else {
+        2.0 * p.huber * e - p.huber * p.huber
+    };
+    prob * rho
+}
+
+/// One VA's position fitted to `obs` (each with the agent's position and rotation) with the
+/// agent held, by damped Gauss–Newton on the robust cost from `start`; returns the position
+/// and its cost.
+fn fit_va(obs: &[(&Obs, DVec3, Option<&DMat3>)], start: DVec3, p: &SolveParams) -> (DVec3, f64) {
+    let cost = |a: DVec3| -> f64 {
+        obs.iter()
+            .map(|(ob, x, rt)| robust_cost(residual2(ob, a, *x, *rt), ob.prob, p))
+            .sum()
+    };
+    let mut a = start;
+    let mut c = cost(a);
+    let mut lambda = 1e-3;
+    for _ in 0..10 {
+        let mut hm = DMat3::ZERO;
+        let mut g = DVec3::ZERO;
+        for (ob, x, rt) in obs {
+            let e2 = residual2(ob, a, *x, *rt);
+            let e = e2.sqrt();
+            if e > p.gate {
+                continue;
+            }
+            let w = ob.prob * if e <= p.huber { 1.0 } else { p.huber / e };
+            let (z, jac) = measure_jac(a, *x, rt.filter(|_| ob.n == 3));
+            for k in 0..ob.n {
+                let r = if k == 1 {
+                    wrap(z[k] - ob.z[k])
+                } else {
+                    z[k] - ob.z[k]
+                };
+                let j = jac[k];
+                let wi = w / ob.var[k];
+                hm += DMat3::from_cols(j * j.x, j * j.y, j * j.z) * wi;
+                g += j * (r * wi);
+            }
+        }
+        let mut improved = false;
+        for _ in 0..4 {
+            let mut damped = hm;
+            for k in 0..3 {
+                let d = damped.col(k)[k];
+                damped.col_mut(k)[k] = d * (1.0 + lambda) + 1e-12;
+            }
+            let mut step = -(damped.inverse() * g);
+            if p.dim == 2 {
+                step.z = 0.0;
+            }
+            if !step.is_finite() {
+                break;
+            }
+            let trial = a + step;
+            let tc = cost(trial);
+            if tc < c {
+                a = trial;
+                improved = (c - tc) > 1e-9 * c.max(1.0);
+                c = tc;
+                lambda = (lambda * 0.1).max(1e-9);
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (a, c)
+}
+
+/// Undoes a swap of two VAs of a PA at a range crossing: where the filter gave one PVA the
+/// measurements of VA A up to a step and those of VA B after it (the two ranges met on a slow
+/// walk and the association followed the wrong branch), both PVAs settle between the two VAs
+/// and no single measurement is better explained by the other (`reassociate` cannot undo it).
+///
+/// For each pair of solved VAs of one PA whose predicted ranges come within three standard
+/// deviations at some step (where a swap can happen), every such step T is tried as a swap
+/// point: the measurements of the two at steps ≥ T exchange labels, each VA is fitted to its
+/// measurements with the trajectory held (`fit_va`), and the best T is kept when it lowers
+/// the pair's robust cost by `gain` against the pair fitted as associated. Returns the
+/// number of swaps made.
+fn swap_at_crossings(
+    h: &mut History,
+    states: &[[f64; 6]],
+    vas: &[VaVar],
+    va: &mut [DVec3],
+    p: &SolveParams,
+    gain: f64,
+) -> usize {
+    let index: HashMap<u64, usize> = vas.iter().enumerate().map(|(i, v)| (v.id, i)).collect();
+    let nsteps = h.steps.len().min(states.len().saturating_sub(1));
+    let pos = |t: usize| DVec3::new(states[t + 1][0], states[t + 1][1], states[t + 1][2]);
+    let mut swaps = 0;
+    for i in 0..vas.len() {
+        for k in i + 1..vas.len() {
+            if vas[i].pa != vas[k].pa {
+                continue;
+            }
+            // The (step, measurement) pairs of each, and the range σ of the pair per step.
+            let mut locs: [Vec<(usize, usize)>; 2] = [Vec::new(), Vec::new()];
+            let mut sigma = 0.0_f64;
+            for (t, st) in h.steps[..nsteps].iter().enumerate() {
+                for (o, ob) in st.obs.iter().enumerate() {
+                    let which = match index.get(&ob.id) {
+                        Some(&q) if ob.id != 0 && q == i => 0,
+                        Some(&q) if ob.id != 0 && q == k => 1,
+                        _ => continue,
+                    };
+                    locs[which].push((t, o));
+                    sigma = sigma.max(ob.var[0].sqrt());
+                }
+            }
+            if locs[0].len() < 10 || locs[1].len() < 10 {
+                continue;
+            }
+            let first = locs[0][0].0.min(locs[1][0].0);
+            let last = locs[0].last().map_or(0, |l| l.0).max(locs[1].last().map_or(0, |l| l.0));
+            let close: Vec<usize> = (first + 1..=last)
+                .filter(|&t| {
+                    let x = pos(t);
+                    (va[i].distance(x) - va[k].distance(x)).abs() < 3.0 * sigma
+                })
+                .collect();
+            if close.is_empty() {
+                continue;
+            }
+            let fit_split = |split: usize| {
+                let mut sets: [Vec<(&Obs, DVec3, Option<&DMat3>)>; 2] = [Vec::new(), Vec::new()];
+                for (w, l) in locs.iter().enumerate() {
+                    for &(t, o) in l {
+                        let to = if t >= split { 1 - w } else { w };
+                        sets[to].push((&h.steps[t].obs[o], pos(t), h.steps[t].rt.as_ref()));
+                    }
+                }
+                let (a0, c0) = fit_va(&sets[0], va[i], p);
+                let (a1, c1) = fit_va(&sets[1], va[k], p);
+                (c0 + c1, a0, a1)
+            };
+            let base = fit_split(usize::MAX);
+            // Every crossing step, thinned to at most 32 tries.
+            let stride = close.len().div_ceil(32);
+            let best = close
+                .iter()
+                .step_by(stride)
+                .map(|&t| (t, fit_split(t)))
+                .min_by(|a, b| a.1.0.total_cmp(&b.1.0));
+            let Some((split, (cost, a0, a1))) = best else {
+                continue;
+            };
+            if cost + gain >= base.0 {
+                continue;
+            }
+            let (id_i, id_k) = (vas[i].id, vas[k].id);
+            for (w, l) in locs.iter().enumerate() {
+                for &(t, o) in l.iter().filter(|l| l.0 >= split) {
+                    h.steps[t].obs[o].id = if w == 0 { id_k } else { id_i };
+                }
+            }
+            va[i] = a0;
+            va[k] = a1;
+            swaps += 1;
+        }
+    }
+    swaps
+}
+
 /// Refines `h.states` (extended with `new_state` for the latest step) and the VAs `vas` by
 /// Gauss–Newton; stores the solution in `h` and returns the last state and the VA positions.
 pub(super) fn refine(
@@ -501,6 +774,12 @@ pub(super) fn refine(
         .iter()
         .map(|v| h.vas.get(&v.id).copied().unwrap_or(v.start))
         .collect();
+    if p.reassociate_margin > 0.0 {
+        if p.swap_every > 0 && h.steps.len() % p.swap_every == 0 {
+            swap_at_crossings(h, &states, vas, &mut va, p, p.swap_gain);
+        }
+        reassociate(h, &states, vas, &va, p);
+    }
     let prob = Problem {
         h,
         p,
@@ -659,6 +938,9 @@ mod tests {
             window: 0,
             huber: 3.0,
             gate: 1e9,
+            reassociate_margin: 0.0,
+            swap_every: 0,
+            swap_gain: 25.0,
         }
     }
 
@@ -668,6 +950,7 @@ mod tests {
             .enumerate()
             .map(|(i, a)| VaVar {
                 id: i as u64 + 1,
+                pa: 0,
                 start: *a + offset,
                 prior_var,
             })
@@ -770,5 +1053,155 @@ mod tests {
             assert!(a.distance(*t) < 1e-3, "VA {a:?} against {t:?}");
         }
         assert_eq!(h.states.len(), 31);
+    }
+
+    /// Measurements the filter gave the wrong VA go back to the VA that explains them: a swap
+    /// of two VAs' measurements within a step is undone, the measurements of a PVA that is no
+    /// longer solved move to the VA that explains them, and one that no VA explains within the
+    /// Huber threshold, or that another VA explains by less than the margin, stays.
+    #[test]
+    fn reassociation_returns_measurements_to_their_vas() {
+        let (mut h, _, vas, truth) = history(20);
+        let vars = va_vars(&vas, DVec3::ZERO, 1.0);
+        let va: Vec<DVec3> = vas.clone();
+        let p = SolveParams {
+            reassociate_margin: 4.0,
+            ..params()
+        };
+        // Steps 3..8: the two VAs' measurements swapped. Steps 10..14: VA 2's measurement
+        // under a PVA (id 99) that is gone. Step 16: VA 1's measurement 0.5 m off (no VA
+        // explains it), under id 99.
+        for st in &mut h.steps[3..8] {
+            st.obs[1].id = 2;
+            st.obs[2].id = 1;
+        }
+        for st in &mut h.steps[10..14] {
+            st.obs[2].id = 99;
+        }
+        h.steps[16].obs[1].id = 99;
+        h.steps[16].obs[1].z[0] += 0.5;
+        let mut untouched = h.clone();
+        reassociate(&mut h, &truth, &vars, &va, &p);
+        for (t, st) in h.steps.iter().enumerate() {
+            let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
+            let want = if t == 16 { vec![0, 99, 2] } else { vec![0, 1, 2] };
+            assert_eq!(ids, want, "step {t}");
+        }
+        // A margin larger than any gain: the swapped and the unexplained stay.
+        let before: Vec<Vec<u64>> = untouched
+            .steps
+            .iter()
+            .map(|st| st.obs.iter().map(|o| o.id).collect())
+            .collect();
+        let huge = SolveParams {
+            reassociate_margin: 1e12,
+            ..params()
+        };
+        reassociate(&mut untouched, &truth, &vars, &va, &huge);
+        for (t, st) in untouched.steps.iter().enumerate() {
+            let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
+            // The gone PVA's measurements still move (its own VA counts as infinitely far).
+            let want = if (10..14).contains(&t) {
+                vec![0, 1, 2]
+            } else {
+                before[t].clone()
+            };
+            assert_eq!(ids, want, "step {t}");
+        }
+    }
+
+    /// With the swapped measurements reassociated, the refinement finds both VAs exactly;
+    /// without, the swapped steps pull them off.
+    #[test]
+    fn refinement_with_reassociation_undoes_a_range_crossing_swap() {
+        let solve_with = |margin: f64| {
+            let (mut h, pas, vas, truth) = history(30);
+            for st in &mut h.steps[5..15] {
+                st.obs[1].id = 2;
+                st.obs[2].id = 1;
+            }
+            let vars = va_vars(&vas, DVec3::new(0.05, -0.05, 0.0), 1.0);
+            let p = SolveParams {
+                reassociate_margin: margin,
+                huber: 1e6,
+                ..params()
+            };
+            let sol = refine(&mut h, *truth.last().unwrap(), &pas, &vars, &p).expect("solved");
+            sol.vas
+                .iter()
+                .zip(&vas)
+                .map(|(a, t)| a.distance(*t))
+                .fold(0.0, f64::max)
+        };
+        let with = solve_with(4.0);
+        let without = solve_with(0.0);
+        assert!(with < 1e-3, "with reassociation: VA error {with}");
+        assert!(without > 0.05, "without reassociation: VA error {without}");
+    }
+
+    /// A range-only 2D walk along y = 1 past two VAs whose ranges cross at x = 0 (between steps
+    /// 14 and 15), their measurements' labels exchanged from step `swap_from` on.
+    fn crossing_history(swap_from: usize) -> (History, Vec<DVec3>, Vec<[f64; 6]>) {
+        let vas = vec![DVec3::new(-2.0, 5.0, 0.0), DVec3::new(2.0, 5.0, 0.0)];
+        let v = DVec3::new(0.2, 0.0, 0.0);
+        let start = DVec3::new(-3.1, 1.0, 0.0);
+        let truth: Vec<[f64; 6]> = (0..=30)
+            .map(|t| {
+                let x = start + v * t as f64;
+                [x.x, x.y, 0.0, v.x, 0.0, 0.0]
+            })
+            .collect();
+        let mut h = History {
+            prior_mean: truth[0],
+            prior_var: [0.01, 0.01],
+            ..Default::default()
+        };
+        for t in 0..30 {
+            let x = DVec3::new(truth[t + 1][0], truth[t + 1][1], 0.0);
+            let obs = vas
+                .iter()
+                .enumerate()
+                .map(|(j, a)| Obs {
+                    pa: 0,
+                    id: if t >= swap_from { 2 - j as u64 } else { j as u64 + 1 },
+                    z: [a.distance(x), 0.0, 0.0],
+                    var: [0.01, 1.0, 1.0],
+                    n: 1,
+                    prob: 1.0,
+                })
+                .collect();
+            h.steps.push(HistStep {
+                dt: 1.0,
+                displacement: None,
+                rt: None,
+                obs,
+            });
+        }
+        (h, vas, truth)
+    }
+
+    /// Labels exchanged where two VAs' ranges cross are put back, and the VAs fitted to their
+    /// own measurements; labels as made are left.
+    #[test]
+    fn a_swap_at_a_range_crossing_is_undone() {
+        let p = SolveParams {
+            dim: 2,
+            ..params()
+        };
+        let (mut h, vas, truth) = crossing_history(15);
+        let vars = va_vars(&vas, DVec3::new(0.2, -0.2, 0.0), 1.0);
+        let mut va: Vec<DVec3> = vars.iter().map(|v| v.start).collect();
+        assert_eq!(swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0), 1);
+        for (t, st) in h.steps.iter().enumerate() {
+            let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
+            assert_eq!(ids, vec![1, 2], "step {t}");
+        }
+        for (a, t) in va.iter().zip(&vas) {
+            assert!(a.distance(*t) < 1e-3, "VA {a:?} against {t:?}");
+        }
+        let (mut h, vas, truth) = crossing_history(usize::MAX);
+        let mut va = vas.clone();
+        assert_eq!(swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0), 0);
+        assert!(h.steps.iter().all(|st| st.obs[0].id == 1 && st.obs[1].id == 2));
     }
 }
