@@ -352,3 +352,45 @@ fn a_va_that_comes_into_view_late_is_born() {
     });
     assert!(single.is_empty(), "single threshold: {single:?}");
 }
+
+/// A short hard draw: fresh draw 2 of the reference scenario, 400 steps at 2000 particles.
+/// Two VAs of PA 0, (0.5, 10.09) and (−1.12, 7.0), have ranges that cross on a slow stretch
+/// of the walk (near step 140); the filter's PVAs swap there and, without the refinement's
+/// swap at crossings, both settle between the two (0.9 and 1.3 m off at step 400, and one
+/// still lost at step 900 in `mipslam bench radio --draws 20` before it).
+#[test]
+fn a_short_hard_draw_undoes_a_swap_at_a_range_crossing() {
+    let (scenario, params) = reference_scenario();
+    let stats = scenario.stats.expect("the file states its statistics");
+    let draw = scenario.redraw(&stats, 2);
+    let params = BpParams {
+        particles: 2000,
+        ..params
+    };
+    let crossing = [scenario.vas[0][4], scenario.vas[0][5]];
+    assert!(crossing[0].distance(glam::DVec3::new(0.5, 10.094, 0.0)) < 0.01);
+    let errors = |p: &BpParams| {
+        let r = run(&draw, p, Some(400), [10.0, 1.0]).unwrap();
+        let e: Vec<f64> = crossing
+            .iter()
+            .map(|t| {
+                r.final_vas[0]
+                    .iter()
+                    .map(|v| glam::DVec3::from(*v).distance(*t))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        (r.rmse, e)
+    };
+    let (rmse, with) = errors(&params);
+    let (_, without) = errors(&BpParams {
+        refine_swap_every: 0,
+        ..params.clone()
+    });
+    println!(
+        "draw 2, 400 steps: agent RMSE {rmse:.4} m; the two VAs {with:?} m off, {without:?} m without the swap"
+    );
+    assert!(rmse < 0.08, "agent RMSE {rmse} m");
+    assert!(with.iter().all(|e| *e < 0.15), "with the swap: {with:?}");
+    assert!(without.iter().any(|e| *e > 0.5), "without: {without:?}");
+}

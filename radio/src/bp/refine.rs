@@ -516,13 +516,7 @@ fn residual2(ob: &Obs, a: DVec3, x: DVec3, rt: Option<&DMat3>) -> f64 {
 /// counts as infinitely far when it is no longer solved); when one does, the two swap if that
 /// lowers their summed e² by the margin (two VAs whose ranges crossed, where the filter
 /// swapped their PVAs). The moves are kept in the history.
-fn reassociate(
-    h: &mut History,
-    states: &[[f64; 6]],
-    vas: &[VaVar],
-    va: &[DVec3],
-    p: &SolveParams,
-) {
+fn reassociate(h: &mut History, states: &[[f64; 6]], vas: &[VaVar], va: &[DVec3], p: &SolveParams) {
     let index: HashMap<u64, usize> = vas.iter().enumerate().map(|(i, v)| (v.id, i)).collect();
     let accept = p.huber * p.huber;
     for (t, st) in h.steps.iter_mut().enumerate() {
@@ -696,7 +690,10 @@ fn swap_at_crossings(
                 continue;
             }
             let first = locs[0][0].0.min(locs[1][0].0);
-            let last = locs[0].last().map_or(0, |l| l.0).max(locs[1].last().map_or(0, |l| l.0));
+            let last = locs[0]
+                .last()
+                .map_or(0, |l| l.0)
+                .max(locs[1].last().map_or(0, |l| l.0));
             let close: Vec<usize> = (first + 1..=last)
                 .filter(|&t| {
                     let x = pos(t);
@@ -775,7 +772,7 @@ pub(super) fn refine(
         .map(|v| h.vas.get(&v.id).copied().unwrap_or(v.start))
         .collect();
     if p.reassociate_margin > 0.0 {
-        if p.swap_every > 0 && h.steps.len() % p.swap_every == 0 {
+        if p.swap_every > 0 && h.steps.len().is_multiple_of(p.swap_every) {
             swap_at_crossings(h, &states, vas, &mut va, p, p.swap_gain);
         }
         reassociate(h, &states, vas, &va, p);
@@ -1084,7 +1081,11 @@ mod tests {
         reassociate(&mut h, &truth, &vars, &va, &p);
         for (t, st) in h.steps.iter().enumerate() {
             let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
-            let want = if t == 16 { vec![0, 99, 2] } else { vec![0, 1, 2] };
+            let want = if t == 16 {
+                vec![0, 99, 2]
+            } else {
+                vec![0, 1, 2]
+            };
             assert_eq!(ids, want, "step {t}");
         }
         // A margin larger than any gain: the swapped and the unexplained stay.
@@ -1163,7 +1164,11 @@ mod tests {
                 .enumerate()
                 .map(|(j, a)| Obs {
                     pa: 0,
-                    id: if t >= swap_from { 2 - j as u64 } else { j as u64 + 1 },
+                    id: if t >= swap_from {
+                        2 - j as u64
+                    } else {
+                        j as u64 + 1
+                    },
                     z: [a.distance(x), 0.0, 0.0],
                     var: [0.01, 1.0, 1.0],
                     n: 1,
@@ -1184,14 +1189,14 @@ mod tests {
     /// own measurements; labels as made are left.
     #[test]
     fn a_swap_at_a_range_crossing_is_undone() {
-        let p = SolveParams {
-            dim: 2,
-            ..params()
-        };
+        let p = SolveParams { dim: 2, ..params() };
         let (mut h, vas, truth) = crossing_history(15);
         let vars = va_vars(&vas, DVec3::new(0.2, -0.2, 0.0), 1.0);
         let mut va: Vec<DVec3> = vars.iter().map(|v| v.start).collect();
-        assert_eq!(swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0), 1);
+        assert_eq!(
+            swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0),
+            1
+        );
         for (t, st) in h.steps.iter().enumerate() {
             let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
             assert_eq!(ids, vec![1, 2], "step {t}");
@@ -1201,7 +1206,14 @@ mod tests {
         }
         let (mut h, vas, truth) = crossing_history(usize::MAX);
         let mut va = vas.clone();
-        assert_eq!(swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0), 0);
-        assert!(h.steps.iter().all(|st| st.obs[0].id == 1 && st.obs[1].id == 2));
+        assert_eq!(
+            swap_at_crossings(&mut h, &truth, &vars, &mut va, &p, 25.0),
+            0
+        );
+        assert!(
+            h.steps
+                .iter()
+                .all(|st| st.obs[0].id == 1 && st.obs[1].id == 2)
+        );
     }
 }
