@@ -379,7 +379,8 @@ impl Run<'_> {
 }
 
 /// Top view (x right, y up) with a legend: walls (grey), true trajectory (black), estimate
-/// (red), true VAs (black crosses), detected VAs (red crosses), base stations (blue squares).
+/// (red), true VAs (black crosses), detected VAs (red crosses), retired VAs kept after leaving
+/// view (green crosses), base stations (blue squares).
 fn top_view(ds: &RadioDataset, filter: &FilterRun, poses: &[DMat4], truth: &[TrueVa]) -> Vec<u8> {
     use crate::eval::plot::{self, Mark, Series};
     let mut series: Vec<Series> = Vec::new();

@@ -283,6 +283,15 @@ impl BpSlam {
         if probs.iter().any(|v| !(*v > 0.0 && *v <= 1.0)) {
             return Err(BpError::Params("probabilities must lie in (0, 1]".into()));
         }
+        if !(p.refine_reassociate >= 0.0
+            && p.refine_reassociate.is_finite()
+            && p.refine_swap_gain >= 0.0
+            && p.refine_swap_gain.is_finite())
+        {
+            return Err(BpError::Params(
+                "refine_reassociate and refine_swap_gain must be finite and >= 0".into(),
+            ));
+        }
         if !(p.clutter_mean > 0.0 && p.max_distance > 0.0 && p.roi_half_size > 0.0) {
             return Err(BpError::Params(
                 "clutter_mean, max_distance and roi_half_size must be > 0".into(),
@@ -699,7 +708,14 @@ impl BpSlam {
         };
         let new_state = [mp.x, mp.y, mp.z, mv.x, mv.y, mv.z];
         let pas = self.pa_positions();
-        let sol = refine::refine(&mut self.history, new_state, &pas, &vars, &sp)?;
+        // Every PVA that lives, solved or not (`reassociate` leaves the measurements of one
+        // not solved now where they are).
+        let live: std::collections::HashSet<u64> = self
+            .pas
+            .iter()
+            .flat_map(|pa| pa.pvas.iter().filter(|v| !v.known).map(|v| v.id))
+            .collect();
+        let sol = refine::refine(&mut self.history, new_state, &pas, &vars, &live, &sp)?;
         // Each solved VA's shift from the mean its cloud has (`start`, unchanged since).
         let shift: std::collections::HashMap<u64, DVec3> = sol
             .vas

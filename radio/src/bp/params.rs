@@ -49,8 +49,9 @@ pub struct BpParams {
     /// whose PVA was lost (a range ring's mirror image that the path later refutes) is never
     /// born again; a real one then rises by the likelihood ratio (about 80 per detection at
     /// σ 0.1 m over 30 m of clutter) and passes the prune threshold at its first update,
-    /// while one born from clutter falls by 1 − P_d and goes. Equal to `prune_threshold`:
-    /// the reference's single threshold.
+    /// while one born from clutter falls by 1 − P_d and goes. A new PVA is created above
+    /// min(this, `prune_threshold`); `reference_mode` sets it equal to `prune_threshold`, the
+    /// reference's single threshold.
     pub birth_prune_threshold: f64,
     /// Iterations of the data-association message passing at most.
     pub da_max_iterations: usize,

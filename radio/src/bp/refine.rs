@@ -18,7 +18,7 @@
 use glam::{DMat3, DVec3};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 
 use super::wrap;
 
@@ -396,27 +396,7 @@ impl Problem<'_> {
                         let Some((a, _)) = self.anchor(ob, va) else {
                             return 0.0;
                         };
-                        let (hm, _) = measure_jac(a, x, st.rt.as_ref().filter(|_| ob.n == 3));
-                        let mut q = 0.0;
-                        for c in 0..ob.n {
-                            let r = if c == 1 {
-                                wrap(hm[c] - ob.z[c])
-                            } else {
-                                hm[c] - ob.z[c]
-                            };
-                            q += r * r / ob.var[c];
-                        }
-                        let e = q.sqrt();
-                        let huber = if e <= self.p.huber {
-                            1.0
-                        } else {
-                            self.p.huber / e
-                        };
-                        if e > self.p.gate {
-                            0.0
-                        } else {
-                            huber * ob.prob
-                        }
+                        robust_weight(residual2(ob, a, x, st.rt.as_ref()).sqrt(), ob.prob, self.p)
                     })
                     .collect()
             })
@@ -506,17 +486,27 @@ fn residual2(ob: &Obs, a: DVec3, x: DVec3, rt: Option<&DMat3>) -> f64 {
 /// PVA can take the measurements of one VA for a hundred steps (the path leaves the two
 /// explanations apart by decimetres), then lose them to a PVA born for that VA and move to
 /// another: its history then mixes two VAs, and the solution is held between them (draw 7 of
-/// `mipslam bench radio --draws` lost a VA so at 2000 particles). And a PVA that converged to a range ring's mirror image and
-/// died leaves the measurements it took unused, while the VA born again for them lacks them.
+/// `mipslam bench radio --draws` lost a VA so at 2000 particles). And a PVA that converged to
+/// a range ring's mirror image and died leaves the measurements it took unused, while the VA
+/// born again for them lacks them.
 ///
 /// So each stored measurement of a VA (not of the PA) is scored, at the current solution,
-/// against every VA of its PA being solved (squared whitened residual e²), and the best one
-/// within the Huber threshold is tried. When no other measurement of the same step belongs to
-/// that VA, the measurement moves if it beats its own VA by `reassociate_margin` (its own VA
-/// counts as infinitely far when it is no longer solved); when one does, the two swap if that
-/// lowers their summed e² by the margin (two VAs whose ranges crossed, where the filter
-/// swapped their PVAs). The moves are kept in the history.
-fn reassociate(h: &mut History, states: &[[f64; 6]], vas: &[VaVar], va: &[DVec3], p: &SolveParams) {
+/// against every VA of its PA being solved (squared whitened residual e²), and the single best
+/// one, if within the Huber threshold, is tried. When no other measurement of the same step
+/// belongs to that VA, the measurement moves if it beats its own VA by `reassociate_margin`
+/// (its own VA counts as infinitely far when its PVA is gone, i.e. not in `live`); when one
+/// does, the two swap if that lowers their summed e² by the margin (two VAs whose ranges
+/// crossed, where the filter swapped their PVAs). A measurement of a PVA that lives but is
+/// not solved now (its existence or its spread left it out) stays. The moves are kept in the
+/// history.
+fn reassociate(
+    h: &mut History,
+    states: &[[f64; 6]],
+    vas: &[VaVar],
+    va: &[DVec3],
+    live: &HashSet<u64>,
+    p: &SolveParams,
+) {
     let index: HashMap<u64, usize> = vas.iter().enumerate().map(|(i, v)| (v.id, i)).collect();
     let accept = p.huber * p.huber;
     for (t, st) in h.steps.iter_mut().enumerate() {
@@ -532,7 +522,7 @@ fn reassociate(h: &mut History, states: &[[f64; 6]], vas: &[VaVar], va: &[DVec3]
         };
         for o in 0..st.obs.len() {
             let ob = &st.obs[o];
-            if ob.id == 0 {
+            if ob.id == 0 || (live.contains(&ob.id) && !index.contains_key(&ob.id)) {
                 continue;
             }
             let own = score(ob, ob.id);
@@ -565,6 +555,18 @@ fn reassociate(h: &mut History, states: &[[f64; 6]], vas: &[VaVar], va: &[DVec3]
     }
 }
 
+/// IRLS weight of one measurement of whitened residual norm `e`: Huber at `p.huber`, 0 beyond
+/// the gate, times its association probability `prob`.
+fn robust_weight(e: f64, prob: f64, p: &SolveParams) -> f64 {
+    if e > p.gate {
+        0.0
+    } else if e <= p.huber {
+        prob
+    } else {
+        prob * p.huber / e
+    }
+}
+
 /// Robust cost of one measurement of squared whitened residual `e2`: Huber at `p.huber`,
 /// constant beyond the gate (the iteration leaves such a measurement out), times `prob`.
 fn robust_cost(e2: f64, prob: f64, p: &SolveParams) -> f64 {
@@ -593,12 +595,10 @@ fn fit_va(obs: &[(&Obs, DVec3, Option<&DMat3>)], start: DVec3, p: &SolveParams) 
         let mut hm = DMat3::ZERO;
         let mut g = DVec3::ZERO;
         for (ob, x, rt) in obs {
-            let e2 = residual2(ob, a, *x, *rt);
-            let e = e2.sqrt();
-            if e > p.gate {
+            let w = robust_weight(residual2(ob, a, *x, *rt).sqrt(), ob.prob, p);
+            if w == 0.0 {
                 continue;
             }
-            let w = ob.prob * if e <= p.huber { 1.0 } else { p.huber / e };
             let (z, jac) = measure_jac(a, *x, rt.filter(|_| ob.n == 3));
             for k in 0..ob.n {
                 let r = if k == 1 {
@@ -649,7 +649,9 @@ fn fit_va(obs: &[(&Obs, DVec3, Option<&DMat3>)], start: DVec3, p: &SolveParams) 
 /// walk and the association followed the wrong branch), both PVAs settle between the two VAs
 /// and no single measurement is better explained by the other (`reassociate` cannot undo it).
 ///
-/// For each pair of solved VAs of one PA whose predicted ranges come within three standard
+/// Range-only measurements only: with angles two VAs whose ranges cross still arrive from
+/// apart, and the association does not follow the wrong one. For each pair of solved VAs of
+/// one PA (their measurements all range-only) whose predicted ranges come within three standard
 /// deviations at some step (where a swap can happen), every such step T is tried as a swap
 /// point: the measurements of the two at steps ≥ T exchange labels, each VA is fitted to its
 /// measurements with the trajectory held (`fit_va`), and the best T is kept when it lowers
@@ -675,6 +677,7 @@ fn swap_at_crossings(
             // The (step, measurement) pairs of each, and the range σ of the pair per step.
             let mut locs: [Vec<(usize, usize)>; 2] = [Vec::new(), Vec::new()];
             let mut sigma = 0.0_f64;
+            let mut angles = false;
             for (t, st) in h.steps[..nsteps].iter().enumerate() {
                 for (o, ob) in st.obs.iter().enumerate() {
                     let which = match index.get(&ob.id) {
@@ -684,9 +687,10 @@ fn swap_at_crossings(
                     };
                     locs[which].push((t, o));
                     sigma = sigma.max(ob.var[0].sqrt());
+                    angles |= ob.n > 1;
                 }
             }
-            if locs[0].len() < 10 || locs[1].len() < 10 {
+            if angles || locs[0].len() < 10 || locs[1].len() < 10 {
                 continue;
             }
             let first = locs[0][0].0.min(locs[1][0].0);
@@ -726,7 +730,7 @@ fn swap_at_crossings(
             let Some((split, (cost, a0, a1))) = best else {
                 continue;
             };
-            if cost + gain >= base.0 {
+            if !(cost + gain < base.0) {
                 continue;
             }
             let (id_i, id_k) = (vas[i].id, vas[k].id);
@@ -750,6 +754,7 @@ pub(super) fn refine(
     new_state: [f64; 6],
     pas: &[DVec3],
     vas: &[VaVar],
+    live: &HashSet<u64>,
     p: &SolveParams,
 ) -> Option<Solution> {
     let nstate = h.steps.len() + 1;
@@ -775,7 +780,7 @@ pub(super) fn refine(
         if p.swap_every > 0 && h.steps.len().is_multiple_of(p.swap_every) {
             swap_at_crossings(h, &states, vas, &mut va, p, p.swap_gain);
         }
-        reassociate(h, &states, vas, &va, p);
+        reassociate(h, &states, vas, &va, live, p);
     }
     let prob = Problem {
         h,
@@ -1039,7 +1044,7 @@ mod tests {
         let last = truth[30];
         let mut guess = last;
         guess[0] += 0.2;
-        let sol = refine(&mut h, guess, &pas, &vars, &params()).expect("solved");
+        let sol = refine(&mut h, guess, &pas, &vars, &HashSet::new(), &params()).expect("solved");
         let p_true = DVec3::new(last[0], last[1], last[2]);
         assert!(
             sol.position.distance(p_true) < 1e-4,
@@ -1053,9 +1058,10 @@ mod tests {
     }
 
     /// Measurements the filter gave the wrong VA go back to the VA that explains them: a swap
-    /// of two VAs' measurements within a step is undone, the measurements of a PVA that is no
-    /// longer solved move to the VA that explains them, and one that no VA explains within the
-    /// Huber threshold, or that another VA explains by less than the margin, stays.
+    /// of two VAs' measurements within a step is undone, the measurements of a PVA that is gone
+    /// move to the VA that explains them, and one that no VA explains within the Huber
+    /// threshold, or that another VA explains by less than the margin, or whose PVA lives but
+    /// is not solved, stays.
     #[test]
     fn reassociation_returns_measurements_to_their_vas() {
         let (mut h, _, vas, truth) = history(20);
@@ -1077,14 +1083,17 @@ mod tests {
         }
         h.steps[16].obs[1].id = 99;
         h.steps[16].obs[1].z[0] += 0.5;
+        // Step 18: VA 1's measurement under a PVA (id 98) that lives but is not solved.
+        h.steps[18].obs[1].id = 98;
+        let live: HashSet<u64> = [1, 2, 98].into();
         let mut untouched = h.clone();
-        reassociate(&mut h, &truth, &vars, &va, &p);
+        reassociate(&mut h, &truth, &vars, &va, &live, &p);
         for (t, st) in h.steps.iter().enumerate() {
             let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
-            let want = if t == 16 {
-                vec![0, 99, 2]
-            } else {
-                vec![0, 1, 2]
+            let want = match t {
+                16 => vec![0, 99, 2],
+                18 => vec![0, 98, 2],
+                _ => vec![0, 1, 2],
             };
             assert_eq!(ids, want, "step {t}");
         }
@@ -1098,7 +1107,7 @@ mod tests {
             reassociate_margin: 1e12,
             ..params()
         };
-        reassociate(&mut untouched, &truth, &vars, &va, &huge);
+        reassociate(&mut untouched, &truth, &vars, &va, &live, &huge);
         for (t, st) in untouched.steps.iter().enumerate() {
             let ids: Vec<u64> = st.obs.iter().map(|o| o.id).collect();
             // The gone PVA's measurements still move (its own VA counts as infinitely far).
@@ -1111,10 +1120,10 @@ mod tests {
         }
     }
 
-    /// With the swapped measurements reassociated, the refinement finds both VAs exactly;
-    /// without, the swapped steps pull them off.
+    /// With the measurements swapped within steps reassociated, the refinement finds both VAs
+    /// exactly; without, the swapped steps pull them off.
     #[test]
-    fn refinement_with_reassociation_undoes_a_range_crossing_swap() {
+    fn refinement_with_reassociation_undoes_swapped_labels() {
         let solve_with = |margin: f64| {
             let (mut h, pas, vas, truth) = history(30);
             for st in &mut h.steps[5..15] {
@@ -1127,7 +1136,15 @@ mod tests {
                 huber: 1e6,
                 ..params()
             };
-            let sol = refine(&mut h, *truth.last().unwrap(), &pas, &vars, &p).expect("solved");
+            let sol = refine(
+                &mut h,
+                *truth.last().unwrap(),
+                &pas,
+                &vars,
+                &HashSet::new(),
+                &p,
+            )
+            .expect("solved");
             sol.vas
                 .iter()
                 .zip(&vas)
