@@ -730,7 +730,9 @@ fn swap_at_crossings(
             let Some((split, (cost, a0, a1))) = best else {
                 continue;
             };
-            if !(cost + gain < base.0) {
+            // False also when either cost is NaN.
+            let lower = cost + gain < base.0;
+            if !lower {
                 continue;
             }
             let (id_i, id_k) = (vas[i].id, vas[k].id);
