@@ -327,11 +327,7 @@ impl Problem<'_> {
                 }
                 let (hm, jac) = measure_jac(a, x, st.rt.as_ref().filter(|_| ob.n == 3));
                 for c in 0..ob.n {
-                    let r = if c == 1 {
-                        wrap(hm[c] - ob.z[c])
-                    } else {
-                        hm[c] - ob.z[c]
-                    };
+                    let r = residual(ob, &hm, c);
                     let om = w / ob.var[c];
                     nm.cost += 0.5 * om * r * r;
                     if !build {
@@ -464,19 +460,28 @@ fn solve(nm: &Normal, lambda: f64) -> Option<(DVector<f64>, DVector<f64>)> {
     Some((dx, da))
 }
 
-/// Squared whitened residual of `ob` from a VA at `a`, the agent at `x`.
-fn residual2(ob: &Obs, a: DVec3, x: DVec3, rt: Option<&DMat3>) -> f64 {
-    let (hm, _) = measure_jac(a, x, rt.filter(|_| ob.n == 3));
+/// Residual of component `c` of `ob` against the prediction `hm` (the azimuth wrapped).
+fn residual(ob: &Obs, hm: &[f64; 3], c: usize) -> f64 {
+    if c == 1 {
+        wrap(hm[c] - ob.z[c])
+    } else {
+        hm[c] - ob.z[c]
+    }
+}
+
+/// Squared whitened residual of `ob` against the prediction `hm`.
+fn whitened2(ob: &Obs, hm: &[f64; 3]) -> f64 {
     (0..ob.n)
         .map(|c| {
-            let r = if c == 1 {
-                wrap(hm[c] - ob.z[c])
-            } else {
-                hm[c] - ob.z[c]
-            };
+            let r = residual(ob, hm, c);
             r * r / ob.var[c]
         })
         .sum()
+}
+
+/// Squared whitened residual of `ob` from a VA at `a`, the agent at `x`.
+fn residual2(ob: &Obs, a: DVec3, x: DVec3, rt: Option<&DMat3>) -> f64 {
+    whitened2(ob, &measure_jac(a, x, rt.filter(|_| ob.n == 3)).0)
 }
 
 /// Moves stored measurements between the VAs of a PA where the current solution says the
@@ -517,7 +522,6 @@ fn reassociate(
         let score = |ob: &Obs, id: u64| {
             index
                 .get(&id)
-                .filter(|_| id != 0)
                 .map_or(f64::INFINITY, |&i| residual2(ob, va[i], x, st.rt.as_ref()))
         };
         for o in 0..st.obs.len() {
@@ -595,17 +599,13 @@ fn fit_va(obs: &[(&Obs, DVec3, Option<&DMat3>)], start: DVec3, p: &SolveParams) 
         let mut hm = DMat3::ZERO;
         let mut g = DVec3::ZERO;
         for (ob, x, rt) in obs {
-            let w = robust_weight(residual2(ob, a, *x, *rt).sqrt(), ob.prob, p);
+            let (z, jac) = measure_jac(a, *x, rt.filter(|_| ob.n == 3));
+            let w = robust_weight(whitened2(ob, &z).sqrt(), ob.prob, p);
             if w == 0.0 {
                 continue;
             }
-            let (z, jac) = measure_jac(a, *x, rt.filter(|_| ob.n == 3));
             for k in 0..ob.n {
-                let r = if k == 1 {
-                    wrap(z[k] - ob.z[k])
-                } else {
-                    z[k] - ob.z[k]
-                };
+                let r = residual(ob, &z, k);
                 let j = jac[k];
                 let wi = w / ob.var[k];
                 hm += DMat3::from_cols(j * j.x, j * j.y, j * j.z) * wi;
