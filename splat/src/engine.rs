@@ -4,7 +4,7 @@
 
 use crate::gaussians::Gaussians;
 use crate::gpu::GpuContext;
-use crate::raster::gpu::{GpuRasterError, GpuRasterizer, PoseJacobian};
+use crate::raster::gpu::{ForwardState, GpuRasterError, GpuRasterizer, PoseJacobian};
 use crate::raster::{Camera, Gradients, RasterParams, RenderOutput, cpu};
 
 /// Which implementation renders.
@@ -45,6 +45,41 @@ fn to_f32(r: cpu::Render64, cam: &Camera, g: &Gaussians) -> RenderOutput {
     }
 }
 
+/// A render whose per-pixel pose Jacobian can follow ([`Engine::render_for_pose`]).
+pub enum PoseRender<'a> {
+    /// The forward pass's buffers, from which the Jacobian kernels run.
+    Gpu {
+        /// Device.
+        ctx: &'a GpuContext,
+        /// Compiled pipelines.
+        raster: &'a GpuRasterizer,
+        /// The forward pass's buffers.
+        state: Box<ForwardState>,
+    },
+    /// The reference computes the render and its Jacobian in one pass.
+    Cpu(Vec<PoseJacobian>),
+}
+
+impl std::fmt::Debug for PoseRender<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PoseRender::Gpu { .. } => "PoseRender::Gpu",
+            PoseRender::Cpu(_) => "PoseRender::Cpu",
+        })
+    }
+}
+
+impl PoseRender<'_> {
+    /// The per-pixel pose Jacobian of the render (the same as
+    /// [`Engine::render_pose_jacobian`]'s).
+    pub fn jacobian(self) -> Result<Vec<PoseJacobian>, GpuRasterError> {
+        match self {
+            PoseRender::Gpu { ctx, raster, state } => raster.pose_jacobian(ctx, &state),
+            PoseRender::Cpu(jac) => Ok(jac),
+        }
+    }
+}
+
 impl Engine<'_> {
     /// Renders.
     pub fn render(
@@ -79,6 +114,28 @@ impl Engine<'_> {
                     .map(|j| j.map(|row| row.map(|v| v as f32)))
                     .collect();
                 Ok((to_f32(r, cam, g), jac))
+            }
+        }
+    }
+
+    /// Renders and keeps what the per-pixel pose Jacobian of this render needs, so that it can
+    /// be asked for afterwards ([`PoseRender::jacobian`]) or not at all: a tracking step that
+    /// is refused, or one that ends the iterations, needs only the image.
+    pub fn render_for_pose<'s>(
+        &'s self,
+        g: &Gaussians,
+        cam: &Camera,
+        p: &RasterParams,
+    ) -> Result<(RenderOutput, PoseRender<'s>), GpuRasterError> {
+        match self {
+            Engine::Gpu { ctx, raster } => {
+                let (out, _, state) = raster.forward(ctx, g, cam, p, false)?;
+                let state = Box::new(state);
+                Ok((out, PoseRender::Gpu { ctx, raster, state }))
+            }
+            Engine::Cpu => {
+                let (out, jac) = self.render_pose_jacobian(g, cam, p)?;
+                Ok((out, PoseRender::Cpu(jac)))
             }
         }
     }

@@ -30,14 +30,19 @@
 //! an accepted one, or an undamped one proposed from the current pose, which is then taken
 //! without a render), or after `max_iterations` renders.
 //!
+//! A candidate's render is judged by its image alone (the step test needs the costs, not the
+//! Jacobian); the pose Jacobian (about 60 % of a render's time on lavapipe) is computed from the
+//! same forward pass only when the step is taken and another step follows. The results are
+//! those of computing it at every render.
+//!
 //! Gauss–Newton instead of Adam (the usual 3DGS-SLAM choice): a handful of renders instead of
 //! 40–200 per frame, and no learning rate; the measured comparison is in the session note of the
 //! SLAM issue and in `fusion`'s `fit --pose-solver`.
 
-use crate::engine::Engine;
+use crate::engine::{Engine, PoseRender};
 use crate::gaussians::Gaussians;
 use crate::lie::Pose;
-use crate::raster::gpu::{GpuRasterError, PoseJacobian};
+use crate::raster::gpu::GpuRasterError;
 use crate::raster::{Camera, RasterParams, RenderOutput};
 use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
@@ -85,6 +90,12 @@ pub struct TrackParams {
     /// map does not cover counted at the Huber threshold, as well (not only the cost over the
     /// pixels both poses use).
     pub full_mean_test: bool,
+    /// The coarse levels' convergence tolerances, as a multiple of `tol_translation` and
+    /// `tol_rotation` (a coarse level only has to bring the pose into the finer level's basin).
+    pub coarse_tolerance: f64,
+    /// At the coarse levels, accepted steps that reuse the last computed pose Jacobian (with
+    /// the new pose's residuals) before it is computed again (0: a new one after every step).
+    pub coarse_jacobian_reuse: usize,
 }
 
 impl Default for TrackParams {
@@ -105,6 +116,8 @@ impl Default for TrackParams {
             prior_sigma: [0.0, 0.0],
             rotation_iterations: 0,
             full_mean_test: false,
+            coarse_tolerance: 1.0,
+            coarse_jacobian_reuse: 0,
         }
     }
 }
@@ -278,9 +291,11 @@ fn huber_weight(e: f64, k: f64) -> (f64, f64) {
     }
 }
 
+/// The robust cost of the render against the observation and, with the render's pose Jacobian,
+/// the normal equations (without it `h` and `g` stay zero: the cost is all a step test needs).
 fn normal_equations(
     out: &crate::raster::RenderOutput,
-    jac: &[crate::raster::gpu::PoseJacobian],
+    jac: Option<&[crate::raster::gpu::PoseJacobian]>,
     obs: &Observation,
     p: &TrackParams,
 ) -> Normal {
@@ -298,12 +313,14 @@ fn normal_equations(
             .count(),
     };
     let (ic, id) = (1.0 / p.color_sigma, 1.0 / p.depth_sigma);
-    let add = |row: Vector6<f64>, r: f64, s: f64, n: &mut Normal| {
+    let add = |row: Option<Vector6<f64>>, r: f64, s: f64, n: &mut Normal| {
         let e = r * s;
         let (w, rho) = huber_weight(e, p.huber);
-        let js = row * s;
-        n.h += w * js * js.transpose();
-        n.g += w * js * e;
+        if let Some(row) = row {
+            let js = row * s;
+            n.h += w * js * js.transpose();
+            n.g += w * js * e;
+        }
         n.cost += rho;
         rho
     };
@@ -313,8 +330,7 @@ fn normal_equations(
         if a < p.min_alpha || !(z.is_finite() && z > 0.0) {
             continue;
         }
-        let jm = &jac[i];
-        let row = |r: usize| Vector6::from_fn(|k, _| f64::from(jm[r][k]));
+        let row = |r: usize| jac.map(|j| Vector6::from_fn(|k, _| f64::from(j[i][r][k])));
         let mut pc = 0.0;
         for c in 0..3 {
             let r = f64::from(out.rgb[i][c]) - f64::from(obs.rgb[i][c]);
@@ -322,7 +338,7 @@ fn normal_equations(
         }
         let d = f64::from(out.depth[i]);
         let dhat = d / a;
-        let jd = (row(3) - dhat * row(4)) / a;
+        let jd = row(3).zip(row(4)).map(|(j3, j4)| (j3 - dhat * j4) / a);
         pc += add(jd, dhat - z, id, &mut n);
         n.pixel_cost[i] = pc as f32;
         n.used += 1;
@@ -407,8 +423,13 @@ pub fn track(
     let mut history = Vec::new();
     let mut level_costs = Vec::new();
     let mut run = |c: &Camera, o: &Observation, max_iterations: usize, pose: &Pose, rot: bool| {
+        let coarse = c.width != cam.width;
+        let f = if coarse { p.coarse_tolerance } else { 1.0 };
         let lp = TrackParams {
             max_iterations,
+            tol_translation: p.tol_translation * f,
+            tol_rotation: p.tol_rotation * f,
+            coarse_jacobian_reuse: if coarse { p.coarse_jacobian_reuse } else { 0 },
             ..p.clone()
         };
         let r = track_level(&map, c, o, pose, init, &lp, rot)?;
@@ -455,9 +476,9 @@ struct MapRender<'a> {
 }
 
 impl MapRender<'_> {
-    /// The render seen by `cam` and its per-pixel pose Jacobian.
-    fn render(&self, cam: &Camera) -> Result<(RenderOutput, Vec<PoseJacobian>), GpuRasterError> {
-        self.engine.render_pose_jacobian(self.g, cam, self.raster)
+    /// The render seen by `cam`, its pose Jacobian to follow on demand.
+    fn render(&self, cam: &Camera) -> Result<(RenderOutput, PoseRender<'_>), GpuRasterError> {
+        self.engine.render_for_pose(self.g, cam, self.raster)
     }
 }
 
@@ -477,8 +498,10 @@ fn track_level(
         ..*cam
     };
     let mut pose = *init;
-    let (out, jac) = map.render(&at(&pose))?;
-    let mut cur = normal_equations(&out, &jac, obs, p);
+    let (out, pending) = map.render(&at(&pose))?;
+    let mut jac = pending.jacobian()?;
+    let mut reused = 0;
+    let mut cur = normal_equations(&out, Some(&jac), obs, p);
     add_prior(&mut cur, &pose, prior, p);
     let need = p.min_valid_fraction * np as f64;
     if (cur.used as f64) < need {
@@ -531,9 +554,12 @@ fn track_level(
             converged = true;
             break;
         }
-        let (out, jac) = map.render(&at(&cand))?;
+        // The candidate's image decides the step test; its Jacobian is computed only when the
+        // step is taken and another one follows (a refused step, a step that converges and the
+        // last render of the level need none: the same result for about a third of the render).
+        let (out, pending) = map.render(&at(&cand))?;
         iterations += 1;
-        let mut next = normal_equations(&out, &jac, obs, p);
+        let mut next = normal_equations(&out, None, obs, p);
         add_prior(&mut next, &cand, prior, p);
         history.push(TrackStep {
             cost: mean(&next),
@@ -542,6 +568,16 @@ fn track_level(
             step_rotation: delta.fixed_rows::<3>(3).norm(),
         });
         if (next.used as f64) >= need && improves(&cur, &next, p) {
+            if !small && iterations < p.max_iterations {
+                if reused < p.coarse_jacobian_reuse {
+                    reused += 1;
+                } else {
+                    jac = pending.jacobian()?;
+                    reused = 0;
+                }
+                next = normal_equations(&out, Some(&jac), obs, p);
+                add_prior(&mut next, &cand, prior, p);
+            }
             pose = cand;
             cur = next;
             if let Some(h) = history.last_mut() {
@@ -622,9 +658,24 @@ mod tests {
     /// Tracks the render of `g` at the camera-to-world pose `truth` from the prediction
     /// `pred` (camera-to-world).
     fn track_render(g: &Gaussians, truth: &Pose, pred: &Pose, p: &TrackParams) -> TrackResult {
+        track_render_by(&camera(Pose::identity()), g, truth, pred, p)
+    }
+
+    /// [`track_render`] with the intrinsics of `cam`.
+    fn track_render_by(
+        cam: &Camera,
+        g: &Gaussians,
+        truth: &Pose,
+        pred: &Pose,
+        p: &TrackParams,
+    ) -> TrackResult {
+        let at = |pose: Pose| Camera {
+            world_to_camera: pose,
+            ..*cam
+        };
         let raster = RasterParams::default();
         let out = Engine::Cpu
-            .render(g, &camera(truth.inverse()), &raster)
+            .render(g, &at(truth.inverse()), &raster)
             .unwrap();
         let depth: Vec<f32> = (0..out.alpha.len())
             .map(|i| out.depth[i] / out.alpha[i].max(1e-6))
@@ -636,13 +687,98 @@ mod tests {
         track(
             &Engine::Cpu,
             g,
-            &camera(Pose::identity()),
+            &at(Pose::identity()),
             &raster,
             &obs,
             &pred.inverse(),
             p,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_cost_without_a_jacobian_is_the_cost_with_one() {
+        // A refused candidate is judged by its image alone: the same robust cost, pixel set and
+        // per-pixel costs as the normal equations give, and no normal equations.
+        let g = checkered_wall();
+        let raster = RasterParams::default();
+        let cam = camera(offset(0.05, 0.02, 0.0).inverse());
+        let (out, jac) = Engine::Cpu.render_pose_jacobian(&g, &cam, &raster).unwrap();
+        let obs_cam = camera(offset(0.052, 0.02, 0.003).inverse());
+        let seen = Engine::Cpu.render(&g, &obs_cam, &raster).unwrap();
+        let depth: Vec<f32> = (0..seen.alpha.len())
+            .map(|i| seen.depth[i] / seen.alpha[i].max(1e-6))
+            .collect();
+        let obs = Observation {
+            rgb: &seen.rgb,
+            depth: &depth,
+        };
+        let p = TrackParams::default();
+        let full = normal_equations(&out, Some(&jac), &obs, &p);
+        let cost = normal_equations(&out, None, &obs, &p);
+        assert!(
+            full.used > 100 && full.cost > 0.0,
+            "the test needs residuals"
+        );
+        assert_eq!(full.cost.to_bits(), cost.cost.to_bits());
+        assert_eq!((full.used, full.observed), (cost.used, cost.observed));
+        assert_eq!(full.pixel_cost, cost.pixel_cost);
+        assert!(full.h.norm() > 0.0 && full.g.norm() > 0.0);
+        assert_eq!((cost.h.norm(), cost.g.norm()), (0.0, 0.0));
+    }
+
+    #[test]
+    fn the_coarse_levels_shortcuts_keep_the_pose() {
+        // 64 × 48 keeps a 32 × 24 coarse level. From a prediction 8 mm and 0.2° off, with the
+        // coarse level's tolerance ten times looser and its Jacobian reused, tracking ends at
+        // a cost no higher than without them, within 5 mm of the truth (this little wall's
+        // cost is flat over a few millimetres), and the coarse level renders no more.
+        let cam = Camera {
+            width: 64,
+            height: 48,
+            fx: 64.0,
+            fy: 64.0,
+            cx: 32.0,
+            cy: 24.0,
+            world_to_camera: Pose::identity(),
+        };
+        let g = checkered_wall();
+        let truth = offset(0.05, 0.02, 0.0);
+        let pred = Pose::from_parts(
+            Translation3::new(0.058, 0.02, 0.004),
+            UnitQuaternion::from_euler_angles(0.0, 0.2f64.to_radians(), 0.0),
+        );
+        let plain = TrackParams {
+            max_iterations: 20,
+            coarse_iterations: 8,
+            ..TrackParams::default()
+        };
+        let fast = TrackParams {
+            coarse_tolerance: 10.0,
+            coarse_jacobian_reuse: 10,
+            ..plain.clone()
+        };
+        let runs: Vec<TrackResult> = [&plain, &fast]
+            .iter()
+            .map(|p| track_render_by(&cam, &g, &truth, &pred, p))
+            .collect();
+        for r in &runs {
+            assert_eq!(r.levels.len(), 2, "a coarse level and the full one");
+            let e = truth.inverse() * r.world_to_camera.inverse();
+            assert!(e.translation.vector.norm() < 5e-3, "{:?}", r.levels);
+        }
+        assert!(
+            runs[1].final_cost <= 1.01 * runs[0].final_cost,
+            "final cost {} against {}",
+            runs[1].final_cost,
+            runs[0].final_cost
+        );
+        assert!(
+            runs[1].levels[0].2 <= runs[0].levels[0].2,
+            "coarse renders {:?} against {:?}",
+            runs[1].levels,
+            runs[0].levels
+        );
     }
 
     #[test]

@@ -122,8 +122,12 @@ pub struct MapParams {
     /// See `refine_coarse_every` (≥ 2).
     pub refine_coarse_factor: u32,
     /// Detail densification rounds in the final refinement ([`densify_detail`] over every
-    /// keyframe), at the starts of its epochs 1, 3, 5, … (0: none).
+    /// keyframe), at the starts of its epochs `refine_detail_start`, then every second one
+    /// (0: none).
     pub refine_detail_rounds: usize,
+    /// The refinement epoch of the first detail round (default 1). The epochs before it run on
+    /// the map without the detail Gaussians, which cost several times more per step.
+    pub refine_detail_start: usize,
     /// Detail densification: new Gaussians where the render's colour is off by more than this
     /// (mean absolute error over the channels, linear RGB).
     pub detail_error: f32,
@@ -196,6 +200,7 @@ impl Default for MapParams {
             refine_coarse_every: 0,
             refine_coarse_factor: 4,
             refine_detail_rounds: 1,
+            refine_detail_start: 1,
             detail_error: 0.03,
             detail_ssim: 0.0,
             detail_scale: 0.35,

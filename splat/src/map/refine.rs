@@ -24,7 +24,8 @@ use serde::{Deserialize, Serialize};
 ///   renormalises them and moves every frame with its keyframe.
 /// - Every `refine_coarse_every`-th step is followed by one on the same keyframe at
 ///   1/`refine_coarse_factor` resolution ([`downsampled`]), without a pose step.
-/// - At the starts of epochs 1, 3, … (`refine_detail_rounds` of them) every keyframe in turn is
+/// - At the starts of epochs `refine_detail_start` (1), then every second one
+///   (`refine_detail_rounds` of them), every keyframe in turn is
 ///   rendered and [`densify_detail`]ed, each seeing the previous ones' additions. The new
 ///   Gaussians' Adam moments start at zero under the shared step count, so their first steps
 ///   are larger than the rate (up to about 6× for the first tens of steps), as in 3DGS.
@@ -66,7 +67,9 @@ pub fn refine(
     let [lr_t, lr_r] = p.refine_pose_lr;
     let mut pose_adam: Vec<PoseAdam> = (0..n).map(|_| PoseAdam::new(lr_t, lr_r)).collect();
     for it in 0..iterations {
-        if it % n == 0 && (it / n) % 2 == 1 && (it / n) / 2 < p.refine_detail_rounds {
+        let epoch = it / n;
+        let from_start = epoch.checked_sub(p.refine_detail_start);
+        if it % n == 0 && from_start.is_some_and(|e| e % 2 == 0 && e / 2 < p.refine_detail_rounds) {
             for k in 0..n {
                 let kf = keyframes.get(k)?;
                 let out = engine.render(&map.gaussians, &camera_at(cam, &kf.c2w), raster)?;
