@@ -33,7 +33,9 @@
 //! A candidate's render is judged by its image alone (the step test needs the costs, not the
 //! Jacobian); the pose Jacobian (about 60 % of a render's time on lavapipe) is computed from the
 //! same forward pass only when the step is taken and another step follows. The results are
-//! those of computing it at every render.
+//! those of computing it at every render (with `coarse_jacobian_reuse` at 0, the default). It
+//! saves little: a level usually ends with a step computed below the tolerance, which is taken
+//! without a render, so the Jacobians before it were all needed.
 //!
 //! Gauss–Newton instead of Adam (the usual 3DGS-SLAM choice): a handful of renders instead of
 //! 40–200 per frame, and no learning rate; the measured comparison is in the session note of the
@@ -556,7 +558,7 @@ fn track_level(
         }
         // The candidate's image decides the step test; its Jacobian is computed only when the
         // step is taken and another one follows (a refused step, a step that converges and the
-        // last render of the level need none: the same result for about a third of the render).
+        // last render of the level need none).
         let (out, pending) = map.render(&at(&cand))?;
         iterations += 1;
         let mut next = normal_equations(&out, None, obs, p);
