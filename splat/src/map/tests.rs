@@ -295,10 +295,11 @@ fn detail_densification_fills_the_blurred_texture_once() {
         "second round added {again} after {added}"
     );
     // What it is for: the same refinement reaches a lower error with the detail round.
-    let refined = |rounds: usize| {
+    let refined_from = |rounds: usize, start: usize| {
         let mut m = coarse.clone();
         let q = MapParams {
             refine_detail_rounds: rounds,
+            refine_detail_start: start,
             ..p.clone()
         };
         let mut kfs = KeyframeStore::from(vec![kf.clone()]);
@@ -318,6 +319,7 @@ fn detail_densification_fills_the_blurred_texture_once() {
             r.detail_added,
         )
     };
+    let refined = |rounds: usize| refined_from(rounds, 1);
     let ((plain, n_plain), (detail, n_detail)) = (refined(0), refined(1));
     println!(
         "colour L1 after 40 steps: {plain:.4} without, {detail:.4} with {n_detail} detail Gaussians"
@@ -325,6 +327,10 @@ fn detail_densification_fills_the_blurred_texture_once() {
     assert_eq!(n_plain, 0);
     assert!(n_detail > 300);
     assert!(detail < 0.7 * plain, "{plain:.4} without, {detail:.4} with");
+    // One keyframe: an epoch is one step. A round starting at the last of the 40 epochs still
+    // runs; one starting after them does not.
+    assert!(refined_from(1, 39).1 > 300);
+    assert_eq!(refined_from(1, 40).1, 0);
 }
 
 #[test]
