@@ -101,21 +101,8 @@ impl Engine<'_> {
         cam: &Camera,
         p: &RasterParams,
     ) -> Result<(RenderOutput, Vec<PoseJacobian>), GpuRasterError> {
-        match self {
-            Engine::Gpu { ctx, raster } => {
-                let (out, _, state) = raster.forward(ctx, g, cam, p, false)?;
-                let jac = raster.pose_jacobian(ctx, &state)?;
-                Ok((out, jac))
-            }
-            Engine::Cpu => {
-                let (r, jac) = cpu::pose_jacobian(g, cam, p)?;
-                let jac = jac
-                    .iter()
-                    .map(|j| j.map(|row| row.map(|v| v as f32)))
-                    .collect();
-                Ok((to_f32(r, cam, g), jac))
-            }
-        }
+        let (out, pending) = self.render_for_pose(g, cam, p)?;
+        Ok((out, pending.jacobian()?))
     }
 
     /// Renders and keeps what the per-pixel pose Jacobian of this render needs, so that it can
@@ -134,8 +121,12 @@ impl Engine<'_> {
                 Ok((out, PoseRender::Gpu { ctx, raster, state }))
             }
             Engine::Cpu => {
-                let (out, jac) = self.render_pose_jacobian(g, cam, p)?;
-                Ok((out, PoseRender::Cpu(jac)))
+                let (r, jac) = cpu::pose_jacobian(g, cam, p)?;
+                let jac = jac
+                    .iter()
+                    .map(|j| j.map(|row| row.map(|v| v as f32)))
+                    .collect();
+                Ok((to_f32(r, cam, g), PoseRender::Cpu(jac)))
             }
         }
     }
