@@ -343,3 +343,45 @@ fn a_long_walk_is_drawn_where_the_plain_draws_meet_a_dead_end() {
         assert!(max_turn < opts.max_turn_rate, "{name}/{seed}: {max_turn}");
     }
 }
+
+/// The largest angular acceleration of a trajectory, rad/s²: the change between consecutive
+/// frames of the angular velocity (world frame, from consecutive rotations), times fps².
+fn max_angular_acceleration(poses: &[glam::DMat4], fps: f64) -> (f64, usize) {
+    let rot = |m: &glam::DMat4| glam::DQuat::from_mat3(&DMat3::from_mat4(*m));
+    let omega: Vec<DVec3> = poses
+        .windows(2)
+        .map(|w| {
+            let q = rot(&w[1]) * rot(&w[0]).inverse();
+            // The shorter way round: q and −q are the same rotation.
+            (if q.w < 0.0 { -q } else { q }).to_scaled_axis() * fps
+        })
+        .collect();
+    omega
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| ((w[1] - w[0]).length() * fps, i + 2))
+        .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a })
+}
+
+#[test]
+fn the_gaze_glides_without_steps() {
+    // A handheld camera's angular velocity changes smoothly: the hand's roll jitter alone
+    // reaches about 1 rad/s² (3° at 0.2–0.9 Hz), the path's bends a few. A gaze that jumps when its target moves to
+    // the next sample of the target spline shows as spikes of several rad/s² (1.3° in one frame
+    // after two of 0.15°).
+    let opts = TrajectoryOptions::default();
+    for &(name, _) in PRESETS {
+        for seed in 1..=5 {
+            let scene = Scene::preset(name, seed).unwrap();
+            let poses = trajectory::generate(&scene, 300, seed, &opts).unwrap();
+            let (acc, f) = max_angular_acceleration(&poses, opts.fps);
+            // Held per sample, the gaze gave 350–1300 deg/s² on these fifteen walks; glided,
+            // 30–230.
+            assert!(
+                acc < 300f64.to_radians(),
+                "{name}/{seed}: {:.0} deg/s² at frame {f}",
+                acc.to_degrees()
+            );
+        }
+    }
+}
