@@ -107,19 +107,12 @@ fn spline(pts: &[DVec3], per_segment: usize) -> Vec<DVec3> {
     out
 }
 
-/// Where arc length `s` falls on a dense curve with cumulative lengths `cum`: the sample `i`
-/// (≥ 1) that ends the piece holding it and the fraction `t` of the way from sample `i − 1`.
-fn arc_position(cum: &[f64], s: f64) -> (usize, f64) {
-    let i = cum.partition_point(|&c| c <= s).clamp(1, cum.len() - 1);
+/// A point of the dense curve at arc length `s`.
+fn at_arc_length(curve: &[DVec3], cum: &[f64], s: f64) -> DVec3 {
+    let i = cum.partition_point(|&c| c <= s).clamp(1, curve.len() - 1);
     let (s0, s1) = (cum[i - 1], cum[i]);
     let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
-    (i, t.clamp(0.0, 1.0))
-}
-
-/// The point at (`i`, `t`) of [`arc_position`] on `curve`, sampled like the curve it came from.
-fn at_position(curve: &[DVec3], (i, t): (usize, f64)) -> DVec3 {
-    let i = i.min(curve.len() - 1);
-    curve[i - 1].lerp(curve[i], t)
+    curve[i - 1].lerp(curve[i], t.clamp(0.0, 1.0))
 }
 
 fn segment_clear(scene: &Scene, a: DVec3, b: DVec3, clearance: f64) -> bool {
@@ -368,11 +361,10 @@ fn attempt_path(
     for f in 0..frames {
         let t = f as f64 * dt;
         let s = arc[if f < forward { f } else { frames - 1 - f }];
-        let at = arc_position(&cum, s);
-        let p = at_position(&curve, at) + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
-        // The target moves along its own spline at the position's place on the path, between
-        // the samples as the position does (a target held per sample turns the gaze in steps).
-        let target = at_position(&target_curve, at);
+        let p = at_arc_length(&curve, &cum, s) + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
+        // The target moves with the same curve index as the position.
+        let idx = cum.partition_point(|&c| c <= s).min(target_curve.len() - 1);
+        let target = target_curve[idx];
         if (target - p).length() < 0.3 {
             return Err(format!("frame {f}: target too close"));
         }
