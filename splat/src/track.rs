@@ -17,14 +17,14 @@
 //! Huber threshold (a step can buy a better fit of the pixels it keeps by pushing the ones that
 //! fit badly out of the map's silhouette). An accepted step shrinks λ.
 //!
-//! Two options (off by default) hold the directions the images leave open (a wall seen alone
-//! fixes its distance and the orientation, not the slide along it):
+//! Two options (off in [`TrackParams::default`]) hold the directions the images leave open (a
+//! wall seen alone fixes its distance and the orientation, not the slide along it):
 //! - `rotation_iterations` renders at the coarsest level step the orientation alone first. The
 //!   constant-velocity prediction is far better in position than in orientation (a hand turns
 //!   the camera by a degree between frames and hardly moves it), and an orientation error seen
 //!   on a plain wall looks like a slide: six-DoF steps from it take the slide as well.
 //! - An optional motion prior (`prior_sigma`) on the camera centre and orientation about the
-//!   prediction.
+//!   prediction. SLAM's frame tracking uses one by default (`SlamConfig::motion_prior`).
 //!
 //! Tracking stops when a step falls below `tol_translation` and `tol_rotation` (converged:
 //! an accepted one, or an undamped one proposed from the current pose, which is then taken
@@ -83,7 +83,8 @@ pub struct TrackParams {
     /// Motion prior: the standard deviation (m, 0: no prior) of the camera centre about the
     /// predicted one, and (rad, 0: none) of the orientation about the predicted one. It holds the
     /// directions the images leave open (a plain wall seen alone fixes its distance and the
-    /// orientation, not the slide along it) at the prediction.
+    /// orientation, not the slide along it) at the prediction. The back end's loop
+    /// verification, whose starting pose is a guess and not a prediction, tracks without it.
     pub prior_sigma: [f64; 2],
     /// Renders at the coarsest level (the full resolution without one) that step the
     /// orientation alone, before the six-DoF steps (0: none).

@@ -225,15 +225,13 @@ impl Slam {
         if map.is_empty() {
             return Ok((None, "is empty: refused".into()));
         }
-        match track::track(
-            engine,
-            map,
-            &self.cam,
-            &self.raster,
-            obs,
-            init,
-            &self.config.track,
-        ) {
+        // The guess of a loop is the pose graph's, not a motion prediction: no motion prior
+        // holds the pose near it.
+        let params = track::TrackParams {
+            prior_sigma: [0.0, 0.0],
+            ..self.config.track.clone()
+        };
+        match track::track(engine, map, &self.cam, &self.raster, obs, init, &params) {
             Ok(r) => {
                 let limit = b.verify_max_cost.max(b.verify_cost_ratio * own);
                 let ok = r.valid_fraction >= b.verify_min_valid && r.final_cost_used <= limit;
