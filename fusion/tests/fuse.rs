@@ -131,10 +131,9 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
         visual > 0.02,
         "visual-only ATE {visual} m: the blind segment did not hurt"
     );
-    // Measured: visual 2.5 cm, fused 1.5 cm (no alignment 2.5), radio 2.0 cm, without radio
-    // factors 3.5 cm. (Before SLAM's motion prior held the blind frames: visual 4.5 cm, fused
-    // 1.2, without radio factors 8.8.)
-    assert!(f_se3 < 0.7 * visual, "fused {f_se3} m vs visual {visual} m");
+    // Measured: visual 4.5 cm, fused 1.2 cm (no alignment 2.3), radio 2.4 cm, without radio
+    // factors 8.8 cm.
+    assert!(f_se3 < 0.6 * visual, "fused {f_se3} m vs visual {visual} m");
     assert!(f_se3 < radio, "fused {f_se3} m vs radio {radio} m");
     assert!(f_none < 0.06, "fused without alignment {f_none} m");
     assert!(

@@ -24,7 +24,7 @@
 //!   the camera by a degree between frames and hardly moves it), and an orientation error seen
 //!   on a plain wall looks like a slide: six-DoF steps from it take the slide as well.
 //! - An optional motion prior (`prior_sigma`) on the camera centre and orientation about the
-//!   prediction. SLAM's frame tracking uses one by default (`SlamConfig::motion_prior`).
+//!   prediction (in SLAM, `SlamConfig::motion_prior`).
 //!
 //! Tracking stops when a step falls below `tol_translation` and `tol_rotation` (converged:
 //! an accepted one, or an undamped one proposed from the current pose, which is then taken

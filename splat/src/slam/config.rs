@@ -99,11 +99,12 @@ pub struct SlamConfig {
     pub poor_track_valid: f64,
     /// The motion prior of frame tracking (the tracker's `prior_sigma`: m, rad; 0: none)
     /// about the constant-velocity prediction, used when `track.prior_sigma` is left at 0.
-    /// The default holds the camera centre with σ = 1 mm, in the units of the image residuals,
-    /// which count every pixel as an independent measurement (so it is far weaker than the
-    /// millimetre suggests: it decides only the directions the images leave open, such as the
-    /// slide along a plain wall). The second frame, with no velocity to predict from, and the
-    /// back end's loop verification track without it.
+    /// Off by default. `[0.001, 0]` (σ = 1 mm on the camera centre, in the units of the image
+    /// residuals, which count every pixel as an independent measurement, so far weaker than
+    /// the millimetre suggests) took room0 seed 2 at 160×91 from 2.50 to 0.95 cm ATE and left
+    /// the other eight seeds of issue 16's table within 0.02 cm, but it weakens the fused
+    /// pipeline's VA map on `fusion`'s degraded test sequence. The second frame, with no
+    /// velocity to predict from, and the back end's loop verification track without it.
     pub motion_prior: [f64; 2],
     /// Tracking.
     pub track: TrackParams,
@@ -124,7 +125,7 @@ impl Default for SlamConfig {
             poor_track_factor: 4.0,
             poor_track_min: 1.0,
             poor_track_valid: 0.2,
-            motion_prior: [0.001, 0.0],
+            motion_prior: [0.0, 0.0],
             track: TrackParams::default(),
             map: MapParams::default(),
             backend: BackendParams::default(),
@@ -179,20 +180,23 @@ mod tests {
 
     #[test]
     fn frame_tracking_takes_the_motion_prior_unless_the_tracker_sets_its_own() {
-        // The tracker alone (loop verification, `fit`) starts from a guess: no prior.
+        // The tracker alone (loop verification, `fit`) starts from a guess: no prior; nor does
+        // SLAM by default.
         assert_eq!(TrackParams::default().prior_sigma, [0.0, 0.0]);
-        let c = SlamConfig::default();
-        assert_eq!(c.tracking_prior(), [0.001, 0.0]);
+        assert_eq!(SlamConfig::default().tracking_prior(), [0.0, 0.0]);
+        let on: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.001, 0.0]}"#).unwrap();
+        assert_eq!(on.tracking_prior(), [0.001, 0.0]);
         // A configuration that sets the tracker's prior keeps it ...
-        let own: SlamConfig =
-            serde_json::from_str(r#"{"track": {"prior_sigma": [0.004, 0.01]}}"#).unwrap();
+        let own: SlamConfig = serde_json::from_str(
+            r#"{"motion_prior": [0.001, 0.0], "track": {"prior_sigma": [0.004, 0.01]}}"#,
+        )
+        .unwrap();
         assert_eq!(own.tracking_prior(), [0.004, 0.01]);
-        // ... one that sets some other tracking field keeps the SLAM default ...
-        let other: SlamConfig =
-            serde_json::from_str(r#"{"track": {"rotation_iterations": 2}}"#).unwrap();
+        // ... and one that sets some other tracking field keeps the motion prior.
+        let other: SlamConfig = serde_json::from_str(
+            r#"{"motion_prior": [0.001, 0.0], "track": {"rotation_iterations": 2}}"#,
+        )
+        .unwrap();
         assert_eq!(other.tracking_prior(), [0.001, 0.0]);
-        // ... and the prior can be turned off.
-        let off: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.0, 0.0]}"#).unwrap();
-        assert_eq!(off.tracking_prior(), [0.0, 0.0]);
     }
 }

@@ -117,17 +117,14 @@ impl Slam {
 
         // Tracking from the constant-velocity prediction.
         let n = self.poses.len();
-        // The motion prior holds the pose near a prediction only where there is one: the
-        // second frame starts from the first's pose, with no velocity to predict from.
-        let (pred, prior) = if n >= 2 {
-            let pred = track::predict_constant_velocity(&self.poses[n - 2], &self.poses[n - 1]);
-            (pred, self.config.tracking_prior())
+        let pred = if n >= 2 {
+            track::predict_constant_velocity(&self.poses[n - 2], &self.poses[n - 1])
         } else {
-            (self.poses[n - 1], [0.0, 0.0])
+            self.poses[n - 1]
         };
         let t0 = Instant::now();
         let (pose, tracked) = if obs_ok {
-            self.track_frame(engine, rgb, &depth, &pred, prior, correct, &mut log)?
+            self.track_frame(engine, rgb, &depth, &pred, correct, &mut log)?
         } else {
             log.notes.push(format!(
                 "only {:.1}% valid depth: kept the constant-velocity prediction, not mapped",
@@ -190,11 +187,17 @@ impl Slam {
         rgb: &[[f32; 3]],
         depth: &[f32],
         pred: &Pose,
-        prior: [f64; 2],
         correct: &mut KeyframeCorrection<'_>,
         log: &mut FrameLog,
     ) -> Result<(Pose, bool), SlamError> {
         let obs = Observation { rgb, depth };
+        // The motion prior holds the pose near a prediction only where there is one: the
+        // second frame starts from the first's pose, with no velocity to predict from.
+        let prior = if self.poses.len() >= 2 {
+            self.config.tracking_prior()
+        } else {
+            [0.0, 0.0]
+        };
         let params = track::TrackParams {
             prior_sigma: prior,
             ..self.config.track.clone()
