@@ -227,10 +227,7 @@ impl Slam {
         }
         // The guess of a loop is the pose graph's, not a motion prediction: no motion prior
         // holds the pose near it.
-        let params = track::TrackParams {
-            prior_sigma: [0.0, 0.0],
-            ..self.config.track.clone()
-        };
+        let params = self.config.tracking_params(false);
         match track::track(engine, map, &self.cam, &self.raster, obs, init, &params) {
             Ok(r) => {
                 let limit = b.verify_max_cost.max(b.verify_cost_ratio * own);

@@ -144,6 +144,19 @@ impl SlamConfig {
         }
     }
 
+    /// The tracker's parameters for a pose tracked from a motion prediction (`predicted`: with
+    /// [`Self::tracking_prior`]) or from a guess (no prior).
+    pub fn tracking_params(&self, predicted: bool) -> TrackParams {
+        TrackParams {
+            prior_sigma: if predicted {
+                self.tracking_prior()
+            } else {
+                [0.0, 0.0]
+            },
+            ..self.track.clone()
+        }
+    }
+
     /// Rasterizer parameters for the configured mode.
     pub fn raster(&self) -> RasterParams {
         RasterParams {

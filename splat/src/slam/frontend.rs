@@ -193,15 +193,7 @@ impl Slam {
         let obs = Observation { rgb, depth };
         // The motion prior holds the pose near a prediction only where there is one: the
         // second frame starts from the first's pose, with no velocity to predict from.
-        let prior = if self.poses.len() >= 2 {
-            self.config.tracking_prior()
-        } else {
-            [0.0, 0.0]
-        };
-        let params = track::TrackParams {
-            prior_sigma: prior,
-            ..self.config.track.clone()
-        };
+        let params = self.config.tracking_params(self.poses.len() >= 2);
         match track::track(
             engine,
             &self.map.gaussians,
