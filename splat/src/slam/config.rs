@@ -99,12 +99,14 @@ pub struct SlamConfig {
     pub poor_track_valid: f64,
     /// The motion prior of frame tracking (the tracker's `prior_sigma`: m, rad; 0: none)
     /// about the constant-velocity prediction, used when `track.prior_sigma` is left at 0.
-    /// Off by default. `[0.001, 0]` (σ = 1 mm on the camera centre, in the units of the image
-    /// residuals, which count every pixel as an independent measurement, so far weaker than
-    /// the millimetre suggests) took room0 seed 2 at 160×91 from 2.50 to 0.95 cm ATE and left
-    /// the other eight seeds of issue 16's table within 0.02 cm, but it weakens the fused
-    /// pipeline's VA map on `fusion`'s degraded test sequence. The second frame, with no
-    /// velocity to predict from, and the back end's loop verification track without it.
+    /// Off by default (`[0, 0]`). `[0.001, 0]` (σ = 1 mm on the camera centre, in the units of
+    /// the image residuals, which count every pixel as an independent measurement, so far
+    /// weaker than the millimetre suggests) took room0 seed 2 at 160×91 from 2.50 to 0.95 cm
+    /// ATE and left the other eight seeds of issue 16's table within 0.02 cm, but in the fused
+    /// run it made the radio trajectory worse on `fusion`'s degraded test sequence (five
+    /// radio seeds of five). It holds a frame only when the prediction's velocity comes from
+    /// two well tracked frames (not the second frame, not after a lost, poor or radio-held
+    /// one); the back end's loop verification tracks without it.
     pub motion_prior: [f64; 2],
     /// Tracking.
     pub track: TrackParams,
@@ -199,6 +201,7 @@ mod tests {
         assert_eq!(SlamConfig::default().tracking_prior(), [0.0, 0.0]);
         let on: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.001, 0.0]}"#).unwrap();
         assert_eq!(on.tracking_prior(), [0.001, 0.0]);
+        assert_eq!(on.tracking_params(false).prior_sigma, [0.0, 0.0]);
         // A configuration that sets the tracker's prior keeps it ...
         let own: SlamConfig = serde_json::from_str(
             r#"{"motion_prior": [0.001, 0.0], "track": {"prior_sigma": [0.004, 0.01]}}"#,

@@ -132,7 +132,8 @@ impl Slam {
     /// None keeps its rotation): what
     /// a frame whose tracking was lost or poor gets from an outside fix instead of a frozen or
     /// extrapolated pose. Keyframes are not moved this way (returns false): their Gaussians
-    /// were placed from that pose; the pose graph moves them.
+    /// were placed from that pose; the pose graph moves them. The next frame is predicted at
+    /// the held pose (no velocity is taken from a fix), and tracks without the motion prior.
     pub fn hold_last_frame(&mut self, position: [f64; 3], rotation: Option<[f64; 4]>) -> bool {
         let Some(f) = self.poses.len().checked_sub(1) else {
             return false;
@@ -149,6 +150,9 @@ impl Slam {
             }
         }
         self.poses[f] = p;
+        if let Some(l) = self.log.last_mut() {
+            l.held = true;
+        }
         let a = self.attach[f].0;
         self.attach[f] = (
             a,

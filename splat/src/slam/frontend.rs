@@ -7,8 +7,15 @@ use super::{FrameLog, KeyframeCorrection, Slam, SlamError, zero_invalid_depth};
 use crate::engine::Engine;
 use crate::lie::Pose;
 use crate::map::{self, Keyframe};
-use crate::track::{self, Observation, TrackError};
+use crate::track::{self, Observation, TrackError, TrackResult};
 use std::time::Instant;
+
+/// Poses before a frame (besides the constant-velocity prediction) that it is also tracked
+/// from after a lost, poor or held frame.
+const RECOVERY_STARTS: usize = 3;
+
+/// How a frame's notes begin when a recovery start won.
+const RECOVERY_NOTE: &str = "tracked from the pose";
 
 /// The log of frame `frame` before anything happened to it.
 fn empty_log(frame: usize) -> FrameLog {
@@ -29,6 +36,7 @@ fn empty_log(frame: usize) -> FrameLog {
         tracked: false,
         poor: false,
         track_cost_used: 0.0,
+        held: false,
     }
 }
 
@@ -117,7 +125,11 @@ impl Slam {
 
         // Tracking from the constant-velocity prediction.
         let n = self.poses.len();
-        let pred = if n >= 2 {
+        // A pose held by an outside fix is not a motion: the velocity between it and its
+        // neighbour is the fix's noise (a radio-held rotation can be degrees off, which the
+        // extrapolation would double), so after one the prediction is the last pose.
+        let held = self.log.iter().rev().take(2).any(|l| l.held);
+        let pred = if n >= 2 && !held {
             track::predict_constant_velocity(&self.poses[n - 2], &self.poses[n - 1])
         } else {
             self.poses[n - 1]
@@ -191,18 +203,40 @@ impl Slam {
         log: &mut FrameLog,
     ) -> Result<(Pose, bool), SlamError> {
         let obs = Observation { rgb, depth };
-        // The motion prior holds the pose near a prediction only where there is one: the
-        // second frame starts from the first's pose, with no velocity to predict from.
-        let params = self.config.tracking_params(self.poses.len() >= 2);
-        match track::track(
-            engine,
-            &self.map.gaussians,
-            &self.cam,
-            &self.raster,
-            &obs,
-            &pred.inverse(),
-            &params,
-        ) {
+        let params = self.config.tracking_params(self.velocity_is_tracked());
+        // After a lost, poor or externally held frame the velocity is not to be trusted (a
+        // held frame's rotation can be degrees off, and the prediction doubles that): the
+        // frame is tracked from each of the last `RECOVERY_STARTS` poses too (each held one
+        // an independent fix, each lost one a further extrapolation), and the start that fits
+        // the image better (lower mean cost over all observed pixels) wins.
+        let recovering = self.log.last().is_some_and(|l| !l.tracked || l.poor);
+        let mut starts = vec![(*pred, 0)];
+        if recovering {
+            for (back, p) in self.poses.iter().rev().take(RECOVERY_STARTS).enumerate() {
+                if starts.iter().all(|(s, _)| s != p) {
+                    starts.push((*p, back + 1));
+                }
+            }
+        }
+        let mut result = None;
+        for (start, back) in &starts {
+            let r = track::track(
+                engine,
+                &self.map.gaussians,
+                &self.cam,
+                &self.raster,
+                &obs,
+                &start.inverse(),
+                &params,
+            );
+            result = match (result, r) {
+                (_, Err(TrackError::Render(e))) => return Err(e.into()),
+                (Some(Ok(b)), Ok(r)) => Some(Ok(pick_start(b, r, *back, log))),
+                (Some(Ok(b)), Err(_)) => Some(Ok(b)),
+                (_, r) => Some(r),
+            };
+        }
+        match result.expect("at least one start") {
             Ok(r) => {
                 let tracked = track::renormalized(&r.world_to_camera.inverse());
                 let pose = corrected(tracked, depth, correct, log);
@@ -231,6 +265,16 @@ impl Slam {
                 Ok((*self.poses.last().expect("a frame before"), false))
             }
         }
+    }
+
+    /// Whether the constant-velocity prediction comes from two frames that tracking fixed
+    /// (tracked, not poor). Only then does the motion prior hold the next pose near it: the
+    /// second frame starts from the first's pose, with no velocity to predict from, and a
+    /// velocity taken from a lost frame (kept at a prediction) or one held by an outside
+    /// position (a radio fix, centimetres off) would hold the camera where it is not.
+    fn velocity_is_tracked(&self) -> bool {
+        let n = self.log.len();
+        n >= 2 && self.log[n - 2..].iter().all(|l| l.tracked && !l.poor)
     }
 
     /// The final cost per used pixel above which a tracked frame is poor: `poor_track_factor`
@@ -364,5 +408,30 @@ impl Slam {
             self.add_to_graph(engine, index, &c2w, log)?;
         }
         Ok(())
+    }
+}
+
+/// Of two tracking results for one frame, the one whose final mean cost over all observed
+/// pixels is lower; the challenger started from the pose `back` frames back (noted in `log`
+/// when it wins).
+fn pick_start(
+    best: TrackResult,
+    challenger: TrackResult,
+    back: usize,
+    log: &mut FrameLog,
+) -> TrackResult {
+    let iterations = best.iterations + challenger.iterations;
+    if challenger.final_cost < best.final_cost {
+        log.notes.retain(|n| !n.starts_with(RECOVERY_NOTE));
+        log.notes.push(format!(
+            "{RECOVERY_NOTE} {back} frame(s) back rather than the constant-velocity prediction (cost {:.3} against {:.3})",
+            challenger.final_cost, best.final_cost
+        ));
+        TrackResult {
+            iterations,
+            ..challenger
+        }
+    } else {
+        TrackResult { iterations, ..best }
     }
 }

@@ -35,6 +35,8 @@ mod checkpoint;
 mod config;
 mod external;
 mod frontend;
+#[cfg(test)]
+mod tests;
 
 pub use checkpoint::Checkpoint;
 pub use config::{BackendParams, SlamConfig};
@@ -134,6 +136,10 @@ pub struct FrameLog {
     /// Mean robust cost per used pixel at the final pose (tracked frames).
     #[serde(default)]
     pub track_cost_used: f64,
+    /// Whether an outside estimate set the pose after tracking ([`Slam::hold_last_frame`]:
+    /// the fused run's radio fix).
+    #[serde(default)]
+    pub held: bool,
 }
 
 /// A correction of a frame's tracked pose before it is kept (and, for a keyframe, mapped)
