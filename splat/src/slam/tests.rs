@@ -59,18 +59,25 @@ fn quick() -> SlamConfig {
     c
 }
 
-#[test]
-fn a_frame_held_by_an_outside_fix_gives_no_velocity_to_the_next_prediction() {
-    let cam = camera();
+/// A pipeline that has seen the striped wall from x = 0 and then from x = `x1` (both frames
+/// tracked), with the wall and the rasterizer parameters.
+fn after_two_views(x1: f64) -> (Slam, GaussianMap, RasterParams) {
     let config = quick();
     let raster = config.raster();
     let truth = striped_wall();
-    let e = Engine::Cpu;
-    let mut s = Slam::new(config, cam).unwrap();
-    for (f, x) in [(0, 0.0), (1, 0.01)] {
-        let (rgb, depth) = view(&truth, &cam, &raster, &at_x(x));
-        assert!(s.process(&e, f, &rgb, &depth).unwrap().tracked);
+    let mut s = Slam::new(config, camera()).unwrap();
+    for (f, x) in [(0, 0.0), (1, x1)] {
+        let (rgb, depth) = view(&truth, &camera(), &raster, &at_x(x));
+        assert!(s.process(&Engine::Cpu, f, &rgb, &depth).unwrap().tracked);
     }
+    (s, truth, raster)
+}
+
+#[test]
+fn a_frame_held_by_an_outside_fix_gives_no_velocity_to_the_next_prediction() {
+    let cam = camera();
+    let e = Engine::Cpu;
+    let (mut s, truth, raster) = after_two_views(0.01);
     let x1 = s.poses()[1].translation.x;
     assert!(
         (x1 - 0.01).abs() < 5e-3,
@@ -105,15 +112,8 @@ fn after_a_lost_frame_tracking_also_starts_from_the_last_poses_and_keeps_the_bet
     // sees again: the constant-velocity prediction is 20 cm off, the lost frame's pose 10 cm,
     // the last tracked one right.
     let cam = camera();
-    let config = quick();
-    let raster = config.raster();
-    let truth = striped_wall();
     let e = Engine::Cpu;
-    let mut s = Slam::new(config, cam).unwrap();
-    for (f, x) in [(0, 0.0), (1, 0.1)] {
-        let (rgb, depth) = view(&truth, &cam, &raster, &at_x(x));
-        assert!(s.process(&e, f, &rgb, &depth).unwrap().tracked);
-    }
+    let (mut s, truth, raster) = after_two_views(0.1);
     let (rgb, depth) = view(&truth, &cam, &raster, &at_x(0.1));
     let blind = vec![0.0f32; depth.len()];
     assert!(!s.process(&e, 2, &rgb, &blind).unwrap().tracked);
