@@ -424,7 +424,7 @@ fn pick_start(
     if challenger.final_cost < best.final_cost {
         log.notes.retain(|n| !n.starts_with(RECOVERY_NOTE));
         log.notes.push(format!(
-            "{RECOVERY_NOTE} {back} frame(s) back rather than the constant-velocity prediction (cost {:.3} against {:.3})",
+            "{RECOVERY_NOTE} {back} frame(s) back rather than the prediction (cost {:.3} against {:.3})",
             challenger.final_cost, best.final_cost
         ));
         TrackResult {

@@ -137,7 +137,7 @@ fn after_a_lost_frame_tracking_also_starts_from_the_last_poses_and_keeps_the_bet
     assert!(
         l.notes
             .iter()
-            .any(|n| n.contains("rather than the constant-velocity prediction")),
+            .any(|n| n.contains("rather than the prediction")),
         "{:?}",
         l.notes
     );
