@@ -14,9 +14,6 @@ use std::time::Instant;
 /// from after a lost, poor or held frame.
 const RECOVERY_STARTS: usize = 3;
 
-/// How a frame's notes begin when a recovery start won.
-const RECOVERY_NOTE: &str = "tracked from the pose";
-
 /// The log of frame `frame` before anything happened to it.
 fn empty_log(frame: usize) -> FrameLog {
     FrameLog {
@@ -139,7 +136,7 @@ impl Slam {
             self.track_frame(engine, rgb, &depth, &pred, correct, &mut log)?
         } else {
             log.notes.push(format!(
-                "only {:.1}% valid depth: kept the constant-velocity prediction, not mapped",
+                "only {:.1}% valid depth: kept the prediction, not mapped",
                 100.0 * valid_depth
             ));
             (pred, false)
@@ -209,7 +206,10 @@ impl Slam {
         // frame is tracked from each of the last `RECOVERY_STARTS` poses too (each held one
         // an independent fix, each lost one a further extrapolation), and the start that fits
         // the image better (lower mean cost over all observed pixels) wins.
-        let recovering = self.log.last().is_some_and(|l| !l.tracked || l.poor);
+        let recovering = self
+            .log
+            .last()
+            .is_some_and(|l| !l.tracked || l.poor || l.held);
         let mut starts = vec![(*pred, 0)];
         if recovering {
             for (back, p) in self.poses.iter().rev().take(RECOVERY_STARTS).enumerate() {
@@ -218,9 +218,14 @@ impl Slam {
                 }
             }
         }
-        let mut result = None;
+        // The best result so far, the start it came from (frames back; 0: the prediction),
+        // and the renders of every start that tracked.
+        let mut best: Option<(TrackResult, usize)> = None;
+        let mut first_error = None;
+        let mut prediction_cost = None;
+        let mut renders = 0;
         for (start, back) in &starts {
-            let r = track::track(
+            match track::track(
                 engine,
                 &self.map.gaussians,
                 &self.cam,
@@ -228,15 +233,48 @@ impl Slam {
                 &obs,
                 &start.inverse(),
                 &params,
-            );
-            result = match (result, r) {
-                (_, Err(TrackError::Render(e))) => return Err(e.into()),
-                (Some(Ok(b)), Ok(r)) => Some(Ok(pick_start(b, r, *back, log))),
-                (Some(Ok(b)), Err(_)) => Some(Ok(b)),
-                (_, r) => Some(r),
-            };
+            ) {
+                Err(TrackError::Render(e)) => return Err(e.into()),
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
+                Ok(r) => {
+                    renders += r.iterations;
+                    if *back == 0 {
+                        prediction_cost = Some(r.final_cost);
+                    }
+                    if best
+                        .as_ref()
+                        .is_none_or(|(b, _)| r.final_cost < b.final_cost)
+                    {
+                        best = Some((r, *back));
+                    }
+                }
+            }
         }
-        match result.expect("at least one start") {
+        if let Some((r, back)) = &best
+            && *back > 0
+        {
+            log.notes.push(match prediction_cost {
+                Some(c) => format!(
+                    "tracked from the pose {back} frame(s) back rather than the prediction (cost {:.3} against {c:.3})",
+                    r.final_cost
+                ),
+                None => format!(
+                    "tracked from the pose {back} frame(s) back rather than the prediction (cost {:.3}; tracking from the prediction failed)",
+                    r.final_cost
+                ),
+            });
+        }
+        let result = match (best, first_error) {
+            (Some((r, _)), _) => Ok(TrackResult {
+                iterations: renders,
+                ..r
+            }),
+            (None, Some(e)) => Err(e),
+            (None, None) => unreachable!("at least one start"),
+        };
+        match result {
             Ok(r) => {
                 let tracked = track::renormalized(&r.world_to_camera.inverse());
                 let pose = corrected(tracked, depth, correct, log);
@@ -274,7 +312,10 @@ impl Slam {
     /// position (a radio fix, centimetres off) would hold the camera where it is not.
     fn velocity_is_tracked(&self) -> bool {
         let n = self.log.len();
-        n >= 2 && self.log[n - 2..].iter().all(|l| l.tracked && !l.poor)
+        n >= 2
+            && self.log[n - 2..]
+                .iter()
+                .all(|l| l.tracked && !l.poor && !l.held)
     }
 
     /// The final cost per used pixel above which a tracked frame is poor: `poor_track_factor`
@@ -408,30 +449,5 @@ impl Slam {
             self.add_to_graph(engine, index, &c2w, log)?;
         }
         Ok(())
-    }
-}
-
-/// Of two tracking results for one frame, the one whose final mean cost over all observed
-/// pixels is lower; the challenger started from the pose `back` frames back (noted in `log`
-/// when it wins).
-fn pick_start(
-    best: TrackResult,
-    challenger: TrackResult,
-    back: usize,
-    log: &mut FrameLog,
-) -> TrackResult {
-    let iterations = best.iterations + challenger.iterations;
-    if challenger.final_cost < best.final_cost {
-        log.notes.retain(|n| !n.starts_with(RECOVERY_NOTE));
-        log.notes.push(format!(
-            "{RECOVERY_NOTE} {back} frame(s) back rather than the prediction (cost {:.3} against {:.3})",
-            challenger.final_cost, best.final_cost
-        ));
-        TrackResult {
-            iterations,
-            ..challenger
-        }
-    } else {
-        TrackResult { iterations, ..best }
     }
 }
