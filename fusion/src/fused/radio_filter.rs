@@ -141,7 +141,12 @@ impl Fusion<'_> {
         } else {
             mf.timestamp - self.meas.frames[k - 1].timestamp
         };
-        let good = |i: usize| self.slam.log().get(i).is_some_and(|l| l.tracked && !l.poor);
+        let good = |i: usize| {
+            self.slam
+                .log()
+                .get(i)
+                .is_some_and(|l| l.fixed_by_tracking())
+        };
         // A frame the tracker lost has no orientation to give: the filter takes its ranges only.
         let lost =
             self.config.visual_orientation && self.slam.log().get(k).is_some_and(|l| !l.tracked);

@@ -206,10 +206,7 @@ impl Slam {
         // frame is tracked from each of the last `RECOVERY_STARTS` poses too (each held one
         // an independent fix, each lost one a further extrapolation), and the start that fits
         // the image better (lower mean cost over all observed pixels) wins.
-        let recovering = self
-            .log
-            .last()
-            .is_some_and(|l| !l.tracked || l.poor || l.held);
+        let recovering = self.log.last().is_some_and(|l| !l.fixed_by_tracking());
         let mut starts = vec![(*pred, 0)];
         if recovering {
             for (back, p) in self.poses.iter().rev().take(RECOVERY_STARTS).enumerate() {
@@ -255,16 +252,14 @@ impl Slam {
         if let Some((r, back)) = &best
             && *back > 0
         {
-            log.notes.push(match prediction_cost {
-                Some(c) => format!(
-                    "tracked from the pose {back} frame(s) back rather than the prediction (cost {:.3} against {c:.3})",
-                    r.final_cost
-                ),
-                None => format!(
-                    "tracked from the pose {back} frame(s) back rather than the prediction (cost {:.3}; tracking from the prediction failed)",
-                    r.final_cost
-                ),
-            });
+            let against = prediction_cost.map_or_else(
+                || "; tracking from the prediction failed".to_string(),
+                |c| format!(" against {c:.3}"),
+            );
+            log.notes.push(format!(
+                "tracked from the pose {back} frame(s) back rather than the prediction (cost {:.3}{against})",
+                r.final_cost
+            ));
         }
         let result = match (best, first_error) {
             (Some((r, _)), _) => Ok(TrackResult {
@@ -312,10 +307,7 @@ impl Slam {
     /// position (a radio fix, centimetres off) would hold the camera where it is not.
     fn velocity_is_tracked(&self) -> bool {
         let n = self.log.len();
-        n >= 2
-            && self.log[n - 2..]
-                .iter()
-                .all(|l| l.tracked && !l.poor && !l.held)
+        n >= 2 && self.log[n - 2..].iter().all(FrameLog::fixed_by_tracking)
     }
 
     /// The final cost per used pixel above which a tracked frame is poor: `poor_track_factor`

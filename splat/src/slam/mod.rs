@@ -142,6 +142,13 @@ pub struct FrameLog {
     pub held: bool,
 }
 
+impl FrameLog {
+    /// Whether tracking fixed the frame's pose: tracked, not poor, not held by an outside fix.
+    pub fn fixed_by_tracking(&self) -> bool {
+        self.tracked && !self.poor && !self.held
+    }
+}
+
 /// A correction of a frame's tracked pose before it is kept (and, for a keyframe, mapped)
 /// ([`Slam::process_corrected`]): (tracked camera-to-world pose, depth) → the corrected pose,
 /// or None to keep it.
