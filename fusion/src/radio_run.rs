@@ -269,6 +269,45 @@ pub struct RadioMetrics {
     pub step_ms_mean: f64,
     /// Particles.
     pub particles: usize,
+    /// The wall-image VA map ([`filter_va_map`]), when it was built.
+    pub wall_map: Option<WallMapMetrics>,
+}
+
+/// Scores of the wall-image VA map of a radio run ([`filter_va_map`]) against the same true
+/// VAs as the filter's map.
+#[derive(Debug, Clone, Serialize)]
+pub struct WallMapMetrics {
+    /// VAs in the map.
+    pub vas: usize,
+    /// Walls the map's images are mirrored in.
+    pub walls: usize,
+    /// OSPA (the run's `ospa_c`, `ospa_p`).
+    pub ospa: f64,
+    /// GOSPA (α = 2, same c and p).
+    pub gospa: Gospa,
+    /// Seconds to build it (the channel tests).
+    pub seconds: f64,
+}
+
+impl WallMapMetrics {
+    /// Scores `map` against `truth` with cut-off `c` and order `p`.
+    pub fn score(
+        map: &crate::va_map::VaMap,
+        truth: &[TrueVa],
+        c: f64,
+        p: f64,
+        seconds: f64,
+    ) -> Self {
+        let est: Vec<DVec3> = map.vas.iter().map(|v| DVec3::from(v.position)).collect();
+        let truth_pts: Vec<DVec3> = truth.iter().map(|t| DVec3::from(t.position)).collect();
+        Self {
+            vas: est.len(),
+            walls: map.planes.len(),
+            ospa: ospa(&est, &truth_pts, c, p),
+            gospa: gospa(&est, &truth_pts, c, p),
+            seconds,
+        }
+    }
 }
 
 /// Detection of one first-order VA.
@@ -387,6 +426,7 @@ pub fn evaluate(
         step_ms_median: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
         step_ms_mean: run.step_ms.iter().sum::<f64>() / run.step_ms.len().max(1) as f64,
         particles: 0,
+        wall_map: None,
     }
 }
 
@@ -570,4 +610,100 @@ pub fn extracted_measurements(
             })
             .collect(),
     })
+}
+
+/// The VA map of a radio-only run: the walls its filter's VAs propose, placed by the channel
+/// ([`crate::va_map::walls_from_filter`]), their mirror images and the filter's detected VAs,
+/// each tested in every frame's channel response at the filter's position and the orientation
+/// it was given ([`crate::va_map::build`] without the wall search: a side no filter VA
+/// proposes stays open). `meas` gives the extracted components the tests fit beside the
+/// hypotheses. A run shorter than twice `config.min_frames` frames asks for detections in
+/// half its frames instead.
+pub fn filter_va_map(
+    ds: &RadioDataset,
+    meas: &Measurements,
+    run: &FilterRun,
+    extractor: &radio::mpc::Extractor,
+    config: &crate::va_map::VaMapConfig,
+) -> anyhow::Result<crate::va_map::VaMap> {
+    use crate::va_map::{self, FrameChannel};
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+    let nb = ds.config.base_stations.len();
+    let pas: Vec<Vector3<f64>> = meas
+        .anchors
+        .iter()
+        .map(|a| Vector3::new(a.position.x, a.position.y, a.position.z))
+        .collect();
+    anyhow::ensure!(
+        pas.len() == nb,
+        "{} anchors in the measurements but {nb} base stations in the channel simulation",
+        pas.len()
+    );
+    let frames: Vec<FrameChannel<'_>> = run
+        .reports
+        .iter()
+        .zip(&run.orientations)
+        .enumerate()
+        .filter(|(i, _)| *i < ds.frames.len() && *i < meas.frames.len())
+        .map(|(i, (r, q))| FrameChannel {
+            pose: Isometry3::from_parts(
+                Translation3::new(r.position[0], r.position[1], r.position[2]),
+                UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)),
+            ),
+            per_pa: (0..nb)
+                .map(|bs| {
+                    let others = meas.frames[i]
+                        .measurements
+                        .iter()
+                        .filter(|m| m.pa == bs)
+                        .filter_map(|m| {
+                            m.aoa.map(|a| radio::mpc::KnownPath {
+                                distance: m.distance,
+                                direction: radio::measurement::aoa_direction(a.az, a.el),
+                            })
+                        })
+                        .collect();
+                    (ds.cfr(i, bs), others)
+                })
+                .collect(),
+        })
+        .collect();
+    let room: Vec<Vector3<f64>> = frames.iter().map(|f| f.pose.translation.vector).collect();
+    let vas: Vec<crate::planes::RadioVa> = run
+        .detected_over_time
+        .last()
+        .map(Vec::as_slice)
+        .unwrap_or(&[])
+        .iter()
+        .map(|v| crate::planes::RadioVa {
+            pa: v.pa,
+            id: v.id,
+            existence: v.existence,
+            position: Vector3::from(v.position),
+            covariance: v.covariance,
+        })
+        .collect();
+    let config = crate::va_map::VaMapConfig {
+        min_frames: config.min_frames.min(frames.len().div_ceil(2)).max(1),
+        ..*config
+    };
+    let mut test = |h: &[va_map::Hypothesis]| {
+        va_map::evidence(
+            extractor,
+            ds.noise_variance,
+            &pas,
+            h,
+            &frames,
+            config.threshold,
+            config.min_snr,
+        )
+    };
+    let walls = va_map::walls_from_filter(&pas, &vas, &room, &config, &mut test)
+        .context("placing the filter's walls in the channel")?;
+    let config = crate::va_map::VaMapConfig {
+        search: false,
+        ..config
+    };
+    va_map::build(&pas, &walls, &room, &vas, &config, test)
+        .context("testing the radio VA map in the channel")
 }

@@ -39,7 +39,10 @@ fn filter_and_score(
     meas: &radio::Measurements,
     particles: usize,
     label: &str,
-) -> fusion::radio_run::RadioMetrics {
+) -> (
+    fusion::radio_run::RadioMetrics,
+    fusion::radio_run::FilterRun,
+) {
     let opts = RunOptions {
         params: BpParams {
             particles,
@@ -65,14 +68,14 @@ fn filter_and_score(
         m.gospa.false_,
         m.step_ms_median
     );
-    m
+    (m, run)
 }
 
 #[test]
 fn room0_true_mpcs() {
     let (ds, poses) = room0(200);
     let meas = true_path_measurements(&ds, &poses, 0.01, 1f64.to_radians(), 1);
-    let m = filter_and_score(&ds, &poses, &meas, 1000, "true MPCs");
+    let (m, _) = filter_and_score(&ds, &poses, &meas, 1000, "true MPCs");
     assert!(
         m.agent_rmse_after_skip <= 0.10,
         "agent RMSE {}",
@@ -110,7 +113,7 @@ fn room0_extracted_mpcs() {
         );
     }
     assert!(x.orders[0].detection_rate > 0.99 && x.orders[1].detection_rate > 0.95);
-    let m = filter_and_score(&ds, &poses, &meas, 2000, "extracted MPCs");
+    let (m, run) = filter_and_score(&ds, &poses, &meas, 2000, "extracted MPCs");
     // Measured: 0.61 cm (the aim is 2.5 cm; 0.90 cm before the least-squares
     // refinement), OSPA 0.36 m with 2 VAs missed and 3 false. The map's OSPA is bounded by
     // the extractor here: the far VAs 1 m apart at 12 m merge into one path (0.2–0.34 m off),
@@ -131,6 +134,26 @@ fn room0_extracted_mpcs() {
         );
     }
     assert!(m.ospa <= 0.4, "OSPA {}", m.ospa);
+    // The wall-image map: the walls the filter's VAs propose, placed by the channel, and
+    // their mirror images tested in every frame. Measured: all 24 VAs, none false, OSPA
+    // 0.028 m (the filter's own map above: 0.33 m).
+    let ex = fusion::radio_run::radio_extractor(&ds, &radio::mpc::MpcParams::default()).unwrap();
+    let map = fusion::radio_run::filter_va_map(
+        &ds,
+        &meas,
+        &run,
+        &ex,
+        &fusion::va_map::VaMapConfig::default(),
+    )
+    .unwrap();
+    let w = fusion::radio_run::WallMapMetrics::score(&map, &true_vas(&ds, 30), 1.0, 2.0, 0.0);
+    println!(
+        "wall-image map: {} VAs on {} walls, OSPA {:.3} m, missed {} false {}",
+        w.vas, w.walls, w.ospa, w.gospa.missed, w.gospa.false_
+    );
+    assert_eq!(w.walls, 6, "the six walls of the box");
+    assert_eq!((w.gospa.missed, w.gospa.false_), (0, 0));
+    assert!(w.ospa <= 0.1, "wall-image map OSPA {}", w.ospa);
 }
 
 /// room0 seed 2, one base station, extracted MPCs: the earlier default locked onto the agent's
@@ -142,7 +165,7 @@ fn room0_extracted_mpcs() {
 fn an_unseen_seed_keeps_the_agent_within_centimetres() {
     let (ds, poses) = scene_run("room0", 2, 100);
     let meas = extracted(&ds, &poses);
-    let m = filter_and_score(&ds, &poses, &meas, 2000, "room0 seed 2, extracted MPCs");
+    let (m, _) = filter_and_score(&ds, &poses, &meas, 2000, "room0 seed 2, extracted MPCs");
     assert!(m.agent_rmse <= 0.04, "agent RMSE {}", m.agent_rmse);
 }
 
@@ -153,6 +176,6 @@ fn an_unseen_seed_keeps_the_agent_within_centimetres() {
 fn a_start_near_the_base_station_keeps_the_agent() {
     let (ds, poses) = scene_run("room1", 2, 60);
     let meas = extracted(&ds, &poses);
-    let m = filter_and_score(&ds, &poses, &meas, 2000, "room1 seed 2, extracted MPCs");
+    let (m, _) = filter_and_score(&ds, &poses, &meas, 2000, "room1 seed 2, extracted MPCs");
     assert!(m.agent_rmse <= 0.03, "agent RMSE {}", m.agent_rmse);
 }

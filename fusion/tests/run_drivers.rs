@@ -157,6 +157,7 @@ fn radio_driver_writes_the_run_and_tracks_the_agent() {
         ospa_c: 1.0,
         ospa_p: 2.0,
         seed: 1,
+        wall_map: true,
     };
     let mut said = Vec::new();
     let m = fusion::run::radio::run(&opts, &mut |l| said.push(l.to_string())).unwrap();
@@ -180,9 +181,17 @@ fn radio_driver_writes_the_run_and_tracks_the_agent() {
         "timings.json",
         "plots/radio_top.png",
         "plots/peb.png",
+        "wall_map.json",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+    let wm = m.wall_map.as_ref().expect("the wall-image map's scores");
+    assert!(wm.walls >= 1 && wm.vas >= 1, "{wm:?}");
+    let wall_map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("wall_map.json")).unwrap()).unwrap();
+    assert_eq!(wall_map["format"], "mipslam-radio-wall-map");
+    assert_eq!(wall_map["walls"].as_array().unwrap().len(), wm.walls);
+    assert_eq!(wall_map["vas"].as_array().unwrap().len(), wm.vas);
     // The header and one line per frame.
     assert_eq!(lines(&out.join("traj_radio_tum.txt")), 21);
     let metrics: serde_json::Value =

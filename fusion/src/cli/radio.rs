@@ -70,6 +70,10 @@ pub struct RadioArgs {
     /// Seed of the measurement and orientation noise and of the filter.
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
+    /// No wall-image VA map after the filter (`wall_map.json`: the walls the filter's VAs
+    /// propose, placed by the channel, and their mirror images tested in every frame).
+    #[arg(long)]
+    no_wall_map: bool,
     /// The method: MP-SLAM (the BP filter) or the RSS fingerprinting baseline.
     #[arg(long, value_enum, default_value_t = Method::MpSlam)]
     pub(crate) method: Method,
@@ -141,6 +145,7 @@ impl RadioArgs {
             ospa_c: self.ospa_c,
             ospa_p: self.ospa_p,
             seed: self.seed,
+            wall_map: !self.no_wall_map,
         }
     }
 }
@@ -174,6 +179,20 @@ fn print_summary(m: &RadioMetrics) {
         m.gospa.missed,
         m.gospa.false_
     );
+    if let Some(w) = &m.wall_map {
+        println!(
+            "wall-image VA map: {} VAs on {} walls; OSPA(c={}, p={}) {:.3} m; GOSPA {:.3} (missed {}, false {}); {:.1} s",
+            w.vas,
+            w.walls,
+            m.ospa_c,
+            m.ospa_p,
+            w.ospa,
+            w.gospa.distance,
+            w.gospa.missed,
+            w.gospa.false_,
+            w.seconds
+        );
+    }
     let fo: Vec<String> = m
         .first_order
         .iter()

@@ -96,6 +96,9 @@ fn planes_json(
                 "plane landmark of the keyframes' measured depth (no Gaussian-map plane matches it)"
                     .into()
             }
+            va_map::PlaneSource::Filter(n) => format!(
+                "proposed by a radio filter VA and placed by the channel (first-order images detected in {n} frames)"
+            ),
             va_map::PlaneSource::Visual => "visual".into(),
         };
         // A point of the plane: the trajectory's mean position projected onto it.

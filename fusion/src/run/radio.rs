@@ -2,13 +2,18 @@
 //! come from the MPC extractor run on the simulated CFR (the default), from the true paths
 //! plus noise, or from a measurement file (the format of `radio::measurement`). Writes
 //! `radio_map.json`, `traj_radio_tum.txt`, `measurements.json`, `metrics.json`,
-//! `timings.json`, `plots/radio_top.png` and `plots/peb.png` into the run directory.
+//! `timings.json`, `plots/radio_top.png` and `plots/peb.png` into the run directory, and,
+//! unless turned off, the wall-image VA map `wall_map.json` ([`filter_va_map`]: the walls the
+//! filter's VAs propose, placed by the channel, and their mirror images tested in every
+//! frame's channel response).
 
 use super::memory::peak_rss_mib;
 use crate::radio_run::{
-    ExtractionStats, FilterRun, RadioMetrics, RunOptions, TrueVa, evaluate, extracted_measurements,
-    extraction_stats, rotation_of, run_filter, true_path_measurements, true_vas,
+    ExtractionStats, FilterRun, RadioMetrics, RunOptions, TrueVa, WallMapMetrics, evaluate,
+    extracted_measurements, extraction_stats, filter_va_map, radio_extractor, rotation_of,
+    run_filter, true_path_measurements, true_vas,
 };
+use crate::va_map::{PlaneSource, VaMap, VaMapConfig};
 use anyhow::{Context, bail};
 use datasets_synth::files::write_atomic;
 use datasets_synth::radio::RadioDataset;
@@ -58,6 +63,8 @@ pub struct RadioOptions {
     pub ospa_p: f64,
     /// Seed of the measurement and orientation noise and of the filter.
     pub seed: u64,
+    /// Build the wall-image VA map ([`filter_va_map`]: `wall_map.json`) after the filter.
+    pub wall_map: bool,
 }
 
 /// Reads the filter parameters: indoor_3d defaults overridden by the fields of a JSON file.
@@ -229,6 +236,28 @@ pub fn run(args: &RadioOptions, say: &mut dyn FnMut(&str)) -> anyhow::Result<Rad
         args.ospa_p,
     );
     metrics.particles = params.particles;
+    let wall_map = if args.wall_map {
+        let t = Instant::now();
+        eprintln!(
+            "radio: wall-image VA map (the filter's walls and their images tested in the channel)"
+        );
+        let mp = radio::mpc::MpcParams {
+            pfa: args.pfa,
+            ..Default::default()
+        };
+        let ex = radio_extractor(&ds, &mp)?;
+        let map = filter_va_map(&ds, &meas, &filter, &ex, &VaMapConfig::default())?;
+        metrics.wall_map = Some(WallMapMetrics::score(
+            &map,
+            &truth,
+            args.ospa_c,
+            args.ospa_p,
+            t.elapsed().as_secs_f64(),
+        ));
+        Some(map)
+    } else {
+        None
+    };
     let run = Run {
         ds: &ds,
         meas: &meas,
@@ -236,6 +265,7 @@ pub fn run(args: &RadioOptions, say: &mut dyn FnMut(&str)) -> anyhow::Result<Rad
         poses: &poses,
         truth: &truth,
         metrics: &metrics,
+        wall_map: wall_map.as_ref(),
     };
     run.write(&args.out, &params, &source, extraction.as_ref(), say)?;
     let timings = json!({
@@ -261,6 +291,7 @@ struct Run<'a> {
     poses: &'a [DMat4],
     truth: &'a [TrueVa],
     metrics: &'a RadioMetrics,
+    wall_map: Option<&'a VaMap>,
 }
 
 impl Run<'_> {
@@ -294,6 +325,12 @@ impl Run<'_> {
             ),
         )?;
         self.write_map(dir, params.detection_threshold)?;
+        if let Some(map) = self.wall_map {
+            write_atomic(
+                &dir.join("wall_map.json"),
+                serde_json::to_string_pretty(&wall_map_json(meas, map))?.as_bytes(),
+            )?;
+        }
         self.write_trajectory(dir)?;
         let thr = params.detection_threshold;
         let out = json!({
@@ -312,7 +349,7 @@ impl Run<'_> {
             &dir.join("metrics.json"),
             serde_json::to_string_pretty(&out)?.as_bytes(),
         )?;
-        let png = top_view(ds, self.filter, self.poses, self.truth);
+        let png = top_view(ds, self.filter, self.poses, self.truth, self.wall_map);
         write_atomic(&dir.join("plots").join("radio_top.png"), &png)?;
         Ok(())
     }
@@ -378,10 +415,64 @@ impl Run<'_> {
     }
 }
 
+/// `wall_map.json`: the PAs, the walls (from the filter's VAs, placed by the channel), the
+/// map's VAs and every hypothesis tested, in the world frame.
+fn wall_map_json(meas: &Measurements, map: &VaMap) -> serde_json::Value {
+    let walls: Vec<serde_json::Value> = map
+        .planes
+        .iter()
+        .enumerate()
+        .map(|(i, (p, src))| {
+            let detected = match src {
+                PlaneSource::Filter(n) | PlaneSource::Channel(n) => Some(*n),
+                PlaneSource::Visual | PlaneSource::Landmark => None,
+            };
+            json!({
+                "index": i,
+                "normal": [p.normal.x, p.normal.y, p.normal.z],
+                "offset": p.offset,
+                "first_order_detections": detected,
+                "va_support": map.vas.iter().filter(|v| v.planes.contains(&i)).map(|v| v.id).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let hypotheses: Vec<serde_json::Value> = map
+        .hypotheses
+        .iter()
+        .map(|(h, e, accepted)| {
+            json!({
+                "pa": h.pa,
+                "position": [h.position.x, h.position.y, h.position.z],
+                "planes": h.planes,
+                "radio_index": h.radio,
+                "evidence": e,
+                "accepted": accepted,
+            })
+        })
+        .collect();
+    json!({
+        "format": "mipslam-radio-wall-map",
+        "version": 1,
+        "frame": "world (the sequence's ground-truth frame), metres; a plane is the points x with normal · x = offset, its normal into the room",
+        "rule": "walls: the bisector planes of the filter's detected VAs and their PAs along the building axes, the innermost on each side, each moved by the matched filter of its PAs' first-order images over the frames; VAs: every mirror image of a PA in one wall or two in turn, and every filter VA, tested jointly in every frame's channel response at the filter's position beside the extracted components (see fusion::va_map)",
+        "pas": meas.anchors.iter().map(|a| [a.position.x, a.position.y, a.position.z]).collect::<Vec<_>>(),
+        "walls": walls,
+        "vas": map.vas,
+        "hypotheses": hypotheses,
+    })
+}
+
 /// Top view (x right, y up) with a legend: walls (grey), true trajectory (black), estimate
 /// (red), true VAs (black crosses), detected VAs (red crosses), retired VAs kept after leaving
-/// view (green crosses), base stations (blue squares).
-fn top_view(ds: &RadioDataset, filter: &FilterRun, poses: &[DMat4], truth: &[TrueVa]) -> Vec<u8> {
+/// view (green crosses), the wall-image map's VAs (purple squares), base stations (blue
+/// squares).
+fn top_view(
+    ds: &RadioDataset,
+    filter: &FilterRun,
+    poses: &[DMat4],
+    truth: &[TrueVa],
+    wall_map: Option<&VaMap>,
+) -> Vec<u8> {
     use crate::eval::plot::{self, Mark, Series};
     let mut series: Vec<Series> = Vec::new();
     for s in &ds.surfaces {
@@ -441,6 +532,18 @@ fn top_view(ds: &RadioDataset, filter: &FilterRun, poses: &[DMat4], truth: &[Tru
                 });
             }
         }
+    }
+    if let Some(map) = wall_map.filter(|m| !m.vas.is_empty()) {
+        series.push(Series {
+            label: Some("wall-image map VAs".into()),
+            points: map
+                .vas
+                .iter()
+                .map(|v| (v.position[0], v.position[1]))
+                .collect(),
+            color: [150, 60, 200],
+            mark: Mark::Square,
+        });
     }
     series.push(Series {
         label: Some("base stations".into()),

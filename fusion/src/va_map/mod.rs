@@ -31,6 +31,7 @@
 
 mod build;
 mod evidence;
+mod filter_walls;
 mod hypotheses;
 #[cfg(test)]
 mod tests;
@@ -38,6 +39,7 @@ mod walls;
 
 pub use build::build;
 pub use evidence::{Evidence, FrameChannel, evidence, predicted_path, present_frames};
+pub use filter_walls::{Proposal, building_axes, proposals, walls_from_filter};
 pub use hypotheses::mirror_hypotheses;
 pub use walls::{WallSearch, search_walls};
 
@@ -150,6 +152,9 @@ pub enum PlaneSource {
     /// never saw; see [`search_walls`]), with the frames its first-order images were
     /// detected in.
     Channel(usize),
+    /// Proposed by a VA of the radio filter and placed by the channel (a map without a camera;
+    /// see [`walls_from_filter`]), with the frames its first-order images were detected in.
+    Filter(usize),
 }
 
 /// The fused VA map and everything tested for it.

@@ -76,25 +76,8 @@ pub fn search_walls<E>(
                 normal: -d,
                 offset: -s,
             };
-            let mut score = |s: f64| -> Result<(f64, usize), E> {
-                let p = plane(s);
-                let hyps: Vec<Hypothesis> = pas
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, a)| p.distance(a) > 0.05)
-                    .map(|(k, a)| Hypothesis {
-                        pa: k,
-                        position: p.mirror(a),
-                        planes: Vec::new(),
-                        radio: None,
-                    })
-                    .collect();
-                let ev = test(&hyps)?;
-                Ok((
-                    ev.iter().map(|e| e.mean_statistic).sum(),
-                    ev.iter().map(|e| e.detected).sum(),
-                ))
-            };
+            let mut score =
+                |s: f64| wall_score(pas, d, s, test).map(|w| (w.mean_statistic, w.detected));
             let coarse: Vec<f64> = (0..)
                 .map(|i| far + 0.04 * i as f64)
                 .take_while(|s| *s <= far + config.search_range)
@@ -128,4 +111,49 @@ pub fn search_walls<E>(
         }
     }
     Ok(out)
+}
+
+/// How the first-order images of the PAs in one plane fare in the channel, summed over PAs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct WallScore {
+    /// The sum of their mean statistics over the frames (the matched filter of
+    /// [`search_walls`]).
+    pub(super) mean_statistic: f64,
+    /// The sum over PAs of `ln(1 + mean statistic)`: the log of the geometric mean of the
+    /// PAs' evidence, so that a plane must explain every PA's image rather than set one of
+    /// them on a strong path.
+    pub(super) log_mean: f64,
+    /// Frames (summed over PAs) in which they were detected.
+    pub(super) detected: usize,
+}
+
+/// The first-order images of the PAs in the plane `d · x = s` (normal `−d` into the room)
+/// tested in the channel (`test`).
+pub(super) fn wall_score<E>(
+    pas: &[Vector3<f64>],
+    d: Vector3<f64>,
+    s: f64,
+    test: &mut impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
+) -> Result<WallScore, E> {
+    let p = Plane {
+        normal: -d,
+        offset: -s,
+    };
+    let hyps: Vec<Hypothesis> = pas
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| p.distance(a) > 0.05)
+        .map(|(k, a)| Hypothesis {
+            pa: k,
+            position: p.mirror(a),
+            planes: Vec::new(),
+            radio: None,
+        })
+        .collect();
+    let ev = test(&hyps)?;
+    Ok(WallScore {
+        mean_statistic: ev.iter().map(|e| e.mean_statistic).sum(),
+        log_mean: ev.iter().map(|e| e.mean_statistic.max(0.0).ln_1p()).sum(),
+        detected: ev.iter().map(|e| e.detected).sum(),
+    })
 }
