@@ -180,17 +180,7 @@ pub fn fused_va_map(fusion: &Fusion, channel: Option<&VaChannel<'_>>) -> anyhow:
             pose: *pose,
             per_pa: (0..nb)
                 .map(|bs| {
-                    let others = meas.frames[f]
-                        .measurements
-                        .iter()
-                        .filter(|m| m.pa == bs)
-                        .filter_map(|m| {
-                            m.aoa.map(|a| radio::mpc::KnownPath {
-                                distance: m.distance,
-                                direction: radio::measurement::aoa_direction(a.az, a.el),
-                            })
-                        })
-                        .collect();
+                    let others = va_map::extracted_paths(&meas.frames[f].measurements, bs);
                     (ch.dataset.cfr(f, bs), others)
                 })
                 .collect(),

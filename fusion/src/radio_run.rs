@@ -652,17 +652,7 @@ pub fn filter_va_map(
             ),
             per_pa: (0..nb)
                 .map(|bs| {
-                    let others = meas.frames[i]
-                        .measurements
-                        .iter()
-                        .filter(|m| m.pa == bs)
-                        .filter_map(|m| {
-                            m.aoa.map(|a| radio::mpc::KnownPath {
-                                distance: m.distance,
-                                direction: radio::measurement::aoa_direction(a.az, a.el),
-                            })
-                        })
-                        .collect();
+                    let others = va_map::extracted_paths(&meas.frames[i].measurements, bs);
                     (ds.cfr(i, bs), others)
                 })
                 .collect(),

@@ -23,7 +23,7 @@ pub(super) fn fused_map_json(
 ) -> serde_json::Value {
     let refined: &[MapVa] = &va_map.vas;
     let plane_json = planes_json(fusion, t, world, world_planes, depth_planes, va_map);
-    let hypotheses = hypotheses_json(va_map);
+    let hypotheses = va_map.hypotheses_json();
     let va_rule = va_rule(channel);
     serde_json::json!({
         "format": "mipslam-fused-map-1",
@@ -113,24 +113,6 @@ fn planes_json(
         }));
     }
     plane_json
-}
-
-/// Every hypothesis tested, with its evidence and whether it was accepted.
-fn hypotheses_json(va_map: &VaMap) -> Vec<serde_json::Value> {
-    va_map
-        .hypotheses
-        .iter()
-        .map(|(h, e, accepted)| {
-            serde_json::json!({
-                "pa": h.pa,
-                "position": [h.position.x, h.position.y, h.position.z],
-                "planes": h.planes,
-                "radio_index": h.radio,
-                "evidence": e,
-                "accepted": accepted,
-            })
-        })
-        .collect()
 }
 
 /// The rule the map's VAs were chosen by.

@@ -436,20 +436,7 @@ fn wall_map_json(meas: &Measurements, map: &VaMap) -> serde_json::Value {
             })
         })
         .collect();
-    let hypotheses: Vec<serde_json::Value> = map
-        .hypotheses
-        .iter()
-        .map(|(h, e, accepted)| {
-            json!({
-                "pa": h.pa,
-                "position": [h.position.x, h.position.y, h.position.z],
-                "planes": h.planes,
-                "radio_index": h.radio,
-                "evidence": e,
-                "accepted": accepted,
-            })
-        })
-        .collect();
+    let hypotheses = map.hypotheses_json();
     json!({
         "format": "mipslam-radio-wall-map",
         "version": 1,

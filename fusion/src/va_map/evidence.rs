@@ -102,6 +102,24 @@ pub struct FrameChannel<'a> {
     pub per_pa: Vec<(&'a [[f32; 2]], Vec<KnownPath>)>,
 }
 
+/// The extracted components of PA `pa` among `measurements` (those with an angle of
+/// arrival) as [`KnownPath`]s: the `others` of [`FrameChannel::per_pa`].
+pub fn extracted_paths(
+    measurements: &[radio::measurement::Measurement],
+    pa: usize,
+) -> Vec<KnownPath> {
+    measurements
+        .iter()
+        .filter(|m| m.pa == pa)
+        .filter_map(|m| {
+            m.aoa.map(|a| KnownPath {
+                distance: m.distance,
+                direction: radio::measurement::aoa_direction(a.az, a.el),
+            })
+        })
+        .collect()
+}
+
 /// The path a VA at `v` predicts at the body pose `pose`.
 pub fn predicted_path(pose: &Isometry3<f64>, v: &Vector3<f64>) -> KnownPath {
     let d = v - pose.translation.vector;

@@ -14,20 +14,19 @@
 //! - **The innermost plane per side.** A double bounce between two parallel walls is the
 //!   image in a plane further out; the wall is the proposal nearest the room on each side,
 //!   with every point of the room (the trajectory) inside it.
-//! - **The channel.** The side's offset is then scanned from just outside the room to
-//!   [`SCAN`] beyond the proposal, every 2 cm, then 1 cm either side of the best and the
-//!   vertex of the parabola through the three,
-//!   scored by the PAs' first-order images in the plane: the sum over PAs of
-//!   `ln(1 + mean statistic over the frames)`, the log of the geometric mean of the PAs'
-//!   evidence. A far VA merged with its neighbours is biased by decimetres, the wall's
-//!   first-order path in every frame is not; a side whose first-order VA the filter missed
-//!   proposes a double bounce's plane, metres out, and the scan from the room finds the wall
-//!   inside it. With several PAs a plane off the wall can set one PA's image on another
-//!   strong path; the plain sum of the mean statistics then outscores the wall that explains
-//!   them all (room0 with two base stations: the far wall 12 cm inside), the geometric mean
-//!   does not. Chosen over the sum, the medians, the detections and a count of the PAs
-//!   explained on 77 sides of 13 runs (room0, room1, office0; one, two and four base
-//!   stations): within 1.5 cm of the true wall on 68 of them and within 3.6 cm on all.
+//! - **The channel.** The side's offset is then scanned from [`SCAN_IN`] inside the proposal
+//!   to [`SCAN`] beyond it, every 2 cm, then 1 cm either side of the best and the vertex of
+//!   the parabola through the three, scored by the PAs' first-order images in the plane: the
+//!   sum over PAs of `ln(1 + mean statistic over the frames)`, the log of the geometric mean
+//!   of the PAs' evidence. A far VA merged with its neighbours is biased by decimetres, the
+//!   wall's first-order path in every frame is not. With several PAs a plane off the wall can
+//!   set one PA's image on another strong path; the plain sum of the mean statistics then
+//!   outscores the wall that explains them all (room0 with two base stations: the far wall
+//!   12 cm inside), the geometric mean does not (the medians, the detections and a count of
+//!   the PAs explained each misplaced a wall by 2–30 cm on some of the runs of the note where
+//!   this did not). A side whose first-order VA the filter never found proposes the plane
+//!   of a double bounce, metres out, and is not found (room1 seed 4's y0 wall, whose
+//!   first-order path furniture blocks in every frame).
 //!   A side is a wall when those images are detected in at least `min_frames` frames
 //!   (summed over PAs) at the best offset.
 
@@ -40,6 +39,13 @@ use nalgebra::Vector3;
 pub const AXIS_DEG: f64 = 3.0;
 /// How far beyond the proposal the channel scan looks, metres.
 pub const SCAN: f64 = 0.3;
+/// How far inside the proposal (towards the room) the channel scan looks, metres: a merged
+/// VA's bias moves its bisector by half the VA's error (up to 0.1 m on the sequences of the
+/// module doc). Further in, a plane between a PA and its wall puts the PA's image beside its
+/// line of sight, whose residual (the filter's position is a centimetre off, the line of
+/// sight tens of dB above the noise) such an image collects in every frame: scanned from the
+/// room out, the y0 wall of room0 seed 2 landed 28 cm inside.
+pub const SCAN_IN: f64 = 0.15;
 /// Least distance (metres) of every room point inside a wall.
 const INSIDE: f64 = 0.05;
 
@@ -234,8 +240,8 @@ fn fit_axes(axes: &[Vector3<f64>], sides: &[Side]) -> Vec<Vector3<f64>> {
     (0..3).map(|k| r.column(k).into_owned()).collect()
 }
 
-/// The offset `s` of the plane `d · x = s` between `least` (just outside the room) and
-/// [`SCAN`] beyond the proposal's `s0`, every [`COARSE_STEP`], then 1 cm either side of the
+/// The offset `s` of the plane `d · x = s` from [`SCAN_IN`] inside the proposal's `s0` (but
+/// not below `least`, just outside the room) to [`SCAN`] beyond it, every [`COARSE_STEP`], then 1 cm either side of the
 /// best and the vertex of the parabola through the three, where its first-order images score
 /// best ([`walls::WallScore::log_mean`]), with their detections there.
 fn scan_offset<E>(
@@ -246,10 +252,7 @@ fn scan_offset<E>(
     test: &mut impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
 ) -> Result<(f64, usize), E> {
     let mut score = |s: f64| walls::wall_score(pas, d, s, test);
-    // The proposal lies outside the room (`s0 ≥ least`); the wall may lie anywhere between
-    // the room and just beyond it (a side whose first-order VA the filter missed proposes
-    // the plane of a double bounce, metres out).
-    let (lo, hi) = (least, s0.max(least) + SCAN);
+    let (lo, hi) = (least.max(s0 - SCAN_IN), s0.max(least) + SCAN);
     let coarse = ((hi - lo) / COARSE_STEP).floor() as i32;
     let mut best: Option<(f64, walls::WallScore)> = None;
     for k in 0..=coarse {
@@ -464,31 +467,6 @@ mod tests {
             );
             assert!(matches!(found[0].1, PlaneSource::Filter(100)));
         }
-    }
-
-    #[test]
-    fn a_side_whose_first_order_va_was_missed_finds_its_wall_inside_the_double_bounce() {
-        let (walls, r) = turned_box(0.0);
-        let pa = r * Vector3::new(0.5, 0.5, 2.0);
-        // The filter missed y0's image and holds the y1-then-y0 double bounce instead: its
-        // bisector is the plane y = −3.5, 3.5 m beyond the wall.
-        let mut vas = filter_vas(&walls, pa, &r, 0.0);
-        vas[2].position = walls[2].mirror(&walls[3].mirror(&pa));
-        let paths: Vec<(Vector3<f64>, f64)> = walls.iter().map(|w| (w.mirror(&pa), 50.0)).collect();
-        let room = [Vector3::new(2.0, 2.0, 1.2), Vector3::new(4.0, 1.0, 1.5)];
-        let found = walls_from_filter(
-            &[pa],
-            &vas,
-            &room,
-            &VaMapConfig::default(),
-            &mut fake_channel(vec![paths]),
-        )
-        .unwrap();
-        let y0 = found
-            .iter()
-            .find(|(w, _)| w.normal.y > 0.999)
-            .expect("the y0 side");
-        assert!(y0.0.offset.abs() <= 0.006, "{y0:?}");
     }
 
     #[test]

@@ -38,7 +38,9 @@ mod tests;
 mod walls;
 
 pub use build::build;
-pub use evidence::{Evidence, FrameChannel, evidence, predicted_path, present_frames};
+pub use evidence::{
+    Evidence, FrameChannel, evidence, extracted_paths, predicted_path, present_frames,
+};
 pub use filter_walls::{Proposal, building_axes, proposals, walls_from_filter};
 pub use hypotheses::mirror_hypotheses;
 pub use walls::{WallSearch, search_walls};
@@ -168,4 +170,24 @@ pub struct VaMap {
     pub planes: Vec<(Plane, PlaneSource)>,
     /// The channel's wall search, per side of the room.
     pub searched: Vec<WallSearch>,
+}
+
+impl VaMap {
+    /// Every hypothesis tested, with its evidence and whether it was accepted (the
+    /// `va_hypotheses` of `fused_map.json` and the `hypotheses` of `wall_map.json`).
+    pub fn hypotheses_json(&self) -> Vec<serde_json::Value> {
+        self.hypotheses
+            .iter()
+            .map(|(h, e, accepted)| {
+                serde_json::json!({
+                    "pa": h.pa,
+                    "position": [h.position.x, h.position.y, h.position.z],
+                    "planes": h.planes,
+                    "radio_index": h.radio,
+                    "evidence": e,
+                    "accepted": accepted,
+                })
+            })
+            .collect()
+    }
 }
