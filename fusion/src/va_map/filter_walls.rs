@@ -40,8 +40,8 @@ pub const AXIS_DEG: f64 = 3.0;
 /// How far beyond the proposal the channel scan looks, metres.
 pub const SCAN: f64 = 0.3;
 /// How far inside the proposal (towards the room) the channel scan looks, metres: a merged
-/// VA's bias moves its bisector by half the VA's error (up to 0.1 m on the sequences of the
-/// module doc). Further in, a plane between a PA and its wall puts the PA's image beside its
+/// VA's bias moves its bisector by half the VA's error (up to 0.1 m on room0, room1 and
+/// office0). Further in, a plane between a PA and its wall puts the PA's image beside its
 /// line of sight, whose residual (the filter's position is a centimetre off, the line of
 /// sight tens of dB above the noise) such an image collects in every frame: scanned from the
 /// room out, the y0 wall of room0 seed 2 landed 28 cm inside.
@@ -54,6 +54,8 @@ const INSIDE: f64 = 0.05;
 pub struct Proposal {
     /// The bisector of the PA and the VA, normal towards the PA.
     pub plane: Plane,
+    /// The midpoint of the PA and the VA (on the plane).
+    pub midpoint: Vector3<f64>,
     /// The filter id of the VA.
     pub va: u64,
 }
@@ -65,8 +67,10 @@ pub fn proposals(pas: &[Vector3<f64>], vas: &[RadioVa]) -> Vec<Proposal> {
         .filter_map(|v| {
             let a = pas.get(v.pa)?;
             let d = a - v.position;
+            let midpoint = 0.5 * (a + v.position);
             (d.norm() > 2.0 * INSIDE).then(|| Proposal {
-                plane: Plane::through(0.5 * (a + v.position), d),
+                plane: Plane::through(midpoint, d),
+                midpoint,
                 va: v.id,
             })
         })
@@ -193,7 +197,7 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
                     axis: k,
                     sign,
                     on_axis: -sign * p.plane.normal,
-                    point: p.plane.normal * p.plane.offset,
+                    point: p.midpoint,
                 });
             }
         }
@@ -241,9 +245,10 @@ fn fit_axes(axes: &[Vector3<f64>], sides: &[Side]) -> Vec<Vector3<f64>> {
 }
 
 /// The offset `s` of the plane `d · x = s` from [`SCAN_IN`] inside the proposal's `s0` (but
-/// not below `least`, just outside the room) to [`SCAN`] beyond it, every [`COARSE_STEP`], then 1 cm either side of the
-/// best and the vertex of the parabola through the three, where its first-order images score
-/// best ([`walls::WallScore::log_mean`]), with their detections there.
+/// not below `least`, just outside the room) to [`SCAN`] beyond it, every [`COARSE_STEP`],
+/// then 1 cm either side of the best and the vertex of the parabola through the three, where
+/// its first-order images score best ([`walls::WallScore::log_mean`]), with their detections
+/// there.
 fn scan_offset<E>(
     pas: &[Vector3<f64>],
     d: Vector3<f64>,
@@ -287,8 +292,8 @@ fn scan_offset<E>(
     Ok((best.0, best.1.detected))
 }
 
-/// Step of the coarse scan of [`scan_offset`], metres (4 cm missed a wall's peak, 3–5 cm
-/// wide, for a plane near a PA that collects some of its line of sight: room1 seed 3).
+/// Step of the coarse scan of [`scan_offset`], metres: a wall's peak in the score is 3–5 cm
+/// wide (room0 with two base stations: the x0 wall's score falls by half 4 cm off).
 const COARSE_STEP: f64 = 0.02;
 
 #[cfg(test)]
