@@ -8,9 +8,11 @@
 //!   (a Manhattan room, the assumption [`super::search_walls`] makes for the fused map). The
 //!   axis most proposals are parallel or perpendicular to (within [`AXIS_DEG`]) is the first;
 //!   the best supported proposal perpendicular to it the second; their cross product the
-//!   third. Each axis is then the mean of the proposals along it. A corner's second-order
-//!   image (a diagonal bisector) and a ghost of a path merged with its neighbour (a bisector
-//!   tilted by the merge) lie off the axes.
+//!   third. Each starts as the mean of the proposals along it; the three are then fitted as
+//!   one rotation to the walls chosen below ([`fit_axes`]: a far VA merged with its
+//!   neighbours tilts its wall by up to a degree). A corner's second-order image (a diagonal
+//!   bisector) and a ghost of a path merged with its neighbour (a bisector tilted by the
+//!   merge) lie off the axes.
 //! - **The innermost plane per side.** A double bounce between two parallel walls is the
 //!   image in a plane further out; the wall is the proposal nearest the room on each side,
 //!   with every point of the room (the trajectory) inside it.
@@ -22,13 +24,17 @@
 //!   wall's first-order path in every frame is not. With several PAs a plane off the wall can
 //!   set one PA's image on another strong path; the plain sum of the mean statistics then
 //!   outscores the wall that explains them all (room0 with two base stations: the far wall
-//!   12 cm inside), the geometric mean does not (the medians, the detections and a count of
-//!   the PAs explained each misplaced a wall by 2–30 cm on some of the runs of the note where
-//!   this did not). A side whose first-order VA the filter never found proposes the plane
-//!   of a double bounce, metres out, and is not found (room1 seed 4's y0 wall, whose
-//!   first-order path furniture blocks in every frame).
-//!   A side is a wall when those images are detected in at least `min_frames` frames
-//!   (summed over PAs) at the best offset.
+//!   11 cm inside), the geometric mean does not (the medians, the detections and a count of
+//!   the PAs explained each misplaced a wall by 2–30 cm on some runs of room0, room1 and
+//!   office0 with one, two and four base stations where this did not).
+//! - **A side without its first-order VA.** Where the filter holds no usable VA of a wall
+//!   (its first-order path blocked in every frame, or merged into a VA far off the axes), the
+//!   side's innermost proposal is a double bounce's bisector, metres out. The channel then
+//!   confirms that plane's one image, the double bounce, which is a true VA at the right
+//!   place; but the plane is no wall (room1 seeds 4 and 5, office0 seed 5).
+//!
+//! A side is a wall when its first-order images are detected in at least `min_frames` frames
+//! (summed over PAs) at the best offset.
 
 use super::{Evidence, Hypothesis, PlaneSource, VaMapConfig, walls};
 use crate::align::Plane;
