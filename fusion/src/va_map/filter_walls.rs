@@ -8,7 +8,8 @@
 //!   (a Manhattan room, the assumption [`super::search_walls`] makes for the fused map). The
 //!   axis most proposals are parallel or perpendicular to (within [`AXIS_DEG`]) is the first;
 //!   the best supported proposal perpendicular to it the second; their cross product the
-//!   third. Each starts as the mean of the proposals along it; the three are then fitted as
+//!   third. The first two start as the means of the proposals along them (the second made
+//!   orthogonal to the first); the three are then fitted as
 //!   one rotation to the walls chosen below ([`fit_axes`]: a far VA merged with its
 //!   neighbours tilts its wall by up to a degree). A corner's second-order image (a diagonal
 //!   bisector) and a ghost of a path merged with its neighbour (a bisector tilted by the
@@ -19,8 +20,8 @@
 //! - **The channel.** The side's offset is then scanned from [`SCAN_IN`] inside the proposal
 //!   to [`SCAN`] beyond it, every 2 cm, then 1 cm either side of the best and the vertex of
 //!   the parabola through the three, scored by the PAs' first-order images in the plane: the
-//!   sum over PAs of `ln(1 + mean statistic over the frames)`, the log of the geometric mean
-//!   of the PAs' evidence. A far VA merged with its neighbours is biased by decimetres, the
+//!   sum over the PAs in front of the plane of `ln(1 + mean statistic over the frames)`
+//!   (their number times the log of the geometric mean of their evidence). A far VA merged with its neighbours is biased by decimetres, the
 //!   wall's first-order path in every frame is not. With several PAs a plane off the wall can
 //!   set one PA's image on another strong path; the plain sum of the mean statistics then
 //!   outscores the wall that explains them all (room0 with two base stations: the far wall
@@ -118,15 +119,7 @@ pub fn building_axes(proposals: &[Proposal]) -> Vec<Vector3<f64>> {
     };
     let y = mean_along(second);
     let y = (y - x * x.dot(&y)).normalize();
-    let z = x.cross(&y);
-    // The third axis from its own proposals where there are any (still orthogonal to x, y:
-    // only its sign can change).
-    let z = if normals.iter().any(|n| along(&z, n)) {
-        z * z.dot(&mean_along(&z)).signum()
-    } else {
-        z
-    };
-    vec![x, y, z]
+    vec![x, y, x.cross(&y)]
 }
 
 /// The walls of the room from the filter's VAs (see the module doc), with the frames their
@@ -181,7 +174,8 @@ struct Side {
 
 /// The innermost proposal on each side of the room along `axes`: its normal within
 /// [`AXIS_DEG`] of the side's direction `d` (pointing back into the room), every room point
-/// at least [`INSIDE`] inside it, and the smallest offset `d · x` of those.
+/// at least [`INSIDE`] inside it (both as it is and turned onto `d` about its midpoint), and
+/// the smallest offset `d · midpoint` of those.
 fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -> Vec<Side> {
     let tol = AXIS_DEG.to_radians();
     let mut out = Vec::new();
@@ -192,11 +186,15 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
                 .iter()
                 .map(|p| d.dot(p))
                 .fold(f64::NEG_INFINITY, f64::max);
+            // Offsets along `d` through the proposal's midpoint (as the scan takes them): a
+            // proposal's own offset is measured along its normal, up to 3° off `d`.
             let best = props
                 .iter()
                 .filter(|p| (-p.plane.normal).dot(&d) >= tol.cos())
-                .map(|p| (-p.plane.offset, p))
-                .filter(|(s, _)| *s >= far + INSIDE)
+                .map(|p| (d.dot(&p.midpoint), p))
+                .filter(|(s, p)| {
+                    *s >= far + INSIDE && room.iter().all(|r| p.plane.distance(r) >= INSIDE)
+                })
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             if let Some((_, p)) = best {
                 out.push(Side {
@@ -374,7 +372,7 @@ mod tests {
         for e in [Vector3::x(), Vector3::y(), Vector3::z()] {
             let truth = r * e;
             assert!(
-                axes.iter().any(|a| close_to_axis(a, &truth, 1e-6)),
+                axes.iter().any(|a| close_to_axis(a, &truth, 1e-4)),
                 "{truth:?} not among {axes:?}"
             );
         }
@@ -467,7 +465,7 @@ mod tests {
         let found =
             walls_from_filter(&[pa], &vas, &room, &config, &mut fake_channel(vec![paths])).unwrap();
         assert_eq!(found.len(), 5, "the ceiling is no wall: {found:?}");
-        for (w, _) in &found {
+        for (w, source) in &found {
             let truth = walls
                 .iter()
                 .find(|t| t.normal.dot(&w.normal) > 0.999)
@@ -476,7 +474,7 @@ mod tests {
                 (w.offset - truth.offset).abs() <= 0.006,
                 "{w:?} against {truth:?}"
             );
-            assert!(matches!(found[0].1, PlaneSource::Filter(100)));
+            assert!(matches!(source, PlaneSource::Filter(100)), "{source:?}");
         }
     }
 

@@ -119,9 +119,9 @@ pub(super) struct WallScore {
     /// The sum of their mean statistics over the frames (the matched filter of
     /// [`search_walls`]).
     pub(super) mean_statistic: f64,
-    /// The sum over PAs of `ln(1 + mean statistic)`: the log of the geometric mean of the
-    /// PAs' evidence, so that a plane must explain every PA's image rather than set one of
-    /// them on a strong path.
+    /// The sum over the PAs in front of the plane of `ln(1 + mean statistic)` (their number
+    /// times the log of the geometric mean of their evidence), so that a plane must explain
+    /// every PA's image rather than set one of them on a strong path.
     pub(super) log_mean: f64,
     /// Frames (summed over PAs) in which they were detected.
     pub(super) detected: usize,
