@@ -139,10 +139,7 @@ pub fn walls_from_filter<E>(
     let mut out = Vec::new();
     for side in &sides {
         let d = side.sign * axes[side.axis];
-        let far = room
-            .iter()
-            .map(|p| d.dot(p))
-            .fold(f64::NEG_INFINITY, f64::max);
+        let far = walls::furthest(room, d);
         // The proposal turned onto the fitted axis about the midpoint of its PA and VA.
         let s0 = d.dot(&side.point);
         let (s, detected) = scan_offset(pas, d, s0, far + INSIDE, test)?;
@@ -182,10 +179,7 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
     for (k, axis) in axes.iter().enumerate() {
         for sign in [1.0, -1.0] {
             let d = sign * axis;
-            let far = room
-                .iter()
-                .map(|p| d.dot(p))
-                .fold(f64::NEG_INFINITY, f64::max);
+            let far = walls::furthest(room, d);
             // Offsets along `d` through the proposal's midpoint (as the scan takes them): a
             // proposal's own offset is measured along its normal, up to 3° off `d`.
             let best = props

@@ -67,11 +67,7 @@ pub fn search_walls<E>(
     let mut out = Vec::new();
     for x in axes(planes) {
         for d in [x, -x] {
-            let far = room
-                .iter()
-                .map(|p| d.dot(p))
-                .fold(f64::NEG_INFINITY, f64::max)
-                + 0.05;
+            let far = furthest(room, d) + 0.05;
             let plane = |s: f64| Plane {
                 normal: -d,
                 offset: -s,
@@ -156,4 +152,11 @@ pub(super) fn wall_score<E>(
         log_mean: ev.iter().map(|e| e.mean_statistic.max(0.0).ln_1p()).sum(),
         detected: ev.iter().map(|e| e.detected).sum(),
     })
+}
+
+/// The furthest extent of the room points along `d` (`max d · p`; −∞ without points).
+pub(super) fn furthest(room: &[Vector3<f64>], d: Vector3<f64>) -> f64 {
+    room.iter()
+        .map(|p| d.dot(p))
+        .fold(f64::NEG_INFINITY, f64::max)
 }
