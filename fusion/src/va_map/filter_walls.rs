@@ -28,11 +28,17 @@
 //!   11 cm inside), the geometric mean does not (the medians, the detections and a count of
 //!   the PAs explained each misplaced a wall by 2–30 cm on some runs of room0, room1 and
 //!   office0 with one, two and four base stations where this did not).
-//! - **A side without its first-order VA.** Where the filter holds no usable VA of a wall
-//!   (its first-order path blocked in every frame, or merged into a VA far off the axes), the
-//!   side's innermost proposal is a double bounce's bisector, metres out. The channel then
-//!   confirms that plane's one image, the double bounce, which is a true VA at the right
-//!   place; but the plane is no wall (room1 seeds 4 and 5, office0 seed 5).
+//! - **A wall whose VA merged off the axes.** A first-order VA merged with a neighbour tilts
+//!   its bisector by up to tens of degrees (office0 seed 5: 0.44 m off in height, 24°), and
+//!   the side's innermost proposal on the axes is then a double bounce's bisector, a room's
+//!   width out. The innermost proposal within [`TURNED_DEG`] of the side, turned onto the axis
+//!   about its midpoint (the midpoint is off by half the merge, along the wall), is scanned
+//!   too when it lies [`TURNED_GAP`] further in, and the channel keeps the better scan.
+//! - **A side without its first-order VA.** Where the filter holds no VA of a wall at all
+//!   (its first-order path blocked in every frame), the side's innermost proposal is a double
+//!   bounce's bisector, metres out. The channel then confirms that plane's one image, the
+//!   double bounce, which is a true VA at the right place; but the plane is no wall (room1
+//!   seeds 4 and 5, y0).
 //!
 //! A side is a wall when its first-order images are detected in at least `min_frames` frames
 //! (summed over PAs) at the best offset.
@@ -55,6 +61,15 @@ pub const SCAN: f64 = 0.3;
 pub const SCAN_IN: f64 = 0.15;
 /// Least distance (metres) of every room point inside a wall.
 const INSIDE: f64 = 0.05;
+/// Within this angle (degrees) of a side's direction, a proposal off the axes is a candidate
+/// for that side's wall, turned onto the axis about its midpoint: a first-order VA merged
+/// with a neighbour 0.44 m off in height, 1 m from its PA, tilts its bisector by 24°
+/// (office0 seed 5, x0); a corner's image (45°) stays out.
+const TURNED_DEG: f64 = 30.0;
+/// A turned candidate is scanned beside the side's innermost proposal on the axes when it lies
+/// at least this much further in (metres), or when the side has none: the innermost
+/// proposal is then a double bounce's bisector, a room's width out.
+const TURNED_GAP: f64 = 2.0;
 
 /// A wall proposed by a filter VA.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -137,12 +152,21 @@ pub fn walls_from_filter<E>(
     let sides = innermost(&props, &axes, room);
     let axes = fit_axes(&axes, &sides);
     let mut out = Vec::new();
-    for side in &sides {
-        let d = side.sign * axes[side.axis];
+    for (axis, sign, starts) in candidates(&props, &axes, &sides, room) {
+        let d = sign * axes[axis];
         let far = walls::furthest(room, d);
-        // The proposal turned onto the fitted axis about the midpoint of its PA and VA.
-        let s0 = d.dot(&side.point);
-        let (s, detected) = scan_offset(pas, d, s0, far + INSIDE, test)?;
+        // Each start is a proposal turned onto the fitted axis about the midpoint of its PA
+        // and VA; with two, the channel picks the one whose scan scores best.
+        let mut best: Option<(f64, usize, f64)> = None;
+        for point in starts {
+            let (s, detected, score) = scan_offset(pas, d, d.dot(&point), far + INSIDE, test)?;
+            if best.is_none_or(|b| score > b.2) {
+                best = Some((s, detected, score));
+            }
+        }
+        let Some((s, detected, _)) = best else {
+            continue;
+        };
         if detected >= config.min_frames {
             out.push((
                 Plane {
@@ -203,6 +227,46 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
     out
 }
 
+/// Per side (axis, sign): the points its wall's scans start from. The innermost proposal on
+/// the axes ([`innermost`]), and the innermost proposal within [`TURNED_DEG`] of the side's
+/// direction, turned onto it about its midpoint, where that lies [`TURNED_GAP`] further in
+/// or the side has no proposal on the axes (see [`TURNED_DEG`]).
+fn candidates(
+    props: &[Proposal],
+    axes: &[Vector3<f64>],
+    sides: &[Side],
+    room: &[Vector3<f64>],
+) -> Vec<(usize, f64, Vec<Vector3<f64>>)> {
+    let tol = TURNED_DEG.to_radians();
+    let mut out = Vec::new();
+    for (k, axis) in axes.iter().enumerate() {
+        for sign in [1.0, -1.0] {
+            let d = sign * axis;
+            let far = walls::furthest(room, d);
+            let on_axes = sides
+                .iter()
+                .find(|s| s.axis == k && s.sign == sign)
+                .map(|s| s.point);
+            let turned = props
+                .iter()
+                .filter(|p| (-p.plane.normal).dot(&d) >= tol.cos())
+                .map(|p| (d.dot(&p.midpoint), p.midpoint))
+                .filter(|(s, _)| *s >= far + INSIDE)
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let mut starts: Vec<Vector3<f64>> = on_axes.into_iter().collect();
+            if let Some((s, point)) = turned
+                && on_axes.is_none_or(|q| d.dot(&q) - s >= TURNED_GAP)
+            {
+                starts.push(point);
+            }
+            if !starts.is_empty() {
+                out.push((k, sign, starts));
+            }
+        }
+    }
+    out
+}
+
 /// Angular scale (degrees) of the robust weights in [`fit_axes`].
 const AXIS_SCALE_DEG: f64 = 0.2;
 
@@ -246,14 +310,14 @@ fn fit_axes(axes: &[Vector3<f64>], sides: &[Side]) -> Vec<Vector3<f64>> {
 /// not below `least`, just outside the room) to [`SCAN`] beyond it, every [`COARSE_STEP`],
 /// then 1 cm either side of the best and the vertex of the parabola through the three, where
 /// its first-order images score best ([`walls::WallScore::log_mean`]), with their detections
-/// there.
+/// and the score there.
 fn scan_offset<E>(
     pas: &[Vector3<f64>],
     d: Vector3<f64>,
     s0: f64,
     least: f64,
     test: &mut impl FnMut(&[Hypothesis]) -> Result<Vec<Evidence>, E>,
-) -> Result<(f64, usize), E> {
+) -> Result<(f64, usize, f64), E> {
     let mut score = |s: f64| walls::wall_score(pas, d, s, test);
     let (lo, hi) = (least.max(s0 - SCAN_IN), s0.max(least) + SCAN);
     let coarse = ((hi - lo) / COARSE_STEP).floor() as i32;
@@ -266,7 +330,7 @@ fn scan_offset<E>(
         }
     }
     let Some((s_c, w_c)) = best else {
-        return Ok((s0, 0));
+        return Ok((s0, 0, f64::NEG_INFINITY));
     };
     let (below, above) = (score(s_c - 0.01)?, score(s_c + 0.01)?);
     let mut best = (s_c, w_c);
@@ -287,7 +351,7 @@ fn scan_offset<E>(
             }
         }
     }
-    Ok((best.0, best.1.detected))
+    Ok((best.0, best.1.detected, best.1.log_mean))
 }
 
 /// Step of the coarse scan of [`scan_offset`], metres: a wall's peak in the score is 3–5 cm
@@ -470,6 +534,37 @@ mod tests {
             );
             assert!(matches!(source, PlaneSource::Filter(100)), "{source:?}");
         }
+    }
+
+    #[test]
+    fn a_wall_whose_va_merged_off_the_axes_is_found_rather_than_its_double_bounce() {
+        let (walls, r) = turned_box(0.0);
+        let pa = r * Vector3::new(0.5, 0.5, 2.0);
+        let mut vas = filter_vas(&walls, pa, &r, 0.0);
+        // The x0 image merged with a neighbour 0.44 m up: its bisector tilts by 24°. The
+        // filter also holds the x1-then-x0 double bounce, whose bisector (x = −5.5) is the
+        // innermost proposal on the axes on that side.
+        vas[0].position.z += 0.44;
+        let double = walls[0].mirror(&walls[1].mirror(&pa));
+        vas.push(va(0, 13, double));
+        let mut paths: Vec<(Vector3<f64>, f64)> =
+            walls.iter().map(|w| (w.mirror(&pa), 50.0)).collect();
+        paths.push((double, 10.0));
+        let room = [Vector3::new(2.0, 2.0, 1.2), Vector3::new(4.0, 1.0, 1.5)];
+        let found = walls_from_filter(
+            &[pa],
+            &vas,
+            &room,
+            &VaMapConfig::default(),
+            &mut fake_channel(vec![paths]),
+        )
+        .unwrap();
+        let x0 = found
+            .iter()
+            .find(|(w, _)| w.normal.x > 0.999)
+            .expect("the x0 wall");
+        assert!(x0.0.offset.abs() <= 0.006, "{x0:?}");
+        assert_eq!(found.len(), 6, "{found:?}");
     }
 
     #[test]

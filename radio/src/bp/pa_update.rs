@@ -315,9 +315,15 @@ fn association_inputs(preds: &[Pred], models: &[MeasModel], pd: f64) -> (Vec<f64
     (beta0, beta)
 }
 
-/// Section 4, per PVA (in parallel): w, the paired likelihood ratios (PVA particle i with
-/// agent particle i), the PVA's weights; g, the agent message averaged over
-/// `agent_message_samples` PVA particles; and the PVA's mean weight.
+/// Particles per parallel work item of the per-particle likelihoods.
+const CHUNK: usize = 512;
+
+/// Section 4, per PVA: w, the paired likelihood ratios (PVA particle i with agent particle i),
+/// the PVA's weights; g, the agent message averaged over `agent_message_samples` PVA particles;
+/// and the PVA's mean weight. The PVAs go one after another and each one's particles in
+/// parallel chunks (a PVA's cost is its gated measurements times its particles, so PVAs in
+/// parallel leave a core idle behind the one PVA near many measurements); the predicted
+/// measurements of a particle pair are computed once for all its gated measurements.
 fn legacy_weights(
     pvas: &[Pva],
     preds: &[Pred],
@@ -332,6 +338,7 @@ fn legacy_weights(
     let pd = p.detection_probability;
     let gate2 = p.gate_sigma * p.gate_sigma;
     let samples = p.agent_message_samples.max(1);
+    let inv = 1.0 / samples as f64;
     preds
         .par_iter()
         .enumerate()
@@ -343,56 +350,74 @@ fn legacy_weights(
                 return (Vec::new(), Vec::new(), 1.0);
             }
             let (particles, weights) = (&v.particles[..], &v.weights[..]);
+            // The measurements within the gate of the Gaussian approximation, with their
+            // likelihood-ratio factor ζ × scale.
+            let gated: Vec<(&MeasModel, f64)> = models
+                .iter()
+                .enumerate()
+                .filter_map(|(m, mm)| {
+                    let f = zeta[m * nk + k] * mm.scale;
+                    let mut q = 0.0;
+                    for c in 0..mm.n {
+                        let e = if c == 1 {
+                            wrap(mm.z[c] - pr.mean[c])
+                        } else {
+                            mm.z[c] - pr.mean[c]
+                        };
+                        q += e * e / (mm.var[c] + pr.var[c]);
+                    }
+                    (q <= gate2 && f != 0.0).then_some((mm, f))
+                })
+                .collect();
             let mut w = vec![1.0 - pd; n];
             let mut g = vec![1.0 - pd; n];
-            for (m, mm) in models.iter().enumerate() {
-                let zm = zeta[m * nk + k];
-                // Gate on the Gaussian approximation.
-                let mut q = 0.0;
-                for c in 0..mm.n {
-                    let e = if c == 1 {
-                        wrap(mm.z[c] - pr.mean[c])
-                    } else {
-                        mm.z[c] - pr.mean[c]
-                    };
-                    q += e * e / (mm.var[c] + pr.var[c]);
-                }
-                if q > gate2 || zm * mm.scale == 0.0 {
-                    continue;
-                }
-                let f = zm * mm.scale;
-                let lik = |h: &[f64; 3]| -> f64 {
+            if !gated.is_empty() {
+                let lik = |mm: &MeasModel, f: f64, h: &[f64; 3]| -> f64 {
                     let q = mm.distance2(h);
                     if q < 80.0 { f * (-0.5 * q).exp() } else { 0.0 }
                 };
-                if samples == 1 {
-                    for ((wi, gi), h) in w.iter_mut().zip(g.iter_mut()).zip(&pr.h) {
-                        let l = lik(h);
-                        *wi += l;
-                        *gi += l;
-                    }
-                } else {
-                    // Pair i with i + s N/S: particle i of the agent meets S PVA
-                    // particles (its message), particle i of the PVA meets S agent
-                    // particles (its weight).
-                    let inv = 1.0 / samples as f64;
-                    for i in 0..n {
-                        let l = lik(&pr.h[i]);
-                        let (mut ga, mut wa) = (0.0, l);
-                        for s in 0..samples {
-                            let o = s * n / samples;
-                            let a = particles[pr.partner[(i + o) % n]];
-                            ga += lik(&measure(a - pos[i], angles, rt));
-                            if s == 0 {
+                w.par_chunks_mut(CHUNK)
+                    .zip(g.par_chunks_mut(CHUNK))
+                    .enumerate()
+                    .for_each(|(c, (wc, gc))| {
+                        // Per particle: the S PVA particles its agent particle meets (its
+                        // message) and the S − 1 further agent particles its PVA particle
+                        // meets (its weight; the first is its own pair, `pr.h`).
+                        let mut hg = vec![[0.0; 3]; samples];
+                        let mut hw = vec![[0.0; 3]; samples];
+                        for (o, (wi, gi)) in wc.iter_mut().zip(gc.iter_mut()).enumerate() {
+                            let i = c * CHUNK + o;
+                            if samples == 1 {
+                                for &(mm, f) in &gated {
+                                    let l = lik(mm, f, &pr.h[i]);
+                                    *wi += l;
+                                    *gi += l;
+                                }
                                 continue;
                             }
-                            let x = pos[(i + o) % n];
-                            wa += lik(&measure(particles[i] - x, angles, rt));
+                            // Pair i with i + s N/S: particle i of the agent meets S PVA
+                            // particles, particle i of the PVA meets S agent particles.
+                            for s in 0..samples {
+                                let off = s * n / samples;
+                                let a = particles[pr.partner[(i + off) % n]];
+                                hg[s] = measure(a - pos[i], angles, rt);
+                                if s > 0 {
+                                    hw[s] = measure(particles[i] - pos[(i + off) % n], angles, rt);
+                                }
+                            }
+                            for &(mm, f) in &gated {
+                                let (mut ga, mut wa) = (0.0, lik(mm, f, &pr.h[i]));
+                                for s in 0..samples {
+                                    ga += lik(mm, f, &hg[s]);
+                                    if s > 0 {
+                                        wa += lik(mm, f, &hw[s]);
+                                    }
+                                }
+                                *gi += ga * inv;
+                                *wi += wa * inv;
+                            }
                         }
-                        g[i] += ga * inv;
-                        w[i] += wa * inv;
-                    }
-                }
+                    });
             }
             let mean_w = w.iter().zip(weights).map(|(a, b)| a * b).sum::<f64>();
             (w, g, mean_w)
@@ -427,9 +452,11 @@ fn apply_beliefs(
         let dead = 1.0 - r_pred;
         v.existence = alive / (alive + dead);
         if preds[k].informs_agent {
-            for (lw, wi) in agent_logw.iter_mut().zip(&g) {
-                *lw += (r_pred * wi + dead).max(1e-300).ln();
-            }
+            agent_logw
+                .par_iter_mut()
+                .zip(g.par_iter())
+                .with_min_len(CHUNK)
+                .for_each(|(lw, wi)| *lw += (r_pred * wi + dead).max(1e-300).ln());
         }
         // Importance weights; resample only when they have degenerated, so that a flat
         // likelihood (a VA not yet observable) does not collapse the cloud by resampling

@@ -120,7 +120,13 @@ pub struct BpParams {
     /// PVA (or the PA) is at least this.
     pub refine_min_probability: f64,
     /// States older than this many steps are held at their last solution in the refinement
-    /// (their measurements still inform the VAs); 0: every state is free.
+    /// (their measurements still inform the VAs); 0: every state is free. The solve carries
+    /// every VA's columns through the free states, so its cost per step grows with them: on
+    /// the 2D reference scenario (900 steps, 10k particles, 5 filter seeds) every state free
+    /// took the refinement from 1 ms per step at step 50 to 35 ms at step 850 and the median
+    /// step to 42–46 ms; a window of 300 steps gives 35 ms at RMSE 5.40 cm against 5.32 and
+    /// final OSPA 0.03 m against 0.02. The default, 300, is longer than the 200-frame indoor
+    /// sequences, which it leaves as they were.
     pub refine_window: usize,
     /// Huber threshold of the refinement, in standard deviations of a measurement (beyond
     /// `gate_sigma` a measurement is left out).
@@ -189,7 +195,7 @@ impl Default for BpParams {
             first_fix_proposal: true,
             refine_iterations: 2,
             refine_min_probability: 0.5,
-            refine_window: 0,
+            refine_window: 300,
             refine_huber: 3.0,
             refine_reassociate: 4.0,
             refine_swap_every: 25,
