@@ -211,9 +211,9 @@ fn reference_scenario() -> (radio::scenario::Scenario, radio::BpParams) {
 }
 
 /// The whole 900-step reference run at the default configuration (10 000 particles, seed 1).
-/// Measured: agent RMSE 5.3 cm with the least-squares refinement (the default), 11.2 cm without
-/// it and 16.2 cm without the VA spread floor either, against the reference's 12.5 cm at
-/// 100 000 particles.
+/// Measured: agent RMSE 5.3 cm with the least-squares refinement (the default; the same with
+/// every state free, before the 300-step window), 11.2 cm without it and 16.2 cm without the
+/// VA spread floor either, against the reference's 12.5 cm at 100 000 particles.
 #[test]
 fn reference_scenario_full_run_beats_the_earlier_default() {
     let (scenario, params) = reference_scenario();
@@ -229,7 +229,7 @@ fn reference_scenario_full_run_beats_the_earlier_default() {
 
 /// Fresh draw 14 of the reference scenario's measurements (its own statistics): the draw on
 /// which an earlier default did worst of 20 (agent RMSE 19.7 cm; 14.0 cm before the
-/// least-squares refinement, 5.7 cm with it).
+/// least-squares refinement, 5.7 cm with it, 5.6 cm with its 300-step window).
 #[test]
 fn a_hard_fresh_draw_keeps_the_agent() {
     let (scenario, params) = reference_scenario();

@@ -33,7 +33,8 @@
 //!   the side's innermost proposal on the axes is then a double bounce's bisector, a room's
 //!   width out. The innermost proposal within [`TURNED_DEG`] of the side, turned onto the axis
 //!   about its midpoint (the midpoint is off by half the merge, along the wall), is scanned
-//!   too when it lies [`TURNED_GAP`] further in, and the channel keeps the better scan.
+//!   too when it lies [`TURNED_GAP`] further in, and the channel keeps the better scan of
+//!   those that are walls (detected in `min_frames`).
 //! - **A side without its first-order VA.** Where the filter holds no VA of a wall at all
 //!   (its first-order path blocked in every frame), the side's innermost proposal is a double
 //!   bounce's bisector, metres out. The channel then confirms that plane's one image, the
@@ -64,11 +65,13 @@ const INSIDE: f64 = 0.05;
 /// Within this angle (degrees) of a side's direction, a proposal off the axes is a candidate
 /// for that side's wall, turned onto the axis about its midpoint: a first-order VA merged
 /// with a neighbour 0.44 m off in height, 1 m from its PA, tilts its bisector by 24°
-/// (office0 seed 5, x0); a corner's image (45°) stays out.
+/// (office0 seed 5, x0). A corner's image may fall within it (its bisector's angle is that
+/// of the two wall distances), but its bisector runs through the corner's edge, so turned
+/// about its midpoint it lands on the wall's own offset and never opens [`TURNED_GAP`].
 const TURNED_DEG: f64 = 30.0;
 /// A turned candidate is scanned beside the side's innermost proposal on the axes when it lies
-/// at least this much further in (metres), or when the side has none: the innermost
-/// proposal is then a double bounce's bisector, a room's width out.
+/// at least this much further in (metres): the proposal on the axes is then a double
+/// bounce's bisector, a room's width out. A side without a proposal on the axes stays open.
 const TURNED_GAP: f64 = 2.0;
 
 /// A wall proposed by a filter VA.
@@ -156,11 +159,12 @@ pub fn walls_from_filter<E>(
         let d = sign * axes[axis];
         let far = walls::furthest(room, d);
         // Each start is a proposal turned onto the fitted axis about the midpoint of its PA
-        // and VA; with two, the channel picks the one whose scan scores best.
+        // and VA; with two, a wall (detected in `min_frames`) over none, then the better score.
         let mut best: Option<(f64, usize, f64)> = None;
         for point in starts {
             let (s, detected, score) = scan_offset(pas, d, d.dot(&point), far + INSIDE, test)?;
-            if best.is_none_or(|b| score > b.2) {
+            let rank = |det: usize, sc: f64| (det >= config.min_frames, sc);
+            if best.is_none_or(|b| rank(detected, score) > rank(b.1, b.2)) {
                 best = Some((s, detected, score));
             }
         }
@@ -227,10 +231,10 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
     out
 }
 
-/// Per side (axis, sign): the points its wall's scans start from. The innermost proposal on
-/// the axes ([`innermost`]), and the innermost proposal within [`TURNED_DEG`] of the side's
-/// direction, turned onto it about its midpoint, where that lies [`TURNED_GAP`] further in
-/// or the side has no proposal on the axes (see [`TURNED_DEG`]).
+/// Per side with a proposal on the axes (axis, sign): the points its wall's scans start from.
+/// The innermost proposal on the axes ([`innermost`]), and the innermost proposal within
+/// [`TURNED_DEG`] of the side's direction, turned onto it about its midpoint, where that lies
+/// [`TURNED_GAP`] further in (see [`TURNED_DEG`]).
 fn candidates(
     props: &[Proposal],
     axes: &[Vector3<f64>],
@@ -243,25 +247,26 @@ fn candidates(
         for sign in [1.0, -1.0] {
             let d = sign * axis;
             let far = walls::furthest(room, d);
-            let on_axes = sides
+            let Some(on_axes) = sides
                 .iter()
                 .find(|s| s.axis == k && s.sign == sign)
-                .map(|s| s.point);
+                .map(|s| s.point)
+            else {
+                continue;
+            };
             let turned = props
                 .iter()
                 .filter(|p| (-p.plane.normal).dot(&d) >= tol.cos())
                 .map(|p| (d.dot(&p.midpoint), p.midpoint))
                 .filter(|(s, _)| *s >= far + INSIDE)
                 .min_by(|a, b| a.0.total_cmp(&b.0));
-            let mut starts: Vec<Vector3<f64>> = on_axes.into_iter().collect();
+            let mut starts = vec![on_axes];
             if let Some((s, point)) = turned
-                && on_axes.is_none_or(|q| d.dot(&q) - s >= TURNED_GAP)
+                && d.dot(&on_axes) - s >= TURNED_GAP
             {
                 starts.push(point);
             }
-            if !starts.is_empty() {
-                out.push((k, sign, starts));
-            }
+            out.push((k, sign, starts));
         }
     }
     out

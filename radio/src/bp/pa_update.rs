@@ -315,15 +315,18 @@ fn association_inputs(preds: &[Pred], models: &[MeasModel], pd: f64) -> (Vec<f64
     (beta0, beta)
 }
 
-/// Particles per parallel work item of the per-particle likelihoods.
+/// Particles per parallel work item of the per-particle likelihoods and of the agent
+/// messages' logarithms.
 const CHUNK: usize = 512;
 
 /// Section 4, per PVA: w, the paired likelihood ratios (PVA particle i with agent particle i),
 /// the PVA's weights; g, the agent message averaged over `agent_message_samples` PVA particles;
-/// and the PVA's mean weight. The PVAs go one after another and each one's particles in
-/// parallel chunks (a PVA's cost is its gated measurements times its particles, so PVAs in
-/// parallel leave a core idle behind the one PVA near many measurements); the predicted
-/// measurements of a particle pair are computed once for all its gated measurements.
+/// and the PVA's mean weight. The PVAs run in parallel and so do the chunks of each one's
+/// particles (a PVA's cost is its gated measurements times its particles: over the PVAs alone
+/// a core waits behind the one PVA near many measurements, over the chunks alone every small
+/// PVA pays the split); the predicted measurements of a particle pair are computed once for
+/// all its gated measurements. Per particle the sums run in the order they always did, so
+/// the result is bit for bit the one-loop-per-measurement result.
 fn legacy_weights(
     pvas: &[Pva],
     preds: &[Pred],
@@ -366,7 +369,8 @@ fn legacy_weights(
                         };
                         q += e * e / (mm.var[c] + pr.var[c]);
                     }
-                    (q <= gate2 && f != 0.0).then_some((mm, f))
+                    // (A NaN gate lets the measurement in, as it always has.)
+                    ((q <= gate2 || q.is_nan()) && f != 0.0).then_some((mm, f))
                 })
                 .collect();
             let mut w = vec![1.0 - pd; n];

@@ -122,11 +122,12 @@ pub struct BpParams {
     /// States older than this many steps are held at their last solution in the refinement
     /// (their measurements still inform the VAs); 0: every state is free. The solve carries
     /// every VA's columns through the free states, so its cost per step grows with them: on
-    /// the 2D reference scenario (900 steps, 10k particles, 5 filter seeds) every state free
-    /// took the refinement from 1 ms per step at step 50 to 35 ms at step 850 and the median
-    /// step to 42–46 ms; a window of 300 steps gives 35 ms at RMSE 5.40 cm against 5.32 and
-    /// final OSPA 0.03 m against 0.02. The default, 300, is longer than the 200-frame indoor
-    /// sequences, which it leaves as they were.
+    /// the 2D reference scenario (900 steps, 10k particles) with every state free the
+    /// refinement took under 1 ms per step in the first 100 steps and 35 ms after step 800,
+    /// and the median step over filter seeds 1–5 was 43–46 ms; with a window of 300 steps the
+    /// median step is 34 ms, the agent RMSE 5.40 cm (5.32 with every state free) and the final
+    /// OSPA per PA 0.032 / 0.035 m (0.015 / 0.022). The default, 300, is longer than the
+    /// 200-frame indoor sequences, which it leaves as they were.
     pub refine_window: usize,
     /// Huber threshold of the refinement, in standard deviations of a measurement (beyond
     /// `gate_sigma` a measurement is left out).

@@ -1059,6 +1059,46 @@ mod tests {
         assert_eq!(h.states.len(), 31);
     }
 
+    /// With a window, the states older than it stay exactly where the last solution put them
+    /// (their measurements still inform the VAs) and the free ones still reach the truth.
+    #[test]
+    fn a_window_holds_the_old_states_and_frees_the_recent_ones() {
+        let (mut h, pas, vas, truth) = history(30);
+        // The old states 1 cm off (an earlier solution), the recent ones 10 cm off.
+        let off = |t: usize| if t < 21 { 0.01 } else { 0.1 };
+        h.states = truth
+            .iter()
+            .enumerate()
+            .map(|(t, s)| {
+                let mut s = *s;
+                s[0] += off(t);
+                s
+            })
+            .collect();
+        let guess = h.states.pop().expect("31 states");
+        let before = h.states.clone();
+        let vars = va_vars(&vas, DVec3::new(0.1, -0.1, 0.05), 100.0);
+        let p = SolveParams {
+            window: 10,
+            ..params()
+        };
+        let sol = refine(&mut h, guess, &pas, &vars, &HashSet::new(), &p).expect("solved");
+        assert_eq!(h.states.len(), 31);
+        // States 0..21 are held (31 states, the last 10 free).
+        for t in 0..21 {
+            assert_eq!(h.states[t], before[t], "state {t} moved");
+        }
+        for t in 21..31 {
+            let e = (h.states[t][0] - truth[t][0]).abs();
+            assert!(e < 0.015, "state {t}: {e} m off in x");
+        }
+        let last = DVec3::new(truth[30][0], truth[30][1], truth[30][2]);
+        assert!(sol.position.distance(last) < 0.015, "{:?}", sol.position);
+        for (a, t) in sol.vas.iter().zip(&vas) {
+            assert!(a.distance(*t) < 0.02, "VA {a:?} against {t:?}");
+        }
+    }
+
     /// Measurements the filter gave the wrong VA go back to the VA that explains them: a swap
     /// of two VAs' measurements within a step is undone, the measurements of a PVA that is gone
     /// move to the VA that explains them, and one that no VA explains within the Huber
