@@ -75,6 +75,15 @@ pub struct TrackParams {
     /// only). The observation is 2×2 box-averaged per level (what a pixel footprint integrates),
     /// so the anti-aliased render and the coarse image agree.
     pub coarse_levels: usize,
+    /// With `coarse_levels` > 0, further half-resolution levels are added until the coarsest
+    /// is at most this many pixels wide (0: exactly `coarse_levels`), so that a frame's motion
+    /// spans as many coarse pixels at any resolution. The default, 160, leaves 300×170 and
+    /// 160×91 at one level. At 600×340 one level (300 wide) left the motion outside the basin
+    /// the level's 5 steps reach: room0 frames 11–16 tracked 1.3–1.8 cm off, flagged poor and
+    /// not mapped, from which the run did not recover for long; two levels (150 wide) tracked
+    /// them to 0.03 cm (`mipslam slam` on room0 seed 1 at 600×340, 17 frames: ATE 0.027 cm,
+    /// no poor frame).
+    pub coarse_max_width: u32,
     /// Renders per coarse level.
     pub coarse_iterations: usize,
     /// Largest step per iteration: translation (m) and rotation (rad); longer steps are
@@ -114,6 +123,7 @@ impl Default for TrackParams {
             tol_rotation: 1e-4,
             min_valid_fraction: 0.05,
             coarse_levels: 1,
+            coarse_max_width: 160,
             coarse_iterations: 5,
             max_step: [0.02, 0.035],
             prior_sigma: [0.0, 0.0],
@@ -389,8 +399,23 @@ pub fn downsample(
     (c, d)
 }
 
+/// The coarse levels tracking uses on an image `width` pixels wide: `coarse_levels`, and with
+/// at least one, more until the coarsest is at most `coarse_max_width` wide (each level
+/// halves the width, rounding down).
+pub fn coarse_level_count(p: &TrackParams, width: u32) -> usize {
+    let mut levels = p.coarse_levels;
+    if levels == 0 || p.coarse_max_width == 0 {
+        return levels;
+    }
+    while levels < 16 && (width >> levels) > p.coarse_max_width {
+        levels += 1;
+    }
+    levels
+}
+
 /// Tracks one frame from `init` (world-to-camera); `cam` gives the intrinsics. With
-/// `coarse_levels` > 0 the pose is first refined on the half-resolution pyramid.
+/// `coarse_levels` > 0 the pose is first refined on the half-resolution pyramid (see
+/// [`coarse_level_count`]).
 pub fn track(
     engine: &Engine,
     g: &Gaussians,
@@ -406,7 +431,7 @@ pub fn track(
     }
     // The half-resolution pyramid, finest first (level 0 is the observation itself).
     let mut coarse: Vec<(Camera, Vec<[f32; 3]>, Vec<f32>)> = Vec::new();
-    for _ in 0..p.coarse_levels {
+    for _ in 0..coarse_level_count(p, cam.width) {
         let (c, rgb, depth) = match coarse.last() {
             Some((c, r, d)) => (*c, r.as_slice(), d.as_slice()),
             None => (*cam, obs.rgb, obs.depth),
@@ -728,6 +753,28 @@ mod tests {
         assert_eq!(full.pixel_cost, cost.pixel_cost);
         assert!(full.h.norm() > 0.0 && full.g.norm() > 0.0);
         assert_eq!((cost.h.norm(), cost.g.norm()), (0.0, 0.0));
+    }
+
+    #[test]
+    fn coarse_levels_grow_with_the_resolution() {
+        let p = TrackParams::default();
+        // 300×170 and 160×91 keep their one level; 600×340 and 1200×680 reach 150 wide.
+        assert_eq!(coarse_level_count(&p, 160), 1);
+        assert_eq!(coarse_level_count(&p, 300), 1);
+        assert_eq!(coarse_level_count(&p, 320), 1);
+        assert_eq!(coarse_level_count(&p, 600), 2);
+        assert_eq!(coarse_level_count(&p, 1200), 3);
+        // Full resolution only stays so; 0 turns the growth off.
+        let none = TrackParams {
+            coarse_levels: 0,
+            ..p.clone()
+        };
+        assert_eq!(coarse_level_count(&none, 1200), 0);
+        let fixed = TrackParams {
+            coarse_max_width: 0,
+            ..p
+        };
+        assert_eq!(coarse_level_count(&fixed, 1200), 1);
     }
 
     #[test]
