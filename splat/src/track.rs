@@ -79,10 +79,9 @@ pub struct TrackParams {
     /// is at most this many pixels wide (0: exactly `coarse_levels`), so that a frame's motion
     /// spans as many coarse pixels at any resolution. The default, 160, leaves 300×170 and
     /// 160×91 at one level. At 600×340 one level (300 wide) left the motion outside the basin
-    /// the level's 5 steps reach: room0 frames 11–16 tracked 1.3–1.8 cm off, flagged poor and
-    /// not mapped, from which the run did not recover for long; two levels (150 wide) tracked
-    /// them to 0.03 cm (`mipslam slam` on room0 seed 1 at 600×340, 17 frames: ATE 0.027 cm,
-    /// no poor frame).
+    /// the level's 5 steps reach: room0 seed 1's frames 11–14 and 16 tracked 1.3–1.8 cm off
+    /// and were flagged poor, so not mapped; with two levels (150 wide) no frame of the first
+    /// 17 is poor and their ATE is 0.027 cm.
     pub coarse_max_width: u32,
     /// Renders per coarse level.
     pub coarse_iterations: usize,
