@@ -155,15 +155,16 @@ pub fn walls_from_filter<E>(
     let sides = innermost(&props, &axes, room);
     let axes = fit_axes(&axes, &sides);
     let mut out = Vec::new();
-    for (axis, sign, starts) in candidates(&props, &axes, &sides, room) {
-        let d = sign * axes[axis];
+    // Between two starts: a wall (detected in `min_frames`) over none, then the better score.
+    let rank = |detected: usize, score: f64| (detected >= config.min_frames, score);
+    for side in &sides {
+        let d = side.sign * axes[side.axis];
         let far = walls::furthest(room, d);
         // Each start is a proposal turned onto the fitted axis about the midpoint of its PA
-        // and VA; with two, a wall (detected in `min_frames`) over none, then the better score.
+        // and VA.
         let mut best: Option<(f64, usize, f64)> = None;
-        for point in starts {
+        for point in scan_starts(&props, side.point, d, far) {
             let (s, detected, score) = scan_offset(pas, d, d.dot(&point), far + INSIDE, test)?;
-            let rank = |det: usize, sc: f64| (det >= config.min_frames, sc);
             if best.is_none_or(|b| rank(detected, score) > rank(b.1, b.2)) {
                 best = Some((s, detected, score));
             }
@@ -231,45 +232,30 @@ fn innermost(props: &[Proposal], axes: &[Vector3<f64>], room: &[Vector3<f64>]) -
     out
 }
 
-/// Per side with a proposal on the axes (axis, sign): the points its wall's scans start from.
-/// The innermost proposal on the axes ([`innermost`]), and the innermost proposal within
-/// [`TURNED_DEG`] of the side's direction, turned onto it about its midpoint, where that lies
-/// [`TURNED_GAP`] further in (see [`TURNED_DEG`]).
-fn candidates(
+/// The points a side's wall scans start from, the side lying along `d` from the room (whose
+/// furthest point along it is `far`): its innermost proposal on the axes (`on_axes`, from
+/// [`innermost`]), and the innermost proposal within [`TURNED_DEG`] of `d`, turned onto it
+/// about its midpoint, where that lies [`TURNED_GAP`] further in (see [`TURNED_DEG`]).
+fn scan_starts(
     props: &[Proposal],
-    axes: &[Vector3<f64>],
-    sides: &[Side],
-    room: &[Vector3<f64>],
-) -> Vec<(usize, f64, Vec<Vector3<f64>>)> {
+    on_axes: Vector3<f64>,
+    d: Vector3<f64>,
+    far: f64,
+) -> Vec<Vector3<f64>> {
     let tol = TURNED_DEG.to_radians();
-    let mut out = Vec::new();
-    for (k, axis) in axes.iter().enumerate() {
-        for sign in [1.0, -1.0] {
-            let d = sign * axis;
-            let far = walls::furthest(room, d);
-            let Some(on_axes) = sides
-                .iter()
-                .find(|s| s.axis == k && s.sign == sign)
-                .map(|s| s.point)
-            else {
-                continue;
-            };
-            let turned = props
-                .iter()
-                .filter(|p| (-p.plane.normal).dot(&d) >= tol.cos())
-                .map(|p| (d.dot(&p.midpoint), p.midpoint))
-                .filter(|(s, _)| *s >= far + INSIDE)
-                .min_by(|a, b| a.0.total_cmp(&b.0));
-            let mut starts = vec![on_axes];
-            if let Some((s, point)) = turned
-                && d.dot(&on_axes) - s >= TURNED_GAP
-            {
-                starts.push(point);
-            }
-            out.push((k, sign, starts));
-        }
+    let turned = props
+        .iter()
+        .filter(|p| (-p.plane.normal).dot(&d) >= tol.cos())
+        .map(|p| (d.dot(&p.midpoint), p.midpoint))
+        .filter(|(s, _)| *s >= far + INSIDE)
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    let mut starts = vec![on_axes];
+    if let Some((s, point)) = turned
+        && d.dot(&on_axes) - s >= TURNED_GAP
+    {
+        starts.push(point);
     }
-    out
+    starts
 }
 
 /// Angular scale (degrees) of the robust weights in [`fit_axes`].
