@@ -19,8 +19,9 @@
 // The forward's per-entry records (raster_forward.wgsl, `gather_records`).
 @group(0) @binding(12) var<storage, read> records: array<vec4<f32>>;
 
-// Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth).
-const NV: u32 = 10u;
+// Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth, slope.x,
+// slope.y) (the slope's two stay zero with centre depths).
+const NV: u32 = 12u;
 const CHUNK: u32 = 8u;
 const NOUT: u32 = 20u;
 
@@ -34,7 +35,7 @@ const BLOCK: u32 = TILE / 4u;
 const PIX: u32 = BLOCK * BLOCK;
 const LANES: u32 = 16u;
 
-var<workgroup> shared_partials: array<f32, 1280>; // CHUNK × NV × LANES
+var<workgroup> shared_partials: array<f32, 1536>; // CHUNK × NV × LANES
 var<workgroup> wg_range: vec2<u32>;
 // The largest `last` (one past the last composited entry) over the tile's pixels: entries at or
 // beyond it touched no pixel of the tile and are skipped.
@@ -84,6 +85,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     if (li == 0u) { wg_hi = clamp(atomicLoad(&wg_last), range.x, range.y); }
     let hi_start = workgroupUniformLoad(&wg_hi);
     let mode = AA_MODE;
+    let planar = cam.lims.z > 0.5;
     let n_entries = hi_start - range.x;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
     for (var chunk = 0u; chunk < n_chunks; chunk++) {
@@ -92,7 +94,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         let cset = (chunk & 1u) * CHUNK;
         if (li < CHUNK) { atomicStore(&wg_any[(CHUNK - cset) + li], 0u); }
         for (var j = 0u; j < CHUNK; j++) {
-            var vals = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            var vals = array<f32, 12>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
             var any = false;
             if (j < hi - range.x) {
                 let k = hi - 1u - j;
@@ -100,6 +102,8 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
                 let rf = records[RECORD_VEC4S * k + 1u];
                 let rb = records[RECORD_VEC4S * k + 2u];
                 let rc = records[RECORD_VEC4S * k + 3u];
+                var slope = vec2<f32>(0.0);
+                if (planar) { slope = records[RECORD_VEC4S * k + 4u].xy; }
                 for (var q = 0u; q < PIX; q++) {
                     let d = pix[q] - ra.xy;
                     if (!(inside[q] && k < last[q]) || culled(d, ra, rf)) { continue; }
@@ -111,15 +115,24 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
                     let alpha = min(raw, cam.thresholds.y);
                     let inv = 1.0 / max(1.0 - alpha, 1e-12);
                     let t = t_after[q] * inv;
+                    // The Gaussian's depth at the pixel: z = depth + slope · d.
+                    let z = rc.w + dot(slope, d);
                     var g_alpha = dot(gc[q], rc.xyz * t - sc[q] * inv);
-                    g_alpha += gd[q] * (rc.w * t - sd[q] * inv) + ga[q] * (t - sa[q] * inv);
+                    g_alpha += gd[q] * (z * t - sd[q] * inv) + ga[q] * (t - sa[q] * inv);
                     let col = gc[q] * (alpha * t);
                     vals[5] += col.x;
                     vals[6] += col.y;
                     vals[7] += col.z;
-                    vals[9] += gd[q] * alpha * t;
+                    let gz = gd[q] * alpha * t;
+                    vals[9] += gz;
+                    if (planar) {
+                        vals[10] += gz * d.x;
+                        vals[11] += gz * d.y;
+                        vals[0] -= gz * slope.x;
+                        vals[1] -= gz * slope.y;
+                    }
                     sc[q] += rc.xyz * (alpha * t);
-                    sd[q] += rc.w * alpha * t;
+                    sd[q] += z * alpha * t;
                     sa[q] += alpha * t;
                     t_after[q] = t;
                     if (!clamped) {
@@ -162,7 +175,7 @@ fn reduce_entries(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     let i = gid.x + gid.y * nwg.x * 64u;
     if (i >= cam.counts.y) { return; }
     let p = projected[i];
-    var acc = array<f32, 10>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    var acc = array<f32, 12>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     if (p.valid == 1u) {
         let count = (p.rect.y - p.rect.x) * (p.rect.w - p.rect.z);
         let start = offsets[i];
@@ -223,11 +236,11 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let s1 = sigma3 * pr.t1;
     let gT0 = 2.0 * (ga * s0 + 0.5 * gb * s1);
     let gT1 = 2.0 * (0.5 * gb * s0 + gcv * s1);
-    let g_sigma3 = ga * outer(pr.t0, pr.t0) + 0.5 * gb * (outer(pr.t0, pr.t1) + outer(pr.t1, pr.t0)) + gcv * outer(pr.t1, pr.t1);
+    var g_sigma3 = ga * outer(pr.t0, pr.t0) + 0.5 * gb * (outer(pr.t0, pr.t1) + outer(pr.t1, pr.t0)) + gcv * outer(pr.t1, pr.t1);
     // ∂L/∂J rows: W gT_r; ∂L/∂W from the covariance: Jᵀ g_T = j0 gT0ᵀ + j1 gT1ᵀ.
     let gJ0 = pr.w * gT0;
     let gJ1 = pr.w * gT1;
-    let g_w = outer(pr.j0, gT0) + outer(pr.j1, gT1);
+    var g_w = outer(pr.j0, gT0) + outer(pr.j1, gT1);
     let x = pr.pc.x; let y = pr.pc.y; let z = pr.pc.z;
     let fx = cam.intr.x; let fy = cam.intr.y;
     var gp = vec3<f32>(0.0);
@@ -250,6 +263,29 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     gp.y += gm.y * fy / z;
     gp.z += -gm.x * fx * x / (z * z) - gm.y * fy * y / (z * z);
     gp.z += gdep;
+    if (cam.lims.z > 0.5) {
+        let sl = depth_slope(pr, cam);
+        if (sl.ok) {
+            // The slope's μ and Σ_c = W Σ₃ Wᵀ (splat::raster::planar::DepthSlope::backward).
+            let g_slope = vec2<f32>(grads2d[b + 10u], grads2d[b + 11u]);
+            let mz = pr.pc.z;
+            let f = cam.intr.xy;
+            let g_sat = g_slope * mz / f;
+            let g_mz = dot(g_slope, sl.sat / f);
+            let g_sig = slope_saturation(sl, g_sat);
+            let a = vec3<f32>(g_sig, 0.0);
+            let av = dot(a, sl.v);
+            let q2 = sl.q * sl.q;
+            var g_mu = sl.h * (sl.p * a) + (2.0 * av * mz / q2) * sl.v;
+            g_mu.z += g_mz - av / sl.q;
+            let g_p = sl.h * outer(a, pr.pc) + (av * mz / q2) * outer(pr.pc, pr.pc);
+            let g_sc0 = -1.0 * (sl.p * g_p * sl.p);
+            let g_sc = 0.5 * (g_sc0 + transpose(g_sc0));
+            gp += g_mu;
+            g_sigma3 += transpose(pr.w) * g_sc * pr.w;
+            g_w += 2.0 * g_sc * pr.w * sigma3;
+        }
+    }
     let g_mean = transpose(pr.w) * gp;
     grads_out[o] = g_mean.x;
     grads_out[o + 1u] = g_mean.y;

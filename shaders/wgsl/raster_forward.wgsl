@@ -31,6 +31,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     var p: Projected;
     p.valid = 0u;
     p.rect = vec4<u32>(0u);
+    p.slope = vec4<f32>(0.0);
     counts[i] = 0u;
     let pr = project_gaussian(g, cam);
     if (!pr.ok) { projected[i] = p; return; }
@@ -41,6 +42,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     p.opacity = 1.0 / (1.0 + exp(-g.opacity_logit));
     p.color = max(vec3<f32>(0.5) + SH_C0 * g.dc, vec3<f32>(0.0));
     p.valid = 1u;
+    if (cam.lims.z > 0.5) { p.slope = vec4<f32>(depth_slope(pr, cam).slope, 0.0, 0.0); }
     // The pixels reached: the box of the culling region (`cull_frame`) when alpha_min > 0, so
     // an elongated or faint Gaussian is not entered in tiles none of whose pixels it reaches.
     var ext = vec2<f32>(0.0);
@@ -177,7 +179,7 @@ fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 // the compositing loops read consecutive records (the first two decide whether a pixel is
 // reached; on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
 // [4k] mean2.x, mean2.y, cos θ, sin θ; [4k+1] the culling frame's inv.x, inv.y, margin, opacity;
-// [4k+2] cov.a, cov.b, cov.c, det; [4k+3] colour, depth.
+// [4k+2] cov.a, cov.b, cov.c, det; [4k+3] colour, depth; [4k+4] the depth slope (planar depth).
 @compute @workgroup_size(64)
 fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let k = gid.x + gid.y * nwg.x * 64u;
@@ -188,6 +190,7 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     records[RECORD_VEC4S * k + 1u] = vec4<f32>(cf.inv, cf.margin, p.opacity);
     records[RECORD_VEC4S * k + 2u] = vec4<f32>(p.cov, p.det);
     records[RECORD_VEC4S * k + 3u] = vec4<f32>(p.color, p.depth);
+    records[RECORD_VEC4S * k + 4u] = p.slope;
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
@@ -204,6 +207,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     var alpha_acc = 0.0;
     var last = range.x;
     let mode = AA_MODE;
+    let planar = cam.lims.z > 0.5;
     for (var k = range.x; k < range.y; k++) {
         let a = records[RECORD_VEC4S * k];
         let d = pix - a.xy;
@@ -217,8 +221,10 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
         let c = records[RECORD_VEC4S * k + 3u];
+        var z = c.w;
+        if (planar) { z += dot(records[RECORD_VEC4S * k + 4u].xy, d); }
         color += c.xyz * (alpha * t);
-        depth += c.w * (alpha * t);
+        depth += z * (alpha * t);
         alpha_acc += alpha * t;
         t = t_next;
         last = k + 1u;

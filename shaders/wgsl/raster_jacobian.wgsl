@@ -15,15 +15,15 @@
 @group(0) @binding(2) var<storage, read> projected: array<Projected>;
 @group(0) @binding(3) var<storage, read> entries: array<vec4<u32>>;
 @group(0) @binding(4) var<storage, read> ranges: array<vec2<u32>>;
-// Per Gaussian, 12 rows (xyz used): mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, each as
-// (∂/∂ρ, ∂/∂φ).
+// Per Gaussian, 16 rows (xyz used): mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, slope.x,
+// slope.y, each as (∂/∂ρ, ∂/∂φ) (the slope's rows zero with centre depths).
 @group(0) @binding(5) var<storage, read_write> pose_jac: array<vec4<f32>>;
 // Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
 @group(0) @binding(6) var<storage, read_write> out_jac: array<vec4<f32>>;
 // The forward's per-entry records (raster_forward.wgsl, `gather_records`).
 @group(0) @binding(7) var<storage, read> records: array<vec4<f32>>;
 
-const PJ_ROWS: u32 = 12u;
+const PJ_ROWS: u32 = 16u;
 const OUT_ROWS: u32 = 10u;
 
 fn skew3(v: vec3<f32>) -> mat3x3<f32> {
@@ -49,7 +49,10 @@ fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     let st1 = sigma3 * pr.t1;
     let cx = clamp(x / z, -cam.lims.x, cam.lims.x);
     let cy = clamp(y / z, -cam.lims.y, cam.lims.y);
-    var rows: array<vec3<f32>, 12>;
+    var sl: Slope;
+    sl.ok = false;
+    if (cam.lims.z > 0.5) { sl = depth_slope(pr, cam); }
+    var rows: array<vec3<f32>, 16>;
     for (var k = 0u; k < 6u; k++) {
         var e = vec3<f32>(0.0);
         e[k % 3u] = 1.0;
@@ -66,15 +69,30 @@ fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
         if (pr.clamp_y) { dj1.z = fy * cy * dz / (z * z); } else { dj1.z = -fy * (dpc.y * z - 2.0 * y * dz) / (z * z * z); }
         let dt0 = dj0 * pr.w + pr.j0 * dw;
         let dt1 = dj1 * pr.w + pr.j1 * dw;
-        let vals = array<f32, 6>(
+        // The slope's differential (splat::raster::planar::DepthSlope::differential), with
+        // Σ_c = W Σ₃ Wᵀ.
+        var ds = vec2<f32>(0.0);
+        if (sl.ok) {
+            let dsc = dw * sigma3 * transpose(pr.w) + pr.w * sigma3 * transpose(dw);
+            let dp = -1.0 * (sl.p * dsc * sl.p);
+            let dv = dp * pc + sl.p * dpc;
+            let dq = 2.0 * dot(sl.v, dpc) + dot(pc, dp * pc);
+            let dh = -dz / sl.q + z * dq / (sl.q * sl.q);
+            let dsig = dh * sl.v.xy + sl.h * dv.xy;
+            let dsat = slope_saturation(sl, dsig);
+            ds = (dsat * z + sl.sat * dz) / vec2<f32>(fx, fy);
+        }
+        let vals = array<f32, 8>(
             fx * (dpc.x * z - x * dz) / (z * z),
             fy * (dpc.y * z - y * dz) / (z * z),
             2.0 * dot(dt0, st0),
             dot(dt0, st1) + dot(dt1, st0),
             2.0 * dot(dt1, st1),
-            dz);
+            dz,
+            ds.x,
+            ds.y);
         let half = k / 3u;
-        for (var r = 0u; r < 6u; r++) {
+        for (var r = 0u; r < 8u; r++) {
             rows[2u * r + half][k % 3u] = vals[r];
         }
     }
@@ -96,6 +114,7 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
     let mode = AA_MODE;
+    let planar = cam.lims.z > 0.5;
     for (var k = range.x; k < range.y; k++) {
         let ra = records[RECORD_VEC4S * k];
         let d = pix - ra.xy;
@@ -128,8 +147,20 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         jra += rc.x * dwa; jrb += rc.x * dwb;
         jga += rc.y * dwa; jgb += rc.y * dwb;
         jba += rc.z * dwa; jbb += rc.z * dwb;
-        jda += rc.w * dwa + (alpha * t) * pose_jac[b + 10u].xyz;
-        jdb += rc.w * dwb + (alpha * t) * pose_jac[b + 11u].xyz;
+        // z = depth + slope · d, so ∂z = ∂depth + ∂slope · d − slope · ∂mean2.
+        var z = rc.w;
+        var dza = pose_jac[b + 10u].xyz;
+        var dzb = pose_jac[b + 11u].xyz;
+        if (planar) {
+            let s = records[RECORD_VEC4S * k + 4u].xy;
+            z += dot(s, d);
+            dza += d.x * pose_jac[b + 12u].xyz + d.y * pose_jac[b + 14u].xyz
+                - s.x * pose_jac[b].xyz - s.y * pose_jac[b + 2u].xyz;
+            dzb += d.x * pose_jac[b + 13u].xyz + d.y * pose_jac[b + 15u].xyz
+                - s.x * pose_jac[b + 1u].xyz - s.y * pose_jac[b + 3u].xyz;
+        }
+        jda += z * dwa + (alpha * t) * dza;
+        jdb += z * dwb + (alpha * t) * dzb;
         jaa += dwa; jab += dwb;
         dta = dta * (1.0 - alpha) - t * daa;
         dtb = dtb * (1.0 - alpha) - t * dab;

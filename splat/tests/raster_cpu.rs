@@ -83,6 +83,17 @@ fn scene(rng: &mut Rng, n: usize) -> Gaussians64 {
     Gaussians64::from(&g)
 }
 
+/// Every anti-aliasing mode, with centre depths and with planar depths
+/// ([`RasterParams::planar_depth`]).
+fn modes() -> Vec<(AntiAliasing, bool)> {
+    [false, true]
+        .into_iter()
+        .flat_map(|planar| {
+            [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa].map(|aa| (aa, planar))
+        })
+        .collect()
+}
+
 struct Upstream {
     rgb: Vec<[f64; 3]>,
     depth: Vec<f64>,
@@ -116,7 +127,7 @@ fn rel_err(a: &[f64], b: &[f64]) -> f64 {
 fn cpu_backward_matches_finite_differences_in_every_mode() {
     let cam = camera();
     let npix = (cam.width * cam.height) as usize;
-    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+    for (aa, planar) in modes() {
         let mut rng = Rng::new(42);
         let g = scene(&mut rng, 12);
         let up = Upstream {
@@ -132,7 +143,10 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
             depth: (0..npix).map(|_| rng.range(-1.0, 1.0)).collect(),
             alpha: (0..npix).map(|_| rng.range(-1.0, 1.0)).collect(),
         };
-        let p = RasterParams::smooth(aa);
+        let p = RasterParams {
+            planar_depth: planar,
+            ..RasterParams::smooth(aa)
+        };
         let grads = backward64(&g, &cam, &p, &up.rgb, &up.depth, &up.alpha).unwrap();
         let h = 1e-6;
         let fd = |f: &dyn Fn(&mut Gaussians64, f64)| -> f64 {
@@ -176,9 +190,12 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
             ("colour", rel_err(&a_c, &f_c)),
             ("pose", rel_err(&grads.pose, &f_pose)),
         ];
-        println!("{aa:?}: {groups:?}");
+        println!("{aa:?} planar {planar}: {groups:?}");
         for (name, e) in groups {
-            assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
+            assert!(
+                e < 1e-3,
+                "{aa:?} planar {planar} {name}: relative error {e:.2e}"
+            );
         }
     }
 }
@@ -202,10 +219,13 @@ fn shifted_camera(cam: &Camera, k: usize, d: f64) -> Camera {
 fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
     let cam = camera();
     let npix = (cam.width * cam.height) as usize;
-    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+    for (aa, planar) in modes() {
         let mut rng = Rng::new(7);
         let g = scene(&mut rng, 12);
-        let p = RasterParams::smooth(aa);
+        let p = RasterParams {
+            planar_depth: planar,
+            ..RasterParams::smooth(aa)
+        };
         let (_, jac) = pose_jacobian64(&g, &cam, &p).unwrap();
         assert_eq!(jac.len(), npix);
         let h = 1e-6;
@@ -224,7 +244,10 @@ fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
                 f.push((rp.alpha[i] - rm.alpha[i]) / (2.0 * h));
             }
             let e = rel_err(&a, &f);
-            assert!(e < 1e-3, "{aa:?} ξ[{k}]: relative error {e:.2e}");
+            assert!(
+                e < 1e-3,
+                "{aa:?} planar {planar} ξ[{k}]: relative error {e:.2e}"
+            );
         }
         let up: Vec<[f64; 5]> = (0..npix)
             .map(|_| std::array::from_fn(|_| rng.range(-1.0, 1.0)))
@@ -248,7 +271,7 @@ fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
         let e = rel_err(&jt_u, &grads.pose);
         assert!(
             e < 1e-9,
-            "{aa:?}: Jᵀu against the backward pose gradient: {e:.2e}"
+            "{aa:?} planar {planar}: Jᵀu against the backward pose gradient: {e:.2e}"
         );
     }
 }

@@ -73,6 +73,17 @@ fn scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
     g
 }
 
+/// Every anti-aliasing mode with centre depths, and EAA (the default) with planar depths
+/// ([`RasterParams::planar_depth`]).
+fn modes() -> [(AntiAliasing, bool); 4] {
+    [
+        (AntiAliasing::Point, false),
+        (AntiAliasing::Mip, false),
+        (AntiAliasing::Eaa, false),
+        (AntiAliasing::Eaa, true),
+    ]
+}
+
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter()
         .zip(b)
@@ -100,9 +111,10 @@ fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
     let r = GpuRasterizer::new(ctx);
     let cam = camera(96, 64);
     let g = scene(10_000, &cam, &mut Rng::new(3));
-    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+    for (aa, planar) in modes() {
         let p = RasterParams {
             aa,
+            planar_depth: planar,
             ..Default::default()
         };
         let c = cpu::render(&g, &cam, &p).unwrap();
@@ -112,19 +124,22 @@ fn gpu_forward_matches_the_cpu_reference_in_every_mode() {
         let o = r.render(ctx, &g, &cam, &p).unwrap();
         let gpu_ms = t.elapsed().as_secs_f64() * 1e3;
         let (_, tm) = r.render_timed(ctx, &g, &cam, &p, true).unwrap();
-        println!("{aa:?} stages: {tm:?}");
+        println!("{aa:?} planar {planar} stages: {tm:?}");
         let (dc, dd, da) = image_diffs(&c, &o);
         println!(
-            "{aa:?}: max |diff| rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; GPU {gpu_ms:.1} ms"
+            "{aa:?} planar {planar}: max |diff| rgb {dc:.2e}, depth {dd:.2e}, alpha {da:.2e}; GPU {gpu_ms:.1} ms"
         );
         let mean_alpha: f32 = c.alpha.iter().sum::<f32>() / c.alpha.len() as f32;
         assert!(
             mean_alpha > 0.3,
             "the scene should cover the image: {mean_alpha}"
         );
-        assert!(dc < 1e-4 && da < 1e-4, "{aa:?}: rgb {dc}, alpha {da}");
+        assert!(
+            dc < 1e-4 && da < 1e-4,
+            "{aa:?} planar {planar}: rgb {dc}, alpha {da}"
+        );
         // Depth is α-weighted metres (up to 6): the same relative precision.
-        assert!(dd < 6e-4, "{aa:?}: depth {dd}");
+        assert!(dd < 6e-4, "{aa:?} planar {planar}: depth {dd}");
     }
 }
 
@@ -205,9 +220,10 @@ fn gpu_backward_matches_the_cpu_reference_in_every_mode() {
         .collect();
     let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
     let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
-    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+    for (aa, planar) in modes() {
         let p = RasterParams {
             aa,
+            planar_depth: planar,
             ..Default::default()
         };
         let c = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
@@ -228,9 +244,12 @@ fn gpu_backward_matches_the_cpu_reference_in_every_mode() {
             ("colour", rel(&o.sh, &c.sh)),
             ("pose", rel(&o.pose, &c.pose)),
         ];
-        println!("{aa:?} backward (GPU {ms:.1} ms): {groups:?}");
+        println!("{aa:?} planar {planar} backward (GPU {ms:.1} ms): {groups:?}");
         for (name, e) in groups {
-            assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
+            assert!(
+                e < 1e-3,
+                "{aa:?} planar {planar} {name}: relative error {e:.2e}"
+            );
         }
     }
 }
@@ -243,9 +262,10 @@ fn gpu_pose_jacobian_matches_the_cpu_reference_in_every_mode() {
     let r = GpuRasterizer::new(ctx);
     let cam = camera(96, 64);
     let g = scene(10_000, &cam, &mut Rng::new(11));
-    for aa in [AntiAliasing::Point, AntiAliasing::Mip, AntiAliasing::Eaa] {
+    for (aa, planar) in modes() {
         let p = RasterParams {
             aa,
+            planar_depth: planar,
             ..Default::default()
         };
         let (_, c) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
@@ -259,9 +279,12 @@ fn gpu_pose_jacobian_matches_the_cpu_reference_in_every_mode() {
             let b: Vec<f64> = c.iter().flat_map(|j| j[row]).collect();
             errs.push((*name, rel(&a, &b)));
         }
-        println!("{aa:?} pose Jacobian (GPU {ms:.1} ms): {errs:?}");
+        println!("{aa:?} planar {planar} pose Jacobian (GPU {ms:.1} ms): {errs:?}");
         for (name, e) in errs {
-            assert!(e < 1e-3, "{aa:?} {name}: relative error {e:.2e}");
+            assert!(
+                e < 1e-3,
+                "{aa:?} planar {planar} {name}: relative error {e:.2e}"
+            );
         }
     }
 }

@@ -9,6 +9,7 @@
 pub mod cpu;
 pub mod footprint;
 pub mod gpu;
+pub mod planar;
 
 use crate::lie::Pose;
 use nalgebra::Vector3;
@@ -58,6 +59,12 @@ pub struct RasterParams {
     /// never the wide regime's moment-matched box, so the render has no regime switch and is
     /// smooth in every parameter (finite-difference tests). Off by default.
     pub eaa_quadrature_only: bool,
+    /// Per-pixel depth of each Gaussian on its plane of highest density along the pixel ray
+    /// (see [`planar`]) rather than its centre's depth for every pixel it covers.
+    /// Centre depths composited front to back put the render in front of a slanted surface
+    /// where blobs overlap (the nearer blob dominates), and mapping's depth loss then moves
+    /// the blobs to undo it. Off by default.
+    pub planar_depth: bool,
 }
 
 impl Default for RasterParams {
@@ -69,6 +76,7 @@ impl Default for RasterParams {
             t_min: 1e-4,
             near: 0.01,
             eaa_quadrature_only: false,
+            planar_depth: false,
         }
     }
 }
@@ -84,6 +92,7 @@ impl RasterParams {
             t_min: 0.0,
             near: 0.01,
             eaa_quadrature_only: true,
+            planar_depth: false,
         }
     }
 }

@@ -108,6 +108,9 @@ pub struct SlamConfig {
     /// two well tracked frames (not the second frame, not after a lost, poor or radio-held
     /// one); the back end's loop verification tracks without it.
     pub motion_prior: [f64; 2],
+    /// Every render's depth planar per Gaussian ([`RasterParams::planar_depth`]): the depth
+    /// of its densest point along each pixel's ray, not its centre's. Off by default.
+    pub planar_depth: bool,
     /// Tracking.
     pub track: TrackParams,
     /// Mapping.
@@ -128,6 +131,7 @@ impl Default for SlamConfig {
             poor_track_min: 1.0,
             poor_track_valid: 0.2,
             motion_prior: [0.0, 0.0],
+            planar_depth: false,
             track: TrackParams::default(),
             map: MapParams::default(),
             backend: BackendParams::default(),
@@ -163,6 +167,7 @@ impl SlamConfig {
     pub fn raster(&self) -> RasterParams {
         RasterParams {
             aa: self.aa,
+            planar_depth: self.planar_depth,
             ..Default::default()
         }
     }

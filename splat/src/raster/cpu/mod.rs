@@ -11,6 +11,7 @@ mod pose_jacobian;
 pub use pose_jacobian::{PoseJacobian64, pose_jacobian, pose_jacobian64};
 
 use super::footprint::{Footprint, footprint, radius};
+use super::planar::DepthSlope;
 use super::{Camera, Gradients, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::{Gaussians, SH_C0};
 use nalgebra::{Matrix2x3, Matrix3, Vector3};
@@ -105,6 +106,18 @@ struct Projected {
     clamp: [bool; 2],
     lim: [f64; 2],
     rect: [i64; 4],
+    /// The depth slope with [`RasterParams::planar_depth`] (`None`: the centre's depth).
+    slope: Option<DepthSlope>,
+}
+
+impl Projected {
+    /// The Gaussian's depth at pixel offset `off` from its projected mean.
+    fn depth_at(&self, off: [f64; 2]) -> f64 {
+        match &self.slope {
+            Some(s) => self.depth + s.slope[0] * off[0] + s.slope[1] * off[1],
+            None => self.depth,
+        }
+    }
 }
 
 fn rotation_matrix(q: [f64; 4]) -> Matrix3<f64> {
@@ -222,6 +235,11 @@ fn project(g: &Gaussians64, i: usize, cam: &Camera, params: &RasterParams) -> Op
     if !(cov.iter().chain(&mean2).all(|v| v.is_finite())) {
         return None;
     }
+    let slope = if params.planar_depth {
+        DepthSlope::new(&p_cam, &(w * sigma3 * w.transpose()), cam.fx, cam.fy)
+    } else {
+        None
+    };
     let opacity = 1.0 / (1.0 + (-ol).exp());
     let color_clamped = color.map(|c| c < 0.0);
     let color = color.map(|c| c.max(0.0));
@@ -256,6 +274,7 @@ fn project(g: &Gaussians64, i: usize, cam: &Camera, params: &RasterParams) -> Op
         clamp,
         lim,
         rect,
+        slope,
     })
 }
 
@@ -267,6 +286,10 @@ struct Contribution {
     transmittance: f64,
     clamped: bool,
     fp: Footprint,
+    /// The pixel's offset from the projected mean.
+    offset: [f64; 2],
+    /// The Gaussian's depth at the pixel.
+    depth: f64,
 }
 
 struct Forward {
@@ -311,12 +334,8 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
         let mut contribs = Vec::new();
         for &k in list {
             let p = &projected[k];
-            let fp = footprint(
-                params.aa,
-                [px - p.mean2[0], py - p.mean2[1]],
-                p.cov,
-                params.eaa_quadrature_only,
-            );
+            let offset = [px - p.mean2[0], py - p.mean2[1]];
+            let fp = footprint(params.aa, offset, p.cov, params.eaa_quadrature_only);
             let raw = p.opacity * fp.value;
             if raw.is_nan() || raw < params.alpha_min || raw <= 0.0 {
                 continue;
@@ -330,7 +349,8 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
             for ch in 0..3 {
                 c[ch] += p.color[ch] * alpha * t;
             }
-            d += p.depth * alpha * t;
+            let depth = p.depth_at(offset);
+            d += depth * alpha * t;
             a += alpha * t;
             contribs.push(Contribution {
                 proj: k,
@@ -338,6 +358,8 @@ fn forward(g: &Gaussians64, cam: &Camera, params: &RasterParams) -> Result<Forwa
                 transmittance: t,
                 clamped,
                 fp,
+                offset,
+                depth,
             });
             t = t_next;
         }
@@ -401,11 +423,12 @@ pub fn backward(
     )
 }
 
-/// Per projected Gaussian: ∂L/∂mean2, ∂L/∂cov, ∂L/∂depth, ∂L/∂color, ∂L/∂opacity.
+/// Per projected Gaussian: ∂L/∂mean2, ∂L/∂cov, ∂L/∂depth, ∂L/∂slope, ∂L/∂color, ∂L/∂opacity.
 struct Grads2d {
     mean2: Vec<[f64; 2]>,
     cov: Vec<[f64; 3]>,
     depth: Vec<f64>,
+    slope: Vec<[f64; 2]>,
     color: Vec<[f64; 3]>,
     opacity: Vec<f64>,
 }
@@ -422,6 +445,7 @@ fn composite_backward(
     let mut g_mean2 = vec![[0.0f64; 2]; np];
     let mut g_cov = vec![[0.0f64; 3]; np];
     let mut g_depth = vec![0.0f64; np];
+    let mut g_slope = vec![[0.0f64; 2]; np];
     let mut g_color = vec![[0.0f64; 3]; np];
     let mut g_opacity = vec![0.0f64; np];
     for (pix, contribs) in fwd.pixels.iter().enumerate() {
@@ -437,12 +461,20 @@ fn composite_backward(
                 g_alpha += gc[ch] * (p.color[ch] * t - sc[ch] * inv);
                 g_color[ct.proj][ch] += gc[ch] * al * t;
             }
-            g_alpha += gd * (p.depth * t - sd * inv) + ga * (t - sa * inv);
-            g_depth[ct.proj] += gd * al * t;
+            g_alpha += gd * (ct.depth * t - sd * inv) + ga * (t - sa * inv);
+            let gz = gd * al * t;
+            g_depth[ct.proj] += gz;
+            if let Some(s) = &p.slope {
+                // z = depth + slope · (pixel − mean2).
+                g_slope[ct.proj][0] += gz * ct.offset[0];
+                g_slope[ct.proj][1] += gz * ct.offset[1];
+                g_mean2[ct.proj][0] -= gz * s.slope[0];
+                g_mean2[ct.proj][1] -= gz * s.slope[1];
+            }
             for ch in 0..3 {
                 sc[ch] += p.color[ch] * al * t;
             }
-            sd += p.depth * al * t;
+            sd += ct.depth * al * t;
             sa += al * t;
             if ct.clamped {
                 continue;
@@ -462,6 +494,7 @@ fn composite_backward(
         mean2: g_mean2,
         cov: g_cov,
         depth: g_depth,
+        slope: g_slope,
         color: g_color,
         opacity: g_opacity,
     }
@@ -542,6 +575,7 @@ pub fn backward64(
         mean2: g_mean2,
         cov: g_cov,
         depth: g_depth,
+        slope: g_slope,
         color: g_color,
         opacity: g_opacity,
     } = composite_backward(&fwd, d_rgb, d_depth, d_alpha);
@@ -582,12 +616,19 @@ pub fn backward64(
             g_cov[k][2],
         );
         let t = p.j * w;
-        let g_sigma3 = t.transpose() * gs2 * t;
+        let mut g_sigma3 = t.transpose() * gs2 * t;
         let g_t = 2.0 * gs2 * t * p.sigma3;
         let g_j = g_t * w.transpose();
         g_w_total += p.j.transpose() * g_t;
 
-        let gp = camera_point_grad(p, cam, &g_j, g_mean2[k], g_depth[k]);
+        let mut gp = camera_point_grad(p, cam, &g_j, g_mean2[k], g_depth[k]);
+        if let Some(s) = &p.slope {
+            // The slope's μ and Σ_c = W Σ₃ Wᵀ.
+            let (g_mu, g_sc) = s.backward(g_slope[k]);
+            gp += g_mu;
+            g_sigma3 += w.transpose() * g_sc * w;
+            g_w_total += 2.0 * g_sc * w * p.sigma3;
+        }
         let g_mean = w.transpose() * gp;
         grads.means[i] = [g_mean.x, g_mean.y, g_mean.z];
         g_rho += gp;

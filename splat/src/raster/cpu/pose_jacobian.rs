@@ -12,8 +12,9 @@ use nalgebra::{Matrix2x3, Matrix3, Vector3};
 /// [ρ, φ].
 pub type PoseJacobian64 = [[f64; 6]; 5];
 
-/// ∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, depth)/∂ξ of one projected Gaussian.
-fn projection_pose_jacobian(p: &Projected, cam: &Camera) -> [[f64; 6]; 6] {
+/// ∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, slope.x, slope.y)/∂ξ of one projected
+/// Gaussian (the slope rows zero without [`RasterParams::planar_depth`]).
+fn projection_pose_jacobian(p: &Projected, cam: &Camera) -> [[f64; 6]; 8] {
     let w = cam
         .world_to_camera
         .rotation
@@ -23,7 +24,7 @@ fn projection_pose_jacobian(p: &Projected, cam: &Camera) -> [[f64; 6]; 6] {
     let (x, y, z) = (pc.x, pc.y, pc.z);
     let (fx, fy) = (cam.fx, cam.fy);
     let t = p.j * w;
-    let mut out = [[0.0; 6]; 6];
+    let mut out = [[0.0; 6]; 8];
     for k in 0..6 {
         let (dpc, dw) = if k < 3 {
             (Vector3::ith(k, 1.0), Matrix3::zeros())
@@ -53,13 +54,21 @@ fn projection_pose_jacobian(p: &Projected, cam: &Camera) -> [[f64; 6]; 6] {
         out[3][k] = 0.5 * (ds[(0, 1)] + ds[(1, 0)]);
         out[4][k] = ds[(1, 1)];
         out[5][k] = dz;
+        if let Some(s) = &p.slope {
+            // Σ_c = W Σ₃ Wᵀ.
+            let dsc = dw * p.sigma3 * w.transpose() + w * p.sigma3 * dw.transpose();
+            let d = s.differential(&dpc, &dsc);
+            out[6][k] = d[0];
+            out[7][k] = d[1];
+        }
     }
     out
 }
 
 /// The render and its per-pixel pose Jacobian by forward-mode differentiation of the
 /// front-to-back compositing: with α_k and T_k as composited,
-/// ∂C = Σ c_k ∂(α_k T_k), ∂D = Σ z_k ∂(α_k T_k) + ∂z_k α_k T_k, ∂A = Σ ∂(α_k T_k),
+/// ∂C = Σ c_k ∂(α_k T_k), ∂D = Σ z_k ∂(α_k T_k) + ∂z_k α_k T_k, ∂A = Σ ∂(α_k T_k)
+/// (z_k the Gaussian's depth at the pixel, planar with [`RasterParams::planar_depth`]),
 /// ∂T_{k+1} = ∂T_k (1 − α_k) − T_k ∂α_k. Used by Gauss–Newton tracking; the oracle of the
 /// WGSL `rasterize_pose_jacobian`.
 pub fn pose_jacobian64(
@@ -68,7 +77,7 @@ pub fn pose_jacobian64(
     params: &RasterParams,
 ) -> Result<(Render64, Vec<PoseJacobian64>), RasterError> {
     let fwd = forward(g, cam, params)?;
-    let pj: Vec<[[f64; 6]; 6]> = fwd
+    let pj: Vec<[[f64; 6]; 8]> = fwd
         .projected
         .iter()
         .map(|p| projection_pose_jacobian(p, cam))
@@ -97,7 +106,12 @@ pub fn pose_jacobian64(
                     for ch in 0..3 {
                         jm[ch][m] += p.color[ch] * dw;
                     }
-                    jm[3][m] += p.depth * dw + pg[5][m] * al * t;
+                    // z = depth + slope · (pixel − mean2).
+                    let dz = pg[5][m] + pg[6][m] * ct.offset[0] + pg[7][m] * ct.offset[1]
+                        - p.slope
+                            .as_ref()
+                            .map_or(0.0, |s| s.slope[0] * pg[0][m] + s.slope[1] * pg[1][m]);
+                    jm[3][m] += ct.depth * dw + dz * al * t;
                     jm[4][m] += dw;
                     dt[m] = dt[m] * (1.0 - al) - t * da;
                 }

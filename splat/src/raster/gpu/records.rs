@@ -16,7 +16,7 @@ pub const TILE: u32 = 8;
 pub const GROUP_1D: u32 = 64;
 /// Floats of one entry's 2D gradient partials and of one Gaussian's sum of them (`NV` of
 /// `raster_backward.wgsl`).
-pub const GRAD2D_FLOATS: usize = 10;
+pub const GRAD2D_FLOATS: usize = 12;
 /// Floats of one Gaussian's gradient (`NOUT` of `raster_backward.wgsl`).
 pub const GRAD_FLOATS: usize = 20;
 /// Bytes of the camera uniform (`struct Camera`).
@@ -24,17 +24,17 @@ pub const CAMERA_BYTES: usize = std::mem::size_of::<CameraUniform>();
 /// Bytes of one Gaussian record (`struct Gaussian`).
 pub const GAUSSIAN_BYTES: usize = std::mem::size_of::<GaussianGpu>();
 /// Bytes of one projected Gaussian (`struct Projected`).
-pub const PROJECTED_BYTES: u64 = 64;
+pub const PROJECTED_BYTES: u64 = 80;
 /// Bytes of one sorted entry's record (`RECORD_VEC4S` vec4 of f32 in the shaders: position and
-/// eigenframe, culling frame and opacity, covariance, colour and depth).
-pub const RECORD_BYTES: u64 = 64;
+/// eigenframe, culling frame and opacity, covariance, colour and depth, depth slope).
+pub const RECORD_BYTES: u64 = 80;
 /// Bytes of one tile entry (a `vec4<u32>`: tile, depth bits, emit position, Gaussian) in the
 /// `entries` and sort `scratch` buffers.
 pub const ENTRY_BYTES: u64 = 16;
 /// Bytes of one pixel of the output images (`out_rgba`, `out_aux`: one `vec4<f32>` each).
 pub const PIXEL_BYTES: u64 = 16;
 /// vec4 rows of one Gaussian's projection pose Jacobian (`PJ_ROWS` of `raster_jacobian.wgsl`).
-pub const POSE_JACOBIAN_ROWS: u64 = 12;
+pub const POSE_JACOBIAN_ROWS: u64 = 16;
 /// vec4 rows of one pixel's pose Jacobian (`OUT_ROWS` of `raster_jacobian.wgsl`).
 pub const PIXEL_JACOBIAN_ROWS: u64 = 10;
 
@@ -122,7 +122,7 @@ impl CameraUniform {
             lims: [
                 (1.3 * 0.5 * f64::from(w) / cam.fx) as f32,
                 (1.3 * 0.5 * f64::from(h) / cam.fy) as f32,
-                0.0,
+                if params.planar_depth { 1.0 } else { 0.0 },
                 0.0,
             ],
         }
