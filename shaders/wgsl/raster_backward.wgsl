@@ -86,6 +86,8 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     let hi_start = workgroupUniformLoad(&wg_hi);
     let mode = AA_MODE;
     let planar = cam.lims.z > 0.5;
+    // The partials written: the slope's two only with planar depth (the buffer is zeroed).
+    let nv = select(NV - 2u, NV, planar);
     let n_entries = hi_start - range.x;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
     for (var chunk = 0u; chunk < n_chunks; chunk++) {
@@ -147,15 +149,16 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
                 }
             }
             if (any) { atomicOr(&wg_any[cset + j], 1u); }
-            for (var v = 0u; v < NV; v++) {
+            for (var v = 0u; v < nv; v++) {
                 shared_partials[(j * NV + v) * LANES + li] = vals[v];
             }
         }
         workgroupBarrier();
         // Fixed-order sums over the 16 invocations: invocation li handles (entry, value) slots.
-        for (var slot = li; slot < CHUNK * NV; slot += LANES) {
-            let j = slot / NV;
-            let v = slot % NV;
+        for (var s = li; s < CHUNK * nv; s += LANES) {
+            let j = s / nv;
+            let v = s % nv;
+            let slot = j * NV + v;
             if (j < hi - range.x && atomicLoad(&wg_any[cset + j]) != 0u) {
                 var acc = 0.0;
                 for (var q = 0u; q < LANES; q++) {
@@ -179,8 +182,9 @@ fn reduce_entries(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     if (p.valid == 1u) {
         let count = (p.rect.y - p.rect.x) * (p.rect.w - p.rect.z);
         let start = offsets[i];
+        let nv = select(NV - 2u, NV, cam.lims.z > 0.5);
         for (var e = start; e < start + count; e++) {
-            for (var v = 0u; v < NV; v++) {
+            for (var v = 0u; v < nv; v++) {
                 acc[v] += partials[e * NV + v];
             }
         }
@@ -236,7 +240,7 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let s1 = sigma3 * pr.t1;
     let gT0 = 2.0 * (ga * s0 + 0.5 * gb * s1);
     let gT1 = 2.0 * (0.5 * gb * s0 + gcv * s1);
-    var g_sigma3 = ga * outer(pr.t0, pr.t0) + 0.5 * gb * (outer(pr.t0, pr.t1) + outer(pr.t1, pr.t0)) + gcv * outer(pr.t1, pr.t1);
+    let g_sigma3 = ga * outer(pr.t0, pr.t0) + 0.5 * gb * (outer(pr.t0, pr.t1) + outer(pr.t1, pr.t0)) + gcv * outer(pr.t1, pr.t1);
     // ∂L/∂J rows: W gT_r; ∂L/∂W from the covariance: Jᵀ g_T = j0 gT0ᵀ + j1 gT1ᵀ.
     let gJ0 = pr.w * gT0;
     let gJ1 = pr.w * gT1;
@@ -263,10 +267,16 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     gp.y += gm.y * fy / z;
     gp.z += -gm.x * fx * x / (z * z) - gm.y * fy * y / (z * z);
     gp.z += gdep;
+    // The depth slope's share of the log-scale and rotation gradients.
+    var slope_gls = vec3<f32>(0.0);
+    var slope_gr = mat3x3<f32>(vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0));
     if (cam.lims.z > 0.5) {
         let sl = depth_slope(pr, cam);
         if (sl.ok) {
-            // The slope's μ and Σ_c = W Σ₃ Wᵀ (splat::raster::planar::DepthSlope::backward).
+            // The slope's μ and P = W R S⁻² Rᵀ Wᵀ (splat::raster::planar::DepthSlope::backward).
+            // Through P directly, so that nothing of the size of 1/s² has to cancel in f32:
+            // ∂L/∂W = −2 P (∂L/∂P) W (from P W Σ₃ = W); with B = Aᵀ (∂L/∂P) A (A = W R),
+            // ∂L/∂ln s_k = −2 B_kk / s_k² and ∂L/∂R = 2 R B S⁻².
             let g_slope = vec2<f32>(grads2d[b + 10u], grads2d[b + 11u]);
             let mz = pr.pc.z;
             let f = cam.intr.xy;
@@ -278,12 +288,15 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
             let q2 = sl.q * sl.q;
             var g_mu = sl.h * (sl.p * a) + (2.0 * av * mz / q2) * sl.v;
             g_mu.z += g_mz - av / sl.q;
-            let g_p = sl.h * outer(a, pr.pc) + (av * mz / q2) * outer(pr.pc, pr.pc);
-            let g_sc0 = -1.0 * (sl.p * g_p * sl.p);
-            let g_sc = 0.5 * (g_sc0 + transpose(g_sc0));
+            let g_p0 = sl.h * outer(a, pr.pc) + (av * mz / q2) * outer(pr.pc, pr.pc);
+            let g_p = 0.5 * (g_p0 + transpose(g_p0));
             gp += g_mu;
-            g_sigma3 += transpose(pr.w) * g_sc * pr.w;
-            g_w += 2.0 * g_sc * pr.w * sigma3;
+            g_w += -2.0 * (sl.p * g_p * pr.w);
+            let am = pr.w * pr.rg;
+            let bm = transpose(am) * g_p * am;
+            let is2 = 1.0 / (pr.s * pr.s);
+            slope_gls = -2.0 * vec3<f32>(bm[0].x, bm[1].y, bm[2].z) * is2;
+            slope_gr = 2.0 * pr.rg * mat3x3<f32>(bm[0] * is2.x, bm[1] * is2.y, bm[2] * is2.z);
         }
     }
     let g_mean = transpose(pr.w) * gp;
@@ -301,11 +314,12 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     grads_out[o + 19u] = phi.z;
     // Σ₃ = M Mᵀ, M = R S.
     let g_m = 2.0 * g_sigma3 * pr.m;
-    let gls = vec3<f32>(dot(g_m[0], pr.rg[0]) * pr.s.x, dot(g_m[1], pr.rg[1]) * pr.s.y, dot(g_m[2], pr.rg[2]) * pr.s.z);
+    let gls = vec3<f32>(dot(g_m[0], pr.rg[0]) * pr.s.x, dot(g_m[1], pr.rg[1]) * pr.s.y, dot(g_m[2], pr.rg[2]) * pr.s.z)
+        + slope_gls;
     grads_out[o + 3u] = gls.x;
     grads_out[o + 4u] = gls.y;
     grads_out[o + 5u] = gls.z;
-    let g_r = mat3x3<f32>(g_m[0] * pr.s.x, g_m[1] * pr.s.y, g_m[2] * pr.s.z);
+    let g_r = mat3x3<f32>(g_m[0] * pr.s.x, g_m[1] * pr.s.y, g_m[2] * pr.s.z) + slope_gr;
     let gq = rotation_grad(pr.q, g_r);
     let gq_raw = (gq - pr.q * dot(gq, pr.q)) / pr.qn;
     grads_out[o + 6u] = gq_raw.x;

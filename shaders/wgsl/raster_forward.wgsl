@@ -13,7 +13,7 @@
 @group(0) @binding(5) var<storage, read_write> ranges: array<vec2<u32>>;
 @group(0) @binding(6) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_aux: array<vec4<f32>>;
-// Per sorted entry, what compositing reads, in three vec4 (see `gather_records`).
+// Per sorted entry, what compositing reads, in RECORD_VEC4S vec4 (see `gather_records`).
 @group(0) @binding(8) var<storage, read_write> records: array<vec4<f32>>;
 
 // Per tile: the number of entries (counted in `project`, then turned into the start of the
@@ -178,8 +178,9 @@ fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 // One invocation per sorted entry: the entry's Gaussian as RECORD_VEC4S vec4 in entry order, so
 // the compositing loops read consecutive records (the first two decide whether a pixel is
 // reached; on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
-// [4k] mean2.x, mean2.y, cos θ, sin θ; [4k+1] the culling frame's inv.x, inv.y, margin, opacity;
-// [4k+2] cov.a, cov.b, cov.c, det; [4k+3] colour, depth; [4k+4] the depth slope (planar depth).
+// [5k] mean2.x, mean2.y, cos θ, sin θ; [5k+1] the culling frame's inv.x, inv.y, margin, opacity;
+// [5k+2] cov.a, cov.b, cov.c, det; [5k+3] colour, depth; [5k+4] the depth slope (written and read
+// only with planar depth).
 @compute @workgroup_size(64)
 fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let k = gid.x + gid.y * nwg.x * 64u;
@@ -190,7 +191,7 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     records[RECORD_VEC4S * k + 1u] = vec4<f32>(cf.inv, cf.margin, p.opacity);
     records[RECORD_VEC4S * k + 2u] = vec4<f32>(p.cov, p.det);
     records[RECORD_VEC4S * k + 3u] = vec4<f32>(p.color, p.depth);
-    records[RECORD_VEC4S * k + 4u] = p.slope;
+    if (cam.lims.z > 0.5) { records[RECORD_VEC4S * k + 4u] = p.slope; }
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;

@@ -1,7 +1,8 @@
 // Forward-mode pose Jacobian of the render, for Gauss–Newton tracking. Runs after a forward pass
 // (same projected records, sorted entries and tile ranges):
 //
-// 1. `project_pose_jacobian`, one invocation per Gaussian: ∂(mean2, cov, depth)/∂ξ for the left
+// 1. `project_pose_jacobian`, one invocation per Gaussian: ∂(mean2, cov, depth, depth slope)/∂ξ
+//    for the left
 //    perturbation T_cw ← exp(ξ) T_cw, ξ = [ρ, φ] (p_c moves by ρ + φ × p_c, W by φ× W);
 // 2. `rasterize_pose_jacobian`, one invocation per pixel: the front-to-back compositing of
 //    `rasterize` (same acceptance tests, same order) carrying ∂T (a 6-vector) along:
@@ -69,12 +70,12 @@ fn project_pose_jacobian(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
         if (pr.clamp_y) { dj1.z = fy * cy * dz / (z * z); } else { dj1.z = -fy * (dpc.y * z - 2.0 * y * dz) / (z * z * z); }
         let dt0 = dj0 * pr.w + pr.j0 * dw;
         let dt1 = dj1 * pr.w + pr.j1 * dw;
-        // The slope's differential (splat::raster::planar::DepthSlope::differential), with
-        // Σ_c = W Σ₃ Wᵀ.
+        // The slope's differential (splat::raster::planar::DepthSlope::differential): P turns
+        // with the camera, [e]×P − P[e]× (unchanged by a translation).
         var ds = vec2<f32>(0.0);
         if (sl.ok) {
-            let dsc = dw * sigma3 * transpose(pr.w) + pr.w * sigma3 * transpose(dw);
-            let dp = -1.0 * (sl.p * dsc * sl.p);
+            var dp = mat3x3<f32>(vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0));
+            if (k >= 3u) { dp = skew3(e) * sl.p - sl.p * skew3(e); }
             let dv = dp * pc + sl.p * dpc;
             let dq = 2.0 * dot(sl.v, dpc) + dot(pc, dp * pc);
             let dh = -dz / sl.q + z * dq / (sl.q * sl.q);

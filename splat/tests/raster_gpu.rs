@@ -288,3 +288,60 @@ fn gpu_pose_jacobian_matches_the_cpu_reference_in_every_mode() {
         }
     }
 }
+
+/// Planar depth on surfels: the 10k scene with every Gaussian flattened 300:1 along its third
+/// axis, and opacities up to sigmoid(6) so that many contributions are clamped at α_max, with
+/// depth alone upstream. The slope's derivatives go through P = A S⁻² Aᵀ, whose entries are
+/// 10⁵ times those of the rest here; the GPU's f32 gradients and pose Jacobian must follow the
+/// f64 reference as closely with planar depth as with centre depths on the same scene (whose
+/// f32 error is itself 1e-3 to 5e-3 on these flat, saturated blobs).
+#[test]
+fn gpu_planar_depth_follows_the_reference_on_flat_gaussians() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(96, 64);
+    let mut g = scene(10_000, &cam, &mut Rng::new(13));
+    for (i, ls) in g.log_scales.iter_mut().enumerate() {
+        ls[2] = ls[1] - 300f32.ln();
+        g.opacity_logits[i] = g.opacity_logits[i].abs() * 2.0;
+    }
+    let np = (cam.width * cam.height) as usize;
+    let mut rng = Rng::new(79);
+    let d_rgb: Vec<[f32; 3]> = vec![[0.0; 3]; np];
+    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    let d_alpha: Vec<f32> = vec![0.0; np];
+    let errors = |planar: bool| {
+        let p = RasterParams {
+            planar_depth: planar,
+            ..Default::default()
+        };
+        let c = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
+        let (_, _, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+        let o = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
+        let flat3 = |v: &[[f64; 3]]| v.iter().flatten().copied().collect::<Vec<f64>>();
+        let flat4 = |v: &[[f64; 4]]| v.iter().flatten().copied().collect::<Vec<f64>>();
+        let (_, cj) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
+        let oj = r.pose_jacobian(ctx, &state).unwrap();
+        let a: Vec<f64> = oj.iter().flat_map(|j| j[3].map(f64::from)).collect();
+        let b: Vec<f64> = cj.iter().flat_map(|j| j[3]).collect();
+        [
+            ("means", rel(&flat3(&o.means), &flat3(&c.means))),
+            (
+                "log-scales",
+                rel(&flat3(&o.log_scales), &flat3(&c.log_scales)),
+            ),
+            ("rotations", rel(&flat4(&o.rotations), &flat4(&c.rotations))),
+            ("pose", rel(&o.pose, &c.pose)),
+            ("depth pose Jacobian", rel(&a, &b)),
+        ]
+    };
+    let centre = errors(false);
+    let planar = errors(true);
+    println!("flat: centre depths {centre:?}\nflat: planar depths {planar:?}");
+    for ((name, ec), (_, ep)) in centre.iter().zip(&planar) {
+        assert!(
+            *ep < 2.0 * ec + 1e-4 && *ep < 1e-2,
+            "flat {name}: relative error {ep:.2e} with planar depth, {ec:.2e} without"
+        );
+    }
+}

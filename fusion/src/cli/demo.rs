@@ -154,6 +154,7 @@ fn visual(args: &DemoArgs, seq: &Sequence) -> anyhow::Result<Visual> {
         max_diff: 0.02,
         rpe_delta: 1,
         aa: args.aa.parse().map_err(anyhow::Error::msg)?,
+        planar_depth: false,
         spp: 4,
         gpu: true,
     };

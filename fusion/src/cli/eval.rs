@@ -35,6 +35,10 @@ pub struct EvalArgs {
     /// Anti-aliasing mode of the map renders: eaa, mip or point.
     #[arg(long, default_value = "eaa")]
     aa: String,
+    /// Render each Gaussian's depth planar across its footprint, as a run made with
+    /// `planar_depth` does (default: its centre's depth).
+    #[arg(long)]
+    planar_depth: bool,
     /// Timestamp association tolerance, seconds.
     #[arg(long, default_value_t = 0.02)]
     max_diff: f64,
@@ -176,6 +180,7 @@ fn options(args: &EvalArgs) -> anyhow::Result<EvalOptions> {
         max_diff: args.max_diff,
         rpe_delta: args.rpe_delta,
         aa: args.aa.parse().map_err(anyhow::Error::msg)?,
+        planar_depth: args.planar_depth,
         spp: args.spp.clamp(1, 64),
         gpu: match args.renderer.as_str() {
             "gpu" => true,

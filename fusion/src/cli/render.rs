@@ -39,6 +39,10 @@ pub struct RenderArgs {
     /// Anti-aliasing: eaa, mip or point.
     #[arg(long, default_value = "eaa")]
     aa: String,
+    /// Each Gaussian's depth planar across its footprint (a map trained with `planar_depth`);
+    /// default: its centre's depth.
+    #[arg(long)]
+    planar_depth: bool,
     /// Output directory: rgb.png, rgb.exr, depth.exr (α-weighted depth), alpha.exr.
     #[arg(long)]
     out: PathBuf,
@@ -104,6 +108,7 @@ pub fn run(a: RenderArgs) -> anyhow::Result<()> {
     };
     let params = RasterParams {
         aa,
+        planar_depth: a.planar_depth,
         ..Default::default()
     };
     let start = Instant::now();

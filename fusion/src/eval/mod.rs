@@ -131,6 +131,9 @@ pub struct EvalOptions {
     pub rpe_delta: usize,
     /// Anti-aliasing mode of the map renders.
     pub aa: AntiAliasing,
+    /// Render each Gaussian's depth planar across its footprint (a run made with
+    /// `planar_depth`); false: its centre's depth.
+    pub planar_depth: bool,
     /// Supersampling of the re-rendered ground truth (samples per axis).
     pub spp: u32,
     /// Render the map with the WGSL rasterizer (true) or the f64 CPU reference (false).
@@ -471,6 +474,7 @@ fn protocol_json(
         "every": opts.every,
         "scales": opts.scales,
         "aa": format!("{:?}", opts.aa).to_lowercase(),
+        "depth_render": if opts.planar_depth { "planar per-Gaussian depth (the densest point along each pixel's ray)" } else { "each Gaussian's centre depth" },
         "renderer": if opts.gpu { "splat WGSL rasterizer (f32), black background" } else { "splat CPU reference rasterizer (f64), black background" },
         "ground_truth_images": "datasets-synth ray casting re-rendered at each scale at the ground-truth pose (scene.json), stratified jittered supersampling",
         "ground_truth_spp": spp_text(opts.spp),

@@ -189,6 +189,7 @@ impl<'a> MapRenders<'a> {
         let cam = camera_at(k, &self.est.trajectory.poses[ei]);
         let params = RasterParams {
             aa: self.opts.aa,
+            planar_depth: self.opts.planar_depth,
             ..Default::default()
         };
         let out = match &self.gpu {

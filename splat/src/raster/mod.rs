@@ -41,7 +41,8 @@ impl std::str::FromStr for AntiAliasing {
 }
 
 /// Thresholds and options of the rasterizer (the same in every implementation, except
-/// [`RasterParams::eaa_quadrature_only`], which only the CPU reference reads).
+/// [`RasterParams::eaa_quadrature_only`], which only the CPU reference reads, and
+/// [`RasterParams::planar_depth`], which the bench's naive baseline kernel ignores).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RasterParams {
     /// Anti-aliasing mode.

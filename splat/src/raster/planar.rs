@@ -3,22 +3,30 @@
 //! the centre ray, instead of its centre's depth at every pixel it covers.
 //!
 //! Along the ray d = (x, y, 1) of normalised image coordinates, a Gaussian with camera-frame
-//! mean μ and covariance Σ is densest at t*(d) = dᵀPμ / dᵀPd (P = Σ⁻¹), whose z-depth is t*
-//! itself. At the centre ray d₀ = μ / μ_z, t* = μ_z and ∂t*/∂d = −(μ_z² / q) Pμ with
-//! q = μᵀPμ, so per pixel
+//! mean μ and covariance Σ (precision P = Σ⁻¹) is densest at t*(d) = dᵀPμ / dᵀPd, whose
+//! z-depth is t* itself. At the centre ray d₀ = μ / μ_z, t* = μ_z and ∂t*/∂d = −(μ_z² / q) Pμ
+//! with q = μᵀPμ, so per pixel
 //!
 //! z(u, v) = μ_z + s · (u − u₀, v − v₀),  s = (σ_x μ_z / f_x, σ_y μ_z / f_y),
-//! σ = −(μ_z / q) (Pμ)_{x,y}.
+//! σ = −(μ_z / q) (Pμ)_{x,y} = ∂ ln z / ∂(x, y).
 //!
-//! For a Gaussian flattened on a surface, σ is the surface's depth gradient (its tangent of
-//! inclination in the normalised image plane), so overlapping blobs on a slanted wall all
-//! render the wall's own depth at a pixel and compositing order no longer biases it. σ is
-//! saturated smoothly, σ' = σ / √(1 + |σ|² / K²) with K = [`SLOPE_LIMIT`] (about 76° of
-//! inclination), so that a blob seen edge-on cannot throw its depth far across its footprint.
+//! For a Gaussian flattened on a surface with normal n, σ = −n_xy / (n · d₀), the surface's own
+//! depth gradient, so overlapping blobs on a slanted wall all render, to first order, the wall's
+//! depth at a pixel, and compositing order no longer biases it. σ is saturated smoothly,
+//! σ' = σ / √(1 + |σ|² / K²) with K = [`SLOPE_LIMIT`] (on the optical axis, a surface inclined
+//! by about 76°), so that a blob seen edge-on cannot throw its depth far across its footprint.
 //!
-//! [`DepthSlope`] holds the slope and what its derivatives need: the reverse mode for the
-//! backward pass and the forward mode for the pose Jacobian, both checked against finite
-//! differences in the tests below and end to end in `splat/tests/raster_cpu.rs`.
+//! The depth is linear in the offset: on a flat Gaussian the exact plane depth is
+//! μ_z / (1 − σ·Δ) (Δ the offset in normalised coordinates), so the linear form lies in front
+//! of it by about μ_z (σ·Δ)², negligible across a small footprint and a few per cent at the
+//! edge of a large, steep one. It is not clamped: far out in a large Gaussian's footprint it
+//! can fall below the near plane.
+//!
+//! [`DepthSlope`] takes P, which callers build from the Gaussian's axes and scales (P = A S⁻² Aᵀ,
+//! A = W R its axes in the camera frame) rather than by inverting Σ, and holds what the
+//! derivatives need: the reverse mode for the backward pass (∂L/∂μ and ∂L/∂P), and the forward
+//! mode for the pose Jacobian (a camera rotation ω changes P by [ω]×P − P[ω]×). Both are checked
+//! against finite differences in the tests below and end to end in `splat/tests/raster_cpu.rs`.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -41,13 +49,19 @@ pub struct DepthSlope {
     f: [f64; 2],
 }
 
+/// The precision matrix A S⁻² Aᵀ of a Gaussian with axes `a` (columns, orthonormal) and
+/// scales `scale`.
+pub fn precision(a: &Matrix3<f64>, scale: &[f64; 3]) -> Matrix3<f64> {
+    let d = Matrix3::from_diagonal(&Vector3::from(scale.map(|s| 1.0 / (s * s))));
+    let p = a * d * a.transpose();
+    0.5 * (p + p.transpose())
+}
+
 impl DepthSlope {
-    /// The slope of a Gaussian with camera-frame mean `mu` and covariance `sigma_c` under focal
-    /// lengths `fx`, `fy`; `None` (a flat depth, no derivatives) where Σ is not invertible or
-    /// the result is not finite.
-    pub fn new(mu: &Vector3<f64>, sigma_c: &Matrix3<f64>, fx: f64, fy: f64) -> Option<Self> {
-        let p = sigma_c.try_inverse()?;
-        let p = 0.5 * (p + p.transpose());
+    /// The slope of a Gaussian with camera-frame mean `mu` and precision matrix `p` (symmetric)
+    /// under focal lengths `fx`, `fy`; `None` (a flat depth, no derivatives) where the result
+    /// is not finite.
+    pub fn new(mu: &Vector3<f64>, p: &Matrix3<f64>, fx: f64, fy: f64) -> Option<Self> {
         let v = p * mu;
         let q = mu.dot(&v);
         if !(q > 0.0 && q.is_finite()) {
@@ -65,7 +79,7 @@ impl DepthSlope {
         Some(Self {
             slope,
             mu: *mu,
-            p,
+            p: *p,
             v,
             q,
             h,
@@ -74,6 +88,11 @@ impl DepthSlope {
             sat,
             f: [fx, fy],
         })
+    }
+
+    /// The precision matrix P.
+    pub fn precision(&self) -> &Matrix3<f64> {
+        &self.p
     }
 
     /// ∂σ'/∂σ applied to `x` (symmetric).
@@ -87,7 +106,7 @@ impl DepthSlope {
         ]
     }
 
-    /// Reverse mode: ∂L/∂μ and ∂L/∂Σ (symmetric) from ∂L/∂slope.
+    /// Reverse mode: ∂L/∂μ and ∂L/∂P (symmetric) from ∂L/∂slope.
     pub fn backward(&self, g_slope: [f64; 2]) -> (Vector3<f64>, Matrix3<f64>) {
         let mu = &self.mu;
         let mz = mu.z;
@@ -101,21 +120,19 @@ impl DepthSlope {
         let mut g_mu = self.h * (self.p * a) + (2.0 * av * mz / q2) * self.v;
         g_mu.z += g_mz_direct - av / self.q;
         let g_p = self.h * a * mu.transpose() + (av * mz / q2) * mu * mu.transpose();
-        let g_s = -(self.p * g_p * self.p);
-        (g_mu, 0.5 * (g_s + g_s.transpose()))
+        (g_mu, 0.5 * (g_p + g_p.transpose()))
     }
 
-    /// Forward mode: the slope's differential for a change `d_mu` of the mean and `d_sigma`
-    /// of the covariance.
-    pub fn differential(&self, d_mu: &Vector3<f64>, d_sigma: &Matrix3<f64>) -> [f64; 2] {
+    /// Forward mode: the slope's differential for a change `d_mu` of the mean and `dp` of the
+    /// precision matrix.
+    pub fn differential(&self, d_mu: &Vector3<f64>, dp: &Matrix3<f64>) -> [f64; 2] {
         let mu = &self.mu;
         let mz = mu.z;
-        let dp = -(self.p * d_sigma * self.p);
         let dv = dp * mu + self.p * d_mu;
         let dq = 2.0 * self.v.dot(d_mu) + mu.dot(&(dp * mu));
         let dh = -d_mu.z / self.q + mz * dq / (self.q * self.q);
-        let d_sigma_n = [dh * self.v.x + self.h * dv.x, dh * self.v.y + self.h * dv.y];
-        let d_sat = self.saturation_derivative(d_sigma_n);
+        let d_sigma = [dh * self.v.x + self.h * dv.x, dh * self.v.y + self.h * dv.y];
+        let d_sat = self.saturation_derivative(d_sigma);
         [
             (d_sat[0] * mz + self.sat[0] * d_mu.z) / self.f[0],
             (d_sat[1] * mz + self.sat[1] * d_mu.z) / self.f[1],
@@ -131,18 +148,23 @@ mod tests {
         0.5 * (m + m.transpose())
     }
 
+    /// Orthonormal axes whose third is `n`.
+    fn frame(n: Vector3<f64>) -> Matrix3<f64> {
+        let n = n.normalize();
+        let t1 = n.cross(&Vector3::x()).normalize();
+        let t2 = n.cross(&t1);
+        Matrix3::from_columns(&[t1, t2, n])
+    }
+
     /// A Gaussian flattened on the plane n·X = c renders that plane's depth gradient.
     #[test]
     fn a_flat_gaussian_on_a_slanted_plane_has_the_planes_depth_gradient() {
         let n = Vector3::new(0.3, -0.2, -1.0).normalize();
         let mu = Vector3::new(0.1, 0.05, 2.0);
-        // Σ = tangent directions at 5 cm, the normal at 0.5 mm.
-        let t1 = n.cross(&Vector3::x()).normalize();
-        let t2 = n.cross(&t1);
-        let sigma = 0.05f64.powi(2) * (t1 * t1.transpose() + t2 * t2.transpose())
-            + 0.0005f64.powi(2) * n * n.transpose();
+        // 5 cm across the surface, 0.5 mm along its normal.
+        let p = precision(&frame(n), &[0.05, 0.05, 0.0005]);
         let (fx, fy) = (80.0, 80.0);
-        let s = DepthSlope::new(&mu, &sigma, fx, fy).unwrap();
+        let s = DepthSlope::new(&mu, &p, fx, fy).unwrap();
         // The plane's depth along the ray of pixel offset (du, dv) from the centre.
         let c = n.dot(&mu);
         let depth = |du: f64, dv: f64| {
@@ -165,47 +187,50 @@ mod tests {
         );
     }
 
+    /// A mean and a precision matrix of a general Gaussian.
     fn case() -> (Vector3<f64>, Matrix3<f64>) {
         let mu = Vector3::new(0.3, -0.2, 1.7);
         let a = Matrix3::new(0.04, 0.01, -0.02, 0.0, 0.03, 0.015, 0.01, -0.005, 0.012);
-        (mu, a * a.transpose() + Matrix3::identity() * 1e-5)
+        let sigma = a * a.transpose() + Matrix3::identity() * 1e-5;
+        (mu, sym(sigma.try_inverse().unwrap()))
     }
 
     #[test]
     fn the_reverse_mode_matches_finite_differences() {
-        let (mu, sigma) = case();
+        let (mu, p) = case();
         let (fx, fy) = (90.0, 70.0);
         let w = [0.7, -1.3];
-        let loss = |m: &Vector3<f64>, s: &Matrix3<f64>| {
-            let d = DepthSlope::new(m, s, fx, fy).unwrap();
+        let loss = |m: &Vector3<f64>, p: &Matrix3<f64>| {
+            let d = DepthSlope::new(m, p, fx, fy).unwrap();
             w[0] * d.slope[0] + w[1] * d.slope[1]
         };
-        let (g_mu, g_s) = DepthSlope::new(&mu, &sigma, fx, fy).unwrap().backward(w);
+        let (g_mu, g_p) = DepthSlope::new(&mu, &p, fx, fy).unwrap().backward(w);
         let e = 1e-7;
         for i in 0..3 {
             let mut a = mu;
             let mut b = mu;
             a[i] += e;
             b[i] -= e;
-            let fd = (loss(&a, &sigma) - loss(&b, &sigma)) / (2.0 * e);
+            let fd = (loss(&a, &p) - loss(&b, &p)) / (2.0 * e);
             assert!(
                 (fd - g_mu[i]).abs() < 1e-6 * (1.0 + fd.abs()),
                 "mu {i}: {fd} {}",
                 g_mu[i]
             );
         }
-        let e = 1e-9;
+        // P's entries are of the order of 10³: steps of 10⁻³.
+        let e = 1e-3;
         for i in 0..3 {
             for j in 0..3 {
                 let mut d = Matrix3::zeros();
                 d[(i, j)] = e;
                 let d = sym(d) * 2.0;
-                let fd = (loss(&mu, &(sigma + d)) - loss(&mu, &(sigma - d))) / (2.0 * e);
-                // dL = Σ G_ij dΣ_ij over the symmetric perturbation.
-                let an = (g_s.component_mul(&(d / e))).sum();
+                let fd = (loss(&mu, &(p + d)) - loss(&mu, &(p - d))) / (2.0 * e);
+                // dL = Σ G_ij dP_ij over the symmetric perturbation.
+                let an = (g_p.component_mul(&(d / e))).sum();
                 assert!(
-                    (fd - an).abs() < 1e-4 * (1.0 + fd.abs()),
-                    "sigma {i}{j}: {fd} {an}"
+                    (fd - an).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "P {i}{j}: {fd} {an}"
                 );
             }
         }
@@ -213,15 +238,15 @@ mod tests {
 
     #[test]
     fn the_forward_mode_matches_finite_differences() {
-        let (mu, sigma) = case();
+        let (mu, p) = case();
         let (fx, fy) = (90.0, 70.0);
         let d_mu = Vector3::new(0.2, -0.4, 0.3);
-        let d_sigma = sym(Matrix3::new(1.0, 0.3, -0.2, 0.1, 0.5, 0.4, -0.3, 0.2, 0.8)) * 1e-3;
-        let s0 = DepthSlope::new(&mu, &sigma, fx, fy).unwrap();
-        let an = s0.differential(&d_mu, &d_sigma);
+        let dp = sym(Matrix3::new(1.0, 0.3, -0.2, 0.1, 0.5, 0.4, -0.3, 0.2, 0.8)) * 100.0;
+        let s0 = DepthSlope::new(&mu, &p, fx, fy).unwrap();
+        let an = s0.differential(&d_mu, &dp);
         let e = 1e-6;
-        let a = DepthSlope::new(&(mu + e * d_mu), &(sigma + e * d_sigma), fx, fy).unwrap();
-        let b = DepthSlope::new(&(mu - e * d_mu), &(sigma - e * d_sigma), fx, fy).unwrap();
+        let a = DepthSlope::new(&(mu + e * d_mu), &(p + e * dp), fx, fy).unwrap();
+        let b = DepthSlope::new(&(mu - e * d_mu), &(p - e * dp), fx, fy).unwrap();
         for k in 0..2 {
             let fd = (a.slope[k] - b.slope[k]) / (2.0 * e);
             assert!(
@@ -232,16 +257,26 @@ mod tests {
         }
     }
 
+    /// A camera rotation ω turns P into exp(ω×) P exp(ω×)ᵀ: the differential [ω]×P − P[ω]×.
+    #[test]
+    fn a_rotation_changes_the_precision_by_the_commutator() {
+        let (_, p) = case();
+        let w = Vector3::new(0.3, -0.1, 0.2);
+        let wx = crate::lie::skew(&w);
+        let e = 1e-6;
+        let rot = |t: f64| nalgebra::Rotation3::from_scaled_axis(w * t).into_inner();
+        let fd = (rot(e) * p * rot(e).transpose() - rot(-e) * p * rot(-e).transpose()) / (2.0 * e);
+        let an = wx * p - p * wx;
+        assert!((fd - an).norm() < 1e-6 * an.norm(), "{fd} {an}");
+    }
+
     #[test]
     fn a_blob_seen_edge_on_saturates() {
         // A disc whose normal is nearly perpendicular to the view ray.
-        let n = Vector3::new(1.0, 0.0, -0.02).normalize();
+        let n = Vector3::new(1.0, 0.0, -0.02);
         let mu = Vector3::new(0.0, 0.0, 2.0);
-        let t1 = n.cross(&Vector3::y()).normalize();
-        let t2 = n.cross(&t1);
-        let sigma = 0.05f64.powi(2) * (t1 * t1.transpose() + t2 * t2.transpose())
-            + 1e-4f64.powi(2) * n * n.transpose();
-        let s = DepthSlope::new(&mu, &sigma, 80.0, 80.0).unwrap();
+        let p = precision(&frame(n), &[0.05, 0.05, 1e-4]);
+        let s = DepthSlope::new(&mu, &p, 80.0, 80.0).unwrap();
         // |σ'| < K, so |slope| < K μ_z / f.
         let limit = SLOPE_LIMIT * mu.z / 80.0;
         assert!(

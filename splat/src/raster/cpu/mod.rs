@@ -11,7 +11,7 @@ mod pose_jacobian;
 pub use pose_jacobian::{PoseJacobian64, pose_jacobian, pose_jacobian64};
 
 use super::footprint::{Footprint, footprint, radius};
-use super::planar::DepthSlope;
+use super::planar::{self, DepthSlope};
 use super::{Camera, Gradients, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::{Gaussians, SH_C0};
 use nalgebra::{Matrix2x3, Matrix3, Vector3};
@@ -236,7 +236,12 @@ fn project(g: &Gaussians64, i: usize, cam: &Camera, params: &RasterParams) -> Op
         return None;
     }
     let slope = if params.planar_depth {
-        DepthSlope::new(&p_cam, &(w * sigma3 * w.transpose()), cam.fx, cam.fy)
+        DepthSlope::new(
+            &p_cam,
+            &planar::precision(&(w * rot), &scale),
+            cam.fx,
+            cam.fy,
+        )
     } else {
         None
     };
@@ -623,11 +628,13 @@ pub fn backward64(
 
         let mut gp = camera_point_grad(p, cam, &g_j, g_mean2[k], g_depth[k]);
         if let Some(s) = &p.slope {
-            // The slope's μ and Σ_c = W Σ₃ Wᵀ.
-            let (g_mu, g_sc) = s.backward(g_slope[k]);
+            // The slope's μ and P = W Σ₃⁻¹ Wᵀ: ∂L/∂Σ₃ = −Σ₃⁻¹ Wᵀ (∂L/∂P) W Σ₃⁻¹, and
+            // ∂L/∂W = −2 P (∂L/∂P) W (from P W Σ₃ = W).
+            let (g_mu, g_p) = s.backward(g_slope[k]);
             gp += g_mu;
-            g_sigma3 += w.transpose() * g_sc * w;
-            g_w_total += 2.0 * g_sc * w * p.sigma3;
+            let pm = s.precision();
+            g_sigma3 -= w.transpose() * pm * g_p * pm * w;
+            g_w_total -= 2.0 * pm * g_p * w;
         }
         let g_mean = w.transpose() * gp;
         grads.means[i] = [g_mean.x, g_mean.y, g_mean.z];

@@ -55,9 +55,14 @@ fn projection_pose_jacobian(p: &Projected, cam: &Camera) -> [[f64; 6]; 8] {
         out[4][k] = ds[(1, 1)];
         out[5][k] = dz;
         if let Some(s) = &p.slope {
-            // Σ_c = W Σ₃ Wᵀ.
-            let dsc = dw * p.sigma3 * w.transpose() + w * p.sigma3 * dw.transpose();
-            let d = s.differential(&dpc, &dsc);
+            // P = W Σ₃⁻¹ Wᵀ turns with the camera: [e]×P − P[e]× (none under a translation).
+            let dp = if k < 3 {
+                Matrix3::zeros()
+            } else {
+                let ex = crate::lie::skew(&Vector3::ith(k - 3, 1.0));
+                ex * s.precision() - s.precision() * ex
+            };
+            let d = s.differential(&dpc, &dp);
             out[6][k] = d[0];
             out[7][k] = d[1];
         }

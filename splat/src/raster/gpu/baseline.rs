@@ -13,8 +13,9 @@ use crate::raster::{Camera, RasterParams};
 impl GpuRasterizer {
     /// Renders `g` at `cam` with the naive compositing loop (entries binned as for
     /// `params.aa`); the timings, when `timed`, are stage by stage as in [`Self::forward`]. With
-    /// `params.aa` = Point and `params.t_min` = 0 (no stop at saturation) the image is the one
-    /// [`Self::render`] gives, up to rounding. The pipeline is compiled on each call.
+    /// `params.aa` = Point, `params.t_min` = 0 (no stop at saturation) and centre depths (it
+    /// ignores `params.planar_depth`) the image is the one [`Self::render`] gives, up to
+    /// rounding. The pipeline is compiled on each call.
     pub fn render_naive_baseline(
         &self,
         ctx: &GpuContext,

@@ -7,7 +7,7 @@
 //! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
 //! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
 //! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
-//! → pack each sorted entry's Gaussian into a record of four vec4s → composite, one workgroup per
+//! → pack each sorted entry's Gaussian into a record of five vec4s → composite, one workgroup per
 //! 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
 //! constant), so each carries only its own footprint code. Results match [`super::cpu`] (f64) to
 //! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
