@@ -85,7 +85,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     if (li == 0u) { wg_hi = clamp(atomicLoad(&wg_last), range.x, range.y); }
     let hi_start = workgroupUniformLoad(&wg_hi);
     let mode = AA_MODE;
-    let planar = cam.lims.z > 0.5;
+    let planar = PLANAR;
     // The partials written: the slope's two only with planar depth (the buffer is zeroed).
     let nv = select(NV - 2u, NV, planar);
     let n_entries = hi_start - range.x;

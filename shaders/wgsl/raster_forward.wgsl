@@ -208,7 +208,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     var alpha_acc = 0.0;
     var last = range.x;
     let mode = AA_MODE;
-    let planar = cam.lims.z > 0.5;
+    let planar = PLANAR;
     for (var k = range.x; k < range.y; k++) {
         let a = records[RECORD_VEC4S * k];
         let d = pix - a.xy;

@@ -115,7 +115,7 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
     let mode = AA_MODE;
-    let planar = cam.lims.z > 0.5;
+    let planar = PLANAR;
     for (var k = range.x; k < range.y; k++) {
         let ra = records[RECORD_VEC4S * k];
         let d = pix - ra.xy;

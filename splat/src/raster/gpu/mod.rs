@@ -65,14 +65,14 @@ pub struct GpuRasterizer {
     emit: wgpu::ComputePipeline,
     tile_sort: wgpu::ComputePipeline,
     gather_records: wgpu::ComputePipeline,
-    rasterize: [wgpu::ComputePipeline; 3],
+    rasterize: [wgpu::ComputePipeline; 6],
     layout_bwd: wgpu::BindGroupLayout,
-    backward_tiles: [wgpu::ComputePipeline; 3],
+    backward_tiles: [wgpu::ComputePipeline; 6],
     reduce_entries: wgpu::ComputePipeline,
     project_backward: wgpu::ComputePipeline,
     layout_jac: wgpu::BindGroupLayout,
     project_pose_jacobian: wgpu::ComputePipeline,
-    rasterize_pose_jacobian: [wgpu::ComputePipeline; 3],
+    rasterize_pose_jacobian: [wgpu::ComputePipeline; 6],
     scan: PrefixSum,
 }
 
@@ -91,6 +91,7 @@ pub struct ForwardState {
     ranges_buf: wgpu::Buffer,
     aux_buf: wgpu::Buffer,
     records_buf: wgpu::Buffer,
+    /// The per-pixel pipelines' index ([`variant`]).
     mode: u32,
     n: u32,
     entries: u32,
@@ -301,9 +302,12 @@ impl GpuRasterizer {
         );
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
+        // One pipeline per anti-aliasing mode and depth rule ([`variant`]).
         let per_mode = |m: &wgpu::ShaderModule, entry: &str, l: &[&wgpu::BindGroupLayout]| {
-            [0.0, 1.0, 2.0]
-                .map(|mode| ctx.compute_pipeline_specialized(m, entry, l, &[("AA_MODE", mode)]))
+            std::array::from_fn::<_, 6, _>(|v| {
+                let constants = [("AA_MODE", (v % 3) as f64), ("PLANAR", (v / 3) as f64)];
+                ctx.compute_pipeline_specialized(m, entry, l, &constants)
+            })
         };
         let layout_jac =
             ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw, ro]);
@@ -360,7 +364,7 @@ impl GpuRasterizer {
         params: &RasterParams,
         timed: bool,
     ) -> Result<(RenderOutput, ForwardTimings, ForwardState), GpuRasterError> {
-        let composite = &self.rasterize[mode_index(params.aa) as usize];
+        let composite = &self.rasterize[variant(params)];
         self.forward_with(ctx, g, cam, params, timed, composite)
     }
 
@@ -410,7 +414,7 @@ impl GpuRasterizer {
             ranges_buf: bufs.ranges,
             aux_buf: bufs.aux,
             records_buf: sorted.records,
-            mode: mode_index(params.aa),
+            mode: variant(params) as u32,
             n,
             entries: k,
             tiles,
@@ -688,4 +692,10 @@ impl GpuRasterizer {
             })
             .collect())
     }
+}
+
+/// The index of the per-pixel pipelines for `params`: the anti-aliasing mode, plus 3 with
+/// planar depth.
+fn variant(params: &RasterParams) -> usize {
+    mode_index(params.aa) as usize + if params.planar_depth { 3 } else { 0 }
 }
