@@ -16,8 +16,8 @@
 @group(0) @binding(9) var<storage, read_write> partials: array<f32>;
 @group(0) @binding(10) var<storage, read_write> grads2d: array<f32>;
 @group(0) @binding(11) var<storage, read_write> grads_out: array<f32>;
-// The forward's per-entry records (raster_forward.wgsl, `gather_records`).
-@group(0) @binding(12) var<storage, read> records: array<vec4<f32>>;
+// The forward's per-entry records (raster_forward.wgsl, `gather_records`), as a texture.
+@group(0) @binding(12) var records_tex: texture_2d<f32>;
 
 // Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth, slope.x,
 // slope.y) (the slope's two stay zero with centre depths).
@@ -100,12 +100,12 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             var any = false;
             if (j < hi - range.x) {
                 let k = hi - 1u - j;
-                let ra = records[RECORD_VEC4S * k];
-                let rf = records[RECORD_VEC4S * k + 1u];
-                let rb = records[RECORD_VEC4S * k + 2u];
-                let rc = records[RECORD_VEC4S * k + 3u];
+                let ra = record(k, 0u);
+                let rf = record(k, 1u);
+                let rb = record(k, 2u);
+                let rc = record(k, 3u);
                 var slope = vec2<f32>(0.0);
-                if (planar) { slope = records[RECORD_VEC4S * k + 4u].xy; }
+                if (planar) { slope = record(k, 4u).xy; }
                 for (var q = 0u; q < PIX; q++) {
                     let d = pix[q] - ra.xy;
                     if (!(inside[q] && k < last[q]) || culled(d, ra, rf)) { continue; }

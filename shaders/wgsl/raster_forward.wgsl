@@ -23,6 +23,10 @@
 // Scratch of the merge sort (as long as the entry buffer).
 @group(1) @binding(2) var<storage, read_write> scratch: array<vec4<u32>>;
 
+// The records again, as a texture for the compositing loops (`record`), copied from `records`
+// after `gather_records`.
+@group(2) @binding(0) var records_tex: texture_2d<f32>;
+
 @compute @workgroup_size(64)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 64u;
@@ -179,8 +183,8 @@ fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 // the compositing loops read consecutive records (the first two decide whether a pixel is
 // reached; on lavapipe every load is a per-lane gather, and a vec4 costs about 1.5 scalar loads):
 // [5k] mean2.x, mean2.y, cos θ, sin θ; [5k+1] the culling frame's inv.x, inv.y, margin, opacity;
-// [5k+2] cov.a, cov.b, cov.c, det; [5k+3] colour, depth; [5k+4] the depth slope (written and read
-// only with planar depth).
+// [5k+2] cov.a, cov.b, cov.c, det; [5k+3] colour, depth; [5k+4] the depth slope (zero with
+// centre depths), the Gaussian's index as an f32 (exact: the host keeps n ≤ 2²⁴), 0.
 @compute @workgroup_size(64)
 fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let k = gid.x + gid.y * nwg.x * 64u;
@@ -191,7 +195,7 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     records[RECORD_VEC4S * k + 1u] = vec4<f32>(cf.inv, cf.margin, p.opacity);
     records[RECORD_VEC4S * k + 2u] = vec4<f32>(p.cov, p.det);
     records[RECORD_VEC4S * k + 3u] = vec4<f32>(p.color, p.depth);
-    if (cam.lims.z > 0.5) { records[RECORD_VEC4S * k + 4u] = p.slope; }
+    records[RECORD_VEC4S * k + 4u] = vec4<f32>(p.slope.xy, f32(entries[k].w), 0.0);
 }
 
 // One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
@@ -210,20 +214,20 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     let mode = AA_MODE;
     let planar = PLANAR;
     for (var k = range.x; k < range.y; k++) {
-        let a = records[RECORD_VEC4S * k];
+        let a = record(k, 0u);
         let d = pix - a.xy;
-        let ab = records[RECORD_VEC4S * k + 1u];
+        let ab = record(k, 1u);
         if (culled(d, a, ab)) { continue; }
-        let b = records[RECORD_VEC4S * k + 2u];
+        let b = record(k, 2u);
         let f = footprint(mode, d, b.xyz, b.w, a.zw);
         let raw = ab.w * f;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
-        let c = records[RECORD_VEC4S * k + 3u];
+        let c = record(k, 3u);
         var z = c.w;
-        if (planar) { z += dot(records[RECORD_VEC4S * k + 4u].xy, d); }
+        if (planar) { z += dot(record(k, 4u).xy, d); }
         color += c.xyz * (alpha * t);
         depth += z * (alpha * t);
         alpha_acc += alpha * t;
@@ -251,13 +255,13 @@ fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocati
     var alpha_acc = 0.0;
     var last = range.x;
     for (var k = range.x; k < range.y; k++) {
-        let a = records[RECORD_VEC4S * k];
-        let o = records[RECORD_VEC4S * k + 1u].w;
-        let b = records[RECORD_VEC4S * k + 2u];
+        let a = record(k, 0u);
+        let o = record(k, 1u).w;
+        let b = record(k, 2u);
         let raw = o * dilated(tp.pix - a.xy, b.xyz, b.w, POINT_DILATION, false);
         if (!(raw >= cam.thresholds.x)) { continue; }
         let alpha = min(raw, cam.thresholds.y);
-        let c = records[RECORD_VEC4S * k + 3u];
+        let c = record(k, 3u);
         color += c.xyz * (alpha * t);
         depth += c.w * (alpha * t);
         alpha_acc += alpha * t;

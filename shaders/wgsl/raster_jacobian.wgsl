@@ -21,8 +21,15 @@
 @group(0) @binding(5) var<storage, read_write> pose_jac: array<vec4<f32>>;
 // Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
 @group(0) @binding(6) var<storage, read_write> out_jac: array<vec4<f32>>;
-// The forward's per-entry records (raster_forward.wgsl, `gather_records`).
-@group(0) @binding(7) var<storage, read> records: array<vec4<f32>>;
+// The forward's per-entry records (raster_forward.wgsl, `gather_records`), as a texture.
+@group(0) @binding(7) var records_tex: texture_2d<f32>;
+// `pose_jac` as a texture for the per-pixel kernel, copied after `project_pose_jacobian`.
+@group(0) @binding(8) var pose_tex: texture_2d<f32>;
+
+// Row `r` of Gaussian `gi`'s projection pose Jacobian.
+fn pose_row(gi: u32, r: u32) -> vec3<f32> {
+    return textureLoad(pose_tex, row_texel(gi * PJ_ROWS + r), 0).xyz;
+}
 
 const PJ_ROWS: u32 = 16u;
 const OUT_ROWS: u32 = 10u;
@@ -117,31 +124,31 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     let mode = AA_MODE;
     let planar = PLANAR;
     for (var k = range.x; k < range.y; k++) {
-        let ra = records[RECORD_VEC4S * k];
+        let ra = record(k, 0u);
         let d = pix - ra.xy;
-        let rf = records[RECORD_VEC4S * k + 1u];
+        let rf = record(k, 1u);
         if (culled(d, ra, rf)) { continue; }
-        let rb = records[RECORD_VEC4S * k + 2u];
+        let rb = record(k, 2u);
         let fp = footprint_grad(mode, d, rb.xyz, rb.w, ra.zw);
         let raw = rf.w * fp.value;
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
         if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
-        let rc = records[RECORD_VEC4S * k + 3u];
-        let gi = entries[k].w;
+        let rc = record(k, 3u);
+        let r4 = record(k, 4u);
+        let gi = u32(r4.z);
         var daa = vec3<f32>(0.0);
         var dab = vec3<f32>(0.0);
-        let b = gi * PJ_ROWS;
         if (raw <= cam.thresholds.y) {
             // ∂α = o (∂f/∂mean2 · ∂mean2 + ∂f/∂cov · ∂cov), ∂f/∂mean2 = −∂f/∂d.
             let o = rf.w;
             let gmx = -o * fp.dd.x; let gmy = -o * fp.dd.y;
             let ga = o * fp.dcov.x; let gb = o * fp.dcov.y; let gcv = o * fp.dcov.z;
-            daa = gmx * pose_jac[b].xyz + gmy * pose_jac[b + 2u].xyz + ga * pose_jac[b + 4u].xyz
-                + gb * pose_jac[b + 6u].xyz + gcv * pose_jac[b + 8u].xyz;
-            dab = gmx * pose_jac[b + 1u].xyz + gmy * pose_jac[b + 3u].xyz + ga * pose_jac[b + 5u].xyz
-                + gb * pose_jac[b + 7u].xyz + gcv * pose_jac[b + 9u].xyz;
+            daa = gmx * pose_row(gi, 0u) + gmy * pose_row(gi, 2u) + ga * pose_row(gi, 4u)
+                + gb * pose_row(gi, 6u) + gcv * pose_row(gi, 8u);
+            dab = gmx * pose_row(gi, 1u) + gmy * pose_row(gi, 3u) + ga * pose_row(gi, 5u)
+                + gb * pose_row(gi, 7u) + gcv * pose_row(gi, 9u);
         }
         let dwa = daa * t + alpha * dta;
         let dwb = dab * t + alpha * dtb;
@@ -150,15 +157,15 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         jba += rc.z * dwa; jbb += rc.z * dwb;
         // z = depth + slope · d, so ∂z = ∂depth + ∂slope · d − slope · ∂mean2.
         var z = rc.w;
-        var dza = pose_jac[b + 10u].xyz;
-        var dzb = pose_jac[b + 11u].xyz;
+        var dza = pose_row(gi, 10u);
+        var dzb = pose_row(gi, 11u);
         if (planar) {
-            let s = records[RECORD_VEC4S * k + 4u].xy;
+            let s = r4.xy;
             z += dot(s, d);
-            dza += d.x * pose_jac[b + 12u].xyz + d.y * pose_jac[b + 14u].xyz
-                - s.x * pose_jac[b].xyz - s.y * pose_jac[b + 2u].xyz;
-            dzb += d.x * pose_jac[b + 13u].xyz + d.y * pose_jac[b + 15u].xyz
-                - s.x * pose_jac[b + 1u].xyz - s.y * pose_jac[b + 3u].xyz;
+            dza += d.x * pose_row(gi, 12u) + d.y * pose_row(gi, 14u)
+                - s.x * pose_row(gi, 0u) - s.y * pose_row(gi, 2u);
+            dzb += d.x * pose_row(gi, 13u) + d.y * pose_row(gi, 15u)
+                - s.x * pose_row(gi, 1u) - s.y * pose_row(gi, 3u);
         }
         jda += z * dwa + (alpha * t) * dza;
         jdb += z * dwb + (alpha * t) * dzb;

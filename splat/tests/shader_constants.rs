@@ -135,6 +135,11 @@ fn rasterizer_constants_match_the_host() {
             gpu::RECORD_BYTES as f64,
             "{f}: entry records"
         );
+        assert_eq!(
+            constant(&m, f, "TEX_WIDTH"),
+            f64::from(gpu::TEX_WIDTH),
+            "{f}: row texture width"
+        );
     }
     let bwd = module(&shaders::RASTER_BACKWARD);
     let f = "raster_backward.wgsl";
@@ -189,7 +194,6 @@ fn host_sized_buffers_have_the_shaders_strides() {
             "{}: entries",
             s.file
         );
-        assert_eq!(stride(&s, "records"), 16, "{}: records (vec4)", s.file);
         assert_eq!(
             stride(&s, "projected"),
             gpu::PROJECTED_BYTES,
@@ -204,6 +208,8 @@ fn host_sized_buffers_have_the_shaders_strides() {
         );
     }
     let fwd = shaders::RASTER_FORWARD;
+    // Written as a buffer of vec4 rows, copied into the records texture the others read.
+    assert_eq!(stride(&fwd, "records"), 16, "records (vec4)");
     assert_eq!(stride(&fwd, "scratch"), gpu::ENTRY_BYTES, "sort scratch");
     assert_eq!(stride(&fwd, "out_rgba"), gpu::PIXEL_BYTES, "out_rgba");
     assert_eq!(stride(&fwd, "out_aux"), gpu::PIXEL_BYTES, "out_aux");

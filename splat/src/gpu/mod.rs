@@ -312,17 +312,24 @@ impl GpuContext {
         label: &str,
         buffers: &[wgpu::BufferBindingType],
     ) -> wgpu::BindGroupLayout {
-        let entries: Vec<wgpu::BindGroupLayoutEntry> = buffers
+        let types: Vec<wgpu::BindingType> = buffers.iter().map(|&ty| buffer_binding(ty)).collect();
+        self.bind_group_layout_of(label, &types)
+    }
+
+    /// A bind-group layout of `types` at bindings 0, 1, ... visible to compute shaders
+    /// ([`buffer_binding`], [`TEXTURE_F32`]).
+    pub fn bind_group_layout_of(
+        &self,
+        label: &str,
+        types: &[wgpu::BindingType],
+    ) -> wgpu::BindGroupLayout {
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = types
             .iter()
             .enumerate()
             .map(|(i, &ty)| wgpu::BindGroupLayoutEntry {
                 binding: i as u32,
                 visibility: wgpu::ShaderStages::COMPUTE,
-                ty: wgpu::BindingType::Buffer {
-                    ty,
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
+                ty,
                 count: None,
             })
             .collect();
@@ -346,6 +353,28 @@ impl GpuContext {
             .map(|(i, b)| wgpu::BindGroupEntry {
                 binding: i as u32,
                 resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout,
+            entries: &entries,
+        })
+    }
+
+    /// A bind group of `resources` at bindings 0, 1, ... (the layout's order).
+    pub fn bind_resources(
+        &self,
+        label: &str,
+        layout: &wgpu::BindGroupLayout,
+        resources: &[wgpu::BindingResource<'_>],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = resources
+            .iter()
+            .enumerate()
+            .map(|(i, r)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: r.clone(),
             })
             .collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -452,6 +481,23 @@ impl GpuContext {
         Ok(buffer)
     }
 }
+
+/// The layout entry type of a whole buffer binding of `ty`.
+pub fn buffer_binding(ty: wgpu::BufferBindingType) -> wgpu::BindingType {
+    wgpu::BindingType::Buffer {
+        ty,
+        has_dynamic_offset: false,
+        min_binding_size: None,
+    }
+}
+
+/// The layout entry type of a 2D `texture_2d<f32>` read with `textureLoad` (unfilterable, so
+/// `Rgba32Float` binds).
+pub const TEXTURE_F32: wgpu::BindingType = wgpu::BindingType::Texture {
+    sample_type: wgpu::TextureSampleType::Float { filterable: false },
+    view_dimension: wgpu::TextureViewDimension::D2,
+    multisampled: false,
+};
 
 /// Splits a count of workgroups into a 2D grid that respects the per-dimension limit; kernels
 /// recover the linear index as `wg.y * groups_x + wg.x` and ignore indices past the count.

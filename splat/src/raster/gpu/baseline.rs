@@ -25,8 +25,11 @@ impl GpuRasterizer {
         timed: bool,
     ) -> Result<(RenderOutput, ForwardTimings), GpuRasterError> {
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
-        let naive =
-            ctx.compute_pipeline_with(&module, "rasterize_naive", &[&self.layout0, &self.layout1]);
+        let naive = ctx.compute_pipeline_with(
+            &module,
+            "rasterize_naive",
+            &[&self.layout0, &self.layout1, &self.layout2],
+        );
         self.forward_with(ctx, g, cam, params, timed, &naive)
             .map(|(out, tm, _)| (out, tm))
     }

@@ -18,6 +18,7 @@ use crate::gpu::{GpuContext, GpuError, PrefixSum, dispatch_grid};
 
 mod baseline;
 mod records;
+mod rows_texture;
 
 pub use records::{
     CAMERA_BYTES, ENTRY_BYTES, GAUSSIAN_BYTES, GRAD_FLOATS, GRAD2D_FLOATS, GROUP_1D, PIXEL_BYTES,
@@ -25,6 +26,8 @@ pub use records::{
     gaussian_layout,
 };
 use records::{CameraUniform, mode_index, pack_gaussians};
+pub use rows_texture::TEX_WIDTH;
+use rows_texture::{RowsTexture, padded_bytes};
 
 /// Errors of the GPU rasterizer.
 #[derive(Debug, thiserror::Error)]
@@ -56,11 +59,17 @@ pub struct ForwardTimings {
     pub sort_dispatches: usize,
 }
 
+/// The most Gaussians one render takes: the records carry each entry's Gaussian index as an f32,
+/// exact up to 2²⁴.
+pub const MAX_GAUSSIANS: usize = 1 << 24;
+
 /// Compiled forward pipelines.
 #[derive(Debug)]
 pub struct GpuRasterizer {
     layout0: wgpu::BindGroupLayout,
     layout1: wgpu::BindGroupLayout,
+    /// Group 2 of the compositing kernels: the records texture.
+    layout2: wgpu::BindGroupLayout,
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
     tile_sort: wgpu::ComputePipeline,
@@ -90,7 +99,7 @@ pub struct ForwardState {
     entries_buf: wgpu::Buffer,
     ranges_buf: wgpu::Buffer,
     aux_buf: wgpu::Buffer,
-    records_buf: wgpu::Buffer,
+    records: RowsTexture,
     /// The per-pixel pipelines' index ([`variant`]).
     mode: u32,
     n: u32,
@@ -231,11 +240,12 @@ impl FrameBuffers {
 /// The sorted entries, their records and the bind groups that composite them.
 struct SortedEntries {
     entries: wgpu::Buffer,
-    records: wgpu::Buffer,
+    records: RowsTexture,
     /// Kept alive with the bind group that holds it.
     _scratch: wgpu::Buffer,
     bind0: wgpu::BindGroup,
     bind1: wgpu::BindGroup,
+    bind2: wgpu::BindGroup,
 }
 
 /// Reads the composited images (rgba, aux) back, as bytes.
@@ -276,6 +286,7 @@ fn render_output(
 impl GpuRasterizer {
     /// Builds the pipelines.
     pub fn new(ctx: &GpuContext) -> Self {
+        use crate::gpu::{TEXTURE_F32, buffer_binding};
         use wgpu::BufferBindingType::{Storage, Uniform};
         let rw = Storage { read_only: false };
         let layout0 = ctx.bind_group_layout(
@@ -293,13 +304,17 @@ impl GpuRasterizer {
             ],
         );
         let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw, rw]);
+        let layout2 = ctx.bind_group_layout_of("raster-records", &[TEXTURE_F32]);
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
         let layouts = [&layout0, &layout1];
+        let composite_layouts = [&layout0, &layout1, &layout2];
         let ro = Storage { read_only: true };
-        let layout_bwd = ctx.bind_group_layout(
-            "raster-backward",
-            &[Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw, ro],
-        );
+        let mut bwd_types: Vec<wgpu::BindingType> =
+            [Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw]
+                .map(buffer_binding)
+                .into();
+        bwd_types.push(TEXTURE_F32);
+        let layout_bwd = ctx.bind_group_layout_of("raster-backward", &bwd_types);
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
         // One pipeline per anti-aliasing mode and depth rule ([`variant`]).
@@ -309,8 +324,10 @@ impl GpuRasterizer {
                 ctx.compute_pipeline_specialized(m, entry, l, &constants)
             })
         };
-        let layout_jac =
-            ctx.bind_group_layout("raster-jacobian", &[Uniform, ro, ro, ro, ro, rw, rw, ro]);
+        let mut jac_types: Vec<wgpu::BindingType> =
+            [Uniform, ro, ro, ro, ro, rw, rw].map(buffer_binding).into();
+        jac_types.extend([TEXTURE_F32, TEXTURE_F32]);
+        let layout_jac = ctx.bind_group_layout_of("raster-jacobian", &jac_types);
         let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
         let jl = [&layout_jac];
         Self {
@@ -325,10 +342,11 @@ impl GpuRasterizer {
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
             tile_sort: ctx.compute_pipeline_with(&module, "tile_sort", &layouts),
             gather_records: ctx.compute_pipeline_with(&module, "gather_records", &layouts),
-            rasterize: per_mode(&module, "rasterize", &layouts),
+            rasterize: per_mode(&module, "rasterize", &composite_layouts),
             scan: PrefixSum::new(ctx),
             layout0,
             layout1,
+            layout2,
         }
     }
 
@@ -382,6 +400,18 @@ impl GpuRasterizer {
         let mut clock = StageClock::start(timed);
         g.validate().map_err(RasterError::Inconsistent)?;
         cam.validate()?;
+        // The records carry each entry's Gaussian index as an f32 (exact up to 2^24).
+        if g.len() > MAX_GAUSSIANS {
+            return Err(GpuError::TooLarge {
+                what: format!(
+                    "a render of {} Gaussians (at most {MAX_GAUSSIANS})",
+                    g.len()
+                ),
+                needed: g.len() as u64 * GAUSSIAN_BYTES as u64,
+                limit: MAX_GAUSSIANS as u64 * GAUSSIAN_BYTES as u64,
+            }
+            .into());
+        }
         let n = g.len() as u32;
         let (w, h) = (cam.width, cam.height);
         let tiles = (w.div_ceil(TILE), h.div_ceil(TILE));
@@ -398,7 +428,7 @@ impl GpuRasterizer {
         submit_passes(
             ctx,
             "raster",
-            &[&sorted.bind0, &sorted.bind1],
+            &[&sorted.bind0, &sorted.bind1, &sorted.bind2],
             &[(composite, (tiles.0, tiles.1))],
         );
         clock.lap(&mut tm.raster_ms, ctx)?;
@@ -413,7 +443,7 @@ impl GpuRasterizer {
             entries_buf: sorted.entries,
             ranges_buf: bufs.ranges,
             aux_buf: bufs.aux,
-            records_buf: sorted.records,
+            records: sorted.records,
             mode: variant(params) as u32,
             n,
             entries: k,
@@ -506,11 +536,13 @@ impl GpuRasterizer {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        ctx.check_binding("entry records", u64::from(k.max(1)) * RECORD_BYTES)?;
+        // The records buffer is padded to whole rows of the texture it is copied into.
+        let record_rows = u64::from(k.max(1)) * RECORD_BYTES / 16;
+        ctx.check_binding("entry records", padded_bytes(record_rows))?;
         let records = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("records"),
-            size: u64::from(k.max(1)) * RECORD_BYTES,
-            usage: wgpu::BufferUsages::STORAGE,
+            size: padded_bytes(record_rows),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
         uni.counts[2] = 0;
@@ -539,13 +571,20 @@ impl GpuRasterizer {
                 (&self.gather_records, groups_k),
             ],
         );
+        let records_tex = RowsTexture::copy_from(ctx, "entry records", &records, record_rows)?;
         clock.lap(&mut tm.sort_ms, ctx)?;
+        let bind2 = ctx.bind_resources(
+            "raster records",
+            &self.layout2,
+            &[wgpu::BindingResource::TextureView(&records_tex.view)],
+        );
         Ok(SortedEntries {
             entries,
-            records,
+            records: records_tex,
             _scratch: scratch,
             bind0,
             bind1,
+            bind2,
         })
     }
 
@@ -592,9 +631,11 @@ impl GpuRasterizer {
             &partials,
             &grads2d,
             &grads_out,
-            &state.records_buf,
         ];
-        let bind = ctx.bind_buffers("raster-backward", &self.layout_bwd, &bufs);
+        let mut resources: Vec<wgpu::BindingResource> =
+            bufs.iter().map(|b| b.as_entire_binding()).collect();
+        resources.push(wgpu::BindingResource::TextureView(&state.records.view));
+        let bind = ctx.bind_resources("raster-backward", &self.layout_bwd, &resources);
         let groups_n = groups_1d(ctx, state.n);
         submit_passes(
             ctx,
@@ -651,9 +692,11 @@ impl GpuRasterizer {
             "per-pixel pose Jacobian",
             state.pixels * PIXEL_JACOBIAN_ROWS * 16,
         )?;
+        // Padded to whole rows of the texture the per-pixel kernel reads it from.
+        let pose_rows = n1 * POSE_JACOBIAN_ROWS;
         let pose_jac = ctx.storage_buffer::<f32>(
             "pose jacobian",
-            &vec![0.0; (n1 * POSE_JACOBIAN_ROWS * 4) as usize],
+            &vec![0.0; (padded_bytes(pose_rows) / 4) as usize],
         )?;
         let out = ctx.storage_buffer::<f32>(
             "pixel jacobian",
@@ -667,20 +710,28 @@ impl GpuRasterizer {
             &state.ranges_buf,
             &pose_jac,
             &out,
-            &state.records_buf,
         ];
-        let bind = ctx.bind_buffers("raster-jacobian", &self.layout_jac, &bufs);
+        let pose_tex = RowsTexture::empty(ctx, "pose jacobian", pose_rows)?;
+        let mut resources: Vec<wgpu::BindingResource> =
+            bufs.iter().map(|b| b.as_entire_binding()).collect();
+        resources.push(wgpu::BindingResource::TextureView(&state.records.view));
+        resources.push(wgpu::BindingResource::TextureView(&pose_tex.view));
+        let bind = ctx.bind_resources("raster-jacobian", &self.layout_jac, &resources);
+        submit_passes(
+            ctx,
+            "pose jacobian of the projections",
+            &[&bind],
+            &[(&self.project_pose_jacobian, groups_1d(ctx, state.n))],
+        );
+        pose_tex.copy(ctx, &pose_jac);
         submit_passes(
             ctx,
             "pose jacobian",
             &[&bind],
-            &[
-                (&self.project_pose_jacobian, groups_1d(ctx, state.n)),
-                (
-                    &self.rasterize_pose_jacobian[state.mode as usize],
-                    state.tiles,
-                ),
-            ],
+            &[(
+                &self.rasterize_pose_jacobian[state.mode as usize],
+                state.tiles,
+            )],
         );
         let bytes = ctx.read_buffer(&out, state.pixels * PIXEL_JACOBIAN_ROWS * 16)?;
         let v: &[f32] = bytemuck::cast_slice(&bytes);
