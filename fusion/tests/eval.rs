@@ -322,6 +322,66 @@ fn eval_of_the_ground_truth_gives_zero_ate_and_states_the_protocol() {
 }
 
 #[test]
+fn eval_renders_as_the_run_was_made_unless_told_otherwise() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (seq, run) = sequence_and_run(tmp.path());
+    let protocol = |args: &[&str]| {
+        let mut all = vec![
+            "eval",
+            seq.to_str().unwrap(),
+            run.to_str().unwrap(),
+            "--every",
+            "10",
+            "--scales",
+            "0.5",
+            "--spp",
+            "1",
+        ];
+        all.extend_from_slice(args);
+        let o = mipslam(&all);
+        assert!(o.status.success(), "{}", text(&o));
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).unwrap())
+                .unwrap();
+        (
+            m["protocol"]["aa"].as_str().unwrap().to_owned(),
+            m["protocol"]["depth_render"].as_str().unwrap().to_owned(),
+            text(&o),
+        )
+    };
+    // No config.json: EAA and centre depths.
+    let (aa, depth, _) = protocol(&[]);
+    assert_eq!(aa, "eaa");
+    assert!(depth.contains("centre"), "{depth}");
+    // The run's own settings, as `mipslam slam` writes them.
+    std::fs::write(
+        run.join("config.json"),
+        r#"{"slam": {"aa": "point", "planar_depth": true}, "renderer": "gpu"}"#,
+    )
+    .unwrap();
+    let (aa, depth, out) = protocol(&[]);
+    assert_eq!(aa, "point", "{out}");
+    assert!(depth.contains("planar"), "{depth}");
+    assert!(!out.contains("warning"), "{out}");
+    // Flags win, with a warning that the figures are not the run's.
+    let (aa, depth, out) = protocol(&["--aa", "mip", "--centre-depth"]);
+    assert_eq!(aa, "mip");
+    assert!(depth.contains("centre"), "{depth}");
+    assert!(out.contains("warning"), "{out}");
+    // A config.json that is not JSON is an error naming it.
+    std::fs::write(run.join("config.json"), "{ not json").unwrap();
+    let o = mipslam(&[
+        "eval",
+        seq.to_str().unwrap(),
+        run.to_str().unwrap(),
+        "--scales",
+        "0.5",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("config.json"), "{}", text(&o));
+}
+
+#[test]
 fn bad_input_fails_clearly_and_writes_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let (seq, run) = sequence_and_run(tmp.path());

@@ -13,7 +13,8 @@
 @group(0) @binding(5) var<storage, read_write> ranges: array<vec2<u32>>;
 @group(0) @binding(6) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_aux: array<vec4<f32>>;
-// Per sorted entry, what compositing reads, in RECORD_VEC4S vec4 (see `gather_records`).
+// Per sorted entry, what compositing reads, in RECORD_VEC4S vec4 (see `gather_records`): written
+// here, then copied by the host into `records_tex`, which the per-pixel kernels read.
 @group(0) @binding(8) var<storage, read_write> records: array<vec4<f32>>;
 
 // Per tile: the number of entries (counted in `project`, then turned into the start of the

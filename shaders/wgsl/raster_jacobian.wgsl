@@ -1,5 +1,5 @@
 // Forward-mode pose Jacobian of the render, for Gauss–Newton tracking. Runs after a forward pass
-// (same projected records, sorted entries and tile ranges):
+// (same projections, tile ranges and entry records):
 //
 // 1. `project_pose_jacobian`, one invocation per Gaussian: ∂(mean2, cov, depth, depth slope)/∂ξ
 //    for the left
@@ -14,17 +14,16 @@
 @group(0) @binding(0) var<uniform> cam: Camera;
 @group(0) @binding(1) var<storage, read> gaussians: array<Gaussian>;
 @group(0) @binding(2) var<storage, read> projected: array<Projected>;
-@group(0) @binding(3) var<storage, read> entries: array<vec4<u32>>;
-@group(0) @binding(4) var<storage, read> ranges: array<vec2<u32>>;
+@group(0) @binding(3) var<storage, read> ranges: array<vec2<u32>>;
 // Per Gaussian, 16 rows (xyz used): mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, slope.x,
 // slope.y, each as (∂/∂ρ, ∂/∂φ) (the slope's rows zero with centre depths).
-@group(0) @binding(5) var<storage, read_write> pose_jac: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> pose_jac: array<vec4<f32>>;
 // Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
-@group(0) @binding(6) var<storage, read_write> out_jac: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> out_jac: array<vec4<f32>>;
 // The forward's per-entry records (raster_forward.wgsl, `gather_records`), as a texture.
-@group(0) @binding(7) var records_tex: texture_2d<f32>;
+@group(0) @binding(6) var records_tex: texture_2d<f32>;
 // `pose_jac` as a texture for the per-pixel kernel, copied after `project_pose_jacobian`.
-@group(0) @binding(8) var pose_tex: texture_2d<f32>;
+@group(0) @binding(7) var pose_tex: texture_2d<f32>;
 
 // Row `r` of Gaussian `gi`'s projection pose Jacobian.
 fn pose_row(gi: u32, r: u32) -> vec3<f32> {

@@ -187,13 +187,15 @@ fn uploaded_records_have_the_shaders_layout() {
 fn host_sized_buffers_have_the_shaders_strides() {
     let stride =
         |s: &shaders::Shader, name: &str| u64::from(array_stride(&module(s), s.file, name));
-    for s in RASTER {
+    for s in [shaders::RASTER_FORWARD, shaders::RASTER_BACKWARD] {
         assert_eq!(
             stride(&s, "entries"),
             gpu::ENTRY_BYTES,
             "{}: entries",
             s.file
         );
+    }
+    for s in RASTER {
         assert_eq!(
             stride(&s, "projected"),
             gpu::PROJECTED_BYTES,

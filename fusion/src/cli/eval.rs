@@ -32,13 +32,18 @@ pub struct EvalArgs {
     /// Output directory (default: RUN when it is a directory, else the trajectory file's folder).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Anti-aliasing mode of the map renders: eaa, mip or point.
-    #[arg(long, default_value = "eaa")]
-    aa: String,
-    /// Render each Gaussian's depth planar across its footprint, as a run made with
-    /// `planar_depth` does (default: its centre's depth).
+    /// Anti-aliasing mode of the map renders: eaa, mip or point (default: the run's, from its
+    /// config.json; eaa when there is none).
     #[arg(long)]
+    aa: Option<String>,
+    /// Render each Gaussian's depth planar across its footprint, as a run made with
+    /// `planar_depth` does (default: as the run's config.json says; centre depths when there is
+    /// none).
+    #[arg(long, conflicts_with = "centre_depth")]
     planar_depth: bool,
+    /// Render each Gaussian's centre depth whatever the run's config.json says.
+    #[arg(long)]
+    centre_depth: bool,
     /// Timestamp association tolerance, seconds.
     #[arg(long, default_value_t = 0.02)]
     max_diff: f64,
@@ -167,10 +172,68 @@ fn images(a: ImagesArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The evaluation's options from the flags (checked).
+/// How the run rendered its map, from the `config.json` that `mipslam slam` writes beside its
+/// map (in RUN, or beside RUN when it is a trajectory file): the anti-aliasing mode and whether
+/// depths are planar. `None` when there is no such file or it holds no SLAM settings (a fused
+/// run's, an older run's); an error when it exists but cannot be read.
+fn run_render_settings(run: &Path) -> anyhow::Result<Option<(String, bool)>> {
+    let dir = if run.is_dir() {
+        run.to_path_buf()
+    } else {
+        run.parent().map(Path::to_path_buf).unwrap_or_default()
+    };
+    let path = dir.join("config.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not valid JSON", path.display()))?;
+    let slam = &v["slam"];
+    let Some(aa) = slam["aa"].as_str() else {
+        return Ok(None);
+    };
+    Ok(Some((
+        aa.to_owned(),
+        slam["planar_depth"].as_bool().unwrap_or(false),
+    )))
+}
+
+/// The evaluation's options from the flags (checked), with the run's own render settings
+/// (`run_render_settings`) where no flag gives them.
 fn options(args: &EvalArgs) -> anyhow::Result<EvalOptions> {
     if args.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         bail!("--scales must be positive");
+    }
+    let from_run = match (&args.run, args.trajectory_only) {
+        (Some(run), false) => run_render_settings(run)?,
+        _ => None,
+    };
+    let aa = match (&args.aa, &from_run) {
+        (Some(aa), _) => aa.clone(),
+        (None, Some((aa, _))) => aa.clone(),
+        (None, None) => "eaa".to_owned(),
+    };
+    let planar_depth = if args.planar_depth {
+        true
+    } else if args.centre_depth {
+        false
+    } else {
+        from_run.as_ref().is_some_and(|(_, p)| *p)
+    };
+    if let Some((run_aa, run_planar)) = &from_run {
+        let depth = |p: bool| if p { "planar" } else { "centre" };
+        println!(
+            "eval: renders with {aa}, {} depths (the run's config.json: {run_aa}, {} depths)",
+            depth(planar_depth),
+            depth(*run_planar)
+        );
+        if *run_aa != aa || *run_planar != planar_depth {
+            eprintln!(
+                "eval: warning: the flags render the map otherwise than the run was made; its PSNR and depth error will not be the run's"
+            );
+        }
     }
     Ok(EvalOptions {
         align: args.align.parse().map_err(anyhow::Error::msg)?,
@@ -179,8 +242,8 @@ fn options(args: &EvalArgs) -> anyhow::Result<EvalOptions> {
         trajectory_only: args.trajectory_only,
         max_diff: args.max_diff,
         rpe_delta: args.rpe_delta,
-        aa: args.aa.parse().map_err(anyhow::Error::msg)?,
-        planar_depth: args.planar_depth,
+        aa: aa.parse().map_err(anyhow::Error::msg)?,
+        planar_depth,
         spp: args.spp.clamp(1, 64),
         gpu: match args.renderer.as_str() {
             "gpu" => true,

@@ -63,6 +63,20 @@ pub enum GpuError {
         /// The device limit.
         limit: u64,
     },
+    /// A texture would exceed the device's 2D texture size.
+    #[error(
+        "{what} needs a {width}x{height} texture, but the device allows at most {limit} texels a side"
+    )]
+    TextureTooLarge {
+        /// What was being allocated.
+        what: String,
+        /// Texels per row.
+        width: u64,
+        /// Rows.
+        height: u64,
+        /// The device's `max_texture_dimension_2d`.
+        limit: u64,
+    },
 }
 
 /// Which kind of adapter to prefer when `WGPU_ADAPTER_NAME` is not set.

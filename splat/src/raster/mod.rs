@@ -194,6 +194,10 @@ pub enum RasterError {
     /// Upstream gradient buffers have the wrong size.
     #[error("upstream gradients have {0} pixels, the image has {1}")]
     GradientSize(usize, usize),
+    /// More Gaussians than the GPU rasterizer's records can index (they carry the index as an
+    /// f32, exact up to 2²⁴).
+    #[error("{0} Gaussians: the GPU rasterizer renders at most {1} at once")]
+    TooManyGaussians(usize, usize),
 }
 
 impl Camera {

@@ -7,8 +7,8 @@
 //! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
 //! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
 //! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
-//! → pack each sorted entry's Gaussian into a record of five vec4s → composite, one workgroup per
-//! 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
+//! → pack each sorted entry's Gaussian into a record of five vec4s, copied into a texture
+//! ([`rows_texture`]) → composite, one workgroup per 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
 //! constant), so each carries only its own footprint code. Results match [`super::cpu`] (f64) to
 //! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
 
@@ -47,7 +47,7 @@ pub struct ForwardTimings {
     pub project_ms: f64,
     /// Prefix sum and the read-back of the entry count.
     pub scan_ms: f64,
-    /// Emit and the per-tile sort.
+    /// Emit, the per-tile sort, the records and their copy into the records texture.
     pub sort_ms: f64,
     /// Tile ranges and compositing.
     pub raster_ms: f64,
@@ -70,6 +70,8 @@ pub struct GpuRasterizer {
     layout1: wgpu::BindGroupLayout,
     /// Group 2 of the compositing kernels: the records texture.
     layout2: wgpu::BindGroupLayout,
+    /// A one-row texture bound where a pass does not read its rows texture.
+    placeholder_tex: RowsTexture,
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
     tile_sort: wgpu::ComputePipeline,
@@ -325,8 +327,9 @@ impl GpuRasterizer {
             })
         };
         let mut jac_types: Vec<wgpu::BindingType> =
-            [Uniform, ro, ro, ro, ro, rw, rw].map(buffer_binding).into();
+            [Uniform, ro, ro, ro, rw, rw].map(buffer_binding).into();
         jac_types.extend([TEXTURE_F32, TEXTURE_F32]);
+        let placeholder_tex = RowsTexture::placeholder(ctx);
         let layout_jac = ctx.bind_group_layout_of("raster-jacobian", &jac_types);
         let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
         let jl = [&layout_jac];
@@ -347,6 +350,7 @@ impl GpuRasterizer {
             layout0,
             layout1,
             layout2,
+            placeholder_tex,
         }
     }
 
@@ -402,15 +406,7 @@ impl GpuRasterizer {
         cam.validate()?;
         // The records carry each entry's Gaussian index as an f32 (exact up to 2^24).
         if g.len() > MAX_GAUSSIANS {
-            return Err(GpuError::TooLarge {
-                what: format!(
-                    "a render of {} Gaussians (at most {MAX_GAUSSIANS})",
-                    g.len()
-                ),
-                needed: g.len() as u64 * GAUSSIAN_BYTES as u64,
-                limit: MAX_GAUSSIANS as u64 * GAUSSIAN_BYTES as u64,
-            }
-            .into());
+            return Err(RasterError::TooManyGaussians(g.len(), MAX_GAUSSIANS).into());
         }
         let n = g.len() as u32;
         let (w, h) = (cam.width, cam.height);
@@ -706,23 +702,27 @@ impl GpuRasterizer {
             &state.cam_buf,
             &state.gauss_buf,
             &state.proj_buf,
-            &state.entries_buf,
             &state.ranges_buf,
             &pose_jac,
             &out,
         ];
         let pose_tex = RowsTexture::empty(ctx, "pose jacobian", pose_rows)?;
-        let mut resources: Vec<wgpu::BindingResource> =
-            bufs.iter().map(|b| b.as_entire_binding()).collect();
-        resources.push(wgpu::BindingResource::TextureView(&state.records.view));
-        resources.push(wgpu::BindingResource::TextureView(&pose_tex.view));
-        let bind = ctx.bind_resources("raster-jacobian", &self.layout_jac, &resources);
+        let bind_with = |pose: &wgpu::TextureView| {
+            let mut resources: Vec<wgpu::BindingResource> =
+                bufs.iter().map(|b| b.as_entire_binding()).collect();
+            resources.push(wgpu::BindingResource::TextureView(&state.records.view));
+            resources.push(wgpu::BindingResource::TextureView(pose));
+            ctx.bind_resources("raster-jacobian", &self.layout_jac, &resources)
+        };
+        // The projection pass binds a one-row placeholder in the pose texture's place: bound
+        // before the copy fills it, the texture itself would first be cleared for nothing.
         submit_passes(
             ctx,
             "pose jacobian of the projections",
-            &[&bind],
+            &[&bind_with(&self.placeholder_tex.view)],
             &[(&self.project_pose_jacobian, groups_1d(ctx, state.n))],
         );
+        let bind = bind_with(&pose_tex.view);
         pose_tex.copy(ctx, &pose_jac);
         submit_passes(
             ctx,

@@ -26,7 +26,8 @@ pub const GAUSSIAN_BYTES: usize = std::mem::size_of::<GaussianGpu>();
 /// Bytes of one projected Gaussian (`struct Projected`).
 pub const PROJECTED_BYTES: u64 = 80;
 /// Bytes of one sorted entry's record (`RECORD_VEC4S` vec4 of f32 in the shaders: position and
-/// eigenframe, culling frame and opacity, covariance, colour and depth, depth slope).
+/// eigenframe, culling frame and opacity, covariance, colour and depth, depth slope and the
+/// Gaussian's index as an f32).
 pub const RECORD_BYTES: u64 = 80;
 /// Bytes of one tile entry (a `vec4<u32>`: tile, depth bits, emit position, Gaussian) in the
 /// `entries` and sort `scratch` buffers.

@@ -32,11 +32,12 @@ impl RowsTexture {
         let width = u64::from(TEX_WIDTH);
         let height = rows.max(1).div_ceil(width);
         let limit = u64::from(ctx.limits.max_texture_dimension_2d);
-        if height > limit {
-            return Err(GpuError::TooLarge {
-                what: format!("{what} ({height} texture rows of {TEX_WIDTH} texels)"),
-                needed: padded_bytes(rows),
-                limit: limit * width * 16,
+        if height > limit || width > limit {
+            return Err(GpuError::TextureTooLarge {
+                what: format!("{what} ({rows} rows of 16 bytes)"),
+                width,
+                height,
+                limit,
             });
         }
         let size = wgpu::Extent3d {
@@ -65,6 +66,10 @@ impl RowsTexture {
     /// Submits the copy of `src` (a buffer of [`padded_bytes`] of the rows, with `COPY_SRC`)
     /// into the texture, after the work already submitted.
     pub(super) fn copy(&self, ctx: &GpuContext, src: &wgpu::Buffer) {
+        debug_assert!(
+            src.size() >= u64::from(self.size.height) * u64::from(TEX_WIDTH) * 16,
+            "the source buffer is padded to whole texture rows"
+        );
         let mut enc = ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -85,6 +90,31 @@ impl RowsTexture {
         ctx.queue.submit([enc.finish()]);
     }
 
+    /// A one-row texture to bind where a pass reads no rows (zeros; never written).
+    pub(super) fn placeholder(ctx: &GpuContext) -> Self {
+        let size = wgpu::Extent3d {
+            width: 1,
+            height: 1,
+            depth_or_array_layers: 1,
+        };
+        let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("rows placeholder"),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        Self {
+            texture,
+            size,
+            view,
+        }
+    }
+
     /// [`Self::empty`] then [`Self::copy`] from `src`.
     pub(super) fn copy_from(
         ctx: &GpuContext,
@@ -95,5 +125,38 @@ impl RowsTexture {
         let t = Self::empty(ctx, what, rows)?;
         t.copy(ctx, src);
         Ok(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn padding_rounds_up_to_whole_texture_rows() {
+        assert_eq!(padded_bytes(0), 4096 * 16);
+        assert_eq!(padded_bytes(1), 4096 * 16);
+        assert_eq!(padded_bytes(4096), 4096 * 16);
+        assert_eq!(padded_bytes(4097), 2 * 4096 * 16);
+    }
+
+    #[test]
+    fn too_many_rows_for_the_device_is_an_error_naming_the_texture() {
+        let ctx = GpuContext::shared_cpu().expect("lavapipe (apt-get install mesa-vulkan-drivers)");
+        let limit = u64::from(ctx.limits.max_texture_dimension_2d);
+        let rows = (limit + 1) * u64::from(TEX_WIDTH);
+        let err = RowsTexture::empty(ctx, "entry records", rows).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            matches!(err, GpuError::TextureTooLarge { height, .. } if height == limit + 1),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("entry records") && msg.contains(&limit.to_string()),
+            "{msg}"
+        );
+        // One row under the limit's worth is accepted (no allocation is checked here beyond
+        // a small texture).
+        assert!(RowsTexture::empty(ctx, "small", 3 * u64::from(TEX_WIDTH)).is_ok());
     }
 }
