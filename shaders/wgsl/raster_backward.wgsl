@@ -41,9 +41,11 @@ var<workgroup> wg_range: vec2<u32>;
 // beyond it touched no pixel of the tile and are skipped.
 var<workgroup> wg_last: atomic<u32>;
 var<workgroup> wg_hi: u32;
-// Per entry of a chunk, whether any pixel got a contribution (double-buffered by chunk parity,
-// so the set of the next chunk is cleared while this one is filled). Partials of entries
-// without one stay at the buffer's zero.
+// Per entry of a chunk, the invocations (bit li) with a contribution to any of their pixels
+// (double-buffered by chunk parity, so the set of the next chunk is cleared while this one is
+// filled). Only those store their partials and are summed (the others' are all zero, and
+// skipping an exact zero leaves the sum as it was); partials of entries without any stay at the
+// buffer's zero.
 var<workgroup> wg_any: array<atomic<u32>, 16>;
 
 @compute @workgroup_size(16)
@@ -148,9 +150,11 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
                     }
                 }
             }
-            if (any) { atomicOr(&wg_any[cset + j], 1u); }
-            for (var v = 0u; v < nv; v++) {
-                shared_partials[(j * NV + v) * LANES + li] = vals[v];
+            if (any) {
+                atomicOr(&wg_any[cset + j], 1u << li);
+                for (var v = 0u; v < nv; v++) {
+                    shared_partials[(j * NV + v) * LANES + li] = vals[v];
+                }
             }
         }
         workgroupBarrier();
@@ -159,10 +163,11 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             let j = s / nv;
             let v = s % nv;
             let slot = j * NV + v;
-            if (j < hi - range.x && atomicLoad(&wg_any[cset + j]) != 0u) {
+            let lanes = atomicLoad(&wg_any[cset + j]);
+            if (j < hi - range.x && lanes != 0u) {
                 var acc = 0.0;
                 for (var q = 0u; q < LANES; q++) {
-                    acc += shared_partials[slot * LANES + q];
+                    if (((lanes >> q) & 1u) != 0u) { acc += shared_partials[slot * LANES + q]; }
                 }
                 let k = hi - 1u - j;
                 partials[entries[k].z * NV + v] = acc;
