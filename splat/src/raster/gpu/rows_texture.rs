@@ -1,9 +1,10 @@
 //! Read-only vec4 rows that the per-pixel kernels read per entry (the sorted entries' records,
 //! the projections' pose Jacobian) as a 2D `Rgba32Float` texture. On lavapipe a storage-buffer
 //! load is a loop over the SIMD lanes with a bounds test and a branch for every component, and a
-//! texel fetch is one vector gather: the compositing loop reading its records as texels instead
-//! of from the buffer ran 3.8× faster on room0 300×170 (`mipslam bench raster --map`). The
-//! kernels that write the rows still write a storage buffer; a copy moves it into the texture.
+//! texel fetch is one vector gather: on room0's final map at 300×170 (`mipslam bench raster
+//! --map`) the EAA compositing loop ran 2.1× faster reading its records as texels, the naive
+//! baseline's 5.2×. The kernels that write the rows still write a storage buffer; a copy moves
+//! it into the texture.
 //! Row `i` is texel `(i mod TEX_WIDTH, i / TEX_WIDTH)` (`row_texel` of `raster_common.wgsli`).
 
 use crate::gpu::{GpuContext, GpuError};
@@ -155,8 +156,7 @@ mod tests {
             msg.contains("entry records") && msg.contains(&limit.to_string()),
             "{msg}"
         );
-        // One row under the limit's worth is accepted (no allocation is checked here beyond
-        // a small texture).
+        // A small one is accepted.
         assert!(RowsTexture::empty(ctx, "small", 3 * u64::from(TEX_WIDTH)).is_ok());
     }
 }
