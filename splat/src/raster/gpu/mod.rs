@@ -8,8 +8,9 @@
 //! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
 //! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
 //! → pack each sorted entry's Gaussian into a record of five vec4s, copied into a texture
-//! ([`rows_texture`]) → composite, one workgroup per 8×8 tile. The per-pixel kernels are compiled once per anti-aliasing mode (an `override`
-//! constant), so each carries only its own footprint code. Results match [`super::cpu`] (f64) to
+//! ([`rows_texture`]) → composite, one workgroup per 8×8 tile. The per-pixel kernels are
+//! compiled once per anti-aliasing mode and depth rule (`override` constants, [`variant`]), so
+//! each carries only its own footprint and depth code. Results match [`super::cpu`] (f64) to
 //! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
 
 use super::{Camera, RasterError, RasterParams, RenderOutput};
@@ -680,20 +681,21 @@ impl GpuRasterizer {
         state: &ForwardState,
     ) -> Result<Vec<PoseJacobian>, GpuRasterError> {
         let n1 = u64::from(state.n.max(1));
-        ctx.check_binding(
-            "pose Jacobian of the projections",
-            n1 * POSE_JACOBIAN_ROWS * 16,
-        )?;
+        // Padded to whole rows of the texture the per-pixel kernel reads it from.
+        let pose_rows = n1 * POSE_JACOBIAN_ROWS;
+        ctx.check_binding("pose Jacobian of the projections", padded_bytes(pose_rows))?;
         ctx.check_binding(
             "per-pixel pose Jacobian",
             state.pixels * PIXEL_JACOBIAN_ROWS * 16,
         )?;
-        // Padded to whole rows of the texture the per-pixel kernel reads it from.
-        let pose_rows = n1 * POSE_JACOBIAN_ROWS;
-        let pose_jac = ctx.storage_buffer::<f32>(
-            "pose jacobian",
-            &vec![0.0; (padded_bytes(pose_rows) / 4) as usize],
-        )?;
+        // Every row of every Gaussian is written by the projection pass (zeros for the invalid
+        // ones) and the padding is never read, so nothing is uploaded.
+        let pose_jac = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("pose jacobian"),
+            size: padded_bytes(pose_rows),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
         let out = ctx.storage_buffer::<f32>(
             "pixel jacobian",
             &vec![0.0; (state.pixels * PIXEL_JACOBIAN_ROWS * 4) as usize],
