@@ -69,8 +69,20 @@ raster_shader!(
     "Forward-mode per-pixel pose Jacobian of the render (Gauss–Newton tracking)."
 );
 
+shader!(
+    RASTER_SORT,
+    "raster_sort.wgsl",
+    "Depth sort of every tile's entries: runs sorted by rank, then merge passes by binary search (bounded loops per invocation)."
+);
+
 /// Every shader of the project, in file-name order.
-pub const ALL: &[Shader] = &[PREFIX_SUM, RASTER_BACKWARD, RASTER_FORWARD, RASTER_JACOBIAN];
+pub const ALL: &[Shader] = &[
+    PREFIX_SUM,
+    RASTER_BACKWARD,
+    RASTER_FORWARD,
+    RASTER_JACOBIAN,
+    RASTER_SORT,
+];
 
 /// Workgroup size of the prefix-sum kernels (`WG` and `@workgroup_size` of `prefix_sum.wgsl`,
 /// checked by `splat/tests/shader_constants.rs`).

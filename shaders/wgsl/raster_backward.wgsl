@@ -1,4 +1,5 @@
-// Backward rasterizer: per-tile back-to-front pass (one invocation per pixel) that writes each
+// Backward rasterizer: per-tile back-to-front pass (one dispatch per window of a tile's
+// entries, `Window` in raster_common.wgsli; 16 invocations of 2 × 2 pixels) that writes each
 // (entry, parameter) partial sum over the tile's 64 pixels, summed in a fixed order through
 // workgroup memory (deterministic, no float atomics); a per-Gaussian reduction over its entries
 // in emit order; and the projection's chain rule to every Gaussian parameter plus the Gaussian's
@@ -18,6 +19,12 @@
 @group(0) @binding(11) var<storage, read_write> grads_out: array<f32>;
 // The forward's per-entry records (raster_forward.wgsl, `gather_records`), as a texture.
 @group(0) @binding(12) var records_tex: texture_2d<f32>;
+// The window of every tile's entries this dispatch of `backward_tiles` goes through, counted
+// back to front from the tile's last composited entry (`Window`, raster_common.wgsli), and the
+// per-pixel state carried from one window to the next: (Σ c α T, Σ z α T) and (Σ α T, T) of the
+// entries behind the window.
+@group(1) @binding(0) var<uniform> window: Window;
+@group(1) @binding(1) var<storage, read_write> carry: array<vec4<f32>>;
 
 // Per entry: ∂L/∂(mean2.x, mean2.y, cov.a, cov.b, cov.c, r, g, b, opacity, depth, slope.x,
 // slope.y) (the slope's two stay zero with centre depths).
@@ -72,25 +79,38 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         let a = aux[o];
         t_after[q] = a.y;
         last[q] = bitcast<u32>(a.z);
+        sc[q] = vec3<f32>(0.0);
+        sd[q] = 0.0;
+        sa[q] = 0.0;
+        if (window.index > 0u && inside[q]) {
+            let c0 = carry[2u * o];
+            let c1 = carry[2u * o + 1u];
+            sc[q] = c0.xyz;
+            sd[q] = c0.w;
+            sa[q] = c1.x;
+            t_after[q] = c1.y;
+        }
         let up = upstream[o];
         gc[q] = up.xyz;
         gd[q] = up.w;
         ga[q] = upstream_alpha[o];
-        sc[q] = vec3<f32>(0.0);
-        sd[q] = 0.0;
-        sa[q] = 0.0;
         pix[q] = vec2<f32>(f32(px), f32(py));
         if (inside[q]) { my_last = max(my_last, last[q]); }
     }
     atomicMax(&wg_last, my_last);
     workgroupBarrier();
     if (li == 0u) { wg_hi = clamp(atomicLoad(&wg_last), range.x, range.y); }
-    let hi_start = workgroupUniformLoad(&wg_hi);
+    let hi_tile = workgroupUniformLoad(&wg_hi);
+    // This window: entries [lo, hi_start), the window.index-th run of window.size entries
+    // counted back from hi_tile.
+    let hi_start = hi_tile - min(window.index * window.size, hi_tile - range.x);
+    let lo = hi_start - min(window.size, hi_start - range.x);
+    if (window.index > 0u && lo == hi_start) { return; }
     let mode = AA_MODE;
     let planar = PLANAR;
     // The partials written: the slope's two only with planar depth (the buffer is zeroed).
     let nv = select(NV - 2u, NV, planar);
-    let n_entries = hi_start - range.x;
+    let n_entries = hi_start - lo;
     let n_chunks = (n_entries + CHUNK - 1u) / CHUNK;
     for (var chunk = 0u; chunk < n_chunks; chunk++) {
         // Entries of this chunk, back to front: hi - 1 - j for j < CHUNK.
@@ -100,7 +120,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         for (var j = 0u; j < CHUNK; j++) {
             var vals = array<f32, 12>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
             var any = false;
-            if (j < hi - range.x) {
+            if (j < hi - lo) {
                 let k = hi - 1u - j;
                 let ra = record(k, 0u);
                 let rf = record(k, 1u);
@@ -164,7 +184,7 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             let v = s % nv;
             let slot = j * NV + v;
             let lanes = atomicLoad(&wg_any[cset + j]);
-            if (j < hi - range.x && lanes != 0u) {
+            if (j < hi - lo && lanes != 0u) {
                 var acc = 0.0;
                 for (var q = 0u; q < LANES; q++) {
                     if (((lanes >> q) & 1u) != 0u) { acc += shared_partials[slot * LANES + q]; }
@@ -174,6 +194,17 @@ fn backward_tiles(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             }
         }
         workgroupBarrier();
+    }
+    // Entries in front of this window are left: hand the state on to the next window.
+    if (lo > range.x) {
+        for (var q = 0u; q < PIX; q++) {
+            if (!inside[q]) { continue; }
+            let px = wg.x * TILE + (li % 4u) * BLOCK + (q % BLOCK);
+            let py = wg.y * TILE + (li / 4u) * BLOCK + (q / BLOCK);
+            let o = py * cam.size.x + px;
+            carry[2u * o] = vec4<f32>(sc[q], sd[q]);
+            carry[2u * o + 1u] = vec4<f32>(sa[q], t_after[q], 0.0, 0.0);
+        }
     }
 }
 
@@ -187,11 +218,16 @@ fn reduce_entries(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     if (p.valid == 1u) {
         let count = (p.rect.y - p.rect.x) * (p.rect.w - p.rect.z);
         let start = offsets[i];
-        let nv = select(NV - 2u, NV, cam.lims.z > 0.5);
+        let planar_slopes = cam.lims.z > 0.5;
+        // One loop iteration per entry (the values summed without a loop: llvmpipe's loop
+        // limit, see `Window`, counts every iteration of every loop).
         for (var e = start; e < start + count; e++) {
-            for (var v = 0u; v < nv; v++) {
-                acc[v] += partials[e * NV + v];
-            }
+            let b = e * NV;
+            acc[0] += partials[b]; acc[1] += partials[b + 1u]; acc[2] += partials[b + 2u];
+            acc[3] += partials[b + 3u]; acc[4] += partials[b + 4u]; acc[5] += partials[b + 5u];
+            acc[6] += partials[b + 6u]; acc[7] += partials[b + 7u]; acc[8] += partials[b + 8u];
+            acc[9] += partials[b + 9u];
+            if (planar_slopes) { acc[10] += partials[b + 10u]; acc[11] += partials[b + 11u]; }
         }
     }
     for (var v = 0u; v < NV; v++) {

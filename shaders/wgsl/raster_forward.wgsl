@@ -1,7 +1,8 @@
 // Forward rasterizer: project (and count the Gaussians of every tile) → (host prefix sums of
 // the per-Gaussian and per-tile counts) → emit each (tile, depth) entry into its tile's segment
-// → sort every tile's segment by depth in one dispatch (a merge sort per tile, one invocation each) → per-tile
-// front-to-back compositing. Mirrors splat::raster::cpu
+// → sort every tile's segment by depth (raster_sort.wgsl: one invocation per entry and pass)
+// → gather each sorted entry's record → per-tile front-to-back compositing (one dispatch per
+// window of entries, `Window` in raster_common.wgsli). Mirrors splat::raster::cpu
 // (f64) in f32: same projection (EWA, 3DGS's J clamp), same footprints (Point, Mip, EAA), same
 // thresholds. Tile size is TILE × TILE = 8 × 8 (one invocation per pixel).
 
@@ -21,12 +22,12 @@
 // tile's segment by the host's exclusive scan), and the fill cursor of `emit`.
 @group(1) @binding(0) var<storage, read_write> tile_count: array<atomic<u32>>;
 @group(1) @binding(1) var<storage, read_write> tile_fill: array<atomic<u32>>;
-// Scratch of the merge sort (as long as the entry buffer).
-@group(1) @binding(2) var<storage, read_write> scratch: array<vec4<u32>>;
 
 // The records again, as a texture for the compositing loops (`record`), copied from `records`
 // after `gather_records`.
 @group(2) @binding(0) var records_tex: texture_2d<f32>;
+// The window of every tile's entries this dispatch composites (`Window`, raster_common.wgsli).
+@group(3) @binding(0) var<uniform> window: Window;
 
 @compute @workgroup_size(64)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -86,7 +87,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 // counts[] now holds the exclusive prefix sum over Gaussians (the emit position of a Gaussian's
 // first entry, which orders the backward pass's per-entry partials) and tile_count[] the start of
 // every tile's segment. The slot inside the segment comes from an atomic cursor (any order: the
-// segment is sorted next).
+// segment is sorted next, by raster_sort.wgsl, whose `ranges` the host writes from the starts).
 @compute @workgroup_size(64)
 fn emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 64u;
@@ -102,81 +103,6 @@ fn emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             entries[slot] = vec4<u32>(tile, depth_bits, k, i);
             k++;
         }
-    }
-}
-
-// Front to back: positive f32 depths compare as their bits; ties by emit position (the Gaussian
-// index order), so the order is unique and matches the CPU reference.
-fn entry_less(a: vec4<u32>, b: vec4<u32>) -> bool {
-    if (a.y != b.y) { return a.y < b.y; }
-    return a.z < b.z;
-}
-
-// Sorts entries[start + lo .. start + hi) into dst (scratch when to_scratch, else entries) from
-// the other buffer, merging the runs [lo, mid) and [mid, hi).
-fn merge_runs(start: u32, lo: u32, mid: u32, hi: u32, to_scratch: bool) {
-    var i = lo;
-    var j = mid;
-    var a: vec4<u32>;
-    var b: vec4<u32>;
-    if (to_scratch) {
-        if (i < mid) { a = entries[start + i]; }
-        if (j < hi) { b = entries[start + j]; }
-    } else {
-        if (i < mid) { a = scratch[start + i]; }
-        if (j < hi) { b = scratch[start + j]; }
-    }
-    for (var o = lo; o < hi; o++) {
-        let take_b = i >= mid || (j < hi && entry_less(b, a));
-        var v = a;
-        if (take_b) { v = b; }
-        if (to_scratch) { scratch[start + o] = v; } else { entries[start + o] = v; }
-        if (take_b) {
-            j++;
-            if (j < hi) { if (to_scratch) { b = entries[start + j]; } else { b = scratch[start + j]; } }
-        } else {
-            i++;
-            if (i < mid) { if (to_scratch) { a = entries[start + i]; } else { a = scratch[start + i]; } }
-        }
-    }
-}
-
-// One invocation per tile: writes the tile's range and sorts its segment by a bottom-up merge
-// sort (insertion-sorted runs of 8, then merge passes ping-ponging between the entry buffer and
-// the scratch buffer, a final copy back when the passes end in scratch). Sequential within a
-// tile, with no barriers: on lavapipe a tile per SIMD lane beats a workgroup-wide sorting network
-// (every load is a per-lane gather anyway, and barriers switch coroutines).
-@compute @workgroup_size(64)
-fn tile_sort(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let tile = gid.x + gid.y * nwg.x * 64u;
-    if (tile >= cam.size.z * cam.size.w) { return; }
-    let start = atomicLoad(&tile_count[tile]);
-    let m = atomicLoad(&tile_fill[tile]);
-    ranges[tile] = vec2<u32>(start, start + m);
-    // Runs of 8 by insertion.
-    for (var r = 0u; r < m; r += 8u) {
-        let e = min(r + 8u, m);
-        for (var i = r + 1u; i < e; i++) {
-            let v = entries[start + i];
-            var j = i;
-            while (j > r && entry_less(v, entries[start + j - 1u])) {
-                entries[start + j] = entries[start + j - 1u];
-                j--;
-            }
-            entries[start + j] = v;
-        }
-    }
-    var in_scratch = false;
-    for (var w = 8u; w < m; w = w * 2u) {
-        for (var lo = 0u; lo < m; lo += 2u * w) {
-            let mid = min(lo + w, m);
-            let hi = min(lo + 2u * w, m);
-            merge_runs(start, lo, mid, hi, !in_scratch);
-        }
-        in_scratch = !in_scratch;
-    }
-    if (in_scratch) {
-        for (var i = 0u; i < m; i++) { entries[start + i] = scratch[start + i]; }
     }
 }
 
@@ -199,22 +125,38 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     records[RECORD_VEC4S * k + 4u] = vec4<f32>(p.slope.xy, f32(entries[k].w), 0.0);
 }
 
-// One workgroup per tile, one invocation per pixel. out_rgba: colour and accumulated α;
-// out_aux: α-weighted depth, final transmittance, index of the last contributing entry + 1.
+// One workgroup per tile, one invocation per pixel, one dispatch per window of entries.
+// out_rgba: colour and accumulated α; out_aux: α-weighted depth, transmittance, index of the last
+// contributing entry + 1, and 1 once the pixel stopped at saturation (0 before): the state the
+// next window goes on from, and after the last window the render.
 @compute @workgroup_size(TILE, TILE)
 fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let tp = tile_pixel(wg, lid, cam.size);
     if (!tp.inside) { return; }
     let range = ranges[tp.tile];
-    let pix = tp.pix;
+    let span = window_span(range, window);
+    let o = tp.py * cam.size.x + tp.px;
     var t = 1.0;
     var color = vec3<f32>(0.0);
     var depth = 0.0;
     var alpha_acc = 0.0;
     var last = range.x;
+    var stopped = 0.0;
+    if (window.index > 0u) {
+        // Later windows: nothing left in this tile, or the pixel has stopped.
+        let prev_aux = out_aux[o];
+        if (span.x == span.y || prev_aux.w > 0.5) { return; }
+        let prev = out_rgba[o];
+        color = prev.xyz;
+        alpha_acc = prev.w;
+        depth = prev_aux.x;
+        t = prev_aux.y;
+        last = bitcast<u32>(prev_aux.z);
+    }
+    let pix = tp.pix;
     let mode = AA_MODE;
     let planar = PLANAR;
-    for (var k = range.x; k < range.y; k++) {
+    for (var k = span.x; k < span.y; k++) {
         let a = record(k, 0u);
         let d = pix - a.xy;
         let ab = record(k, 1u);
@@ -225,7 +167,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
-        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
+        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { stopped = 1.0; break; }
         let c = record(k, 3u);
         var z = c.w;
         if (planar) { z += dot(record(k, 4u).xy, d); }
@@ -235,9 +177,8 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         t = t_next;
         last = k + 1u;
     }
-    let o = tp.py * cam.size.x + tp.px;
     out_rgba[o] = vec4<f32>(color, alpha_acc);
-    out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
+    out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), stopped);
 }
 
 // The naive baseline of `mipslam bench raster` (never used to render a map): the textbook
@@ -250,16 +191,28 @@ fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocati
     let tp = tile_pixel(wg, lid, cam.size);
     if (!tp.inside) { return; }
     let range = ranges[tp.tile];
+    let span = window_span(range, window);
+    let o = tp.py * cam.size.x + tp.px;
     var t = 1.0;
     var color = vec3<f32>(0.0);
     var depth = 0.0;
     var alpha_acc = 0.0;
     var last = range.x;
-    for (var k = range.x; k < range.y; k++) {
+    if (window.index > 0u) {
+        if (span.x == span.y) { return; }
+        let prev = out_rgba[o];
+        let prev_aux = out_aux[o];
+        color = prev.xyz;
+        alpha_acc = prev.w;
+        depth = prev_aux.x;
+        t = prev_aux.y;
+        last = bitcast<u32>(prev_aux.z);
+    }
+    for (var k = span.x; k < span.y; k++) {
         let a = record(k, 0u);
-        let o = record(k, 1u).w;
+        let op = record(k, 1u).w;
         let b = record(k, 2u);
-        let raw = o * dilated(tp.pix - a.xy, b.xyz, b.w, POINT_DILATION, false);
+        let raw = op * dilated(tp.pix - a.xy, b.xyz, b.w, POINT_DILATION, false);
         if (!(raw >= cam.thresholds.x)) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let c = record(k, 3u);
@@ -269,7 +222,6 @@ fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocati
         t = t * (1.0 - alpha);
         last = k + 1u;
     }
-    let o = tp.py * cam.size.x + tp.px;
     out_rgba[o] = vec4<f32>(color, alpha_acc);
     out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
 }

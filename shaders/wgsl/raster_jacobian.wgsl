@@ -18,12 +18,17 @@
 // Per Gaussian, 16 rows (xyz used): mean2.x, mean2.y, cov.a, cov.b, cov.c, depth, slope.x,
 // slope.y, each as (∂/∂ρ, ∂/∂φ) (the slope's rows zero with centre depths).
 @group(0) @binding(4) var<storage, read_write> pose_jac: array<vec4<f32>>;
-// Per pixel, 10 rows (xyz used): r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ).
+// Per pixel, 10 rows: r, g, b, α-weighted depth, α, each as (∂/∂ρ, ∂/∂φ), in xyz; the w
+// components carry the compositing state from one window to the next (row 0: T, row 1: 1 once
+// the pixel stopped at saturation, rows 2–4: ∂T/∂ρ, rows 5–7: ∂T/∂φ).
 @group(0) @binding(5) var<storage, read_write> out_jac: array<vec4<f32>>;
 // The forward's per-entry records (raster_forward.wgsl, `gather_records`), as a texture.
 @group(0) @binding(6) var records_tex: texture_2d<f32>;
 // `pose_jac` as a texture for the per-pixel kernel, copied after `project_pose_jacobian`.
 @group(0) @binding(7) var pose_tex: texture_2d<f32>;
+// The window of every tile's entries this dispatch of `rasterize_pose_jacobian` composites
+// (`Window`, raster_common.wgsli).
+@group(1) @binding(0) var<uniform> window: Window;
 
 // Row `r` of Gaussian `gi`'s projection pose Jacobian.
 fn pose_row(gi: u32, r: u32) -> vec3<f32> {
@@ -111,6 +116,8 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     let tp = tile_pixel(wg, lid, cam.size);
     if (!tp.inside) { return; }
     let range = ranges[tp.tile];
+    let span = window_span(range, window);
+    let o = (tp.py * cam.size.x + tp.px) * OUT_ROWS;
     let pix = tp.pix;
     var t = 1.0;
     var dta = vec3<f32>(0.0);
@@ -120,9 +127,24 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
     var jba = vec3<f32>(0.0); var jbb = vec3<f32>(0.0);
     var jda = vec3<f32>(0.0); var jdb = vec3<f32>(0.0);
     var jaa = vec3<f32>(0.0); var jab = vec3<f32>(0.0);
+    var stopped = 0.0;
+    if (window.index > 0u) {
+        // Later windows: nothing left in this tile, or the pixel has stopped.
+        let r0 = out_jac[o];
+        let r1 = out_jac[o + 1u];
+        if (span.x == span.y || r1.w > 0.5) { return; }
+        let r2 = out_jac[o + 2u]; let r3 = out_jac[o + 3u]; let r4 = out_jac[o + 4u];
+        let r5 = out_jac[o + 5u]; let r6 = out_jac[o + 6u]; let r7 = out_jac[o + 7u];
+        let r8 = out_jac[o + 8u]; let r9 = out_jac[o + 9u];
+        t = r0.w;
+        dta = vec3<f32>(r2.w, r3.w, r4.w);
+        dtb = vec3<f32>(r5.w, r6.w, r7.w);
+        jra = r0.xyz; jrb = r1.xyz; jga = r2.xyz; jgb = r3.xyz; jba = r4.xyz; jbb = r5.xyz;
+        jda = r6.xyz; jdb = r7.xyz; jaa = r8.xyz; jab = r9.xyz;
+    }
     let mode = AA_MODE;
     let planar = PLANAR;
-    for (var k = range.x; k < range.y; k++) {
+    for (var k = span.x; k < span.y; k++) {
         let ra = record(k, 0u);
         let d = pix - ra.xy;
         let rf = record(k, 1u);
@@ -133,7 +155,7 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
-        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { break; }
+        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { stopped = 1.0; break; }
         let rc = record(k, 3u);
         let r4 = record(k, 4u);
         let gi = u32(r4.z);
@@ -173,15 +195,14 @@ fn rasterize_pose_jacobian(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_
         dtb = dtb * (1.0 - alpha) - t * dab;
         t = t_next;
     }
-    let o = (tp.py * cam.size.x + tp.px) * OUT_ROWS;
-    out_jac[o] = vec4<f32>(jra, 0.0);
-    out_jac[o + 1u] = vec4<f32>(jrb, 0.0);
-    out_jac[o + 2u] = vec4<f32>(jga, 0.0);
-    out_jac[o + 3u] = vec4<f32>(jgb, 0.0);
-    out_jac[o + 4u] = vec4<f32>(jba, 0.0);
-    out_jac[o + 5u] = vec4<f32>(jbb, 0.0);
-    out_jac[o + 6u] = vec4<f32>(jda, 0.0);
-    out_jac[o + 7u] = vec4<f32>(jdb, 0.0);
+    out_jac[o] = vec4<f32>(jra, t);
+    out_jac[o + 1u] = vec4<f32>(jrb, stopped);
+    out_jac[o + 2u] = vec4<f32>(jga, dta.x);
+    out_jac[o + 3u] = vec4<f32>(jgb, dta.y);
+    out_jac[o + 4u] = vec4<f32>(jba, dta.z);
+    out_jac[o + 5u] = vec4<f32>(jbb, dtb.x);
+    out_jac[o + 6u] = vec4<f32>(jda, dtb.y);
+    out_jac[o + 7u] = vec4<f32>(jdb, dtb.z);
     out_jac[o + 8u] = vec4<f32>(jaa, 0.0);
     out_jac[o + 9u] = vec4<f32>(jab, 0.0);
 }

@@ -140,10 +140,21 @@ fn rasterizer_constants_match_the_host() {
             f64::from(gpu::TEX_WIDTH),
             "{f}: row texture width"
         );
+        assert_eq!(
+            u64::from(struct_size(&m, f, "Window")),
+            gpu::WINDOW_BYTES,
+            "{f}: Window"
+        );
     }
     let bwd = module(&shaders::RASTER_BACKWARD);
     let f = "raster_backward.wgsl";
     assert_eq!(constant(&bwd, f, "NV"), gpu::GRAD2D_FLOATS as f64, "NV");
+    // The backward windows hold whole chunks.
+    assert_eq!(
+        f64::from(gpu::BACKWARD_WINDOW) % constant(&bwd, f, "CHUNK"),
+        0.0,
+        "BACKWARD_WINDOW in chunks"
+    );
     assert_eq!(constant(&bwd, f, "NOUT"), gpu::GRAD_FLOATS as f64, "NOUT");
     let jac = module(&shaders::RASTER_JACOBIAN);
     let f = "raster_jacobian.wgsl";
@@ -156,6 +167,14 @@ fn rasterizer_constants_match_the_host() {
         constant(&jac, f, "OUT_ROWS"),
         gpu::PIXEL_JACOBIAN_ROWS as f64,
         "OUT_ROWS"
+    );
+    let sort = module(&shaders::RASTER_SORT);
+    let f = "raster_sort.wgsl";
+    assert_eq!(constant(&sort, f, "RUN"), f64::from(gpu::SORT_RUN), "RUN");
+    assert_eq!(
+        u64::from(struct_size(&sort, f, "SortPass")),
+        gpu::SORT_PASS_BYTES,
+        "SortPass"
     );
 }
 
@@ -212,7 +231,9 @@ fn host_sized_buffers_have_the_shaders_strides() {
     let fwd = shaders::RASTER_FORWARD;
     // Written as a buffer of vec4 rows, copied into the records texture the others read.
     assert_eq!(stride(&fwd, "records"), 16, "records (vec4)");
-    assert_eq!(stride(&fwd, "scratch"), gpu::ENTRY_BYTES, "sort scratch");
+    let sort = shaders::RASTER_SORT;
+    assert_eq!(stride(&sort, "src"), gpu::ENTRY_BYTES, "sort src");
+    assert_eq!(stride(&sort, "dst"), gpu::ENTRY_BYTES, "sort dst");
     assert_eq!(stride(&fwd, "out_rgba"), gpu::PIXEL_BYTES, "out_rgba");
     assert_eq!(stride(&fwd, "out_aux"), gpu::PIXEL_BYTES, "out_aux");
     let bwd = shaders::RASTER_BACKWARD;
@@ -237,7 +258,8 @@ fn every_entry_point_has_the_hosts_workgroup_size() {
         ("prefix_sum.wgsl", "add_offsets", Some(scan)),
         ("raster_forward.wgsl", "project", Some(one_d)),
         ("raster_forward.wgsl", "emit", Some(one_d)),
-        ("raster_forward.wgsl", "tile_sort", Some(one_d)),
+        ("raster_sort.wgsl", "sort_runs", Some(one_d)),
+        ("raster_sort.wgsl", "merge_pass", Some(one_d)),
         ("raster_forward.wgsl", "gather_records", Some(one_d)),
         ("raster_forward.wgsl", "rasterize", Some(tile)),
         ("raster_forward.wgsl", "rasterize_naive", Some(tile)),

@@ -198,6 +198,15 @@ pub enum RasterError {
     /// f32, exact up to 2²⁴).
     #[error("{0} Gaussians: the GPU rasterizer renders at most {1} at once")]
     TooManyGaussians(usize, usize),
+    /// An image too large for the GPU rasterizer on lavapipe, whose per-Gaussian loops over the
+    /// tiles a Gaussian covers would pass llvmpipe's limit of 65 535 loop iterations per
+    /// invocation (which ends them silently).
+    #[error(
+        "a {0}x{1} image has {2} tile rows x (columns + 1), past the {3} the GPU rasterizer \
+         can loop over on lavapipe (llvmpipe's loop limit); render it with the CPU renderer \
+         (--renderer cpu) or at a lower resolution"
+    )]
+    TooManyTiles(u32, u32, u32, u32),
 }
 
 impl Camera {

@@ -28,7 +28,12 @@ impl GpuRasterizer {
         let naive = ctx.compute_pipeline_with(
             &module,
             "rasterize_naive",
-            &[&self.layout0, &self.layout1, &self.layout2],
+            &[
+                &self.layout0,
+                &self.layout1,
+                &self.layout2,
+                &self.layout_window,
+            ],
         );
         self.forward_with(ctx, g, cam, params, timed, &naive)
             .map(|(out, tm, _)| (out, tm))

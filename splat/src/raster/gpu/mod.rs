@@ -3,15 +3,24 @@
 //! (`raster_jacobian.wgsl`).
 //!
 //! project (counting the entries of every tile with atomics) → prefix sums of the per-Gaussian
-//! and the per-tile counts (one read-back: the entry count sizes the entry buffer) → emit
-//! (tile, f32 depth bits, emit position, Gaussian) entries straight into their tile's segment →
-//! sort every segment by (depth, emit position) with a merge sort, one invocation per tile in
-//! one dispatch (keys are unique, so the order is deterministic whatever order the atomics gave)
-//! → pack each sorted entry's Gaussian into a record of five vec4s, copied into a texture
+//! and the per-tile counts (one read-back: the entry count sizes the entry buffer, the tile
+//! starts give every tile's range) → emit (tile, f32 depth bits, emit position, Gaussian)
+//! entries straight into their tile's segment → sort every segment by (depth, emit position)
+//! with a parallel merge sort (`raster_sort.wgsl`: one invocation per entry and pass, ranks by
+//! binary search; keys are unique, so the order is deterministic whatever order the atomics
+//! gave) → pack each sorted entry's Gaussian into a record of five vec4s, copied into a texture
 //! ([`rows_texture`]) → composite, one workgroup per 8×8 tile. The per-pixel kernels are
 //! compiled once per anti-aliasing mode and depth rule (`override` constants, [`variant`]), so
-//! each carries only its own footprint and depth code. Results match [`super::cpu`] (f64) to
-//! f32 precision. The backward pass and the pose Jacobian reuse the sorted entries and records.
+//! each carries only its own footprint and depth code.
+//!
+//! No invocation loops without bound: llvmpipe ends the loops of an invocation after 65 535
+//! iterations in all, silently (`Window` in raster_common.wgsli). So the sort runs a bounded
+//! number of iterations per invocation, the per-pixel kernels (compositing, backward, pose
+//! Jacobian) run once per window of a tile's entries ([`FORWARD_WINDOW`], [`BACKWARD_WINDOW`],
+//! [`JACOBIAN_WINDOW`]) carrying their state between dispatches, and images whose tile loops
+//! could pass the limit are refused on CPU adapters ([`MAX_TILE_LOOP`]). Results match
+//! [`super::cpu`] (f64) to f32 precision. The backward pass and the pose Jacobian reuse the
+//! sorted entries and records.
 
 use super::{Camera, RasterError, RasterParams, RenderOutput};
 use crate::gaussians::Gaussians;
@@ -56,13 +65,24 @@ pub struct ForwardTimings {
     pub readback_ms: f64,
     /// Tile entries (Gaussian–tile pairs).
     pub entries: u32,
-    /// Dispatches of emit and sort.
+    /// Dispatches of emit, the sort's passes and the records' gather.
     pub sort_dispatches: usize,
+    /// Entries of the longest tile segment (what sets the sort's pass count and the number of
+    /// compositing windows).
+    pub longest_tile: u32,
+    /// Dispatches of the compositing kernel, one per window of [`FORWARD_WINDOW`] entries.
+    pub raster_windows: u32,
 }
 
 /// The most Gaussians one render takes: the records carry each entry's Gaussian index as an f32,
 /// exact up to 2²⁴.
 pub const MAX_GAUSSIANS: usize = 1 << 24;
+
+/// The most loop iterations over one Gaussian's tiles (tile rows × (columns + 1)) the GPU
+/// rasterizer takes on a CPU adapter: llvmpipe ends an invocation's loops after 65 535
+/// iterations in all (see `Window` in raster_common.wgsli), and the per-Gaussian kernels keep a
+/// margin for their other loops. 2560 × 1440 (57 780) is within it, 3840 × 2160 is not.
+pub const MAX_TILE_LOOP: u32 = 64_000;
 
 /// Compiled forward pipelines.
 #[derive(Debug)]
@@ -75,9 +95,18 @@ pub struct GpuRasterizer {
     placeholder_tex: RowsTexture,
     project: wgpu::ComputePipeline,
     emit: wgpu::ComputePipeline,
-    tile_sort: wgpu::ComputePipeline,
+    /// The depth sort's pipelines (raster_sort.wgsl) and their group layouts: the entry
+    /// buffers and ranges, and the per-pass uniform (a dynamic offset into one buffer).
+    sort_runs: wgpu::ComputePipeline,
+    merge_pass: wgpu::ComputePipeline,
+    layout_sort: wgpu::BindGroupLayout,
+    layout_sort_pass: wgpu::BindGroupLayout,
     gather_records: wgpu::ComputePipeline,
     rasterize: [wgpu::ComputePipeline; 6],
+    /// The window group of the per-pixel kernels (`Window`, raster_common.wgsli): the window
+    /// uniform at a dynamic offset; for `backward_tiles` also the carried per-pixel state.
+    layout_window: wgpu::BindGroupLayout,
+    layout_bwd_window: wgpu::BindGroupLayout,
     layout_bwd: wgpu::BindGroupLayout,
     backward_tiles: [wgpu::ComputePipeline; 6],
     reduce_entries: wgpu::ComputePipeline,
@@ -103,6 +132,8 @@ pub struct ForwardState {
     ranges_buf: wgpu::Buffer,
     aux_buf: wgpu::Buffer,
     records: RowsTexture,
+    /// Entries of the longest tile segment (sets the per-pixel kernels' window counts).
+    longest_tile: u32,
     /// The per-pixel pipelines' index ([`variant`]).
     mode: u32,
     n: u32,
@@ -118,6 +149,126 @@ pub struct ForwardState {
 fn groups_1d(ctx: &GpuContext, count: u32) -> (u32, u32) {
     let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
     dispatch_grid(count.div_ceil(GROUP_1D).max(1), max_dim)
+}
+
+/// Bytes of raster_common.wgsl's `Window` uniform.
+pub const WINDOW_BYTES: u64 = 16;
+
+/// Entries per dispatch of the forward compositing kernels (`rasterize`, `rasterize_naive`).
+/// llvmpipe ends an invocation's loops after 65 535 iterations in all (see `Window` in
+/// raster_common.wgsli); the EAA footprint's longest path is under 16 loop iterations per entry,
+/// so a window stays under half the limit.
+pub const FORWARD_WINDOW: u32 = 2048;
+
+/// Entries per dispatch of `rasterize_pose_jacobian` (EAA's footprint gradient: under 30 loop
+/// iterations per entry).
+pub const JACOBIAN_WINDOW: u32 = 1024;
+
+/// Entries per dispatch of `backward_tiles` (a multiple of its chunk of 8: four pixels per
+/// invocation through the footprint gradient, the twelve partials' stores and the chunk's share
+/// of the workgroup sums, under 150 loop iterations per entry).
+pub const BACKWARD_WINDOW: u32 = 256;
+
+/// Dispatches of a per-pixel kernel with windows of `size` entries over tiles of at most
+/// `longest` entries (at least one: the first window also writes the empty tiles).
+pub fn window_count(longest: u32, size: u32) -> u32 {
+    longest.div_ceil(size).max(1)
+}
+
+/// The uniform slots of `count` windows of `size` entries, one per dispatch, at the device's
+/// uniform offset alignment (the returned stride).
+fn window_slots(ctx: &GpuContext, size: u32, count: u32) -> (wgpu::Buffer, u64) {
+    let stride = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(WINDOW_BYTES);
+    let mut slots = vec![0u8; (stride * u64::from(count)) as usize];
+    for w in 0..count {
+        let o = (u64::from(w) * stride) as usize;
+        slots[o..o + 4].copy_from_slice(&w.to_le_bytes());
+        slots[o + 4..o + 8].copy_from_slice(&size.to_le_bytes());
+    }
+    let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("compositing windows"),
+        size: slots.len() as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    ctx.queue.write_buffer(&buf, 0, &slots);
+    (buf, stride)
+}
+
+/// The binding of one window slot of `buf` (bound at a dynamic offset).
+fn window_binding(buf: &wgpu::Buffer) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+        buffer: buf,
+        offset: 0,
+        size: wgpu::BufferSize::new(WINDOW_BYTES),
+    })
+}
+
+/// Records one compute pass that binds `groups` from slot 0, then dispatches `pipeline` over
+/// the `tiles` grid once per window (the window group at slot `groups.len()`, at each slot's
+/// offset), then `after` in order; and submits it.
+#[allow(clippy::too_many_arguments)]
+fn submit_windowed(
+    ctx: &GpuContext,
+    label: &str,
+    groups: &[&wgpu::BindGroup],
+    pipeline: &wgpu::ComputePipeline,
+    tiles: (u32, u32),
+    window: (&wgpu::BindGroup, u64, u32),
+    after: &[(&wgpu::ComputePipeline, (u32, u32))],
+) {
+    let (window_group, stride, count) = window;
+    let mut enc = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some(label),
+            timestamp_writes: None,
+        });
+        for (i, g) in groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, *g, &[]);
+        }
+        pass.set_pipeline(pipeline);
+        for w in 0..count {
+            let offset = (u64::from(w) * stride) as u32;
+            pass.set_bind_group(groups.len() as u32, window_group, &[offset]);
+            pass.dispatch_workgroups(tiles.0, tiles.1, 1);
+        }
+        for (p, (x, y)) in after {
+            pass.set_pipeline(p);
+            pass.dispatch_workgroups(*x, *y, 1);
+        }
+    }
+    ctx.queue.submit([enc.finish()]);
+}
+
+/// Bytes of raster_sort.wgsl's `SortPass` uniform.
+pub const SORT_PASS_BYTES: u64 = 16;
+
+/// Entries per run sorted by `sort_runs` (raster_sort.wgsl's `RUN`).
+pub const SORT_RUN: u32 = 8;
+
+/// Every tile's `[start, end)` from the segments' starts (the exclusive scan of the per-tile
+/// counts) and the entry total, and the longest segment's length.
+pub fn tile_ranges(starts: &[u32], total: u32) -> (Vec<[u32; 2]>, u32) {
+    let mut longest = 0;
+    let ranges = (0..starts.len())
+        .map(|t| {
+            let end = starts.get(t + 1).copied().unwrap_or(total);
+            longest = longest.max(end - starts[t]);
+            [starts[t], end]
+        })
+        .collect();
+    (ranges, longest)
+}
+
+/// The run widths of the sort's merge passes for a longest segment of `longest` entries:
+/// SORT_RUN, 2·SORT_RUN, ... while shorter than the segment.
+pub fn merge_widths(longest: u32) -> Vec<u32> {
+    std::iter::successors(Some(SORT_RUN), |w| w.checked_mul(2))
+        .take_while(|&w| w < longest)
+        .collect()
 }
 
 /// Records one compute pass with `groups` bound from slot 0 and the dispatches in order
@@ -244,8 +395,6 @@ impl FrameBuffers {
 struct SortedEntries {
     entries: wgpu::Buffer,
     records: RowsTexture,
-    /// Kept alive with the bind group that holds it.
-    _scratch: wgpu::Buffer,
     bind0: wgpu::BindGroup,
     bind1: wgpu::BindGroup,
     bind2: wgpu::BindGroup,
@@ -306,12 +455,33 @@ impl GpuRasterizer {
                 rw,
             ],
         );
-        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw, rw]);
+        let layout1 = ctx.bind_group_layout("raster-tiles", &[rw, rw]);
+        let ro = Storage { read_only: true };
+        let layout_sort = ctx.bind_group_layout("raster-sort", &[ro, rw, ro]);
+        let layout_sort_pass = ctx.bind_group_layout_of(
+            "raster-sort-pass",
+            &[wgpu::BindingType::Buffer {
+                ty: Uniform,
+                has_dynamic_offset: true,
+                min_binding_size: wgpu::BufferSize::new(SORT_PASS_BYTES),
+            }],
+        );
+        let sort = ctx.shader_module(shaders::RASTER_SORT);
+        let sort_layouts = [&layout_sort, &layout_sort_pass];
         let layout2 = ctx.bind_group_layout_of("raster-records", &[TEXTURE_F32]);
+        let window_uniform = wgpu::BindingType::Buffer {
+            ty: Uniform,
+            has_dynamic_offset: true,
+            min_binding_size: wgpu::BufferSize::new(WINDOW_BYTES),
+        };
+        let layout_window = ctx.bind_group_layout_of("raster-window", &[window_uniform]);
+        let layout_bwd_window = ctx.bind_group_layout_of(
+            "raster-backward-window",
+            &[window_uniform, buffer_binding(rw)],
+        );
         let module = ctx.shader_module(shaders::RASTER_FORWARD);
         let layouts = [&layout0, &layout1];
-        let composite_layouts = [&layout0, &layout1, &layout2];
-        let ro = Storage { read_only: true };
+        let composite_layouts = [&layout0, &layout1, &layout2, &layout_window];
         let mut bwd_types: Vec<wgpu::BindingType> =
             [Uniform, ro, ro, ro, ro, ro, ro, ro, ro, rw, rw, rw]
                 .map(buffer_binding)
@@ -320,6 +490,7 @@ impl GpuRasterizer {
         let layout_bwd = ctx.bind_group_layout_of("raster-backward", &bwd_types);
         let bwd = ctx.shader_module(shaders::RASTER_BACKWARD);
         let bl = [&layout_bwd];
+        let bl_tiles = [&layout_bwd, &layout_bwd_window];
         // One pipeline per anti-aliasing mode and depth rule ([`variant`]).
         let per_mode = |m: &wgpu::ShaderModule, entry: &str, l: &[&wgpu::BindGroupLayout]| {
             std::array::from_fn::<_, 6, _>(|v| {
@@ -334,23 +505,29 @@ impl GpuRasterizer {
         let layout_jac = ctx.bind_group_layout_of("raster-jacobian", &jac_types);
         let jac = ctx.shader_module(shaders::RASTER_JACOBIAN);
         let jl = [&layout_jac];
+        let jl_tiles = [&layout_jac, &layout_window];
         Self {
             project_pose_jacobian: ctx.compute_pipeline_with(&jac, "project_pose_jacobian", &jl),
-            rasterize_pose_jacobian: per_mode(&jac, "rasterize_pose_jacobian", &jl),
+            rasterize_pose_jacobian: per_mode(&jac, "rasterize_pose_jacobian", &jl_tiles),
             layout_jac,
-            backward_tiles: per_mode(&bwd, "backward_tiles", &bl),
+            backward_tiles: per_mode(&bwd, "backward_tiles", &bl_tiles),
             reduce_entries: ctx.compute_pipeline_with(&bwd, "reduce_entries", &bl),
             project_backward: ctx.compute_pipeline_with(&bwd, "project_backward", &bl),
             layout_bwd,
             project: ctx.compute_pipeline_with(&module, "project", &layouts),
             emit: ctx.compute_pipeline_with(&module, "emit", &layouts),
-            tile_sort: ctx.compute_pipeline_with(&module, "tile_sort", &layouts),
+            sort_runs: ctx.compute_pipeline_with(&sort, "sort_runs", &sort_layouts),
+            merge_pass: ctx.compute_pipeline_with(&sort, "merge_pass", &sort_layouts),
+            layout_sort,
+            layout_sort_pass,
             gather_records: ctx.compute_pipeline_with(&module, "gather_records", &layouts),
             rasterize: per_mode(&module, "rasterize", &composite_layouts),
             scan: PrefixSum::new(ctx),
             layout0,
             layout1,
             layout2,
+            layout_window,
+            layout_bwd_window,
             placeholder_tex,
         }
     }
@@ -412,6 +589,12 @@ impl GpuRasterizer {
         let n = g.len() as u32;
         let (w, h) = (cam.width, cam.height);
         let tiles = (w.div_ceil(TILE), h.div_ceil(TILE));
+        // `project` and `emit` loop over a Gaussian's tiles (rows × (columns + 1) iterations at
+        // most), `reduce_entries` over its entries.
+        let tile_loop = tiles.1 * (tiles.0 + 1);
+        if ctx.info.device_type == wgpu::DeviceType::Cpu && tile_loop > MAX_TILE_LOOP {
+            return Err(RasterError::TooManyTiles(w, h, tile_loop, MAX_TILE_LOOP).into());
+        }
         let pixels = u64::from(w) * u64::from(h);
         let mut uni = CameraUniform::new(cam, params, n, tiles);
         let gpu_g = pack_gaussians(g);
@@ -422,11 +605,22 @@ impl GpuRasterizer {
 
         // 2. Emit into the tile segments, sort every segment, composite.
         let sorted = self.sort_entries(ctx, &bufs, &mut uni, n, k, &mut clock, &mut tm)?;
-        submit_passes(
+        // One dispatch per window of FORWARD_WINDOW entries (llvmpipe's loop limit).
+        tm.raster_windows = window_count(tm.longest_tile, FORWARD_WINDOW);
+        let (slots, stride) = window_slots(ctx, FORWARD_WINDOW, tm.raster_windows);
+        let window = ctx.bind_resources(
+            "raster window",
+            &self.layout_window,
+            &[window_binding(&slots)],
+        );
+        submit_windowed(
             ctx,
             "raster",
             &[&sorted.bind0, &sorted.bind1, &sorted.bind2],
-            &[(composite, (tiles.0, tiles.1))],
+            composite,
+            tiles,
+            (&window, stride, tm.raster_windows),
+            &[],
         );
         clock.lap(&mut tm.raster_ms, ctx)?;
         let (rgba, aux) = read_images(ctx, &bufs, pixels)?;
@@ -441,6 +635,7 @@ impl GpuRasterizer {
             ranges_buf: bufs.ranges,
             aux_buf: bufs.aux,
             records: sorted.records,
+            longest_tile: tm.longest_tile,
             mode: variant(params) as u32,
             n,
             entries: k,
@@ -466,22 +661,19 @@ impl GpuRasterizer {
         ctx.bind_buffers("raster", &self.layout0, &bufs)
     }
 
-    /// The tile bind group (group 1) over `b` with the sort's `scratch`.
-    fn bind_tiles(
-        &self,
-        ctx: &GpuContext,
-        b: &FrameBuffers,
-        scratch: &wgpu::Buffer,
-    ) -> wgpu::BindGroup {
+    /// The tile bind group (group 1) over `b`.
+    fn bind_tiles(&self, ctx: &GpuContext, b: &FrameBuffers) -> wgpu::BindGroup {
         ctx.bind_buffers(
             "raster tiles",
             &self.layout1,
-            &[&b.tile_count, &b.tile_fill, scratch],
+            &[&b.tile_count, &b.tile_fill],
         )
     }
 
     /// Projects the Gaussians, counting the entries of every Gaussian and every tile, and turns
-    /// both counts into offsets by prefix sums; returns the entry count (read back).
+    /// both counts into offsets by prefix sums; reads back the entry count and the tile
+    /// segments' starts, writes every tile's range and returns the entry count (the longest
+    /// segment in `tm`).
     fn project_and_count(
         &self,
         ctx: &GpuContext,
@@ -490,7 +682,7 @@ impl GpuRasterizer {
         clock: &mut StageClock,
         tm: &mut ForwardTimings,
     ) -> Result<u32, GpuRasterError> {
-        let b1 = self.bind_tiles(ctx, b, &b.placeholder);
+        let b1 = self.bind_tiles(ctx, b);
         let b0 = self.bind_forward(ctx, b, &b.placeholder, &b.placeholder);
         submit_passes(
             ctx,
@@ -500,20 +692,27 @@ impl GpuRasterizer {
         );
         clock.lap(&mut tm.project_ms, ctx)?;
         let total = self.scan.scan_in_place(ctx, &b.counts, n.max(1))?;
+        self.scan
+            .scan_in_place(ctx, &b.tile_count, b.n_tiles as u32)?;
         let k = u32::from_le_bytes(
             ctx.read_buffer(&total, 4)?[..4]
                 .try_into()
                 .unwrap_or([0; 4]),
         );
-        self.scan
-            .scan_in_place(ctx, &b.tile_count, b.n_tiles as u32)?;
+        let starts_bytes = ctx.read_buffer(&b.tile_count, 4 * b.n_tiles as u64)?;
+        let starts: &[u32] = bytemuck::cast_slice(&starts_bytes);
+        let (ranges, longest) = tile_ranges(starts, k);
+        ctx.queue
+            .write_buffer(&b.ranges, 0, bytemuck::cast_slice(&ranges));
         clock.lap(&mut tm.scan_ms, ctx)?;
         tm.entries = k;
+        tm.longest_tile = longest;
         Ok(k)
     }
 
-    /// Emits the `k` entries into their tile segments, sorts every segment and gathers each
-    /// entry's record (after updating the uniform's entry count).
+    /// Emits the `k` entries into their tile segments, sorts every segment (raster_sort.wgsl:
+    /// runs by rank, then merge passes up to the longest segment, ping-ponging between two
+    /// buffers) and gathers each entry's record (after updating the uniform's entry count).
     #[allow(clippy::too_many_arguments)]
     fn sort_entries(
         &self,
@@ -527,12 +726,17 @@ impl GpuRasterizer {
     ) -> Result<SortedEntries, GpuRasterError> {
         let dev = &ctx.device;
         ctx.check_binding("tile entries", u64::from(k.max(1)) * ENTRY_BYTES)?;
-        let entries = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("entries"),
-            size: u64::from(k.max(1)) * ENTRY_BYTES,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
+        let entry_buffer = |label: &str| {
+            dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: u64::from(k.max(1)) * ENTRY_BYTES,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            })
+        };
+        // Emit writes `first`; the passes alternate first → second → first ...
+        let first = entry_buffer("entries");
+        let second = entry_buffer("entries (sort ping-pong)");
         // The records buffer is padded to whole rows of the texture it is copied into.
         let record_rows = u64::from(k.max(1)) * RECORD_BYTES / 16;
         ctx.check_binding("entry records", padded_bytes(record_rows))?;
@@ -545,29 +749,78 @@ impl GpuRasterizer {
         uni.counts[2] = 0;
         uni.counts[3] = k;
         ctx.queue.write_buffer(&b.cam, 0, bytemuck::bytes_of(uni));
-        tm.sort_dispatches = 3;
-        let scratch = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("sort scratch"),
-            size: u64::from(k.max(1)) * ENTRY_BYTES,
-            usage: wgpu::BufferUsages::STORAGE,
+        let widths = merge_widths(tm.longest_tile);
+        let passes = 1 + widths.len();
+        tm.sort_dispatches = passes + 2;
+        // One uniform slot per pass, at the device's offset alignment.
+        let stride = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(SORT_PASS_BYTES);
+        let mut slots = vec![0u8; (stride * passes as u64) as usize];
+        for (p, w) in std::iter::once(0).chain(widths.iter().copied()).enumerate() {
+            let o = p * stride as usize;
+            slots[o..o + 4].copy_from_slice(&w.to_le_bytes());
+            slots[o + 4..o + 8].copy_from_slice(&k.to_le_bytes());
+        }
+        let pass_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sort passes"),
+            size: slots.len() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let bind0 = self.bind_forward(ctx, b, &entries, &records);
-        let bind1 = self.bind_tiles(ctx, b, &scratch);
-        let max_dim = ctx.limits.max_compute_workgroups_per_dimension;
-        let groups_n = groups_1d(ctx, n);
-        let groups_t = dispatch_grid(b.n_tiles.div_ceil(GROUP_1D as usize).max(1) as u32, max_dim);
-        let groups_k = groups_1d(ctx, k);
-        submit_passes(
-            ctx,
-            "sort",
-            &[&bind0, &bind1],
-            &[
-                (&self.emit, groups_n),
-                (&self.tile_sort, groups_t),
-                (&self.gather_records, groups_k),
-            ],
+        ctx.queue.write_buffer(&pass_buf, 0, &slots);
+        let pass_bind = ctx.bind_resources(
+            "sort pass",
+            &self.layout_sort_pass,
+            &[wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &pass_buf,
+                offset: 0,
+                size: wgpu::BufferSize::new(SORT_PASS_BYTES),
+            })],
         );
+        let sort_bind = |src: &wgpu::Buffer, dst: &wgpu::Buffer| {
+            ctx.bind_buffers("raster sort", &self.layout_sort, &[src, dst, &b.ranges])
+        };
+        let forward_to_second = sort_bind(&first, &second);
+        let second_to_first = sort_bind(&second, &first);
+        let emit_bind = self.bind_forward(ctx, b, &first, &records);
+        // An odd number of passes leaves the sorted entries in `second`.
+        let entries = if passes % 2 == 1 { second } else { first };
+        let bind0 = self.bind_forward(ctx, b, &entries, &records);
+        let bind1 = self.bind_tiles(ctx, b);
+        let groups_n = groups_1d(ctx, n);
+        let groups_k = groups_1d(ctx, k);
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("sort"),
+        });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("sort"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.emit);
+            pass.set_bind_group(0, &emit_bind, &[]);
+            pass.set_bind_group(1, &bind1, &[]);
+            pass.dispatch_workgroups(groups_n.0, groups_n.1, 1);
+            for p in 0..passes {
+                pass.set_pipeline(if p == 0 {
+                    &self.sort_runs
+                } else {
+                    &self.merge_pass
+                });
+                let ping = if p % 2 == 0 {
+                    &forward_to_second
+                } else {
+                    &second_to_first
+                };
+                pass.set_bind_group(0, ping, &[]);
+                pass.set_bind_group(1, &pass_bind, &[(p as u64 * stride) as u32]);
+                pass.dispatch_workgroups(groups_k.0, groups_k.1, 1);
+            }
+            pass.set_pipeline(&self.gather_records);
+            pass.set_bind_group(0, &bind0, &[]);
+            pass.set_bind_group(1, &bind1, &[]);
+            pass.dispatch_workgroups(groups_k.0, groups_k.1, 1);
+        }
+        ctx.queue.submit([enc.finish()]);
         let records_tex = RowsTexture::copy_from(ctx, "entry records", &records, record_rows)?;
         clock.lap(&mut tm.sort_ms, ctx)?;
         let bind2 = ctx.bind_resources(
@@ -578,7 +831,6 @@ impl GpuRasterizer {
         Ok(SortedEntries {
             entries,
             records: records_tex,
-            _scratch: scratch,
             bind0,
             bind1,
             bind2,
@@ -634,12 +886,31 @@ impl GpuRasterizer {
         resources.push(wgpu::BindingResource::TextureView(&state.records.view));
         let bind = ctx.bind_resources("raster-backward", &self.layout_bwd, &resources);
         let groups_n = groups_1d(ctx, state.n);
-        submit_passes(
+        // One dispatch of the per-tile pass per window of BACKWARD_WINDOW entries, carrying
+        // each pixel's state (two vec4) from one to the next.
+        let windows = window_count(state.longest_tile, BACKWARD_WINDOW);
+        let (slots, stride) = window_slots(ctx, BACKWARD_WINDOW, windows);
+        let carry_bytes = if windows > 1 { state.pixels * 32 } else { 16 };
+        ctx.check_binding("backward window state", carry_bytes)?;
+        let carry = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("backward window state"),
+            size: carry_bytes,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let window = ctx.bind_resources(
+            "backward window",
+            &self.layout_bwd_window,
+            &[window_binding(&slots), carry.as_entire_binding()],
+        );
+        submit_windowed(
             ctx,
             "backward",
             &[&bind],
+            &self.backward_tiles[state.mode as usize],
+            state.tiles,
+            (&window, stride, windows),
             &[
-                (&self.backward_tiles[state.mode as usize], state.tiles),
                 (&self.reduce_entries, groups_n),
                 (&self.project_backward, groups_n),
             ],
@@ -726,14 +997,21 @@ impl GpuRasterizer {
         );
         let bind = bind_with(&pose_tex.view);
         pose_tex.copy(ctx, &pose_jac);
-        submit_passes(
+        let windows = window_count(state.longest_tile, JACOBIAN_WINDOW);
+        let (slots, stride) = window_slots(ctx, JACOBIAN_WINDOW, windows);
+        let window = ctx.bind_resources(
+            "pose jacobian window",
+            &self.layout_window,
+            &[window_binding(&slots)],
+        );
+        submit_windowed(
             ctx,
             "pose jacobian",
             &[&bind],
-            &[(
-                &self.rasterize_pose_jacobian[state.mode as usize],
-                state.tiles,
-            )],
+            &self.rasterize_pose_jacobian[state.mode as usize],
+            state.tiles,
+            (&window, stride, windows),
+            &[],
         );
         let bytes = ctx.read_buffer(&out, state.pixels * PIXEL_JACOBIAN_ROWS * 16)?;
         let v: &[f32] = bytemuck::cast_slice(&bytes);

@@ -1,0 +1,243 @@
+//! Deep tiles: the GPU kernels against the CPU reference on tiles of tens of thousands of
+//! entries, where llvmpipe's limit of 65 535 loop iterations per invocation (see `Window` in
+//! raster_common.wgsli) cut the per-tile sort and the per-pixel loops short before they were
+//! split into windows: faint Gaussians that never saturate a pixel, so every entry of the
+//! tile is composited, at every anti-aliasing mode and depth rule.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use nalgebra::{Point3, Translation3, UnitQuaternion};
+use splat::gaussians::Gaussians;
+use splat::gpu::GpuContext;
+use splat::lie::Pose;
+use splat::raster::gpu::{BACKWARD_WINDOW, FORWARD_WINDOW, GpuRasterizer, JACOBIAN_WINDOW};
+use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
+use splat::rng::Lcg as Rng;
+
+fn context() -> &'static GpuContext {
+    GpuContext::shared_cpu().unwrap_or_else(|e| panic!("GPU test needs the lavapipe adapter: {e}"))
+}
+
+fn camera(w: u32, h: u32) -> Camera {
+    Camera {
+        width: w,
+        height: h,
+        fx: 8.0,
+        fy: 8.0,
+        cx: (f64::from(w) - 1.0) / 2.0,
+        cy: (f64::from(h) - 1.0) / 2.0,
+        world_to_camera: Pose::from_parts(
+            Translation3::new(0.05, -0.1, 0.3),
+            UnitQuaternion::from_euler_angles(0.04, -0.06, 0.02),
+        ),
+    }
+}
+
+/// `n` faint Gaussians over a 16 × 8 image (two tiles), from a fifth of a pixel to two pixels
+/// across (both of EAA's paths), each reaching most pixels.
+fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
+    let c2w = cam.world_to_camera.inverse();
+    let mut g = Gaussians::default();
+    for _ in 0..n {
+        let z = rng.range(1.0, 6.0);
+        let u = rng.range(0.0, f64::from(cam.width));
+        let v = rng.range(0.0, f64::from(cam.height));
+        let pw = c2w * Point3::from(cam.unproject(u, v, z));
+        let s = rng.range(0.2, 2.0) * z / cam.fx;
+        g.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            [
+                (s * rng.range(0.8, 1.2)).ln() as f32,
+                s.ln() as f32,
+                (0.5 * s).ln() as f32,
+            ],
+            [
+                1.0,
+                rng.range(-0.3, 0.3) as f32,
+                rng.range(-0.3, 0.3) as f32,
+                0.0,
+            ],
+            rng.range(-9.0, -7.0) as f32,
+            [
+                rng.uniform() as f32 * 3.0,
+                rng.uniform() as f32 * 3.0,
+                rng.uniform() as f32 * 3.0,
+            ],
+        );
+    }
+    g
+}
+
+/// ‖a − b‖ / ‖b‖.
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    num / b.iter().map(|y| y * y).sum::<f64>().sqrt().max(1e-30)
+}
+
+/// Forward, backward and pose Jacobian of `n` Gaussians on two tiles against the CPU.
+fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(16, 8);
+    let g = deep_scene(n, &cam, &mut Rng::new(n as u64));
+    let p = RasterParams {
+        aa,
+        alpha_min: 1e-7,
+        t_min: 0.0,
+        planar_depth,
+        ..Default::default()
+    };
+    let what = format!("{n} Gaussians, {aa:?}, planar depth {planar_depth}");
+
+    let (o, tm, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+    // Deep enough that every per-pixel kernel runs several windows.
+    assert!(
+        tm.longest_tile > 2 * FORWARD_WINDOW.max(JACOBIAN_WINDOW).max(BACKWARD_WINDOW),
+        "{what}: longest tile {}",
+        tm.longest_tile
+    );
+    assert_eq!(tm.raster_windows, tm.longest_tile.div_ceil(FORWARD_WINDOW));
+    let c = cpu::render(&g, &cam, &p).unwrap();
+    let mean_alpha = c.alpha.iter().sum::<f32>() / c.alpha.len() as f32;
+    assert!(
+        mean_alpha > 0.3 && mean_alpha < 0.95,
+        "{what}: mean α {mean_alpha} (not saturated)"
+    );
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let d_rgb = max_diff(o.rgb.as_flattened(), c.rgb.as_flattened());
+    let d_alpha = max_diff(&o.alpha, &c.alpha);
+    let d_depth = max_diff(&o.depth, &c.depth);
+    assert!(
+        d_rgb < 3e-4 && d_alpha < 3e-4 && d_depth < 1e-3,
+        "{what}: forward |Δ| rgb {d_rgb:.2e} α {d_alpha:.2e} depth {d_depth:.2e}"
+    );
+
+    let np = (cam.width * cam.height) as usize;
+    let mut rng = Rng::new(7);
+    let d_rgb: Vec<[f32; 3]> = (0..np)
+        .map(|_| {
+            [
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+            ]
+        })
+        .collect();
+    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
+    let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    let cb = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let ob = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let e_op = rel(&ob.opacity_logits, &cb.opacity_logits);
+    let e_sh = rel(&ob.sh, &cb.sh);
+    let e_mean = rel(ob.means.as_flattened(), cb.means.as_flattened());
+    assert!(
+        e_op < 3e-3 && e_sh < 3e-3 && e_mean < 1e-2,
+        "{what}: backward rel. error opacity {e_op:.2e} sh {e_sh:.2e} means {e_mean:.2e}"
+    );
+
+    let (_, cj) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
+    let oj = r.pose_jacobian(ctx, &state).unwrap();
+    for row in 0..5 {
+        let a: Vec<f64> = oj.iter().flat_map(|j| j[row].map(f64::from)).collect();
+        let b: Vec<f64> = cj.iter().flat_map(|j| j[row]).collect();
+        let e = rel(&a, &b);
+        assert!(
+            e < 2e-3,
+            "{what}: pose Jacobian row {row} rel. error {e:.2e}"
+        );
+    }
+}
+
+#[test]
+fn deep_tiles_eaa_match_the_cpu() {
+    check(40_000, AntiAliasing::Eaa, false);
+}
+
+#[test]
+fn deep_tiles_eaa_planar_match_the_cpu() {
+    check(70_000, AntiAliasing::Eaa, true);
+}
+
+#[test]
+fn deep_tiles_point_and_mip_match_the_cpu() {
+    check(70_000, AntiAliasing::Point, false);
+    check(70_000, AntiAliasing::Mip, true);
+}
+
+/// A Gaussian over every tile of a 2560 × 1440 image (57 600 tiles: `project`, `emit` and
+/// `reduce_entries` loop over all of them in one invocation) renders and differentiates as on
+/// the CPU; a 3840 × 2160 image, past what those loops can take on lavapipe, is refused with an
+/// error naming the way out.
+#[test]
+fn wide_gaussians_on_large_images() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let mut cam = camera(2560, 1440);
+    cam.fx = 1200.0;
+    cam.fy = 1200.0;
+    let c2w = cam.world_to_camera.inverse();
+    let mut g = Gaussians::default();
+    for (u, v, z, s, logit) in [
+        (1280.0, 720.0, 4.0, 3.0, -1.0),
+        (400.0, 300.0, 2.0, 0.01, 1.0),
+        (2000.0, 1000.0, 3.0, 0.02, 0.5),
+    ] {
+        let pw = c2w * Point3::from(cam.unproject(u, v, z));
+        let ls = (s as f32).ln();
+        g.push(
+            [pw.x as f32, pw.y as f32, pw.z as f32],
+            [ls, ls * 1.1, ls],
+            [1.0, 0.1, -0.2, 0.05],
+            logit,
+            [0.8, -0.4, 0.3],
+        );
+    }
+    let p = RasterParams {
+        aa: AntiAliasing::Eaa,
+        ..Default::default()
+    };
+    let (o, tm, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+    assert!(
+        tm.entries > 57_000,
+        "the wide Gaussian covers {} tiles",
+        tm.entries
+    );
+    let c = cpu::render(&g, &cam, &p).unwrap();
+    let d = o
+        .rgb
+        .as_flattened()
+        .iter()
+        .zip(c.rgb.as_flattened())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(d < 1e-4, "forward max |Δrgb| {d:.2e}");
+    let np = (cam.width * cam.height) as usize;
+    let d_rgb = vec![[1.0f32, -0.5, 0.25]; np];
+    let d_depth = vec![0.1f32; np];
+    let d_alpha = vec![-0.2f32; np];
+    let cb = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let ob = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let e = rel(&ob.opacity_logits, &cb.opacity_logits);
+    let e_sh = rel(&ob.sh, &cb.sh);
+    assert!(
+        e < 1e-3 && e_sh < 1e-3,
+        "backward rel. error opacity {e:.2e} sh {e_sh:.2e}"
+    );
+
+    let big = camera(3840, 2160);
+    let err = r.render(ctx, &g, &big, &p).unwrap_err().to_string();
+    assert!(
+        err.contains("3840x2160") && err.contains("--renderer cpu"),
+        "{err}"
+    );
+}
