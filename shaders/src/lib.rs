@@ -52,7 +52,7 @@ raster_shader!(
     RASTER_FORWARD,
     "raster_forward.wgsl",
     ["raster_common.wgsli"],
-    "Forward Gaussian rasterizer: project and count tiles, emit entries into tile segments, per-tile sort, composite."
+    "Forward Gaussian rasterizer: project and count tiles, emit entries into tile segments, gather the sorted entries' records, composite (by windows of entries)."
 );
 
 raster_shader!(

@@ -12,8 +12,7 @@
 // `merge_pass` (width w = RUN, 2·RUN, ... while w < the longest segment) merges pairs of sorted
 // runs of w into runs of 2w by placing every entry at its rank in the merged run: its position
 // in its own run plus the number of entries of the other run before it (a binary search). The
-// host ping-pongs `src` and `dst` between the entry buffer and a scratch buffer of the same
-// length. The order is total (depth bits, then emit position), so ranks never collide.
+// host ping-pongs `src` and `dst` between two entry buffers of the same length. The order is total (depth bits, then emit position), so ranks never collide.
 
 // Entries: (tile, depth bits, emit position, Gaussian index); `emit` wrote them in any order
 // within their tile's segment.

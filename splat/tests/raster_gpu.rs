@@ -345,3 +345,69 @@ fn gpu_planar_depth_follows_the_reference_on_flat_gaussians() {
         );
     }
 }
+
+/// Sub-pixel and thin Gaussians whose whole mass lies in one pixel, with o · 2π√det Σ₂ (the
+/// most EAA's footprint can give them) from a half to three times alpha_min: the per-entry
+/// culling keeps every one the reference renders. (Its bound for EAA's thin regime was a
+/// quarter of that mass: room0's detail Gaussians at ¼ scale were dropped.)
+#[test]
+fn gpu_keeps_sub_pixel_gaussians_near_alpha_min() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(48, 40);
+    let c2w = cam.world_to_camera.inverse();
+    let p = RasterParams {
+        aa: AntiAliasing::Eaa,
+        ..Default::default()
+    };
+    let mut rng = Rng::new(3);
+    let mut g = Gaussians::default();
+    let mut masses = Vec::new();
+    for j in 0..8 {
+        for i in 0..9 {
+            let z = rng.range(1.0, 4.0);
+            // Inside the pixel (5i + 3, 5j + 2), away from its edges.
+            let (u, v) = (
+                f64::from(5 * i + 3) + rng.range(-0.2, 0.2),
+                f64::from(5 * j + 2) + rng.range(-0.2, 0.2),
+            );
+            let pw = c2w * Point3::from(cam.unproject(u, v, z));
+            // Standard deviations in pixels: up to a tenth of a pixel, some flat.
+            let s = [
+                rng.range(0.03, 0.1),
+                rng.range(0.005, 0.1),
+                rng.range(0.005, 0.05),
+            ];
+            let q = UnitQuaternion::from_euler_angles(
+                rng.range(-0.3, 0.3),
+                rng.range(-0.3, 0.3),
+                rng.range(-3.1, 3.1),
+            );
+            // The projected covariance is about that of the two larger in-plane axes: pick the
+            // opacity from the target mass with the camera-plane extents.
+            let mass_rel = rng.range(0.5, 3.0);
+            let approx = 2.0 * std::f64::consts::PI * s[0] * s[1];
+            let opacity = (mass_rel * p.alpha_min / approx).min(0.99);
+            masses.push(opacity * approx / p.alpha_min);
+            let c = q.coords;
+            g.push(
+                [pw.x as f32, pw.y as f32, pw.z as f32],
+                s.map(|x| (x * z / cam.fx).ln() as f32),
+                [c.w as f32, c.x as f32, c.y as f32, c.z as f32],
+                (opacity / (1.0 - opacity)).ln() as f32,
+                [0.9, 0.6, 0.3],
+            );
+        }
+    }
+    let cpu = cpu::render(&g, &cam, &p).unwrap();
+    let gpu = r.render(ctx, &g, &cam, &p).unwrap();
+    let kept = cpu.alpha.iter().filter(|a| **a > 0.0).count();
+    assert!(kept > 20, "the reference renders {kept} of them");
+    let (d_rgb, d_depth, d_alpha) = image_diffs(&gpu, &cpu);
+    assert!(
+        d_rgb < 1e-5 && d_depth < 1e-5 && d_alpha < 1e-5,
+        "max |Δ| rgb {d_rgb:.2e} depth {d_depth:.2e} α {d_alpha:.2e} (masses {:.2}–{:.2} × alpha_min)",
+        masses.iter().copied().fold(f64::INFINITY, f64::min),
+        masses.iter().copied().fold(0.0, f64::max)
+    );
+}

@@ -33,9 +33,15 @@ fn camera(w: u32, h: u32) -> Camera {
     }
 }
 
-/// `n` faint Gaussians over a 16 × 8 image (two tiles), from a fifth of a pixel to two pixels
-/// across (both of EAA's paths), each reaching most pixels.
-fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
+/// `n` Gaussians over a 16 × 8 image (two tiles), `sizes` pixels across (standard deviation at
+/// their depth) and with opacity logits in `logits`.
+fn scene(
+    n: usize,
+    cam: &Camera,
+    sizes: (f64, f64),
+    logits: (f64, f64),
+    rng: &mut Rng,
+) -> Gaussians {
     let c2w = cam.world_to_camera.inverse();
     let mut g = Gaussians::default();
     for _ in 0..n {
@@ -43,7 +49,7 @@ fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
         let u = rng.range(0.0, f64::from(cam.width));
         let v = rng.range(0.0, f64::from(cam.height));
         let pw = c2w * Point3::from(cam.unproject(u, v, z));
-        let s = rng.range(0.2, 2.0) * z / cam.fx;
+        let s = rng.range(sizes.0, sizes.1) * z / cam.fx;
         g.push(
             [pw.x as f32, pw.y as f32, pw.z as f32],
             [
@@ -57,7 +63,7 @@ fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
                 rng.range(-0.3, 0.3) as f32,
                 0.0,
             ],
-            rng.range(-9.0, -7.0) as f32,
+            rng.range(logits.0, logits.1) as f32,
             [
                 rng.uniform() as f32 * 3.0,
                 rng.uniform() as f32 * 3.0,
@@ -66,6 +72,37 @@ fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
         );
     }
     g
+}
+
+/// `n` faint Gaussians from a fifth of a pixel to two pixels across (both of EAA's paths), each
+/// reaching most pixels: no pixel saturates, every entry is composited.
+fn deep_scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
+    scene(n, cam, (0.2, 2.0), (-9.0, -7.0), rng)
+}
+
+/// Every tile's segment of the sorted entries is in (depth, emit position) order, and the emit
+/// positions are a permutation of 0..k (nothing lost or doubled by the sort's passes).
+fn assert_sorted(entries: &[[u32; 4]], k: u32, what: &str) {
+    assert_eq!(entries.len(), k as usize, "{what}: entries");
+    for (i, pair) in entries.windows(2).enumerate() {
+        let (a, b) = (pair[0], pair[1]);
+        assert!(a[0] <= b[0], "{what}: tiles out of order at {i}");
+        if a[0] == b[0] {
+            assert!(
+                (a[1], a[2]) < (b[1], b[2]),
+                "{what}: entry {i} of tile {} out of depth order",
+                a[0]
+            );
+        }
+    }
+    let mut seen = vec![false; k as usize];
+    for e in entries {
+        assert!(
+            !std::mem::replace(&mut seen[e[2] as usize], true),
+            "{what}: emit position {} twice",
+            e[2]
+        );
+    }
 }
 
 /// ‖a − b‖ / ‖b‖.
@@ -95,6 +132,7 @@ fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
     let what = format!("{n} Gaussians, {aa:?}, planar depth {planar_depth}");
 
     let (o, tm, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+    assert_sorted(&state.sorted_entries(ctx).unwrap(), tm.entries, &what);
     // Deep enough that every per-pixel kernel runs several windows.
     assert!(
         tm.longest_tile > 2 * FORWARD_WINDOW.max(JACOBIAN_WINDOW).max(BACKWARD_WINDOW),
@@ -155,6 +193,115 @@ fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
             e < 2e-3,
             "{what}: pose Jacobian row {row} rel. error {e:.2e}"
         );
+    }
+}
+
+/// Denser Gaussians, every one over the whole image, with the default stop at saturation: every
+/// pixel stops after the first window (FORWARD_WINDOW entries) and before the middle of its
+/// tile, so the stopped pixels are carried through the later windows, in every kernel; the order
+/// of the entries shows in every pixel.
+#[test]
+fn saturating_deep_tiles_match_the_cpu() {
+    let ctx = context();
+    let r = GpuRasterizer::new(ctx);
+    let cam = camera(16, 8);
+    let n = 12_000;
+    let g = scene(n, &cam, (8.0, 12.0), (-5.7, -5.2), &mut Rng::new(5));
+    // Faint entries kept (alpha_min), the default stop at saturation.
+    let p = RasterParams {
+        aa: AntiAliasing::Eaa,
+        alpha_min: 1e-7,
+        ..Default::default()
+    };
+    assert!(p.t_min > 0.0);
+    // The nearest FORWARD_WINDOW Gaussians leave every pixel above the stop; the nearest half
+    // take every pixel below it.
+    let nearest = |m: usize| {
+        let mut idx: Vec<usize> = (0..n).collect();
+        let depth = |i: usize| (cam.world_to_camera * Point3::from(g.means[i].map(f64::from))).z;
+        idx.sort_by(|&a, &b| depth(a).total_cmp(&depth(b)));
+        let mut keep = vec![false; n];
+        for &i in &idx[..m] {
+            keep[i] = true;
+        }
+        g.select(&keep)
+    };
+    let open = RasterParams { t_min: 0.0, ..p };
+    let first = cpu::render(&nearest(FORWARD_WINDOW as usize), &cam, &open).unwrap();
+    let t_first = first
+        .alpha
+        .iter()
+        .map(|a| 1.0 - f64::from(*a))
+        .fold(1.0, f64::min);
+    assert!(
+        t_first > 2.0 * p.t_min,
+        "a pixel stops in the first window: T {t_first:.2e}"
+    );
+    let half = cpu::render(&nearest(n / 2), &cam, &open).unwrap();
+    let t_half = half
+        .alpha
+        .iter()
+        .map(|a| 1.0 - f64::from(*a))
+        .fold(0.0, f64::max);
+    assert!(
+        t_half < 0.5 * p.t_min,
+        "a pixel does not stop in the first half: T {t_half:.2e}"
+    );
+
+    let (o, tm, state) = r.forward(ctx, &g, &cam, &p, false).unwrap();
+    assert!(tm.raster_windows >= 5, "{} windows", tm.raster_windows);
+    assert_sorted(
+        &state.sorted_entries(ctx).unwrap(),
+        tm.entries,
+        "saturating",
+    );
+    let c = cpu::render(&g, &cam, &p).unwrap();
+    let d = o
+        .rgb
+        .as_flattened()
+        .iter()
+        .zip(c.rgb.as_flattened())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    let dd = o
+        .depth
+        .iter()
+        .zip(&c.depth)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        d < 1e-4 && dd < 1e-4,
+        "forward max |Δrgb| {d:.2e} |Δdepth| {dd:.2e}"
+    );
+
+    let np = (cam.width * cam.height) as usize;
+    let mut rng = Rng::new(11);
+    let d_rgb: Vec<[f32; 3]> = (0..np)
+        .map(|_| {
+            [
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+            ]
+        })
+        .collect();
+    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
+    let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    let cb = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let ob = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let e_op = rel(&ob.opacity_logits, &cb.opacity_logits);
+    let e_mean = rel(ob.means.as_flattened(), cb.means.as_flattened());
+    assert!(
+        e_op < 1e-3 && e_mean < 3e-3,
+        "backward rel. error opacity {e_op:.2e} means {e_mean:.2e}"
+    );
+    let (_, cj) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
+    let oj = r.pose_jacobian(ctx, &state).unwrap();
+    for row in 0..5 {
+        let a: Vec<f64> = oj.iter().flat_map(|j| j[row].map(f64::from)).collect();
+        let b: Vec<f64> = cj.iter().flat_map(|j| j[row]).collect();
+        let e = rel(&a, &b);
+        assert!(e < 1e-3, "pose Jacobian row {row} rel. error {e:.2e}");
     }
 }
 

@@ -202,11 +202,11 @@ pub enum RasterError {
     /// tiles a Gaussian covers would pass llvmpipe's limit of 65 535 loop iterations per
     /// invocation (which ends them silently).
     #[error(
-        "a {0}x{1} image has {2} tile rows x (columns + 1), past the {3} the GPU rasterizer \
-         can loop over on lavapipe (llvmpipe's loop limit); render it with the CPU renderer \
-         (--renderer cpu) or at a lower resolution"
+        "a {0}x{1} image needs {2} loop iterations over the tiles of an image-wide Gaussian, \
+         past the {3} the GPU rasterizer can take on lavapipe (llvmpipe's loop limit); render \
+         it with the CPU renderer (--renderer cpu) or at a lower resolution"
     )]
-    TooManyTiles(u32, u32, u32, u32),
+    TooManyTiles(u32, u32, u64, u64),
 }
 
 impl Camera {

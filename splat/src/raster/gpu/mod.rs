@@ -55,11 +55,12 @@ pub enum GpuRasterError {
 pub struct ForwardTimings {
     /// Uploads and projection.
     pub project_ms: f64,
-    /// Prefix sum and the read-back of the entry count.
+    /// Prefix sums, the read-back of the entry count and the tile starts, and the tile ranges'
+    /// upload.
     pub scan_ms: f64,
     /// Emit, the per-tile sort, the records and their copy into the records texture.
     pub sort_ms: f64,
-    /// Tile ranges and compositing.
+    /// Compositing (all its windows).
     pub raster_ms: f64,
     /// Reading the images back.
     pub readback_ms: f64,
@@ -78,11 +79,19 @@ pub struct ForwardTimings {
 /// exact up to 2²⁴.
 pub const MAX_GAUSSIANS: usize = 1 << 24;
 
-/// The most loop iterations over one Gaussian's tiles (tile rows × (columns + 1)) the GPU
-/// rasterizer takes on a CPU adapter: llvmpipe ends an invocation's loops after 65 535
+/// The most loop iterations over one Gaussian's tiles the GPU rasterizer takes on a CPU
+/// adapter ([`tile_loop_iterations`]): llvmpipe ends an invocation's loops after 65 535
 /// iterations in all (see `Window` in raster_common.wgsli), and the per-Gaussian kernels keep a
-/// margin for their other loops. 2560 × 1440 (57 780) is within it, 3840 × 2160 is not.
-pub const MAX_TILE_LOOP: u32 = 64_000;
+/// margin for their other loops. 2560 × 1440 (58 141) is within it, 3840 × 2160 is not.
+pub const MAX_TILE_LOOP: u64 = 64_000;
+
+/// Loop iterations of `project`'s (and `emit`'s) nested loops over the tiles of a Gaussian
+/// that covers the whole `tiles` grid (columns, rows): rows × (columns + 1) for the inner loop
+/// and its ends, rows + 1 for the outer.
+pub fn tile_loop_iterations(tiles: (u32, u32)) -> u64 {
+    let (c, r) = (u64::from(tiles.0), u64::from(tiles.1));
+    r * (c + 2) + 1
+}
 
 /// Compiled forward pipelines.
 #[derive(Debug)]
@@ -144,6 +153,18 @@ pub struct ForwardState {
     sh_total: usize,
 }
 
+impl ForwardState {
+    /// The sorted tile entries (tile, f32 depth bits, emit position, Gaussian), read back: for
+    /// checks of the sort.
+    pub fn sorted_entries(&self, ctx: &GpuContext) -> Result<Vec<[u32; 4]>, GpuError> {
+        if self.entries == 0 {
+            return Ok(Vec::new());
+        }
+        let bytes = ctx.read_buffer(&self.entries_buf, u64::from(self.entries) * ENTRY_BYTES)?;
+        Ok(bytemuck::cast_slice::<u8, [u32; 4]>(&bytes).to_vec())
+    }
+}
+
 /// The workgroup grid of a kernel with one invocation per item of `count` items, in groups of
 /// `GROUP_1D` (at least one group).
 fn groups_1d(ctx: &GpuContext, count: u32) -> (u32, u32) {
@@ -155,18 +176,20 @@ fn groups_1d(ctx: &GpuContext, count: u32) -> (u32, u32) {
 pub const WINDOW_BYTES: u64 = 16;
 
 /// Entries per dispatch of the forward compositing kernels (`rasterize`, `rasterize_naive`).
-/// llvmpipe ends an invocation's loops after 65 535 iterations in all (see `Window` in
-/// raster_common.wgsli); the EAA footprint's longest path is under 16 loop iterations per entry,
-/// so a window stays under half the limit.
+/// llvmpipe ends the loops of an invocation (one SIMD batch of them) after 65 535 iterations
+/// in all, counting one per pass through any loop's end (see `Window` in raster_common.wgsli).
+/// Counted with no loop unrolled and one extra pass per loop, the EAA footprint's longest path
+/// is about 22 iterations per entry: 45 000 per window, and the deep-tile tests pass with
+/// windows four times as long.
 pub const FORWARD_WINDOW: u32 = 2048;
 
-/// Entries per dispatch of `rasterize_pose_jacobian` (EAA's footprint gradient: under 30 loop
-/// iterations per entry).
+/// Entries per dispatch of `rasterize_pose_jacobian` (EAA's footprint gradient: about 40 loop
+/// iterations per entry counted the same way, 41 000 per window).
 pub const JACOBIAN_WINDOW: u32 = 1024;
 
 /// Entries per dispatch of `backward_tiles` (a multiple of its chunk of 8: four pixels per
 /// invocation through the footprint gradient, the twelve partials' stores and the chunk's share
-/// of the workgroup sums, under 150 loop iterations per entry).
+/// of the workgroup sums, about 190 loop iterations per entry, 48 000 per window).
 pub const BACKWARD_WINDOW: u32 = 256;
 
 /// Dispatches of a per-pixel kernel with windows of `size` entries over tiles of at most
@@ -335,7 +358,7 @@ struct FrameBuffers {
     aux: wgpu::Buffer,
     tile_count: wgpu::Buffer,
     tile_fill: wgpu::Buffer,
-    /// Stands in for the entry, record and scratch buffers before they exist.
+    /// Stands in for the entry and record buffers before they exist.
     placeholder: wgpu::Buffer,
     n_tiles: usize,
 }
@@ -351,7 +374,7 @@ impl FrameBuffers {
         tiles: (u32, u32),
         pixels: u64,
     ) -> Result<Self, GpuError> {
-        let (tiles_x, tiles_y) = tiles;
+        let n_tiles = tiles.0 as usize * tiles.1 as usize;
         let cam = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("camera"),
             size: std::mem::size_of::<CameraUniform>() as u64,
@@ -366,12 +389,10 @@ impl FrameBuffers {
             &vec![0u8; (u64::from(n.max(1)) * PROJECTED_BYTES) as usize],
         )?;
         let counts = ctx.storage_buffer::<u32>("tile counts", &vec![0; n.max(1) as usize])?;
-        let ranges =
-            ctx.storage_buffer::<u32>("tile ranges", &vec![0; 2 * (tiles_x * tiles_y) as usize])?;
+        let ranges = ctx.storage_buffer::<u32>("tile ranges", &vec![0; 2 * n_tiles])?;
         ctx.check_binding("output image", pixels * PIXEL_BYTES)?;
         let rgba = ctx.storage_buffer::<f32>("rgba", &vec![0.0; 4 * pixels as usize])?;
         let aux = ctx.storage_buffer::<f32>("aux", &vec![0.0; 4 * pixels as usize])?;
-        let n_tiles = (tiles_x * tiles_y) as usize;
         let tile_count = ctx.storage_buffer::<u32>("tile counts", &vec![0; n_tiles])?;
         let tile_fill = ctx.storage_buffer::<u32>("tile fill", &vec![0; n_tiles])?;
         let placeholder = ctx.storage_buffer::<u32>("entries", &[0; 4])?;
@@ -591,7 +612,7 @@ impl GpuRasterizer {
         let tiles = (w.div_ceil(TILE), h.div_ceil(TILE));
         // `project` and `emit` loop over a Gaussian's tiles (rows × (columns + 1) iterations at
         // most), `reduce_entries` over its entries.
-        let tile_loop = tiles.1 * (tiles.0 + 1);
+        let tile_loop = tile_loop_iterations(tiles);
         if ctx.info.device_type == wgpu::DeviceType::Cpu && tile_loop > MAX_TILE_LOOP {
             return Err(RasterError::TooManyTiles(w, h, tile_loop, MAX_TILE_LOOP).into());
         }

@@ -11,8 +11,8 @@ use crate::raster::{AntiAliasing, Camera, RasterParams};
 
 /// Tile side in pixels (`TILE` of `raster_common.wgsli`).
 pub const TILE: u32 = 8;
-/// Workgroup size of the one-dimensional kernels (project, emit, tile_sort, gather_records,
-/// reduce_entries, project_backward, project_pose_jacobian).
+/// Workgroup size of the one-dimensional kernels (project, emit, sort_runs, merge_pass,
+/// gather_records, reduce_entries, project_backward, project_pose_jacobian).
 pub const GROUP_1D: u32 = 64;
 /// Floats of one entry's 2D gradient partials and of one Gaussian's sum of them (`NV` of
 /// `raster_backward.wgsl`).
@@ -30,7 +30,7 @@ pub const PROJECTED_BYTES: u64 = 80;
 /// Gaussian's index as an f32).
 pub const RECORD_BYTES: u64 = 80;
 /// Bytes of one tile entry (a `vec4<u32>`: tile, depth bits, emit position, Gaussian) in the
-/// `entries` and sort `scratch` buffers.
+/// two entry buffers the sort ping-pongs between.
 pub const ENTRY_BYTES: u64 = 16;
 /// Bytes of one pixel of the output images (`out_rgba`, `out_aux`: one `vec4<f32>` each).
 pub const PIXEL_BYTES: u64 = 16;
