@@ -10,7 +10,9 @@ use nalgebra::{Point3, Translation3, UnitQuaternion};
 use splat::gaussians::Gaussians;
 use splat::gpu::GpuContext;
 use splat::lie::Pose;
-use splat::raster::gpu::{BACKWARD_WINDOW, FORWARD_WINDOW, GpuRasterizer, JACOBIAN_WINDOW};
+use splat::raster::gpu::{
+    BACKWARD_WINDOW, FORWARD_WINDOW, ForwardState, GpuRasterizer, JACOBIAN_WINDOW,
+};
 use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
 use splat::rng::Lcg as Rng;
 
@@ -116,6 +118,49 @@ fn rel(a: &[f64], b: &[f64]) -> f64 {
     num / b.iter().map(|y| y * y).sum::<f64>().sqrt().max(1e-30)
 }
 
+/// The backward pass (random upstream gradients from `seed`) and the pose Jacobian of
+/// `state`'s forward pass against the CPU reference: relative errors of the opacity and SH
+/// gradients, of the mean gradients and of every Jacobian row under `tol`.
+#[allow(clippy::too_many_arguments)]
+fn assert_gradients(
+    ctx: &GpuContext,
+    r: &GpuRasterizer,
+    g: &Gaussians,
+    cam: &Camera,
+    p: &RasterParams,
+    state: &ForwardState,
+    seed: u64,
+    tol: (f64, f64, f64),
+    what: &str,
+) {
+    let np = (cam.width * cam.height) as usize;
+    let mut rng = Rng::new(seed);
+    let mut unit = || rng.range(-1.0, 1.0) as f32;
+    let d_rgb: Vec<[f32; 3]> = (0..np).map(|_| [unit(), unit(), unit()]).collect();
+    let d_depth: Vec<f32> = (0..np).map(|_| 0.2 * unit()).collect();
+    let d_alpha: Vec<f32> = (0..np).map(|_| unit()).collect();
+    let cb = cpu::backward(g, cam, p, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let ob = r.backward(ctx, state, &d_rgb, &d_depth, &d_alpha).unwrap();
+    let e_op = rel(&ob.opacity_logits, &cb.opacity_logits);
+    let e_sh = rel(&ob.sh, &cb.sh);
+    let e_mean = rel(ob.means.as_flattened(), cb.means.as_flattened());
+    assert!(
+        e_op < tol.0 && e_sh < tol.0 && e_mean < tol.1,
+        "{what}: backward rel. error opacity {e_op:.2e} sh {e_sh:.2e} means {e_mean:.2e}"
+    );
+    let (_, cj) = cpu::pose_jacobian(g, cam, p).unwrap();
+    let oj = r.pose_jacobian(ctx, state).unwrap();
+    for row in 0..5 {
+        let a: Vec<f64> = oj.iter().flat_map(|j| j[row].map(f64::from)).collect();
+        let b: Vec<f64> = cj.iter().flat_map(|j| j[row]).collect();
+        let e = rel(&a, &b);
+        assert!(
+            e < tol.2,
+            "{what}: pose Jacobian row {row} rel. error {e:.2e}"
+        );
+    }
+}
+
 /// Forward, backward and pose Jacobian of `n` Gaussians on two tiles against the CPU.
 fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
     let ctx = context();
@@ -160,40 +205,7 @@ fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
         "{what}: forward |Δ| rgb {d_rgb:.2e} α {d_alpha:.2e} depth {d_depth:.2e}"
     );
 
-    let np = (cam.width * cam.height) as usize;
-    let mut rng = Rng::new(7);
-    let d_rgb: Vec<[f32; 3]> = (0..np)
-        .map(|_| {
-            [
-                rng.range(-1.0, 1.0) as f32,
-                rng.range(-1.0, 1.0) as f32,
-                rng.range(-1.0, 1.0) as f32,
-            ]
-        })
-        .collect();
-    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
-    let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
-    let cb = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
-    let ob = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
-    let e_op = rel(&ob.opacity_logits, &cb.opacity_logits);
-    let e_sh = rel(&ob.sh, &cb.sh);
-    let e_mean = rel(ob.means.as_flattened(), cb.means.as_flattened());
-    assert!(
-        e_op < 3e-3 && e_sh < 3e-3 && e_mean < 1e-2,
-        "{what}: backward rel. error opacity {e_op:.2e} sh {e_sh:.2e} means {e_mean:.2e}"
-    );
-
-    let (_, cj) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
-    let oj = r.pose_jacobian(ctx, &state).unwrap();
-    for row in 0..5 {
-        let a: Vec<f64> = oj.iter().flat_map(|j| j[row].map(f64::from)).collect();
-        let b: Vec<f64> = cj.iter().flat_map(|j| j[row]).collect();
-        let e = rel(&a, &b);
-        assert!(
-            e < 2e-3,
-            "{what}: pose Jacobian row {row} rel. error {e:.2e}"
-        );
-    }
+    assert_gradients(ctx, &r, &g, &cam, &p, &state, 7, (3e-3, 1e-2, 2e-3), &what);
 }
 
 /// Denser Gaussians, every one over the whole image, with the default stop at saturation: every
@@ -274,35 +286,17 @@ fn saturating_deep_tiles_match_the_cpu() {
         "forward max |Δrgb| {d:.2e} |Δdepth| {dd:.2e}"
     );
 
-    let np = (cam.width * cam.height) as usize;
-    let mut rng = Rng::new(11);
-    let d_rgb: Vec<[f32; 3]> = (0..np)
-        .map(|_| {
-            [
-                rng.range(-1.0, 1.0) as f32,
-                rng.range(-1.0, 1.0) as f32,
-                rng.range(-1.0, 1.0) as f32,
-            ]
-        })
-        .collect();
-    let d_depth: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
-    let d_alpha: Vec<f32> = (0..np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
-    let cb = cpu::backward(&g, &cam, &p, &d_rgb, &d_depth, &d_alpha).unwrap();
-    let ob = r.backward(ctx, &state, &d_rgb, &d_depth, &d_alpha).unwrap();
-    let e_op = rel(&ob.opacity_logits, &cb.opacity_logits);
-    let e_mean = rel(ob.means.as_flattened(), cb.means.as_flattened());
-    assert!(
-        e_op < 1e-3 && e_mean < 3e-3,
-        "backward rel. error opacity {e_op:.2e} means {e_mean:.2e}"
+    assert_gradients(
+        ctx,
+        &r,
+        &g,
+        &cam,
+        &p,
+        &state,
+        11,
+        (1e-3, 3e-3, 1e-3),
+        "saturating",
     );
-    let (_, cj) = cpu::pose_jacobian(&g, &cam, &p).unwrap();
-    let oj = r.pose_jacobian(ctx, &state).unwrap();
-    for row in 0..5 {
-        let a: Vec<f64> = oj.iter().flat_map(|j| j[row].map(f64::from)).collect();
-        let b: Vec<f64> = cj.iter().flat_map(|j| j[row]).collect();
-        let e = rel(&a, &b);
-        assert!(e < 1e-3, "pose Jacobian row {row} rel. error {e:.2e}");
-    }
 }
 
 #[test]

@@ -198,24 +198,33 @@ pub fn window_count(longest: u32, size: u32) -> u32 {
     longest.div_ceil(size).max(1)
 }
 
-/// The uniform slots of `count` windows of `size` entries, one per dispatch, at the device's
-/// uniform offset alignment (the returned stride).
-fn window_slots(ctx: &GpuContext, size: u32, count: u32) -> (wgpu::Buffer, u64) {
-    let stride = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(WINDOW_BYTES);
-    let mut slots = vec![0u8; (stride * u64::from(count)) as usize];
-    for w in 0..count {
-        let o = (u64::from(w) * stride) as usize;
-        slots[o..o + 4].copy_from_slice(&w.to_le_bytes());
-        slots[o + 4..o + 8].copy_from_slice(&size.to_le_bytes());
+/// A uniform buffer of one 16-byte slot per dispatch (the first two u32 of each from `slots`,
+/// the rest zero), at the device's uniform offset alignment (the returned stride), bound at a
+/// dynamic offset.
+fn uniform_slots(ctx: &GpuContext, label: &str, slots: &[[u32; 2]]) -> (wgpu::Buffer, u64) {
+    let stride = u64::from(ctx.limits.min_uniform_buffer_offset_alignment)
+        .max(WINDOW_BYTES.max(SORT_PASS_BYTES));
+    let mut bytes = vec![0u8; (stride * slots.len() as u64) as usize];
+    for (i, [a, b]) in slots.iter().enumerate() {
+        let o = i * stride as usize;
+        bytes[o..o + 4].copy_from_slice(&a.to_le_bytes());
+        bytes[o + 4..o + 8].copy_from_slice(&b.to_le_bytes());
     }
     let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("compositing windows"),
-        size: slots.len() as u64,
+        label: Some(label),
+        size: bytes.len() as u64,
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    ctx.queue.write_buffer(&buf, 0, &slots);
+    ctx.queue.write_buffer(&buf, 0, &bytes);
     (buf, stride)
+}
+
+/// The uniform slots of `count` windows of `size` entries (`Window`: index, size), one per
+/// dispatch.
+fn window_slots(ctx: &GpuContext, size: u32, count: u32) -> (wgpu::Buffer, u64) {
+    let slots: Vec<[u32; 2]> = (0..count).map(|w| [w, size]).collect();
+    uniform_slots(ctx, "compositing windows", &slots)
 }
 
 /// The binding of one window slot of `buf` (bound at a dynamic offset).
@@ -241,6 +250,36 @@ fn submit_windowed(
     after: &[(&wgpu::ComputePipeline, (u32, u32))],
 ) {
     let (window_group, stride, count) = window;
+    submit_pass(ctx, label, groups, |pass| {
+        pass.set_pipeline(pipeline);
+        for w in 0..count {
+            let offset = (u64::from(w) * stride) as u32;
+            pass.set_bind_group(groups.len() as u32, window_group, &[offset]);
+            pass.dispatch_workgroups(tiles.0, tiles.1, 1);
+        }
+        dispatch_all(pass, after);
+    });
+}
+
+/// Dispatches `dispatches` in order (pipeline, workgroups x × y).
+fn dispatch_all(
+    pass: &mut wgpu::ComputePass<'_>,
+    dispatches: &[(&wgpu::ComputePipeline, (u32, u32))],
+) {
+    for (pipeline, (x, y)) in dispatches {
+        pass.set_pipeline(pipeline);
+        pass.dispatch_workgroups(*x, *y, 1);
+    }
+}
+
+/// Records one compute pass with `groups` bound from slot 0 and what `record` adds, and
+/// submits it.
+fn submit_pass(
+    ctx: &GpuContext,
+    label: &str,
+    groups: &[&wgpu::BindGroup],
+    record: impl FnOnce(&mut wgpu::ComputePass<'_>),
+) {
     let mut enc = ctx
         .device
         .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
@@ -252,16 +291,7 @@ fn submit_windowed(
         for (i, g) in groups.iter().enumerate() {
             pass.set_bind_group(i as u32, *g, &[]);
         }
-        pass.set_pipeline(pipeline);
-        for w in 0..count {
-            let offset = (u64::from(w) * stride) as u32;
-            pass.set_bind_group(groups.len() as u32, window_group, &[offset]);
-            pass.dispatch_workgroups(tiles.0, tiles.1, 1);
-        }
-        for (p, (x, y)) in after {
-            pass.set_pipeline(p);
-            pass.dispatch_workgroups(*x, *y, 1);
-        }
+        record(&mut pass);
     }
     ctx.queue.submit([enc.finish()]);
 }
@@ -302,23 +332,7 @@ fn submit_passes(
     groups: &[&wgpu::BindGroup],
     dispatches: &[(&wgpu::ComputePipeline, (u32, u32))],
 ) {
-    let mut enc = ctx
-        .device
-        .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
-    {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some(label),
-            timestamp_writes: None,
-        });
-        for (i, g) in groups.iter().enumerate() {
-            pass.set_bind_group(i as u32, *g, &[]);
-        }
-        for (pipeline, (x, y)) in dispatches {
-            pass.set_pipeline(pipeline);
-            pass.dispatch_workgroups(*x, *y, 1);
-        }
-    }
-    ctx.queue.submit([enc.finish()]);
+    submit_pass(ctx, label, groups, |pass| dispatch_all(pass, dispatches));
 }
 
 /// Stage timing of the forward pass: when `timed`, waits for the device after each stage and
@@ -773,21 +787,12 @@ impl GpuRasterizer {
         let widths = merge_widths(tm.longest_tile);
         let passes = 1 + widths.len();
         tm.sort_dispatches = passes + 2;
-        // One uniform slot per pass, at the device's offset alignment.
-        let stride = u64::from(ctx.limits.min_uniform_buffer_offset_alignment).max(SORT_PASS_BYTES);
-        let mut slots = vec![0u8; (stride * passes as u64) as usize];
-        for (p, w) in std::iter::once(0).chain(widths.iter().copied()).enumerate() {
-            let o = p * stride as usize;
-            slots[o..o + 4].copy_from_slice(&w.to_le_bytes());
-            slots[o + 4..o + 8].copy_from_slice(&k.to_le_bytes());
-        }
-        let pass_buf = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("sort passes"),
-            size: slots.len() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        ctx.queue.write_buffer(&pass_buf, 0, &slots);
+        // One uniform slot per pass (`SortPass`: width, count).
+        let slots: Vec<[u32; 2]> = std::iter::once(0)
+            .chain(widths.iter().copied())
+            .map(|w| [w, k])
+            .collect();
+        let (pass_buf, stride) = uniform_slots(ctx, "sort passes", &slots);
         let pass_bind = ctx.bind_resources(
             "sort pass",
             &self.layout_sort_pass,
