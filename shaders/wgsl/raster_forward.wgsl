@@ -125,6 +125,33 @@ fn gather_records(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     records[RECORD_VEC4S * k + 4u] = vec4<f32>(p.slope.xy, f32(entries[k].w), 0.0);
 }
 
+// A pixel's compositing state between windows: what `rasterize` and `rasterize_naive` write.
+struct Carried {
+    color: vec3<f32>,
+    alpha: f32,
+    depth: f32,
+    t: f32,
+    last: u32,
+    stopped: bool,
+}
+
+// The state pixel `o` starts this window from: nothing composited in the first window (`last`
+// at the tile's first entry), what the previous window wrote after it.
+fn carried(o: u32, first: u32) -> Carried {
+    var s = Carried(vec3<f32>(0.0), 0.0, 0.0, 1.0, first, false);
+    if (window.index > 0u) {
+        let rgba = out_rgba[o];
+        let aux = out_aux[o];
+        s = Carried(rgba.xyz, rgba.w, aux.x, aux.y, bitcast<u32>(aux.z), aux.w > 0.5);
+    }
+    return s;
+}
+
+fn store(o: u32, s: Carried) {
+    out_rgba[o] = vec4<f32>(s.color, s.alpha);
+    out_aux[o] = vec4<f32>(s.depth, s.t, bitcast<f32>(s.last), select(0.0, 1.0, s.stopped));
+}
+
 // One workgroup per tile, one invocation per pixel, one dispatch per window of entries.
 // out_rgba: colour and accumulated α; out_aux: α-weighted depth, transmittance, index of the last
 // contributing entry + 1, and 1 once the pixel stopped at saturation (0 before): the state the
@@ -136,23 +163,15 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
     let range = ranges[tp.tile];
     let span = window_span(range, window);
     let o = tp.py * cam.size.x + tp.px;
-    var t = 1.0;
-    var color = vec3<f32>(0.0);
-    var depth = 0.0;
-    var alpha_acc = 0.0;
-    var last = range.x;
-    var stopped = 0.0;
-    if (window.index > 0u) {
-        // Later windows: nothing left in this tile, or the pixel has stopped.
-        let prev_aux = out_aux[o];
-        if (span.x == span.y || prev_aux.w > 0.5) { return; }
-        let prev = out_rgba[o];
-        color = prev.xyz;
-        alpha_acc = prev.w;
-        depth = prev_aux.x;
-        t = prev_aux.y;
-        last = bitcast<u32>(prev_aux.z);
-    }
+    let s = carried(o, range.x);
+    // Later windows: nothing left in this tile, or the pixel has stopped.
+    if (window.index > 0u && (span.x == span.y || s.stopped)) { return; }
+    var t = s.t;
+    var color = s.color;
+    var depth = s.depth;
+    var alpha_acc = s.alpha;
+    var last = s.last;
+    var stopped = false;
     let pix = tp.pix;
     let mode = AA_MODE;
     let planar = PLANAR;
@@ -167,7 +186,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         if (!(raw >= cam.thresholds.x) || raw <= 0.0) { continue; }
         let alpha = min(raw, cam.thresholds.y);
         let t_next = t * (1.0 - alpha);
-        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { stopped = 1.0; break; }
+        if (cam.thresholds.z > 0.0 && t_next < cam.thresholds.z) { stopped = true; break; }
         let c = record(k, 3u);
         var z = c.w;
         if (planar) { z += dot(record(k, 4u).xy, d); }
@@ -177,8 +196,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
         t = t_next;
         last = k + 1u;
     }
-    out_rgba[o] = vec4<f32>(color, alpha_acc);
-    out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), stopped);
+    store(o, Carried(color, alpha_acc, depth, t, last, stopped));
 }
 
 // The naive baseline of `mipslam bench raster` (never used to render a map): the textbook
@@ -193,21 +211,13 @@ fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocati
     let range = ranges[tp.tile];
     let span = window_span(range, window);
     let o = tp.py * cam.size.x + tp.px;
-    var t = 1.0;
-    var color = vec3<f32>(0.0);
-    var depth = 0.0;
-    var alpha_acc = 0.0;
-    var last = range.x;
-    if (window.index > 0u) {
-        if (span.x == span.y) { return; }
-        let prev = out_rgba[o];
-        let prev_aux = out_aux[o];
-        color = prev.xyz;
-        alpha_acc = prev.w;
-        depth = prev_aux.x;
-        t = prev_aux.y;
-        last = bitcast<u32>(prev_aux.z);
-    }
+    if (window.index > 0u && span.x == span.y) { return; }
+    let s = carried(o, range.x);
+    var t = s.t;
+    var color = s.color;
+    var depth = s.depth;
+    var alpha_acc = s.alpha;
+    var last = s.last;
     for (var k = span.x; k < span.y; k++) {
         let a = record(k, 0u);
         let op = record(k, 1u).w;
@@ -222,6 +232,5 @@ fn rasterize_naive(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocati
         t = t * (1.0 - alpha);
         last = k + 1u;
     }
-    out_rgba[o] = vec4<f32>(color, alpha_acc);
-    out_aux[o] = vec4<f32>(depth, t, bitcast<f32>(last), 0.0);
+    store(o, Carried(color, alpha_acc, depth, t, last, false));
 }

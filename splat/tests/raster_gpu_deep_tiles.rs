@@ -107,6 +107,14 @@ fn assert_sorted(entries: &[[u32; 4]], k: u32, what: &str) {
     }
 }
 
+/// max |a − b|.
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
+
 /// ‖a − b‖ / ‖b‖.
 fn rel(a: &[f64], b: &[f64]) -> f64 {
     let num: f64 = a
@@ -191,12 +199,6 @@ fn check(n: usize, aa: AntiAliasing, planar_depth: bool) {
         mean_alpha > 0.3 && mean_alpha < 0.95,
         "{what}: mean α {mean_alpha} (not saturated)"
     );
-    let max_diff = |a: &[f32], b: &[f32]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max)
-    };
     let d_rgb = max_diff(o.rgb.as_flattened(), c.rgb.as_flattened());
     let d_alpha = max_diff(&o.alpha, &c.alpha);
     let d_depth = max_diff(&o.depth, &c.depth);
@@ -268,19 +270,8 @@ fn saturating_deep_tiles_match_the_cpu() {
         "saturating",
     );
     let c = cpu::render(&g, &cam, &p).unwrap();
-    let d = o
-        .rgb
-        .as_flattened()
-        .iter()
-        .zip(c.rgb.as_flattened())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
-    let dd = o
-        .depth
-        .iter()
-        .zip(&c.depth)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let d = max_diff(o.rgb.as_flattened(), c.rgb.as_flattened());
+    let dd = max_diff(&o.depth, &c.depth);
     assert!(
         d < 1e-4 && dd < 1e-4,
         "forward max |Δrgb| {d:.2e} |Δdepth| {dd:.2e}"
@@ -354,13 +345,7 @@ fn wide_gaussians_on_large_images() {
         tm.entries
     );
     let c = cpu::render(&g, &cam, &p).unwrap();
-    let d = o
-        .rgb
-        .as_flattened()
-        .iter()
-        .zip(c.rgb.as_flattened())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let d = max_diff(o.rgb.as_flattened(), c.rgb.as_flattened());
     assert!(d < 1e-4, "forward max |Δrgb| {d:.2e}");
     let np = (cam.width * cam.height) as usize;
     let d_rgb = vec![[1.0f32, -0.5, 0.25]; np];
