@@ -11,7 +11,7 @@
 @group(0) @binding(2) var<storage, read_write> projected: array<Projected>;
 @group(0) @binding(3) var<storage, read_write> counts: array<u32>;
 @group(0) @binding(4) var<storage, read_write> entries: array<vec4<u32>>;
-@group(0) @binding(5) var<storage, read_write> ranges: array<vec2<u32>>;
+@group(0) @binding(5) var<storage, read> ranges: array<vec2<u32>>;
 @group(0) @binding(6) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_aux: array<vec4<f32>>;
 // Per sorted entry, what compositing reads, in RECORD_VEC4S vec4 (see `gather_records`): written

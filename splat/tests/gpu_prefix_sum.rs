@@ -6,12 +6,8 @@
 use splat::gpu::{GpuContext, PrefixSum};
 use splat::rng::Lcg;
 
-fn context() -> &'static GpuContext {
-    match GpuContext::shared_cpu() {
-        Ok(ctx) => ctx,
-        Err(e) => panic!("GPU test needs the lavapipe adapter: {e}"),
-    }
-}
+mod common;
+use common::context;
 
 #[test]
 fn exclusive_scan_matches_cpu() {
@@ -25,6 +21,12 @@ fn exclusive_scan_matches_cpu() {
         let got: Vec<u32> =
             bytemuck::cast_slice(&ctx.read_buffer(&buffer, 4 * n as u64).unwrap()).to_vec();
         let got_total: u32 = bytemuck::cast_slice(&ctx.read_buffer(&total, 4).unwrap())[0];
+        // Both at once, as the rasterizer reads them (the total first, at offset 0).
+        let both = ctx
+            .read_buffers(&[(&total, 4), (&buffer, 4 * n as u64)])
+            .unwrap();
+        assert_eq!(both[0], got_total.to_le_bytes(), "n = {n}");
+        assert_eq!(both[1], bytemuck::cast_slice::<u32, u8>(&got), "n = {n}");
         let mut acc = 0u32;
         for (i, (&x, &g)) in data.iter().zip(&got).enumerate() {
             assert_eq!(g, acc, "n = {n}, element {i}");

@@ -14,6 +14,9 @@ use splat::raster::{AntiAliasing, Camera, RasterParams};
 
 use splat::rng::Lcg as Rng;
 
+mod common;
+use common::rel;
+
 fn camera() -> Camera {
     Camera {
         width: 32,
@@ -112,17 +115,6 @@ fn loss(g: &Gaussians64, cam: &Camera, p: &RasterParams, up: &Upstream) -> f64 {
     l
 }
 
-fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-    let num: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-    num / den.max(1e-12)
-}
-
 #[test]
 fn cpu_backward_matches_finite_differences_in_every_mode() {
     let cam = camera();
@@ -183,12 +175,12 @@ fn cpu_backward_matches_finite_differences_in_every_mode() {
             })
             .collect();
         let groups = [
-            ("means", rel_err(&a_m, &f_m)),
-            ("log-scales", rel_err(&a_s, &f_s)),
-            ("rotations", rel_err(&a_q, &f_q)),
-            ("opacity", rel_err(&a_o, &f_o)),
-            ("colour", rel_err(&a_c, &f_c)),
-            ("pose", rel_err(&grads.pose, &f_pose)),
+            ("means", rel(&a_m, &f_m)),
+            ("log-scales", rel(&a_s, &f_s)),
+            ("rotations", rel(&a_q, &f_q)),
+            ("opacity", rel(&a_o, &f_o)),
+            ("colour", rel(&a_c, &f_c)),
+            ("pose", rel(&grads.pose, &f_pose)),
         ];
         println!("{aa:?} planar {planar}: {groups:?}");
         for (name, e) in groups {
@@ -243,7 +235,7 @@ fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
                 a.push(jac[i][4][k]);
                 f.push((rp.alpha[i] - rm.alpha[i]) / (2.0 * h));
             }
-            let e = rel_err(&a, &f);
+            let e = rel(&a, &f);
             assert!(
                 e < 1e-3,
                 "{aa:?} planar {planar} ξ[{k}]: relative error {e:.2e}"
@@ -268,7 +260,7 @@ fn pose_jacobian_matches_finite_differences_and_the_backward_pass() {
                     .sum()
             })
             .collect();
-        let e = rel_err(&jt_u, &grads.pose);
+        let e = rel(&jt_u, &grads.pose);
         assert!(
             e < 1e-9,
             "{aa:?} planar {planar}: Jᵀu against the backward pose gradient: {e:.2e}"

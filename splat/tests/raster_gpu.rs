@@ -4,32 +4,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nalgebra::{Point3, Translation3, UnitQuaternion};
+use nalgebra::{Point3, UnitQuaternion};
 use splat::gaussians::Gaussians;
-use splat::gpu::GpuContext;
-use splat::lie::Pose;
 use splat::raster::gpu::GpuRasterizer;
 use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
 
 use splat::rng::Lcg as Rng;
 
-fn context() -> &'static GpuContext {
-    GpuContext::shared_cpu().unwrap_or_else(|e| panic!("GPU test needs the lavapipe adapter: {e}"))
-}
+mod common;
+use common::{context, max_diff, rel};
 
+/// The test camera, its focal length 0.9 × the width.
 fn camera(w: u32, h: u32) -> Camera {
-    Camera {
-        width: w,
-        height: h,
-        fx: 0.9 * f64::from(w),
-        fy: 0.9 * f64::from(w),
-        cx: (f64::from(w) - 1.0) / 2.0,
-        cy: (f64::from(h) - 1.0) / 2.0,
-        world_to_camera: Pose::from_parts(
-            Translation3::new(0.05, -0.1, 0.3),
-            UnitQuaternion::from_euler_angles(0.04, -0.06, 0.02),
-        ),
-    }
+    common::camera(w, h, 0.9 * f64::from(w))
 }
 
 fn scene(n: usize, cam: &Camera, rng: &mut Rng) -> Gaussians {
@@ -82,13 +69,6 @@ fn modes() -> [(AntiAliasing, bool); 4] {
         (AntiAliasing::Eaa, false),
         (AntiAliasing::Eaa, true),
     ]
-}
-
-fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 /// Largest |difference| of two renders: (rgb, depth, alpha).
@@ -188,17 +168,6 @@ fn gpu_handles_empty_scenes_and_tiny_images() {
             .chain(&out.alpha)
             .all(|v| v.is_finite())
     );
-}
-
-fn rel(a: &[f64], b: &[f64]) -> f64 {
-    let num: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-    num / den.max(1e-30)
 }
 
 #[test]

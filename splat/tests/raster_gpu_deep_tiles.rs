@@ -6,33 +6,21 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nalgebra::{Point3, Translation3, UnitQuaternion};
+use nalgebra::Point3;
 use splat::gaussians::Gaussians;
 use splat::gpu::GpuContext;
-use splat::lie::Pose;
 use splat::raster::gpu::{
     BACKWARD_WINDOW, FORWARD_WINDOW, ForwardState, GpuRasterizer, JACOBIAN_WINDOW,
 };
 use splat::raster::{AntiAliasing, Camera, RasterParams, cpu};
 use splat::rng::Lcg as Rng;
 
-fn context() -> &'static GpuContext {
-    GpuContext::shared_cpu().unwrap_or_else(|e| panic!("GPU test needs the lavapipe adapter: {e}"))
-}
+mod common;
+use common::{context, max_diff, rel};
 
+/// The test camera, 8 px focal length (wide: many Gaussians per tile).
 fn camera(w: u32, h: u32) -> Camera {
-    Camera {
-        width: w,
-        height: h,
-        fx: 8.0,
-        fy: 8.0,
-        cx: (f64::from(w) - 1.0) / 2.0,
-        cy: (f64::from(h) - 1.0) / 2.0,
-        world_to_camera: Pose::from_parts(
-            Translation3::new(0.05, -0.1, 0.3),
-            UnitQuaternion::from_euler_angles(0.04, -0.06, 0.02),
-        ),
-    }
+    common::camera(w, h, 8.0)
 }
 
 /// `n` Gaussians over a 16 × 8 image (two tiles), `sizes` pixels across (standard deviation at
@@ -105,25 +93,6 @@ fn assert_sorted(entries: &[[u32; 4]], k: u32, what: &str) {
             e[2]
         );
     }
-}
-
-/// max |a − b|.
-fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max)
-}
-
-/// ‖a − b‖ / ‖b‖.
-fn rel(a: &[f64], b: &[f64]) -> f64 {
-    let num: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    num / b.iter().map(|y| y * y).sum::<f64>().sqrt().max(1e-30)
 }
 
 /// The backward pass (random upstream gradients from `seed`) and the pose Jacobian of

@@ -432,16 +432,32 @@ impl GpuContext {
 
     /// Copies `size` bytes of `src` (which needs `COPY_SRC`) back to the host.
     pub fn read_buffer(&self, src: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+        Ok(self.read_buffers(&[(src, size)])?.remove(0))
+    }
+
+    /// The first `size` bytes of each buffer, copied into one staging buffer and read back
+    /// after one wait (one blocking round trip however many buffers).
+    pub fn read_buffers(&self, srcs: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, GpuError> {
+        // Copies start at multiples of COPY_BUFFER_ALIGNMENT (4 bytes; sizes are too).
+        let align = wgpu::COPY_BUFFER_ALIGNMENT;
+        let mut offsets = Vec::with_capacity(srcs.len());
+        let mut total = 0;
+        for &(_, size) in srcs {
+            offsets.push(total);
+            total += size.div_ceil(align) * align;
+        }
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
-            size,
+            size: total.max(align),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        encoder.copy_buffer_to_buffer(src, 0, &staging, 0, size);
+        for (&(src, size), &offset) in srcs.iter().zip(&offsets) {
+            encoder.copy_buffer_to_buffer(src, 0, &staging, offset, size);
+        }
         self.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
@@ -453,11 +469,18 @@ impl GpuContext {
             Ok(Err(e)) => return Err(GpuError::Map(e.to_string())),
             Err(e) => return Err(GpuError::Map(format!("no map callback: {e}"))),
         }
-        let bytes = staging
-            .slice(..)
-            .get_mapped_range()
-            .map_err(|e| GpuError::Map(e.to_string()))?
-            .to_vec();
+        let bytes = {
+            let mapped = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| GpuError::Map(e.to_string()))?;
+            srcs.iter()
+                .zip(&offsets)
+                .map(|(&(_, size), &offset)| {
+                    mapped[offset as usize..(offset + size) as usize].to_vec()
+                })
+                .collect()
+        };
         staging.unmap();
         Ok(bytes)
     }

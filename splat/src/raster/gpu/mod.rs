@@ -484,7 +484,7 @@ impl GpuRasterizer {
                 rw,
                 rw,
                 rw,
-                rw,
+                Storage { read_only: true },
                 rw,
                 rw,
                 rw,
@@ -729,14 +729,14 @@ impl GpuRasterizer {
         let total = self.scan.scan_in_place(ctx, &b.counts, n.max(1))?;
         self.scan
             .scan_in_place(ctx, &b.tile_count, b.n_tiles as u32)?;
-        let k = u32::from_le_bytes(
-            ctx.read_buffer(&total, 4)?[..4]
-                .try_into()
-                .unwrap_or([0; 4]),
-        );
-        let starts_bytes = ctx.read_buffer(&b.tile_count, 4 * b.n_tiles as u64)?;
-        let starts: &[u32] = bytemuck::cast_slice(&starts_bytes);
-        let (ranges, longest) = tile_ranges(starts, k);
+        // One read-back for both: the entry count and the tile starts.
+        let read = ctx.read_buffers(&[(&total, 4), (&b.tile_count, 4 * b.n_tiles as u64)])?;
+        let k = u32::from_le_bytes(read[0][..4].try_into().unwrap_or([0; 4]));
+        let starts: Vec<u32> = read[1]
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let (ranges, longest) = tile_ranges(&starts, k);
         ctx.queue
             .write_buffer(&b.ranges, 0, bytemuck::cast_slice(&ranges));
         clock.lap(&mut tm.scan_ms, ctx)?;
