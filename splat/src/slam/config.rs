@@ -109,7 +109,11 @@ pub struct SlamConfig {
     /// one); the back end's loop verification tracks without it.
     pub motion_prior: [f64; 2],
     /// Every render's depth planar per Gaussian ([`RasterParams::planar_depth`]): the depth
-    /// of its densest point along each pixel's ray, not its centre's. Off by default.
+    /// of its densest point along each pixel's ray, not its centre's. Off by default: on
+    /// room0 300×170 (200 frames) it lowers the ATE (0.258 → 0.201 cm) and the depth error
+    /// (L1 ×1 0.32 → 0.29 cm, ×¼ 1.23 → 0.97 cm) but costs colour (PSNR ×1 35.31 → 35.03 dB,
+    /// SSIM 0.9097 → 0.9058); on nine unseen 160×91 sequences it takes the mean ATE from 0.71
+    /// to 0.45 cm, with two sequences worse (room1 seeds 2 and 3).
     pub planar_depth: bool,
     /// Tracking.
     pub track: TrackParams,
