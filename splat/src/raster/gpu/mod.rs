@@ -435,14 +435,16 @@ struct SortedEntries {
     bind2: wgpu::BindGroup,
 }
 
-/// Reads the composited images (rgba, aux) back, as bytes.
+/// Reads the composited images (rgba, aux) back, as bytes, in one round trip.
 fn read_images(
     ctx: &GpuContext,
     b: &FrameBuffers,
     pixels: u64,
 ) -> Result<(Vec<u8>, Vec<u8>), GpuError> {
-    let rgba = ctx.read_buffer(&b.rgba, pixels * PIXEL_BYTES)?;
-    let aux = ctx.read_buffer(&b.aux, pixels * PIXEL_BYTES)?;
+    let size = pixels * PIXEL_BYTES;
+    let mut both = ctx.read_buffers(&[(&b.rgba, size), (&b.aux, size)])?;
+    let aux = both.pop().unwrap_or_default();
+    let rgba = both.pop().unwrap_or_default();
     Ok((rgba, aux))
 }
 
