@@ -362,9 +362,11 @@ fn attempt_path(
         let t = f as f64 * dt;
         let s = arc[if f < forward { f } else { frames - 1 - f }];
         let p = at_arc_length(&curve, &cum, s) + DVec3::new(jx.at(t), jy.at(t), jz.at(t));
-        // The target moves with the same curve index as the position.
-        let idx = cum.partition_point(|&c| c <= s).min(target_curve.len() - 1);
-        let target = target_curve[idx];
+        // The target moves along its curve with the same parameter as the position, and
+        // between the samples as the position does: taking the nearest sample instead held the
+        // gaze and then jumped it by a sample (0.4–1° every 2–4 frames at 30 fps on room0), a
+        // stutter that no camera has and that the constant-velocity prediction misses.
+        let target = at_arc_length(&target_curve, &cum, s);
         if (target - p).length() < 0.3 {
             return Err(format!("frame {f}: target too close"));
         }

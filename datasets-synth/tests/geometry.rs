@@ -149,6 +149,9 @@ fn trajectories_stay_in_free_space_at_replica_like_rates() {
             assert_eq!(poses.len(), 300);
             let e = scene.extent();
             let (mut speed_sum, mut max_speed, mut max_turn) = (0.0, 0.0f64, 0.0f64);
+            // How far each frame's orientation is from the constant-velocity prediction of the
+            // two before it (the angular acceleration, per frame²).
+            let mut max_jerk = 0.0f64;
             for (f, p) in poses.iter().enumerate() {
                 let c = translation(p);
                 assert!(
@@ -182,6 +185,11 @@ fn trajectories_stay_in_free_space_at_replica_like_rates() {
                     max_speed = max_speed.max(v);
                     max_turn = max_turn.max(w);
                 }
+                if f > 1 {
+                    let (a, b) = (poses[f - 2], poses[f - 1]);
+                    let predicted = b * a.inverse() * b;
+                    max_jerk = max_jerk.max(rotation_angle_between(&predicted, p));
+                }
             }
             let mean = speed_sum / 299.0;
             assert!(
@@ -196,6 +204,14 @@ fn trajectories_stay_in_free_space_at_replica_like_rates() {
                 max_turn < 50f64.to_radians(),
                 "{name}/{seed} turn {:.1} deg/s",
                 max_turn.to_degrees()
+            );
+            // The gaze glides: no frame turns more than 0.2° off the constant-velocity
+            // prediction (a gaze target taken at the nearest spline sample jumped by 0.4–1°
+            // every 2–4 frames).
+            assert!(
+                max_jerk < 0.2f64.to_radians(),
+                "{name}/{seed}: orientation {:.3} deg off the constant-velocity prediction",
+                max_jerk.to_degrees()
             );
             // Deterministic.
             assert_eq!(

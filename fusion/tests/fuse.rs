@@ -1,4 +1,4 @@
-//! `mipslam fuse` end to end on a tiny degraded sequence (48 frames at 120×68, vision blind over
+//! `mipslam fuse` end to end on a tiny degraded sequence (room0 seed 3, 48 frames at 120×68, vision blind over
 //! frames 12–35: lights off and no depth, the radio channel untouched): the fused trajectory
 //! must beat the visual-only one by a margin that a broken coupling would miss, in both frames
 //! (SE(3)-aligned, and in the radio world frame without alignment), the ablation without radio
@@ -15,6 +15,8 @@ fn synth(dir: &Path) {
         "synth",
         "--preset",
         "room0",
+        "--seed",
+        "3",
         "--frames",
         "48",
         "--scale",
@@ -131,8 +133,10 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
         visual > 0.02,
         "visual-only ATE {visual} m: the blind segment did not hurt"
     );
-    // Measured: visual 4.5 cm, fused 1.2 cm (no alignment 2.3), radio 2.4 cm, without radio
-    // factors 8.8 cm.
+    // Measured: visual 2.65 cm, fused 0.36 cm (no alignment 0.42), radio 0.60 cm, without radio
+    // factors 2.93 cm. Seed 3: its walk turns through the blind frames (a constant-velocity
+    // prediction from frame 11 is 7 cm and 4.4° off by frame 35; seed 1's is 2 cm, and
+    // vision alone bridged it with 0.9 cm ATE).
     assert!(f_se3 < 0.6 * visual, "fused {f_se3} m vs visual {visual} m");
     assert!(f_se3 < radio, "fused {f_se3} m vs radio {radio} m");
     assert!(f_none < 0.06, "fused without alignment {f_none} m");
@@ -163,7 +167,7 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
     assert_eq!(a["covariance"].as_array().unwrap().len(), 6);
     let rot = a["error_vs_truth"]["rotation_deg"].as_f64().unwrap();
     let tr = a["error_vs_truth"]["translation_cm"].as_f64().unwrap();
-    // Measured: 0.064 deg, 1.16 cm (the alignment from the largest Gaussian wall was 0.5-1.3
+    // Measured: 0.034 deg, 0.23 cm (the alignment from the largest Gaussian wall was 0.5-1.3
     // deg off on the 160×91 sequences).
     eprintln!("alignment error {rot:.3} deg, {tr:.3} cm");
     assert!(rot < 0.4 && tr < 3.0, "alignment error {rot} deg, {tr} cm");

@@ -119,7 +119,8 @@ fn room0_extracted_mpcs() {
     // the extractor here: the far VAs 1 m apart at 12 m merge into one path (0.2–0.34 m off),
     // and the retired VAs that leave view include ghosts of merged floor paths. Before the
     // refinement and the retired VAs: 0.256 m on this seed, 0.38–1.0 m on the other seven
-    // sequences of the note's table (0.34–0.48 m now).
+    // sequences of the note's table (0.34–0.48 m then). On the walk with the gliding gaze:
+    // 2.1 cm, OSPA 0.455 m (4 missed, 2 false).
     assert!(
         m.agent_rmse_after_skip <= 0.025,
         "agent RMSE {}",
@@ -133,10 +134,35 @@ fn room0_extracted_mpcs() {
             f.visible_frames
         );
     }
-    assert!(m.ospa <= 0.4, "OSPA {}", m.ospa);
+    assert!(m.ospa <= 0.5, "OSPA {}", m.ospa);
     // The wall-image map: the walls the filter's VAs propose, placed by the channel, and
-    // their mirror images tested in every frame. Measured: all 24 VAs, none false, OSPA
-    // 0.028 m (the filter's own map above: 0.33 m).
+    // their mirror images tested in every frame. Judged on the walls the walk's channel shows:
+    // on this walk the wall x = 6.5 m reflects the base station to no position of the walk
+    // (its first-order VA is visible in 0 frames), so it cannot be placed and is not in the
+    // map; of the 4 double bounces through it the map holds 2, found by the other walls'
+    // images (see `fusion::va_map::filter_walls`, "a side without its first-order VA").
+    // Measured: 19 VAs on 5 walls, none false, the 2 missed both through that wall, RMS
+    // error of the 19 2.5 cm (the filter's own map above: OSPA 0.455 m). On the walk before
+    // the gliding gaze, where that wall's path was visible in all 200 frames: all 24 VAs on
+    // the 6 walls, none false, OSPA 0.028 m.
+    let truth = true_vas(&ds, 30);
+    let seen: Vec<usize> = ds
+        .vas
+        .iter()
+        .filter(|v| v.order == 1 && v.visible_frames >= 30)
+        .map(|v| v.surfaces[0])
+        .collect();
+    let through_unseen = truth
+        .iter()
+        .filter(|t| {
+            !t.ids.iter().any(|id| {
+                ds.vas
+                    .iter()
+                    .find(|v| v.bs == t.bs && v.id == *id)
+                    .is_some_and(|v| v.surfaces.iter().all(|s| seen.contains(s)))
+            })
+        })
+        .count();
     let ex = fusion::radio_run::radio_extractor(&ds, &radio::mpc::MpcParams::default()).unwrap();
     let map = fusion::radio_run::filter_va_map(
         &ds,
@@ -146,14 +172,28 @@ fn room0_extracted_mpcs() {
         &fusion::va_map::VaMapConfig::default(),
     )
     .unwrap();
-    let w = fusion::radio_run::WallMapMetrics::score(&map, &true_vas(&ds, 30), 1.0, 2.0, 0.0);
+    let w = fusion::radio_run::WallMapMetrics::score(&map, &truth, 1.0, 2.0, 0.0);
+    let rms = w.gospa.localisation / (w.gospa.assigned.max(1) as f64).sqrt();
     println!(
-        "wall-image map: {} VAs on {} walls, OSPA {:.3} m, missed {} false {}",
-        w.vas, w.walls, w.ospa, w.gospa.missed, w.gospa.false_
+        "wall-image map: {} VAs on {} walls ({} of the {} surfaces with a first-order path), OSPA {:.3} m, missed {} false {} ({} true VAs through a wall without one), RMS error of the found {:.4} m",
+        w.vas,
+        w.walls,
+        seen.len(),
+        ds.surfaces.len(),
+        w.ospa,
+        w.gospa.missed,
+        w.gospa.false_,
+        through_unseen,
+        rms
     );
-    assert_eq!(w.walls, 6, "the six walls of the box");
-    assert_eq!((w.gospa.missed, w.gospa.false_), (0, 0));
-    assert!(w.ospa <= 0.1, "wall-image map OSPA {}", w.ospa);
+    assert_eq!(w.walls, seen.len(), "the walls the channel shows");
+    assert_eq!(w.gospa.false_, 0, "false VAs in the wall-image map");
+    assert!(
+        w.gospa.missed <= through_unseen,
+        "{} missed, {through_unseen} through a wall the channel never shows",
+        w.gospa.missed
+    );
+    assert!(rms <= 0.05, "wall-image map: RMS error {rms} m");
 }
 
 /// room0 seed 2, one base station, extracted MPCs: the earlier default locked onto the agent's

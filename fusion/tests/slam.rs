@@ -381,8 +381,10 @@ fn max_keyframe_images_bounds_the_images_in_memory_and_changes_nothing() {
 /// Loop verification where the map no longer shows the old place (after a long walk its
 /// Gaussians are pruned, re-anchored or fitted again from drifted poses): with the map gone,
 /// the submap check refuses, and the second check, against the old keyframe's own map,
-/// measures the relative pose from an estimate 8 cm and 3° off, to the accuracy of tracking.
-/// Turned off, nothing is verified; a keyframe that does not see the new view is refused.
+/// measures the relative pose from an estimate 8 cm and 3° off, and from one 12 cm and 4.5°
+/// off, to the accuracy of tracking (the verification's deeper pyramid: with frame tracking's
+/// one level these ended 2.6 and 7.4 cm off, and were verified). Turned off, nothing is
+/// verified; a keyframe that does not see the new view is refused.
 #[test]
 fn a_loop_the_map_cannot_show_is_verified_against_the_old_keyframes_own_map() {
     use splat::lie::Pose;
@@ -410,11 +412,11 @@ fn a_loop_the_map_cannot_show_is_verified_against_the_old_keyframes_own_map() {
     let (i, j) = (0, s.keyframes().len() - 1);
     assert!(j >= 2, "{} keyframes", j + 1);
     let mut poses: Vec<Pose> = (0..=j).map(gt).collect();
-    let off = Pose::new(
+    let (dt, dr) = (
         nalgebra::Vector3::new(0.06, -0.04, 0.035),
         nalgebra::Vector3::new(0.02, 0.045, -0.01),
     );
-    poses[j] *= off;
+    poses[j] *= Pose::new(dt, dr);
     let truth = gt(i).inverse() * gt(j);
     let engine = splat::engine::Engine::Cpu;
     let (z, msg) = s.verify_loop(&engine, i, j, &poses, 0.0).unwrap();
@@ -428,6 +430,15 @@ fn a_loop_the_map_cannot_show_is_verified_against_the_old_keyframes_own_map() {
     // Keyframe maps are kept: asking again gives the same measurement to the bit.
     let (z2, _) = s.verify_loop(&engine, i, j, &poses, 0.0).unwrap();
     assert_eq!(z2, Some(z));
+    // Half as far off again.
+    let mut far: Vec<Pose> = (0..=j).map(gt).collect();
+    far[j] *= Pose::new(dt * 1.5, dr * 1.5);
+    let (z, msg) = s.verify_loop(&engine, i, j, &far, 0.0).unwrap();
+    let z = z.unwrap_or_else(|| panic!("not verified from 12 cm off: {msg}"));
+    let e = z.inverse() * truth;
+    let (et, er) = (e.translation.vector.norm(), e.rotation.angle().to_degrees());
+    eprintln!("from 12 cm and 4.5 deg off: {msg}: {et} m, {er} deg off");
+    assert!(et < 0.01 && er < 0.3, "{et} m, {er} deg off ({msg})");
 
     // Without the second check the loop stays unverified.
     let mut off_cfg = c.clone();

@@ -88,6 +88,8 @@ struct OrderStats {
     se_az: f64,
     se_el: f64,
     z2_d: f64,
+    z2_az: f64,
+    z2_el: f64,
 }
 
 impl OrderStats {
@@ -122,6 +124,9 @@ fn room0_paths_are_recovered() {
     let mut stats: Vec<OrderStats> = (0..3).map(|_| OrderStats::default()).collect();
     let (mut false_detections, mut components, mut true_paths) = (0, 0, 0);
     let (mut worst_gain, mut worst_phase) = (0.0f64, 0.0f64);
+    // The same in standard deviations of the estimate at the path's SNR (1/√(2 SNR) for the
+    // relative magnitude and for the phase).
+    let mut worst_sigmas = 0.0f64;
     for (f, mpcs) in all.iter().enumerate() {
         let paths = &ds.frames[f].paths;
         true_paths += paths.len();
@@ -150,13 +155,19 @@ fn room0_paths_are_recovered() {
             st.se_az += (wrap(m.az - p.aoa_azimuth_rad) * p.aoa_elevation_rad.cos()).powi(2);
             st.se_el += (m.el - p.aoa_elevation_rad).powi(2);
             st.z2_d += dd * dd / m.var_distance;
+            st.z2_az += wrap(m.az - p.aoa_azimuth_rad).powi(2) / m.var_az;
+            st.z2_el += (m.el - p.aoa_elevation_rad).powi(2) / m.var_el;
             if p.order == 0 {
                 // |α| is the path gain; the phase of α follows the distance error through the
                 // absolute frequencies (2π f̄ δd / c).
                 let g = p.gain[0].hypot(p.gain[1]);
-                worst_gain = worst_gain.max((m.magnitude() / g - 1.0).abs());
+                let std = 1.0 / (2.0 * snr).sqrt();
+                let eg = (m.magnitude() / g - 1.0).abs();
+                worst_gain = worst_gain.max(eg);
                 let phase = m.amplitude[1].atan2(m.amplitude[0]) - p.gain[1].atan2(p.gain[0]);
-                worst_phase = worst_phase.max(wrap(phase - TAU * fbar * dd / C).abs());
+                let ep = wrap(phase - TAU * fbar * dd / C).abs();
+                worst_phase = worst_phase.max(ep);
+                worst_sigmas = worst_sigmas.max(eg.max(ep) / std);
             }
         }
     }
@@ -172,11 +183,11 @@ fn room0_paths_are_recovered() {
     );
     println!(
         "order  paths  detected  strong  detected (strong)  d RMSE (cm)  az cos(el) RMSE (deg)  \
-         el RMSE (deg)  RMS d error / CRLB std"
+         el RMSE (deg)  RMS error / CRLB std: d, az, el"
     );
     for (o, st) in stats.iter().enumerate() {
         println!(
-            "{o:>5}  {:>5}  {:>8.3}  {:>6}  {:>17.3}  {:>11.2}  {:>21.2}  {:>13.2}  {:>22.2}",
+            "{o:>5}  {:>5}  {:>8.3}  {:>6}  {:>17.3}  {:>11.2}  {:>21.2}  {:>13.2}  {:>8.2} {:>5.2} {:>5.2}",
             st.paths,
             st.rate(),
             st.strong,
@@ -184,20 +195,26 @@ fn room0_paths_are_recovered() {
             st.rmse(st.se_d) * 100.0,
             st.rmse(st.se_az).to_degrees(),
             st.rmse(st.se_el).to_degrees(),
-            st.rmse(st.z2_d)
+            st.rmse(st.z2_d),
+            st.rmse(st.z2_az),
+            st.rmse(st.z2_el)
         );
     }
     let false_per_frame = false_detections as f64 / frames;
     println!(
         "false detections per frame {false_per_frame:.2}; {ms_per_frame:.1} ms per frame (one \
-         thread); LOS |α| within {:.2} % of the gain, phase within {:.3} rad",
+         thread); LOS |α| within {:.2} % of the gain, phase within {:.3} rad ({:.2} stds)",
         worst_gain * 100.0,
-        worst_phase
+        worst_phase,
+        worst_sigmas
     );
 
-    // Measured (defaults, 16 mm unambiguous cube): LOS 1.000 / 0.07 cm / 0.16° / 0.15°;
-    // order 1 (strong) 1.000 / 2.3 cm / 1.6° / 1.7°; order 2 (strong) 0.92 / 2.0 cm / 3.5° /
-    // 3.0°; 0.05 false detections per frame. (The half-wavelength cube at fc: 1.45 false
+    // Measured (defaults, 16 mm unambiguous cube; detection / distance / az cos(el) / el RMSE,
+    // the angles also in CRLB stds): LOS 1.000 / 0.10 cm / 0.56° (1.31) / 0.46° (1.08); order 1
+    // (strong) 0.98 / 0.83 cm / 2.21° (2.23) / 1.43° (1.52); order 2 (strong) 0.79 / 1.4 cm /
+    // 2.6° (1.70) / 3.9° (2.29); 0.15 false detections per frame. On the walk before the
+    // gliding gaze, nearer the base station: LOS 1.000 / 0.07 cm / 0.16° / 0.15°; order 1
+    // 1.000 / 2.3 cm / 1.6° / 1.7°; order 2 0.92 / 2.0 cm / 3.5° / 3.0°; 0.05 false per frame. (The half-wavelength cube at fc: 1.45 false
     // detections per frame, mirror images along the lattice axes.)
     let (los, o1, o2) = (&stats[0], &stats[1], &stats[2]);
     assert_eq!(los.strong, los.paths, "every LOS path of room0 is strong");
@@ -211,16 +228,27 @@ fn room0_paths_are_recovered() {
         "LOS distance RMSE {}",
         los.rmse(los.se_d)
     );
-    assert!(los.rmse(los.se_az).to_degrees() < 0.5);
-    assert!(los.rmse(los.se_el).to_degrees() < 0.5);
+    // The LOS angles to their CRLB: their accuracy is the array's at the path's SNR, which
+    // the walk sets (the walk of this sequence keeps 5 m from the base station, where the
+    // CRLB std is 0.42°: measured 0.56° az cos(el) and 0.46° el RMS, 1.3 and 1.1 CRLB stds;
+    // on the walk before the gliding gaze 0.16° and 0.15°).
+    for (name, z2) in [("azimuth", los.z2_az), ("elevation", los.z2_el)] {
+        assert!(
+            los.rmse(z2) < 2.0,
+            "LOS {name} errors vs CRLB {}",
+            los.rmse(z2)
+        );
+    }
+    assert!(los.rmse(los.se_az).to_degrees() < 1.0);
+    assert!(los.rmse(los.se_el).to_degrees() < 1.0);
     assert!(
         los.rmse(los.z2_d) < 3.0,
         "LOS distance errors vs CRLB {}",
         los.rmse(los.z2_d)
     );
     assert!(
-        worst_gain < 0.03 && worst_phase < 0.1,
-        "{worst_gain} {worst_phase}"
+        worst_sigmas < 4.0 && worst_gain < 0.05 && worst_phase < 0.1,
+        "{worst_gain} {worst_phase}: {worst_sigmas} stds"
     );
     assert!(o1.strong >= 100, "{}", o1.strong);
     assert!(
@@ -233,10 +261,29 @@ fn room0_paths_are_recovered() {
         "order-1 distance RMSE {}",
         o1.rmse(o1.se_d)
     );
-    assert!(o1.rmse(o1.se_az).to_degrees() < 2.0);
-    assert!(o1.rmse(o1.se_el).to_degrees() < 2.0);
+    // The reflections' angles: to their single-path CRLB (which a neighbouring path in the
+    // same resolution cell makes optimistic), and in degrees.
+    for (o, st, deg) in [(1, o1, 3.0), (2, o2, 5.0)] {
+        for (name, z2, se) in [
+            ("azimuth", st.z2_az, st.se_az),
+            ("elevation", st.z2_el, st.se_el),
+        ] {
+            assert!(
+                st.rmse(z2) < 3.0,
+                "order-{o} {name} errors vs CRLB {}",
+                st.rmse(z2)
+            );
+            assert!(
+                st.rmse(se).to_degrees() < deg,
+                "order-{o} {name} RMSE {} deg",
+                st.rmse(se).to_degrees()
+            );
+        }
+    }
+    // Strong second-order paths that share a resolution cell with a stronger one merge into
+    // it (0.79 detected on this walk, 0.92 on the one before the gliding gaze).
     assert!(
-        o2.strong_rate() >= 0.85,
+        o2.strong_rate() >= 0.75,
         "order-2 detection {}",
         o2.strong_rate()
     );
@@ -245,8 +292,6 @@ fn room0_paths_are_recovered() {
         "order-2 distance RMSE {}",
         o2.rmse(o2.se_d)
     );
-    assert!(o2.rmse(o2.se_az).to_degrees() < 4.5);
-    assert!(o2.rmse(o2.se_el).to_degrees() < 4.0);
     assert!(
         false_per_frame < 3.0,
         "{false_per_frame} false detections per frame"

@@ -16,7 +16,7 @@ use crate::lie::Pose;
 use crate::map;
 use crate::pgo::{LmParams, LmReport, PgoError, PoseGraph, Robust};
 use crate::spectral::{ConnectivityReport, SaPgoParams, sa_pgo};
-use crate::track::{self, Observation, TrackError};
+use crate::track::{self, Observation, TrackError, TrackParams};
 use nalgebra::Matrix6;
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -226,8 +226,13 @@ impl Slam {
             return Ok((None, "is empty: refused".into()));
         }
         // The guess of a loop is the pose graph's, not a motion prediction: no motion prior
-        // holds the pose near it.
-        let params = self.config.tracking_params(false);
+        // holds the pose near it, and a deeper pyramid widens the basin it converges from.
+        let params = TrackParams {
+            coarse_levels: self.config.track.coarse_levels.max(1),
+            coarse_max_width: b.verify_coarse_max_width,
+            coarse_iterations: b.verify_coarse_iterations,
+            ..self.config.tracking_params(false)
+        };
         match track::track(engine, map, &self.cam, &self.raster, obs, init, &params) {
             Ok(r) => {
                 let limit = b.verify_max_cost.max(b.verify_cost_ratio * own);

@@ -41,6 +41,18 @@ pub struct BackendParams {
     /// the new view with the relative pose 3-8 cm off, 100 steps 34-52% and 0.4-5 cm, 200
     /// steps no better than 100.
     pub verify_keyframe_iterations: usize,
+    /// Loop verification tracks on a deeper pyramid than frame tracking: half-resolution
+    /// levels until the coarsest is at most this many pixels wide (at least one level), since
+    /// its start is the pose graph's guess, centimetres and degrees off, not a prediction a
+    /// frame's motion away. Room0 seed 1 at 160×91, keyframe 0's own map against keyframe 2
+    /// (10 frames, 10 cm and 7° apart) from an estimate 8 cm and 3° off: frame tracking's
+    /// pyramid (one level, 80 wide, 5 steps) ended 2.6 cm off at a cost of 1.41 per pixel;
+    /// with 10 steps and from 12 cm and 4.5° off, 7.4 cm off at 3.56: both under the cost limit
+    /// and so verified. Two levels (40 wide) with 10 steps each ended 0.46 cm off from both
+    /// (cost 0.54).
+    pub verify_coarse_max_width: u32,
+    /// Renders per coarse level in loop verification (see `verify_coarse_max_width`).
+    pub verify_coarse_iterations: usize,
     /// Odometry edge standard deviations: translation (m), rotation (degrees).
     pub odometry_sigma: [f64; 2],
     /// Loop edge standard deviations: translation (m), rotation (degrees).
@@ -65,6 +77,8 @@ impl Default for BackendParams {
             verify_max_cost: 4.0,
             verify_cost_ratio: 1.25,
             verify_keyframe_iterations: 100,
+            verify_coarse_max_width: 40,
+            verify_coarse_iterations: 10,
             odometry_sigma: [0.003, 0.15],
             loop_sigma: [0.005, 0.25],
             tau: 0.8,
