@@ -400,7 +400,8 @@ fn process_frames(
             fz.slam.map().gaussians.len(),
             err.map_or("-".into(), |e| format!("{:.1} cm", 100.0 * e))
         );
-        if a.run.quiet {
+        // Quiet, or stderr not a terminal (the bar draws nothing): a line per keyframe.
+        if bar.is_hidden() {
             if fz.slam.log().last().is_some_and(|l| l.keyframe) {
                 eprintln!("{msg}");
             }
@@ -427,10 +428,7 @@ fn refine(a: &FuseOptions, fz: &mut Fusion, engine: &Engine) -> anyhow::Result<f
     if steps > 0 {
         let bar = super::bar_unless(a.run.quiet, steps as u64, "refine");
         fz.slam
-            .refine(engine, |i, l| {
-                bar.set_message(format!("final refinement, loss {l:.4}"));
-                bar.set_position(i as u64);
-            })
+            .refine(engine, |i, l| super::refine_progress(&bar, i, steps, l, tr))
             .context("final refinement")?;
         bar.finish_and_clear();
     }

@@ -67,6 +67,26 @@ pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
+/// Reports step `i` of the final refinement's `steps` (loss `l`, started at `started`) on
+/// `bar`, and where the bar draws nothing (quiet, or stderr a log file) as a line every 5 % of
+/// the steps: at 600×340 the refinement runs for an hour.
+pub(crate) fn refine_progress(
+    bar: &indicatif::ProgressBar,
+    i: usize,
+    steps: usize,
+    l: f64,
+    started: std::time::Instant,
+) {
+    bar.set_message(format!("final refinement, loss {l:.4}"));
+    bar.set_position(i as u64);
+    if bar.is_hidden() && i > 0 && i.is_multiple_of(steps.div_ceil(20).max(1)) {
+        eprintln!(
+            "final refinement: step {i}/{steps}, loss {l:.4}, {:.0} s",
+            started.elapsed().as_secs_f64()
+        );
+    }
+}
+
 /// A progress bar for `total` steps of `what`, or a hidden one when `quiet`.
 pub(crate) fn bar_unless(quiet: bool, total: u64, what: &str) -> indicatif::ProgressBar {
     if quiet {

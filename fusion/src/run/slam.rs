@@ -365,7 +365,9 @@ fn process_frames(
             log.track_iterations,
             log.gaussians
         );
-        if a.run.quiet {
+        // Quiet, or stderr not a terminal (a log file, where the bar draws nothing): a line per
+        // keyframe and per noted frame.
+        if bar.is_hidden() {
             if log.keyframe || !log.notes.is_empty() {
                 eprintln!("{msg}");
             }
@@ -390,10 +392,7 @@ fn refine(a: &SlamOptions, s: &mut Slam, engine: &Engine) -> anyhow::Result<f64>
     if steps > 0 {
         let bar = super::bar_unless(a.run.quiet, steps as u64, "refine");
         let r = s
-            .refine(engine, |i, l| {
-                bar.set_message(format!("final refinement, loss {l:.4}"));
-                bar.set_position(i as u64);
-            })
+            .refine(engine, |i, l| super::refine_progress(&bar, i, steps, l, tr))
             .context("final refinement")?;
         bar.finish_and_clear();
         eprintln!(
