@@ -152,11 +152,12 @@ fn room0_paths_are_recovered() {
             st.strong_detected += 1;
             let dd = m.distance - p.distance_m;
             st.se_d += dd * dd;
-            st.se_az += (wrap(m.az - p.aoa_azimuth_rad) * p.aoa_elevation_rad.cos()).powi(2);
-            st.se_el += (m.el - p.aoa_elevation_rad).powi(2);
+            let (daz, del) = (wrap(m.az - p.aoa_azimuth_rad), m.el - p.aoa_elevation_rad);
+            st.se_az += (daz * p.aoa_elevation_rad.cos()).powi(2);
+            st.se_el += del * del;
             st.z2_d += dd * dd / m.var_distance;
-            st.z2_az += wrap(m.az - p.aoa_azimuth_rad).powi(2) / m.var_az;
-            st.z2_el += (m.el - p.aoa_elevation_rad).powi(2) / m.var_el;
+            st.z2_az += daz * daz / m.var_az;
+            st.z2_el += del * del / m.var_el;
             if p.order == 0 {
                 // |α| is the path gain; the phase of α follows the distance error through the
                 // absolute frequencies (2π f̄ δd / c).
@@ -214,8 +215,9 @@ fn room0_paths_are_recovered() {
     // (strong) 0.98 / 0.83 cm / 2.21° (2.23) / 1.43° (1.52); order 2 (strong) 0.79 / 1.4 cm /
     // 2.6° (1.70) / 3.9° (2.29); 0.15 false detections per frame. On the walk before the
     // gliding gaze, nearer the base station: LOS 1.000 / 0.07 cm / 0.16° / 0.15°; order 1
-    // 1.000 / 2.3 cm / 1.6° / 1.7°; order 2 0.92 / 2.0 cm / 3.5° / 3.0°; 0.05 false per frame. (The half-wavelength cube at fc: 1.45 false
-    // detections per frame, mirror images along the lattice axes.)
+    // 1.000 / 2.3 cm / 1.6° / 1.7°; order 2 0.92 / 2.0 cm / 3.5° / 3.0°; 0.05 false per frame.
+    // (The half-wavelength cube at fc: 1.45 false detections per frame, mirror images along
+    // the lattice axes.)
     let (los, o1, o2) = (&stats[0], &stats[1], &stats[2]);
     assert_eq!(los.strong, los.paths, "every LOS path of room0 is strong");
     assert!(
