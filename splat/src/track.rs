@@ -46,7 +46,7 @@ use crate::gaussians::Gaussians;
 use crate::lie::Pose;
 use crate::raster::gpu::GpuRasterError;
 use crate::raster::{Camera, RasterParams, RenderOutput};
-use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Matrix6, SymmetricEigen, Translation3, U6, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Tracking parameters.
@@ -107,6 +107,19 @@ pub struct TrackParams {
     /// At the coarse levels, accepted steps that reuse the last computed pose Jacobian (with
     /// the new pose's residuals) before it is computed again (0: a new one after every step).
     pub coarse_jacobian_reuse: usize,
+    /// Degeneracy-aware steps (0: off): each step loses its components along the eigenvectors
+    /// of the Gauss–Newton normal matrix whose eigenvalue is below this fraction of the
+    /// largest, the matrix taken in units where a translation of the mean observed depth and a
+    /// rotation of one radian move the image alike. Those directions stay where the start (the
+    /// prediction) put them instead of wandering with the noise and a texture's aliases: a wall
+    /// seen alone leaves the slide along it open (Zhang, Kaess and Singh, "On degeneracy of
+    /// optimization-based state estimation problems", ICRA 2016, call this solution remapping).
+    /// SLAM applies it only from a motion prediction. Off by default: on room0 seed 2 (160×91,
+    /// gliding gaze), whose frames 84–99 see a faintly striped wall alone and track up to 11 cm
+    /// off, the conditioning there is 1.1–1.5·10⁻² against 1.4–4.4·10⁻² over the other frames:
+    /// the stripes' aliases are local minima, not a weak direction, so no ratio holds those
+    /// frames and leaves the others free.
+    pub degenerate_ratio: f64,
 }
 
 impl Default for TrackParams {
@@ -130,6 +143,7 @@ impl Default for TrackParams {
             full_mean_test: false,
             coarse_tolerance: 1.0,
             coarse_jacobian_reuse: 0,
+            degenerate_ratio: 0.0,
         }
     }
 }
@@ -163,6 +177,12 @@ pub struct TrackResult {
     pub valid_fraction: f64,
     /// Whether the step tolerance was reached.
     pub converged: bool,
+    /// The smallest eigenvalue of the last step's scaled normal matrix over its largest (see
+    /// `degenerate_ratio`; 1: every direction fixed alike, near 0: one left open), at the
+    /// finest level.
+    pub conditioning: f64,
+    /// Directions the last step held (below `degenerate_ratio`).
+    pub held_directions: usize,
     /// Every candidate step after the first render.
     pub history: Vec<TrackStep>,
 }
@@ -358,6 +378,47 @@ fn normal_equations(
     n
 }
 
+/// The normal matrix `h` in units where a translation of `depth` metres and a rotation of one
+/// radian move the image alike (δ = S u with S = diag(depth, depth, depth, 1, 1, 1): S h S),
+/// and its eigen-decomposition.
+fn scaled_eigen(h: &Matrix6<f64>, depth: f64) -> (Vector6<f64>, SymmetricEigen<f64, U6>) {
+    let s = Vector6::new(depth, depth, depth, 1.0, 1.0, 1.0);
+    let hs = Matrix6::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+    (s, hs.symmetric_eigen())
+}
+
+/// The step `delta` without its components along the directions `h` leaves open (eigenvalue
+/// below `ratio` times the largest, in [`scaled_eigen`]'s units; none with `ratio` 0), with the
+/// conditioning (smallest eigenvalue over the largest) and the number of directions held.
+fn remap_degenerate(
+    delta: &Vector6<f64>,
+    h: &Matrix6<f64>,
+    depth: f64,
+    ratio: f64,
+) -> (Vector6<f64>, f64, usize) {
+    let (s, eig) = scaled_eigen(h, depth);
+    let max = eig.eigenvalues.max();
+    if max.is_nan() || max <= 0.0 {
+        return (*delta, 0.0, 0);
+    }
+    let conditioning = (eig.eigenvalues.min() / max).max(0.0);
+    if ratio <= 0.0 || conditioning >= ratio {
+        return (*delta, conditioning, 0);
+    }
+    let u = delta.component_div(&s);
+    let mut kept = Vector6::zeros();
+    let mut held = 0;
+    for k in 0..6 {
+        let v = eig.eigenvectors.column(k);
+        if eig.eigenvalues[k] < ratio * max {
+            held += 1;
+        } else {
+            kept += v * v.dot(&u);
+        }
+    }
+    (kept.component_mul(&s), conditioning, held)
+}
+
 /// Halves a camera (pixel-centre convention: cx' = (cx + ½)/2 − ½).
 pub fn half_camera(cam: &Camera) -> Camera {
     cam.downscaled(2)
@@ -543,6 +604,14 @@ fn track_level(
     let mut iterations = 1;
     let mut converged = false;
     let mut history = Vec::new();
+    // The length that weighs a translation against a rotation: the mean observed depth.
+    let (zs, nz) = obs
+        .depth
+        .iter()
+        .filter(|z| z.is_finite() && **z > 0.0)
+        .fold((0.0f64, 0usize), |(s, n), z| (s + f64::from(*z), n + 1));
+    let depth_scale = if nz > 0 { zs / nz as f64 } else { 1.0 };
+    let (mut conditioning, mut held_directions) = (0.0, 0);
     while iterations < p.max_iterations {
         let mut a = cur.h;
         for k in 0..6 {
@@ -565,6 +634,11 @@ fn track_level(
             iterations += 1;
             continue;
         };
+        if !rotation_only {
+            let ratio = p.degenerate_ratio;
+            (delta, conditioning, held_directions) =
+                remap_degenerate(&delta, &cur.h, depth_scale, ratio);
+        }
         let shrink = (delta.fixed_rows::<3>(0).norm() / p.max_step[0])
             .max(delta.fixed_rows::<3>(3).norm() / p.max_step[1]);
         if shrink > 1.0 {
@@ -627,6 +701,8 @@ fn track_level(
         final_cost_used: cur.cost / cur.used.max(1) as f64,
         valid_fraction: cur.used as f64 / np as f64,
         converged,
+        conditioning,
+        held_directions,
         levels: Vec::new(),
         history,
     })
@@ -929,6 +1005,91 @@ mod tests {
             let e = (est.translation.vector - truth.translation.vector).norm();
             assert!(e < 1e-3, "prior {prior}: {e} m from the truth");
         }
+    }
+
+    #[test]
+    fn degeneracy_aware_steps_hold_what_a_plain_wall_leaves_open() {
+        // A plain wall fixes its distance and the tilt. The slide along it and the roll about
+        // the optical axis are seen only through the faint ripple of its 10 cm grid of blobs
+        // (conditioning about 3·10⁻⁷): plain steps follow the ripple to the truth, remapped
+        // ones keep the prediction there, without a prior's weight to choose.
+        let g = wall(31, 0.0, |_, _| [0.5, 0.4, 0.3]);
+        let truth = Pose::identity();
+        let pred = offset(0.01, -0.005, 0.02);
+        let run = |ratio: f64| {
+            let p = TrackParams {
+                degenerate_ratio: ratio,
+                max_iterations: 20,
+                ..TrackParams::default()
+            };
+            let r = track_render(&g, &truth, &pred, &p);
+            let t = r.world_to_camera.inverse().translation.vector;
+            assert!(
+                t.z.abs() < 1e-3,
+                "ratio {ratio}: distance not corrected: {t:?}"
+            );
+            assert!(r.converged, "ratio {ratio}: not converged");
+            (r, t)
+        };
+        let (plain, t) = run(0.0);
+        assert!(t.x.abs() < 1e-3 && t.y.abs() < 1e-3, "plain steps: {t:?}");
+        assert!(
+            plain.conditioning < 1e-5,
+            "conditioning {}",
+            plain.conditioning
+        );
+        assert_eq!(plain.held_directions, 0);
+        let (held, t) = run(1e-2);
+        assert!(
+            (t.x - 0.01).abs() < 5e-4 && (t.y + 0.005).abs() < 5e-4,
+            "the slide along the wall left the prediction: {t:?}"
+        );
+        assert_eq!(
+            held.held_directions, 3,
+            "conditioning {}",
+            held.conditioning
+        );
+    }
+
+    #[test]
+    fn degeneracy_aware_steps_leave_a_textured_wall_free() {
+        // The checkered wall fixes every direction: an 8 mm error along it is corrected.
+        let g = checkered_wall();
+        let truth = offset(0.05, 0.02, 0.0);
+        let pred = offset(0.058, 0.02, 0.004);
+        let p = TrackParams {
+            degenerate_ratio: 1e-2,
+            max_iterations: 20,
+            ..TrackParams::default()
+        };
+        let r = track_render(&g, &truth, &pred, &p);
+        let e = (r.world_to_camera.inverse().translation.vector - truth.translation.vector).norm();
+        assert!(
+            e < 1e-3,
+            "{e} m from the truth (conditioning {})",
+            r.conditioning
+        );
+        assert_eq!(r.held_directions, 0, "conditioning {}", r.conditioning);
+    }
+
+    #[test]
+    fn remapping_drops_only_the_weak_directions_components() {
+        // A normal matrix with the x translation 10⁻⁶ as informative as the rest (at 2 m
+        // depth): the step keeps everything but its x component; at ratio 0 it is untouched.
+        let depth = 2.0;
+        let mut h = Matrix6::identity();
+        for k in 0..3 {
+            h[(k, k)] = 1.0 / (depth * depth);
+        }
+        h[(0, 0)] *= 1e-6;
+        let delta = Vector6::new(0.3, -0.2, 0.1, 0.01, 0.02, -0.03);
+        let (kept, conditioning, held) = remap_degenerate(&delta, &h, depth, 1e-3);
+        assert_eq!(held, 1);
+        assert!((conditioning - 1e-6).abs() < 1e-12, "{conditioning}");
+        let want = Vector6::new(0.0, -0.2, 0.1, 0.01, 0.02, -0.03);
+        assert!((kept - want).norm() < 1e-12, "{kept:?}");
+        assert_eq!(remap_degenerate(&delta, &h, depth, 0.0).0, delta);
+        assert_eq!(remap_degenerate(&delta, &h, depth, 1e-7).0, delta);
     }
 
     #[test]

@@ -146,6 +146,8 @@ fn visual(args: &DemoArgs, seq: &Sequence) -> anyhow::Result<Visual> {
         start_from_gt: false,
     };
     let sr = fusion::run::slam::slam(&sa)?;
+    // Rendered as the run rendered (its config.json: the default's depth mode).
+    let planar_depth = super::eval::run_render_settings(&slam_out)?.is_some_and(|(_, p)| p);
     let opts = fusion::eval::EvalOptions {
         align: "se3".parse().map_err(anyhow::Error::msg)?,
         every: 5,
@@ -154,7 +156,7 @@ fn visual(args: &DemoArgs, seq: &Sequence) -> anyhow::Result<Visual> {
         max_diff: 0.02,
         rpe_delta: 1,
         aa: args.aa.parse().map_err(anyhow::Error::msg)?,
-        planar_depth: false,
+        planar_depth,
         spp: 4,
         gpu: true,
     };

@@ -176,7 +176,7 @@ fn images(a: ImagesArgs) -> anyhow::Result<()> {
 /// map (in RUN, or beside RUN when it is a trajectory file): the anti-aliasing mode and whether
 /// depths are planar. `None` when there is no such file or it holds no SLAM settings (a fused
 /// run's, an older run's); an error when it exists but cannot be read.
-fn run_render_settings(run: &Path) -> anyhow::Result<Option<(String, bool)>> {
+pub(super) fn run_render_settings(run: &Path) -> anyhow::Result<Option<(String, bool)>> {
     let dir = if run.is_dir() {
         run.to_path_buf()
     } else {

@@ -123,11 +123,13 @@ pub struct SlamConfig {
     /// one); the back end's loop verification tracks without it.
     pub motion_prior: [f64; 2],
     /// Every render's depth planar per Gaussian ([`RasterParams::planar_depth`]): the depth
-    /// of its densest point along each pixel's ray, not its centre's. Off by default: on
-    /// room0 300×170 (200 frames) it lowers the ATE (0.258 → 0.201 cm) and the depth error
-    /// (L1 ×1 0.32 → 0.29 cm, ×¼ 1.23 → 0.97 cm) but costs colour (PSNR ×1 35.31 → 35.03 dB,
-    /// SSIM 0.9097 → 0.9058); on nine unseen 160×91 sequences it takes the mean ATE from 0.71
-    /// to 0.45 cm, with two sequences worse (room1 seeds 2 and 3).
+    /// of its densest point along each pixel's ray, not its centre's. On by default. Centre
+    /// depths composited front to back lie in front of a slanted surface where blobs overlap,
+    /// and the trajectory comes out short: room0 300×170 (200 frames, the gliding-gaze walk)
+    /// 2.7 % short at ATE 1.329 cm with centre depths, 0.85 % short at 0.460 cm with planar
+    /// ones (depth L1 ×1 0.348 → 0.253 cm), for 0.35 dB of PSNR at ×1 (36.21 → 35.86, SSIM
+    /// 0.9491 → 0.9450); on issue 16's nine unseen 160×91 sequences it lowers seven of the
+    /// eight measured (room1 seed 2 0.464 → 0.578 cm is the exception).
     pub planar_depth: bool,
     /// Tracking.
     pub track: TrackParams,
@@ -149,7 +151,7 @@ impl Default for SlamConfig {
             poor_track_min: 1.0,
             poor_track_valid: 0.2,
             motion_prior: [0.0, 0.0],
-            planar_depth: false,
+            planar_depth: true,
             track: TrackParams::default(),
             map: MapParams::default(),
             backend: BackendParams::default(),
@@ -169,13 +171,19 @@ impl SlamConfig {
     }
 
     /// The tracker's parameters for a pose tracked from a motion prediction (`predicted`: with
-    /// [`Self::tracking_prior`]) or from a guess (no prior).
+    /// [`Self::tracking_prior`] and `track.degenerate_ratio`) or from a guess (neither: the
+    /// directions the images leave open would stay at the guess).
     pub fn tracking_params(&self, predicted: bool) -> TrackParams {
         TrackParams {
             prior_sigma: if predicted {
                 self.tracking_prior()
             } else {
                 [0.0, 0.0]
+            },
+            degenerate_ratio: if predicted {
+                self.track.degenerate_ratio
+            } else {
+                0.0
             },
             ..self.track.clone()
         }
@@ -225,6 +233,10 @@ mod tests {
         let on: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.001, 0.0]}"#).unwrap();
         assert_eq!(on.tracking_prior(), [0.001, 0.0]);
         assert_eq!(on.tracking_params(false).prior_sigma, [0.0, 0.0]);
+        let held: SlamConfig =
+            serde_json::from_str(r#"{"track": {"degenerate_ratio": 1e-3}}"#).unwrap();
+        assert_eq!(held.tracking_params(true).degenerate_ratio, 1e-3);
+        assert_eq!(held.tracking_params(false).degenerate_ratio, 0.0);
         // A configuration that sets the tracker's prior keeps it ...
         let own: SlamConfig = serde_json::from_str(
             r#"{"motion_prior": [0.001, 0.0], "track": {"prior_sigma": [0.004, 0.01]}}"#,

@@ -24,6 +24,8 @@ fn empty_log(frame: usize) -> FrameLog {
         track_levels: Vec::new(),
         track_valid: 0.0,
         converged: false,
+        track_conditioning: 0.0,
+        track_held_directions: 0,
         track_ms: 0.0,
         map_ms: 0.0,
         backend_ms: 0.0,
@@ -278,6 +280,8 @@ impl Slam {
                 log.track_levels = r.levels.iter().map(|l| [l.0, l.1, l.2 as f64]).collect();
                 log.track_valid = r.valid_fraction;
                 log.converged = r.converged;
+                log.track_conditioning = r.conditioning;
+                log.track_held_directions = r.held_directions;
                 log.track_cost_used = r.final_cost_used;
                 let limit = self.poor_track_limit();
                 if r.final_cost_used > limit || r.valid_fraction < self.config.poor_track_valid {

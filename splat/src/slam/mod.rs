@@ -113,6 +113,13 @@ pub struct FrameLog {
     pub track_valid: f64,
     /// Whether tracking converged.
     pub converged: bool,
+    /// Tracking's conditioning at the last step: the smallest eigenvalue of the scaled normal
+    /// matrix over its largest (`track::TrackResult::conditioning`).
+    #[serde(default)]
+    pub track_conditioning: f64,
+    /// Directions the last tracking step held at the prediction (`track.degenerate_ratio`).
+    #[serde(default)]
+    pub track_held_directions: usize,
     /// Tracking time, ms.
     pub track_ms: f64,
     /// Mapping time (keyframes), ms.

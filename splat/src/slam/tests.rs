@@ -50,9 +50,15 @@ fn striped_wall() -> GaussianMap {
     }
 }
 
-/// Few mapping steps and no final refinement: the poses are what is tested.
+/// Few mapping steps and no final refinement: the poses are what is tested. Centre depths:
+/// these tests are of the prediction around untracked frames, and their premise is that the
+/// two tracked views fix the velocity; with planar depths the map of the first view after its
+/// 20 steps tracks the second view's 1 cm slide as 4.7 mm (5.3 mm short, the premise allows 5).
 fn quick() -> SlamConfig {
-    let mut c = SlamConfig::default();
+    let mut c = SlamConfig {
+        planar_depth: false,
+        ..SlamConfig::default()
+    };
     c.map.iterations = 5;
     c.map.first_iterations = 20;
     c.map.refine_per_keyframe = 0;
