@@ -17,14 +17,17 @@
 //! Huber threshold (a step can buy a better fit of the pixels it keeps by pushing the ones that
 //! fit badly out of the map's silhouette). An accepted step shrinks λ.
 //!
-//! Two options (off in [`TrackParams::default`]) hold the directions the images leave open (a
-//! wall seen alone fixes its distance and the orientation, not the slide along it):
+//! Three options (off in [`TrackParams::default`]) hold the directions the images leave open
+//! (a wall seen alone fixes its distance and the orientation, not the slide along it):
 //! - `rotation_iterations` renders at the coarsest level step the orientation alone first. The
 //!   constant-velocity prediction is far better in position than in orientation (a hand turns
 //!   the camera by a degree between frames and hardly moves it), and an orientation error seen
 //!   on a plain wall looks like a slide: six-DoF steps from it take the slide as well.
 //! - An optional motion prior (`prior_sigma`) on the camera centre and orientation about the
 //!   prediction (in SLAM, `SlamConfig::motion_prior`).
+//! - Degeneracy-aware steps (`degenerate_ratio`): a step loses its components along the
+//!   normal matrix's weakest eigenvectors, so that those directions stay at the start. Every
+//!   result gives the conditioning of the last step's matrix either way.
 //!
 //! Tracking stops when a step falls below `tol_translation` and `tol_rotation` (converged:
 //! an accepted one, or an undamped one proposed from the current pose, which is then taken
