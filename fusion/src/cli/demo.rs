@@ -146,7 +146,7 @@ fn visual(args: &DemoArgs, seq: &Sequence) -> anyhow::Result<Visual> {
         start_from_gt: false,
     };
     let sr = fusion::run::slam::slam(&sa)?;
-    // Rendered as the run rendered (its config.json: the default's depth mode).
+    // Evaluated with the depth rule the run used (its config.json).
     let planar_depth = super::eval::run_render_settings(&slam_out)?.is_some_and(|(_, p)| p);
     let opts = fusion::eval::EvalOptions {
         align: "se3".parse().map_err(anyhow::Error::msg)?,

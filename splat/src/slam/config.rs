@@ -128,8 +128,9 @@ pub struct SlamConfig {
     /// and the trajectory comes out short: room0 300×170 (200 frames, the gliding-gaze walk)
     /// 2.7 % short at ATE 1.329 cm with centre depths, 0.85 % short at 0.460 cm with planar
     /// ones (depth L1 ×1 0.348 → 0.253 cm), for 0.35 dB of PSNR at ×1 (36.21 → 35.86, SSIM
-    /// 0.9491 → 0.9450); on issue 16's nine unseen 160×91 sequences it lowers seven of the
-    /// eight measured (room1 seed 2 0.464 → 0.578 cm is the exception).
+    /// 0.9491 → 0.9450); on issue 16's nine unseen 160×91 sequences it lowers the ATE on
+    /// eight (room1 seed 2 0.464 → 0.578 cm is the exception) and seven end under 0.5 cm
+    /// (two with centre depths). `{"planar_depth": false}` gives centre depths.
     pub planar_depth: bool,
     /// Tracking.
     pub track: TrackParams,
