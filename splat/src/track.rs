@@ -49,7 +49,7 @@ use crate::gaussians::Gaussians;
 use crate::lie::Pose;
 use crate::raster::gpu::GpuRasterError;
 use crate::raster::{Camera, RasterParams, RenderOutput};
-use nalgebra::{Matrix6, SymmetricEigen, Translation3, U6, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Tracking parameters.
@@ -381,25 +381,19 @@ fn normal_equations(
     n
 }
 
-/// The normal matrix `h` in units where a translation of `depth` metres and a rotation of one
-/// radian move the image alike (δ = S u with S = diag(depth, depth, depth, 1, 1, 1): S h S),
-/// and its eigen-decomposition.
-fn scaled_eigen(h: &Matrix6<f64>, depth: f64) -> (Vector6<f64>, SymmetricEigen<f64, U6>) {
-    let s = Vector6::new(depth, depth, depth, 1.0, 1.0, 1.0);
-    let hs = Matrix6::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
-    (s, hs.symmetric_eigen())
-}
-
 /// The step `delta` without its components along the directions `h` leaves open (eigenvalue
-/// below `ratio` times the largest, in [`scaled_eigen`]'s units; none with `ratio` 0), with the
-/// conditioning (smallest eigenvalue over the largest) and the number of directions held.
+/// below `ratio` times the largest; none with `ratio` 0), with the conditioning (smallest
+/// eigenvalue over the largest) and the number of directions held. The eigenvalues are taken in
+/// units where a translation of `depth` metres and a rotation of one radian move the image
+/// alike (δ = S u with S = diag(depth, depth, depth, 1, 1, 1): the matrix S h S).
 fn remap_degenerate(
     delta: &Vector6<f64>,
     h: &Matrix6<f64>,
     depth: f64,
     ratio: f64,
 ) -> (Vector6<f64>, f64, usize) {
-    let (s, eig) = scaled_eigen(h, depth);
+    let s = Vector6::new(depth, depth, depth, 1.0, 1.0, 1.0);
+    let eig = Matrix6::from_fn(|i, j| h[(i, j)] * s[i] * s[j]).symmetric_eigen();
     let max = eig.eigenvalues.max();
     if max.is_nan() || max <= 0.0 {
         return (*delta, 0.0, 0);
@@ -638,9 +632,8 @@ fn track_level(
             continue;
         };
         if !rotation_only {
-            let ratio = p.degenerate_ratio;
             (delta, conditioning, held_directions) =
-                remap_degenerate(&delta, &cur.h, depth_scale, ratio);
+                remap_degenerate(&delta, &cur.h, depth_scale, p.degenerate_ratio);
         }
         let shrink = (delta.fixed_rows::<3>(0).norm() / p.max_step[0])
             .max(delta.fixed_rows::<3>(3).norm() / p.max_step[1]);
