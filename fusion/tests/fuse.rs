@@ -133,10 +133,10 @@ fn fused_pipeline_beats_visual_only_on_a_degraded_sequence() {
         visual > 0.02,
         "visual-only ATE {visual} m: the blind segment did not hurt"
     );
-    // Measured: visual 2.65 cm, fused 0.36 cm (no alignment 0.42), radio 0.60 cm, without radio
-    // factors 2.93 cm. Seed 3: its walk turns through the blind frames (a constant-velocity
-    // prediction from frame 11 is 7 cm and 4.4° off by frame 35; seed 1's is 2 cm, and
-    // vision alone bridged it with 0.9 cm ATE).
+    // Measured (planar depths, the motion prior on): visual 2.26 cm, fused 0.53 cm (no
+    // alignment 0.68), radio 0.72 cm, without radio factors 2.09 cm. Seed 3: its walk turns
+    // through the blind frames (a constant-velocity prediction from frame 11 is 7 cm and 4.4°
+    // off by frame 35; seed 1's is 2 cm, and vision alone bridged it with 0.9 cm ATE).
     assert!(f_se3 < 0.6 * visual, "fused {f_se3} m vs visual {visual} m");
     assert!(f_se3 < radio, "fused {f_se3} m vs radio {radio} m");
     assert!(f_none < 0.06, "fused without alignment {f_none} m");

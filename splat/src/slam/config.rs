@@ -113,14 +113,19 @@ pub struct SlamConfig {
     pub poor_track_valid: f64,
     /// The motion prior of frame tracking (the tracker's `prior_sigma`: m, rad; 0: none)
     /// about the constant-velocity prediction, used when `track.prior_sigma` is left at 0.
-    /// Off by default (`[0, 0]`). `[0.001, 0]` (σ = 1 mm on the camera centre, in the units of
-    /// the image residuals, which count every pixel as an independent measurement, so far
-    /// weaker than the millimetre suggests) took room0 seed 2 at 160×91 from 2.50 to 0.95 cm
-    /// ATE and left the other eight seeds of issue 16's table within 0.02 cm, but in the fused
-    /// run it made the radio trajectory worse on `fusion`'s degraded test sequence (five
-    /// radio seeds of five). It holds a frame only when the prediction's velocity comes from
-    /// two well tracked frames (not the second frame, not after a lost, poor or radio-held
-    /// one); the back end's loop verification tracks without it.
+    /// On by default: `[0.001, 0]`, σ = 1 mm on the camera centre, in the units of the image
+    /// residuals, which count every pixel as an independent measurement, so far weaker than
+    /// the millimetre suggests (`[0, 0]` turns it off). It holds the slide along a wall whose
+    /// texture gives only aliases: room0 seed 2 at 160×91 (100 frames, the gliding-gaze walk,
+    /// planar depths) sees a finely striped wall alone over frames 84–99, where tracking
+    /// without it wandered 2–16 cm along the wall at the render limit; with it that run's ATE
+    /// is 0.594 cm instead of 3.441, and the other eight seeds of issue 16's table move by at
+    /// most 0.04 cm (room1 seed 4 0.274 → 0.310 cm; all but room0 and room1 seed 2 stay under
+    /// 0.5 cm). On `fusion`'s degraded test sequence the fused run's radio trajectory
+    /// comes out 0.03 cm worse with it (0.687 → 0.717 cm, fused 0.509 → 0.527 cm). It holds a
+    /// frame only when the prediction's velocity comes from two well tracked frames (not the
+    /// second frame, not after a lost, poor or radio-held one); the back end's loop
+    /// verification tracks without it.
     pub motion_prior: [f64; 2],
     /// Every render's depth planar per Gaussian ([`RasterParams::planar_depth`]): the depth
     /// of its densest point along each pixel's ray, not its centre's. On by default. Centre
@@ -151,7 +156,7 @@ impl Default for SlamConfig {
             poor_track_factor: 4.0,
             poor_track_min: 1.0,
             poor_track_valid: 0.2,
-            motion_prior: [0.0, 0.0],
+            motion_prior: [0.001, 0.0],
             planar_depth: true,
             track: TrackParams::default(),
             map: MapParams::default(),
@@ -227,13 +232,17 @@ mod tests {
 
     #[test]
     fn frame_tracking_takes_the_motion_prior_unless_the_tracker_sets_its_own() {
-        // The tracker alone (loop verification, `fit`) starts from a guess: no prior; nor does
-        // SLAM by default.
+        // The tracker alone (loop verification, `fit`) starts from a guess: no prior. SLAM's
+        // frame tracking has one by default, and a guess still gets none.
         assert_eq!(TrackParams::default().prior_sigma, [0.0, 0.0]);
-        assert_eq!(SlamConfig::default().tracking_prior(), [0.0, 0.0]);
-        let on: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.001, 0.0]}"#).unwrap();
+        let on = SlamConfig::default();
         assert_eq!(on.tracking_prior(), [0.001, 0.0]);
+        assert_eq!(on.tracking_params(true).prior_sigma, [0.001, 0.0]);
         assert_eq!(on.tracking_params(false).prior_sigma, [0.0, 0.0]);
+        // ... and it can be turned off.
+        let off: SlamConfig = serde_json::from_str(r#"{"motion_prior": [0.0, 0.0]}"#).unwrap();
+        assert_eq!(off.tracking_prior(), [0.0, 0.0]);
+        assert_eq!(off.tracking_params(true).prior_sigma, [0.0, 0.0]);
         let held: SlamConfig =
             serde_json::from_str(r#"{"track": {"degenerate_ratio": 1e-3}}"#).unwrap();
         assert_eq!(held.tracking_params(true).degenerate_ratio, 1e-3);
