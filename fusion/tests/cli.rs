@@ -452,6 +452,46 @@ fn gpu_lists_adapters_and_refuses_an_unknown_name() {
 }
 
 #[test]
+fn bench_raster_sweeps_the_saturation_threshold() {
+    let o = mipslam(&[
+        "bench",
+        "raster",
+        "--gaussians",
+        "500",
+        "--sizes",
+        "48x32",
+        "--modes",
+        "eaa",
+        "--cpu-budget",
+        "0",
+        "--repeat",
+        "1",
+        "--t-min",
+        "1e-3,1e-2",
+    ]);
+    let out = text_of(&o);
+    assert!(o.status.success(), "{out}");
+    for t in ["1e-3", "1e-2"] {
+        let line = out
+            .lines()
+            .find(|l| l.contains(&format!("t_min {t}: composite")))
+            .unwrap_or_else(|| panic!("no line for t_min {t}: {out}"));
+        assert!(
+            line.contains("at 1e-4") && line.contains("colour change max"),
+            "{line}"
+        );
+    }
+    // A threshold outside (0, 1) is refused before any rendering.
+    let o = mipslam(&["bench", "raster", "--t-min", "2"]);
+    assert!(
+        !o.status.success() && text_of(&o).contains("--t-min 2"),
+        "{}",
+        text_of(&o)
+    );
+    assert!(!text_of(&o).contains("entries"), "{}", text_of(&o));
+}
+
+#[test]
 fn pgo_reads_files_as_public_collections_have_them() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out.g2o");

@@ -52,6 +52,12 @@ pub(super) struct RasterBench {
     /// traj_est.txt, whose frame a checkpoint's map shares) instead of the ground truth.
     #[arg(long, requires = "map")]
     trajectory: Option<PathBuf>,
+    /// Also composite each case with these saturation thresholds (`RasterParams::t_min`, the
+    /// transmittance below which a pixel stops; 3DGS and our default: 1e-4) and print the
+    /// composite time beside the default's, with how far the image moves (the lever "tiles
+    /// that stop at saturation").
+    #[arg(long, value_delimiter = ',')]
+    t_min: Vec<f64>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -63,6 +69,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 type Case = (Gaussians, Camera, String);
 
 pub(super) fn bench_raster(b: &RasterBench) -> anyhow::Result<()> {
+    if let Some(t) = b.t_min.iter().find(|t| !(**t > 0.0 && **t < 1.0)) {
+        bail!("--t-min {t}: a transmittance threshold lies in (0, 1)");
+    }
     let ctx = splat::gpu::GpuContext::for_process()?;
     let r = GpuRasterizer::new(&ctx);
     println!(
@@ -239,6 +248,9 @@ impl Bench<'_> {
         if self.b.breakdown {
             self.breakdown(g, &cam, &p)?;
         }
+        if !self.b.t_min.is_empty() {
+            self.saturation(g, &cam, &p)?;
+        }
         if aa == AntiAliasing::Point {
             point_cost.insert((n, size.to_string()), gf + gb);
         } else if aa == AntiAliasing::Eaa
@@ -304,6 +316,44 @@ impl Bench<'_> {
         let t = Instant::now();
         cpu::backward(g, cam, p, &d_rgb, &zeros, &zeros)?;
         Ok((Some(cf), Some(t.elapsed().as_secs_f64() * 1e3)))
+    }
+
+    /// The composite at each `--t-min` beside the default threshold's (median of `--repeat`
+    /// timed forward passes each), with the largest and the mean change of the image's colour
+    /// (linear RGB) and α.
+    fn saturation(&self, g: &Gaussians, cam: &Camera, p: &RasterParams) -> anyhow::Result<()> {
+        let composite = |q: &RasterParams| -> anyhow::Result<(f64, splat::raster::RenderOutput)> {
+            let mut times = Vec::new();
+            let mut out = None;
+            for _ in 0..self.b.repeat.max(1) {
+                let (o, tm, _) = self.r.forward(self.ctx, g, cam, q, true)?;
+                times.push(tm.raster_ms);
+                out = Some(o);
+            }
+            let out = out.context("no forward pass ran")?;
+            Ok((median(times), out))
+        };
+        let (base_ms, base) = composite(p)?;
+        for &t in &self.b.t_min {
+            let (ms, out) = composite(&RasterParams { t_min: t, ..*p })?;
+            let (mut max_c, mut sum_c, mut max_a) = (0.0f32, 0.0f64, 0.0f32);
+            for (i, (c, c0)) in out.rgb.iter().zip(&base.rgb).enumerate() {
+                for k in 0..3 {
+                    let d = (c[k] - c0[k]).abs();
+                    max_c = max_c.max(d);
+                    sum_c += f64::from(d);
+                }
+                max_a = max_a.max((out.alpha[i] - base.alpha[i]).abs());
+            }
+            println!(
+                "{:>27} t_min {t:.0e}: composite {ms:.1} ms against {base_ms:.1} ms at {:.0e} ({:.2}x); colour change max {max_c:.4}, mean {:.5}; alpha change max {max_a:.4}",
+                "",
+                p.t_min,
+                base_ms / ms.max(1e-9),
+                sum_c / (3 * out.rgb.len().max(1)) as f64
+            );
+        }
+        Ok(())
     }
 
     /// The stages of one forward pass, each waited for, and the compositing loop's rate.
