@@ -346,7 +346,7 @@ impl Bench<'_> {
                 max_a = max_a.max((out.alpha[i] - base.alpha[i]).abs());
             }
             println!(
-                "{:>27} t_min {t:.0e}: composite {ms:.1} ms against {base_ms:.1} ms at {:.0e} ({:.2}x); colour change max {max_c:.4}, mean {:.5}; alpha change max {max_a:.4}",
+                "{:>27} t_min {t:e}: composite {ms:.1} ms against {base_ms:.1} ms at {:e} ({:.2}x); colour change max {max_c:.4}, mean {:.5}; alpha change max {max_a:.4}",
                 "",
                 p.t_min,
                 base_ms / ms.max(1e-9),
