@@ -120,8 +120,8 @@ pub struct SlamConfig {
     /// planar depths) sees a finely striped wall alone over frames 84–99, where tracking
     /// without it wandered 2–16 cm along the wall at the render limit; with it that run's ATE
     /// is 0.594 cm instead of 3.441, and the other eight seeds of issue 16's table move by at
-    /// most 0.04 cm (room1 seed 4 0.274 → 0.310 cm; all but room0 and room1 seed 2 stay under
-    /// 0.5 cm). On `fusion`'s degraded test sequence the fused run's radio trajectory
+    /// most 0.04 cm (room1 seed 4 0.274 → 0.310 cm); all but room0 seed 2 and room1 seed 2
+    /// (0.580 cm) end under 0.5 cm. On `fusion`'s degraded test sequence the fused run's radio trajectory
     /// comes out 0.03 cm worse with it (0.687 → 0.717 cm, fused 0.509 → 0.527 cm). It holds a
     /// frame only when the prediction's velocity comes from two well tracked frames (not the
     /// second frame, not after a lost, poor or radio-held one); the back end's loop
