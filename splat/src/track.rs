@@ -326,12 +326,30 @@ fn huber_weight(e: f64, k: f64) -> (f64, f64) {
     }
 }
 
-/// The robust cost of the render against the observation and, with the render's pose Jacobian,
-/// the normal equations (without it `h` and `g` stay zero: the cost is all a step test needs).
+/// Whether an observed depth is a measurement (≤ 0 or non-finite: invalid).
+pub(crate) fn valid_depth(z: f32) -> bool {
+    z.is_finite() && z > 0.0
+}
+
+/// The observed pixels with valid depth and their mean depth (1 m when there are none), fixed
+/// per frame and level: computed once per level, not per render.
+fn observed_depth(obs: &Observation) -> (usize, f64) {
+    let (sum, count) = obs
+        .depth
+        .iter()
+        .filter(|z| valid_depth(**z))
+        .fold((0.0f64, 0usize), |(s, n), z| (s + f64::from(*z), n + 1));
+    (count, if count > 0 { sum / count as f64 } else { 1.0 })
+}
+
+/// The robust cost of the render against the observation (`observed` of its pixels with valid
+/// depth, [`observed_depth`]) and, with the render's pose Jacobian, the normal equations
+/// (without it `h` and `g` stay zero: the cost is all a step test needs).
 fn normal_equations(
     out: &crate::raster::RenderOutput,
     jac: Option<&[crate::raster::gpu::PoseJacobian]>,
     obs: &Observation,
+    observed: usize,
     p: &TrackParams,
 ) -> Normal {
     let mut n = Normal {
@@ -341,11 +359,7 @@ fn normal_equations(
         used: 0,
         pixel_cost: vec![-1.0; out.alpha.len()],
         prior_cost: 0.0,
-        observed: obs
-            .depth
-            .iter()
-            .filter(|z| z.is_finite() && **z > 0.0)
-            .count(),
+        observed,
     };
     let (ic, id) = (1.0 / p.color_sigma, 1.0 / p.depth_sigma);
     let add = |row: Option<Vector6<f64>>, r: f64, s: f64, n: &mut Normal| {
@@ -361,10 +375,10 @@ fn normal_equations(
     };
     for i in 0..out.alpha.len() {
         let a = f64::from(out.alpha[i]);
-        let z = f64::from(obs.depth[i]);
-        if a < p.min_alpha || !(z.is_finite() && z > 0.0) {
+        if a < p.min_alpha || !valid_depth(obs.depth[i]) {
             continue;
         }
+        let z = f64::from(obs.depth[i]);
         let row = |r: usize| jac.map(|j| Vector6::from_fn(|k, _| f64::from(j[i][r][k])));
         let mut pc = 0.0;
         for c in 0..3 {
@@ -586,7 +600,9 @@ fn track_level(
     let (out, pending) = map.render(&at(&pose))?;
     let mut jac = pending.jacobian()?;
     let mut reused = 0;
-    let mut cur = normal_equations(&out, Some(&jac), obs, p);
+    // The mean observed depth weighs a translation against a rotation (`degenerate_ratio`).
+    let (observed, depth_scale) = observed_depth(obs);
+    let mut cur = normal_equations(&out, Some(&jac), obs, observed, p);
     add_prior(&mut cur, &pose, prior, p);
     let need = p.min_valid_fraction * np as f64;
     if (cur.used as f64) < need {
@@ -601,13 +617,6 @@ fn track_level(
     let mut iterations = 1;
     let mut converged = false;
     let mut history = Vec::new();
-    // The length that weighs a translation against a rotation: the mean observed depth.
-    let (zs, nz) = obs
-        .depth
-        .iter()
-        .filter(|z| z.is_finite() && **z > 0.0)
-        .fold((0.0f64, 0usize), |(s, n), z| (s + f64::from(*z), n + 1));
-    let depth_scale = if nz > 0 { zs / nz as f64 } else { 1.0 };
     let (mut conditioning, mut held_directions) = (0.0, 0);
     while iterations < p.max_iterations {
         let mut a = cur.h;
@@ -656,7 +665,7 @@ fn track_level(
         // last render of the level need none).
         let (out, pending) = map.render(&at(&cand))?;
         iterations += 1;
-        let mut next = normal_equations(&out, None, obs, p);
+        let mut next = normal_equations(&out, None, obs, observed, p);
         add_prior(&mut next, &cand, prior, p);
         history.push(TrackStep {
             cost: mean(&next),
@@ -672,7 +681,7 @@ fn track_level(
                     jac = pending.jacobian()?;
                     reused = 0;
                 }
-                next = normal_equations(&out, Some(&jac), obs, p);
+                next = normal_equations(&out, Some(&jac), obs, observed, p);
                 add_prior(&mut next, &cand, prior, p);
             }
             pose = cand;
@@ -813,8 +822,9 @@ mod tests {
             depth: &depth,
         };
         let p = TrackParams::default();
-        let full = normal_equations(&out, Some(&jac), &obs, &p);
-        let cost = normal_equations(&out, None, &obs, &p);
+        let (observed, _) = observed_depth(&obs);
+        let full = normal_equations(&out, Some(&jac), &obs, observed, &p);
+        let cost = normal_equations(&out, None, &obs, observed, &p);
         assert!(
             full.used > 100 && full.cost > 0.0,
             "the test needs residuals"

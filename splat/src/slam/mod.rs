@@ -197,7 +197,7 @@ pub fn pose_from_array(a: &[f64; 7]) -> Pose {
 /// depth keeps inside the pipeline.
 fn zero_invalid_depth(depth: &mut [f32]) {
     for z in depth {
-        if !(z.is_finite() && *z > 0.0) {
+        if !crate::track::valid_depth(*z) {
             *z = 0.0;
         }
     }
